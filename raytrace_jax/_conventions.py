@@ -1,0 +1,40 @@
+"""Rendering conventions: where SBT ray tracers and the lecture notes differ
+(`sbt-ray-format.md` 3.2-3.4 and 5), one switch per difference. A `Scene` carries its conventions
+as static structure, so a loaded file renders as its own tracer would."""
+
+import dataclasses
+from typing import Literal
+
+
+@dataclasses.dataclass(frozen=True)
+class Conventions:
+    """**Attributes:**
+    - `diffuse`: `"one_sided"` uses max(0, N.L) (lecture); `"two_sided"` uses |N.L| (UT 2026).
+    - `specular`: `"phong"` uses (R.V)^n; `"blinn"` uses (N.H)^n.
+    - `transmission`: `"surface"` weights a refracted ray by k_t at the surface (lecture);
+      `"absorb"` weights what a ray sees inside an object by k_t^length (UT 2026), for rays and
+      shadow rays.
+    - `shadows`: `"transmissive"` multiplies the occluders' k_t; `"opaque"` gives 0 on any hit.
+    - `ray_epsilon`: self-intersection offset and minimum hit distance in world units; `None`
+      scales it with the scene (1e-4 of the scene's extent in float32, 1e-9 in float64).
+    """
+
+    diffuse: Literal["one_sided", "two_sided"] = "one_sided"
+    specular: Literal["phong", "blinn"] = "phong"
+    transmission: Literal["surface", "absorb"] = "surface"
+    shadows: Literal["transmissive", "opaque"] = "transmissive"
+    ray_epsilon: float | None = None
+
+    def __post_init__(self):
+        choices = {"diffuse": ("one_sided", "two_sided"), "specular": ("phong", "blinn"),
+                   "transmission": ("surface", "absorb"), "shadows": ("transmissive", "opaque")}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"Conventions.{name} must be one of {allowed}, "
+                                 f"got {getattr(self, name)!r}")
+        if self.ray_epsilon is not None and not self.ray_epsilon > 0:
+            raise ValueError(f"Conventions.ray_epsilon must be > 0, got {self.ray_epsilon}")
+
+
+LECTURE = Conventions()
+UT2026 = Conventions(diffuse="two_sided", transmission="absorb", ray_epsilon=1e-8)

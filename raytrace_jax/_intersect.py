@@ -1,0 +1,200 @@
+"""Ray batches against the scene's primitives: the closest hit, and the light let through along a
+shadow ray.
+
+The scene's objects are gathered into one `Group` per primitive kind (structure of arrays), and each
+kind's per-ray kernel is vmapped over rays and objects. Finding *which* object a ray hits carries no
+gradient; *where* it hits is recomputed on that object alone, so t, the point and the normal are
+differentiable in the object's parameters (pbrt-v4's split of `Intersect`; DiffeRT's meshes).
+"""
+
+import functools
+from collections.abc import Callable
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._custom_types import Array, Float, Int
+from ._math import safe_normalize, safe_pow, transform_normal, transform_point, transform_vector
+from .geometry import TriangleMesh
+
+INF = float("inf")
+CHUNK = 16  # objects tested per step; larger groups are folded with a scan over chunks
+
+
+class Group(eqx.Module):
+    """All primitives of one kind: stacked kernel parameters, world-to-object transforms (None for
+    triangles, which are stored in world space) and the scene index of each item's object."""
+
+    candidates: Callable = eqx.field(static=True)
+    params: tuple
+    world_to_object: Float[Array, "k 4 4"] | None
+    object_id: Int[Array, " k"]
+
+    @property
+    def size(self) -> int:
+        return self.object_id.shape[0]
+
+
+class Hit(eqx.Module):
+    """Closest hits of a ray batch: `mask` (n,), `t` (n,) (0 on misses), unit world `normal`
+    (n, 3) pointing out of the surface, and `object_id` (n,)."""
+
+    mask: Array
+    t: Array
+    normal: Array
+    object_id: Array
+
+
+def build_groups(objects: tuple, kinds: tuple[type, ...]) -> tuple[Group, ...]:
+    """One `Group` per kind present, in the static order of `kinds` (traced: differentiable)."""
+    groups = []
+    for kind in kinds:
+        members = [(i, o) for i, o in enumerate(objects) if type(o) is kind]
+        if kind is TriangleMesh:
+            tris = [o.triangles() for _, o in members]
+            v = jnp.concatenate([t[0] for t in tris])
+            n = jnp.concatenate([t[1] for t in tris])
+            ids = jnp.concatenate([jnp.full(t[0].shape[0], i, jnp.int32)
+                                   for (i, _), t in zip(members, tris)])
+            groups.append(Group(kind.candidates, (v, n), None, ids))
+        else:
+            params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
+            w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
+            ids = jnp.array([i for i, _ in members], jnp.int32)
+            groups.append(Group(kind.candidates, params if members[0][1].params() else (),
+                                w2o, ids))
+    return tuple(groups)
+
+
+def _local(group: Group, params, w2o, o, d):
+    """One item's candidates (t, n) for one ray, in the item's own space."""
+    if w2o is not None:
+        o, d = transform_point(w2o, o), transform_vector(w2o, d)
+    return group.candidates(params, o, d)
+
+
+def _nearest(t: Array, tmin) -> tuple[Array, Array]:
+    """Smallest candidate beyond tmin over the last axis (inf if none) and its position."""
+    t = jnp.where(t > tmin, t, INF)
+    j = jnp.argmin(t, axis=-1)
+    return jnp.take_along_axis(t, j[..., None], axis=-1)[..., 0], j
+
+
+def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple, extra=None):
+    """Fold `per_item(params, w2o, extra, *ray)` over every (ray, item) pair of the group.
+
+    `rays` is a tuple of per-ray arrays (leading axis n); `extra` per-item data (leading axis k).
+    `combine(carry, values, item_ids)` reduces a chunk of values (n, c, ...) into the carry.
+    Groups of at most CHUNK items take one vmapped step; larger ones a scan over chunks, so memory
+    stays O(n * CHUNK) for any number of items.
+    """
+    k = group.size
+    leaves = (group.params, group.world_to_object, extra)
+    r = len(rays)
+    pair = jax.vmap(jax.vmap(per_item, in_axes=(0, 0, 0) + (None,) * r),
+                    in_axes=(None, None, None) + (0,) * r)
+    if k <= CHUNK:
+        return combine(init, pair(*leaves, *rays), jnp.arange(k))
+    n_chunks = -(-k // CHUNK)
+    pad = n_chunks * CHUNK - k
+
+    def chunked(x):
+        x = jnp.concatenate([x, jnp.repeat(x[:1], pad, axis=0)]) if pad else x
+        return x.reshape(n_chunks, CHUNK, *x.shape[1:])
+
+    chunks = jax.tree.map(chunked, leaves)
+    chunk_ids = jnp.arange(n_chunks * CHUNK).reshape(n_chunks, CHUNK)
+
+    def step(carry, xs):
+        leaves_c, ids_c = xs
+        return combine(carry, pair(*leaves_c, *rays), ids_c), None
+
+    return jax.lax.scan(step, init, (chunks, chunk_ids))[0]
+
+
+def _closest_item(group: Group, o, d, tmin) -> tuple[Array, Array]:
+    """Distance (n,) and index (n,) of the nearest item each ray hits beyond tmin; no gradient."""
+    group, o, d = jax.lax.stop_gradient((group, o, d))
+    k = group.size
+
+    def per_item(params, w2o, _, o, d):
+        return _nearest(_local(group, params, w2o, o, d)[0], tmin)[0]
+
+    def combine(carry, t, ids):
+        t = jnp.where(ids < k, t, INF)  # padding items never win
+        j = jnp.argmin(t, axis=-1)
+        t_best = jnp.take_along_axis(t, j[:, None], axis=-1)[:, 0]
+        better = t_best < carry[0]
+        return jnp.where(better, t_best, carry[0]), jnp.where(better, ids[j], carry[1])
+
+    n = o.shape[0]
+    init = (jnp.full(n, INF, o.dtype), jnp.zeros(n, jnp.int32))
+    return _fold(group, per_item, combine, init, (o, d))
+
+
+def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
+    """Recompute t (n,) and the unit world normal (n, 3) on the chosen item of each ray."""
+    params = jax.tree.map(lambda x: x[item], group.params)
+    w2o = None if group.world_to_object is None else group.world_to_object[item]
+    t, n = jax.vmap(lambda p, m, o, d: _local(group, p, m, o, d))(params, w2o, o, d)
+    t, j = _nearest(t, tmin)
+    n = jnp.take_along_axis(n, j[:, None, None], axis=1)[:, 0]
+    if w2o is not None:
+        n = transform_normal(w2o, n)
+    return t, safe_normalize(n)
+
+
+def intersect(groups: tuple[Group, ...], o: Array, d: Array, tmin) -> Hit:
+    """The closest hit beyond `tmin` of each ray (origins o and unit directions d, (n, 3))."""
+    n = o.shape[0]
+    best = [_closest_item(g, o, d, tmin) for g in groups]
+    t_all = jnp.stack([b[0] for b in best])
+    winner = jnp.argmin(t_all, axis=0)
+    mask = jnp.isfinite(jnp.min(t_all, axis=0))
+    t = jnp.zeros(n, o.dtype)
+    normal = jnp.zeros((n, 3), o.dtype)
+    object_id = jnp.zeros(n, jnp.int32)
+    for gi, (g, (_, item)) in enumerate(zip(groups, best)):
+        t_g, n_g = _hit_on_item(g, item, o, d, tmin)
+        chosen = mask & (winner == gi)
+        t = jnp.where(chosen, jnp.where(jnp.isfinite(t_g), t_g, 0.0), t)
+        normal = jnp.where(chosen[:, None], n_g, normal)
+        object_id = jnp.where(chosen, g.object_id[item], object_id)
+    return Hit(mask=mask, t=t, normal=normal, object_id=object_id)
+
+
+def transmittance(groups: tuple[Group, ...], transmissive: Array, o: Array, d: Array, tmax: Array,
+                  tmin, *, shadows: str, absorb: bool) -> Array:
+    """Fraction (n, 3) of light let through along the shadow rays o + t d, tmin < t < tmax.
+
+    Each object crossed multiplies by its k_t (`shadows="transmissive"`), or by k_t^s with s the
+    length of the segment inside it (`absorb`), or by 0 (`shadows="opaque"`); `transmissive` is the
+    per-object k_t table (objects, 3). Which objects are crossed carries no gradient.
+    """
+    if not absorb:
+        o, d, groups = jax.lax.stop_gradient((o, d, groups))
+    opaque = shadows == "opaque"
+
+    def per_item(group, params, w2o, kt, o, d, tmax):
+        t = _local(group, params, w2o, o, d)[0]
+        crossed = jnp.any((t > tmin) & (t < tmax))
+        if opaque:
+            factor = jnp.zeros_like(kt)
+        elif absorb:
+            t_in = jnp.min(t)
+            t_out = jnp.max(jnp.where(jnp.isfinite(t), t, -INF))
+            inside = jnp.maximum(jnp.minimum(t_out, tmax) - jnp.maximum(t_in, 0.0), 0.0)
+            factor = jnp.where(kt > 0, safe_pow(kt, jnp.where(crossed, inside, 0.0)), 0.0)
+        else:
+            factor = kt
+        return jnp.where(crossed, factor, 1.0)
+
+    result = jnp.ones_like(o)
+    for g in groups:
+        def combine(carry, f, ids, k=g.size):
+            return carry * jnp.prod(jnp.where((ids < k)[:, None], f, 1.0), axis=1)
+
+        result = _fold(g, functools.partial(per_item, g), combine, result, (o, d, tmax),
+                       extra=transmissive[g.object_id])
+    return result

@@ -1,0 +1,35 @@
+"""Phong/Whitted materials with the fields of the SBT format (`sbt-ray-format.md` 2.3)."""
+
+import equinox as eqx
+
+from ._custom_types import RGB, ArrayLike, Scalar
+from ._validate import check_finite, check_positive, float_array
+
+_rgb = lambda x: float_array(x, (3,))
+
+
+class Material(eqx.Module):
+    """Surface coefficients. RGB fields accept a scalar, which broadcasts to all three channels.
+
+    **Attributes:**
+    - `emissive` k_e, `ambient` k_a, `diffuse` k_d, `specular` k_s: Phong terms, shape (3,).
+    - `reflective` k_r: weight of the mirror ray, shape (3,).
+    - `transmissive` k_t: weight of the refracted ray and of light through shadows, shape (3,).
+    - `shininess`: Phong exponent n, shape ().
+    - `index`: index of refraction (the outside is air, index 1), shape (); must be > 0.
+    """
+
+    emissive: RGB = eqx.field(converter=_rgb, default=0.0)
+    ambient: RGB = eqx.field(converter=_rgb, default=0.0)
+    diffuse: RGB = eqx.field(converter=_rgb, default=0.0)
+    specular: RGB = eqx.field(converter=_rgb, default=0.0)
+    reflective: RGB = eqx.field(converter=_rgb, default=0.0)
+    transmissive: RGB = eqx.field(converter=_rgb, default=0.0)
+    shininess: Scalar = eqx.field(converter=float_array, default=0.0)
+    index: Scalar = eqx.field(converter=float_array, default=1.0)
+
+    def __check_init__(self):
+        for name in ("emissive", "ambient", "diffuse", "specular", "reflective", "transmissive",
+                     "shininess"):
+            check_finite("Material", name, getattr(self, name))
+        check_positive("Material", "index", self.index)

@@ -1,0 +1,114 @@
+"""NaN-safe vector maths: the only place where guarded square roots, divisions and normalisations live.
+
+Vectors are arrays whose last axis has size 3. Every product over that axis is written out
+component-wise: on XLA:CPU a reduction over a size-3 axis does not fuse and was measured 56x slower
+(`../shared/docs/measurements.md`).
+
+Guards follow the double-`where` rule: the risky operation only ever sees a harmless input on the lanes
+that are not used, so the unused branch has a finite gradient (equinox `docs/api/debug.md`).
+"""
+
+import jax.numpy as jnp
+
+from ._custom_types import Array
+
+
+def dot(a: Array, b: Array) -> Array:
+    """Dot product over the last axis: (..., 3), (..., 3) -> (...)."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def cross(a: Array, b: Array) -> Array:
+    """Cross product over the last axis: (..., 3), (..., 3) -> (..., 3)."""
+    return jnp.stack(
+        [
+            a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+            a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+            a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0],
+        ],
+        axis=-1,
+    )
+
+
+def safe_sqrt(x: Array) -> Array:
+    """sqrt(x) for x > 0, else 0; the gradient is finite everywhere (0 where x <= 0)."""
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def safe_div(a: Array, b: Array, fallback: float | Array = 0.0) -> Array:
+    """a / b where b != 0, else `fallback` (an inf fallback only ever passes through `where`)."""
+    nonzero = b != 0
+    return jnp.where(nonzero, a / jnp.where(nonzero, b, 1.0), fallback)
+
+
+def norm(v: Array) -> Array:
+    """Euclidean length over the last axis, with a zero (not NaN) gradient at v = 0."""
+    return safe_sqrt(dot(v, v))
+
+
+def safe_normalize(v: Array) -> Array:
+    """v / |v|, or the zero vector for |v| = 0 (finite gradient there)."""
+    n2 = dot(v, v)
+    positive = n2 > 0
+    inv = jnp.where(positive, 1.0 / jnp.sqrt(jnp.where(positive, n2, 1.0)), 0.0)
+    return v * inv[..., None]
+
+
+def safe_pow(base: Array, exponent: Array) -> Array:
+    """base**exponent for base >= 0 with C's pow(0, 0) = 1 and finite gradients in both arguments."""
+    positive = base > 0
+    value = jnp.exp(exponent * jnp.log(jnp.where(positive, base, 1.0)))
+    return jnp.where(positive, value, jnp.where(exponent == 0, 1.0, 0.0))
+
+
+def face_forward(n: Array, d: Array) -> Array:
+    """The normal n turned to the side a ray of direction d comes from (dot(result, d) <= 0)."""
+    return jnp.where((dot(n, d) > 0)[..., None], -n, n)
+
+
+def reflect(d: Array, n: Array) -> Array:
+    """Mirror direction of d about the unit normal n: d - 2 (d.n) n."""
+    return d - 2.0 * dot(d, n)[..., None] * n
+
+
+def refract(d: Array, n: Array, eta: Array) -> tuple[Array, Array]:
+    """Snell refraction of the unit direction d at the unit normal n facing the ray (d.n <= 0).
+
+    `eta` is n_incident / n_transmitted. Returns `(direction, ok)`; `ok` is False at total internal
+    reflection (and exactly at the critical angle), where the direction is a finite placeholder.
+    Formula: t = eta d + (eta cos_i - cos_t) n, cos_t = sqrt(1 - eta^2 (1 - cos_i^2)) (pbrt-v4 10.1.3).
+    """
+    cos_i = -dot(d, n)
+    k = 1.0 - eta**2 * (1.0 - cos_i**2)
+    ok = k > 0
+    cos_t = safe_sqrt(k)
+    t = eta[..., None] * d + (eta * cos_i - cos_t)[..., None] * n
+    return jnp.where(ok[..., None], t, d), ok
+
+
+def transform_point(m: Array, p: Array) -> Array:
+    """Affine 4x4 matrix m (..., 4, 4) applied to points p (..., 3), written out component-wise."""
+    return jnp.stack(
+        [m[..., i, 0] * p[..., 0] + m[..., i, 1] * p[..., 1] + m[..., i, 2] * p[..., 2] + m[..., i, 3]
+         for i in range(3)],
+        axis=-1,
+    )
+
+
+def transform_vector(m: Array, v: Array) -> Array:
+    """The linear part of m (..., 4, 4) applied to vectors v (..., 3)."""
+    return jnp.stack(
+        [m[..., i, 0] * v[..., 0] + m[..., i, 1] * v[..., 1] + m[..., i, 2] * v[..., 2]
+         for i in range(3)],
+        axis=-1,
+    )
+
+
+def transform_normal(m_inv: Array, n: Array) -> Array:
+    """Normal n (..., 3) mapped by the inverse transpose of m, given m's inverse (..., 4, 4)."""
+    return jnp.stack(
+        [m_inv[..., 0, i] * n[..., 0] + m_inv[..., 1, i] * n[..., 1] + m_inv[..., 2, i] * n[..., 2]
+         for i in range(3)],
+        axis=-1,
+    )

@@ -1,0 +1,89 @@
+"""The `Scene` pytree and its static features: what the compiled program must model."""
+
+import dataclasses
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from ._camera import Camera
+from ._conventions import LECTURE, Conventions
+from ._custom_types import RGB
+from ._lights import DirectionalLight, PointLight
+from ._validate import check_finite, float_array
+from .geometry import ANALYTIC_KINDS, TriangleMesh
+
+_rgb = lambda x: float_array(x, (3,))
+
+
+class Scene(eqx.Module):
+    """Everything a render needs. Float leaves are differentiable; structure is static.
+
+    **Attributes:**
+    - `camera`: a `Camera`.
+    - `objects`: a tuple of primitives (`Sphere`, `Box`, `Square`, `Cylinder`, `Cone`,
+      `TriangleMesh`), each with its own `Material`.
+    - `lights`: a tuple of `PointLight` and `DirectionalLight`.
+    - `ambient`: the ambient light I_a, (3,).
+    - `background`: the colour of rays that hit nothing, (3,).
+    - `conventions`: a static `Conventions` (lecture semantics by default).
+    """
+
+    camera: Camera
+    objects: tuple
+    lights: tuple
+    ambient: RGB = eqx.field(converter=_rgb, default=0.0)
+    background: RGB = eqx.field(converter=_rgb, default=0.0)
+    conventions: Conventions = eqx.field(static=True, default=LECTURE)
+
+    def __check_init__(self):
+        if not isinstance(self.camera, Camera):
+            raise ValueError(f"Scene.camera must be a Camera, got {type(self.camera).__name__}")
+        kinds = (*ANALYTIC_KINDS, TriangleMesh)
+        for i, obj in enumerate(self.objects):
+            if not isinstance(obj, kinds):
+                raise ValueError(f"Scene.objects[{i}] is a {type(obj).__name__}, not a primitive")
+        for i, light in enumerate(self.lights):
+            if not isinstance(light, (PointLight, DirectionalLight)):
+                raise ValueError(f"Scene.lights[{i}] is a {type(light).__name__}, not a light")
+        check_finite("Scene", "ambient", self.ambient)
+        check_finite("Scene", "background", self.background)
+
+
+def _may_be_nonzero(x) -> bool:
+    """False only for a concrete all-zero array: a traced value may become non-zero."""
+    return isinstance(x, jax.core.Tracer) or bool(np.any(np.asarray(x) != 0))
+
+
+@dataclasses.dataclass(frozen=True)
+class Features:
+    """The static structure of a scene that decides the shape of the compiled program.
+
+    `may_reflect[i]` / `may_transmit[i]` say whether object i's material can spawn a reflected /
+    refracted ray: False only when its k_r / k_t is concretely zero (not traced, so not being
+    differentiated). No reflection or refraction step is compiled when no object needs one.
+    """
+
+    kinds: tuple[type, ...]
+    may_reflect: tuple[bool, ...]
+    may_transmit: tuple[bool, ...]
+    n_lights: int
+
+    @property
+    def reflection(self) -> bool:
+        return any(self.may_reflect)
+
+    @property
+    def refraction(self) -> bool:
+        return any(self.may_transmit)
+
+    @classmethod
+    def of(cls, scene: Scene) -> "Features":
+        kinds = tuple(k for k in (*ANALYTIC_KINDS, TriangleMesh)
+                      if any(type(o) is k for o in scene.objects))
+        return cls(
+            kinds=kinds,
+            may_reflect=tuple(_may_be_nonzero(o.material.reflective) for o in scene.objects),
+            may_transmit=tuple(_may_be_nonzero(o.material.transmissive) for o in scene.objects),
+            n_lights=len(scene.lights),
+        )

@@ -1,0 +1,107 @@
+"""Local illumination at hit points: the Phong model of the lecture notes (`sbt-ray-format.md` 3.2),
+
+    I = k_e + k_a I_a + sum_lights f(d) S (k_d max(0, N.L) + k_s max(0, R.V)^n) I_light,
+
+with f the point-light distance attenuation min(1, 1 / (a + b d + c d^2)) and S the shadow
+transmittance along the ray to the light.
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from ._conventions import Conventions
+from ._custom_types import Array
+from ._intersect import Group, transmittance
+from ._lights import PointLight
+from ._math import dot, norm, safe_div, safe_normalize, safe_pow
+
+INF = float("inf")
+
+
+class Materials(NamedTuple):
+    """The material of every object, stacked: RGB fields (objects, 3), scalars (objects,)."""
+
+    emissive: Array
+    ambient: Array
+    diffuse: Array
+    specular: Array
+    reflective: Array
+    transmissive: Array
+    shininess: Array
+    index: Array
+
+    @classmethod
+    def of(cls, objects: tuple) -> "Materials":
+        ms = [o.material for o in objects]
+        return cls(*(jnp.stack([getattr(m, f) for m in ms]) for f in cls._fields))
+
+    def at(self, object_id: Array) -> "Materials":
+        """Per-ray materials for the objects hit."""
+        return Materials(*(x[object_id] for x in self))
+
+
+class Lights(NamedTuple):
+    """Every light, stacked (lights, ...): point lights and directional lights in one table."""
+
+    is_point: Array
+    position: Array  # point lights
+    direction: Array  # directional lights: where the light travels
+    color: Array
+    attenuation: Array  # (constant, linear, quadratic)
+
+    @classmethod
+    def of(cls, lights: tuple, dtype) -> "Lights":
+        rows = []
+        for light in lights:
+            point = isinstance(light, PointLight)
+            zero = jnp.zeros(3, dtype)
+            rows.append((
+                jnp.asarray(point),
+                light.position if point else zero,
+                zero if point else light.direction,
+                light.color,
+                jnp.stack([light.constant, light.linear, light.quadratic]) if point else zero,
+            ))
+        return cls(*(jnp.stack(col) for col in zip(*rows)))
+
+
+def shade(p: Array, n: Array, d: Array, mat: Materials, ambient: Array, lights: Lights | None,
+          groups: tuple[Group, ...], transmissive: Array, eps, conventions: Conventions,
+          transmissive_shadows: bool) -> Array:
+    """Phong colour (n, 3) at hit points p (n, 3) with unit normals n facing the incoming unit
+    directions d (n, 3), for per-ray materials `mat`."""
+    colour = mat.emissive + mat.ambient * ambient
+    if lights is None:
+        return colour
+    view = -d
+    shadows = conventions.shadows if transmissive_shadows else "opaque"
+    absorb = transmissive_shadows and conventions.transmission == "absorb"
+
+    def one_light(total, light: Lights):
+        to_light = light.position - p
+        dist = norm(to_light)
+        l_dir = jnp.where(light.is_point, safe_normalize(to_light), safe_normalize(-light.direction))
+        a, b, c = light.attenuation[0], light.attenuation[1], light.attenuation[2]
+        falloff = jnp.minimum(1.0, safe_div(1.0, a + b * dist + c * dist**2, 1.0))
+        falloff = jnp.where(light.is_point, falloff, 1.0)
+        n_dot_l = dot(n, l_dir)
+        side = jnp.where((n_dot_l >= 0)[:, None], n, -n)  # shadow rays leave on the light's side
+        tmax = jnp.where(light.is_point, dist, INF)
+        shadow = transmittance(groups, transmissive, p + eps * side, l_dir, tmax, eps,
+                               shadows=shadows, absorb=absorb)
+        if conventions.diffuse == "two_sided":
+            lambert = jnp.abs(n_dot_l)
+        else:
+            lambert = jnp.maximum(n_dot_l, 0.0)
+        if conventions.specular == "phong":
+            r = 2.0 * n_dot_l[:, None] * n - l_dir
+            cos_s = jnp.maximum(dot(r, view), 0.0)
+        else:
+            cos_s = jnp.maximum(dot(n, safe_normalize(l_dir + view)), 0.0)
+        specular = mat.specular * safe_pow(cos_s, mat.shininess)[:, None]
+        direct = mat.diffuse * lambert[:, None] + specular
+        return total + (falloff[:, None] * shadow) * light.color * direct, None
+
+    return colour + jax.lax.scan(one_light, jnp.zeros_like(colour), lights)[0]

@@ -1,0 +1,42 @@
+"""Host-side checks run when a scene is built: clear `ValueError`s instead of NaN images.
+
+Values that are JAX tracers (inside `jit`, `grad`, `vmap`) cannot be inspected and are let through.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def float_array(x, shape: tuple[int, ...] | None = None) -> jax.Array:
+    """`x` as an array of JAX's default float dtype, broadcast to `shape` if given."""
+    a = jnp.asarray(x, dtype=jnp.result_type(float))
+    return a if shape is None else jnp.broadcast_to(a, shape)
+
+
+def concrete(x) -> np.ndarray | None:
+    """`x` as a NumPy array, or None when it is a tracer."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    return np.asarray(x)
+
+
+def check_finite(owner: str, field: str, x) -> None:
+    """Raise ValueError when a concrete `x` holds NaN or inf."""
+    a = concrete(x)
+    if a is not None and not np.all(np.isfinite(a)):
+        raise ValueError(f"{owner}.{field} must be finite, got {a.tolist()}")
+
+
+def check_positive(owner: str, field: str, x) -> None:
+    """Raise ValueError when a concrete `x` is not finite or not > 0."""
+    check_finite(owner, field, x)
+    a = concrete(x)
+    if a is not None and not np.all(a > 0):
+        raise ValueError(f"{owner}.{field} must be > 0, got {a.tolist()}")
+
+
+def check_shape(owner: str, field: str, x: jax.Array, shape: tuple[int, ...]) -> None:
+    """Raise ValueError when `x` does not have `shape`."""
+    if x.shape != shape:
+        raise ValueError(f"{owner}.{field} must have shape {shape}, got {x.shape}")

@@ -1,0 +1,55 @@
+"""The axis-aligned cube [-0.5, 0.5]^3 (`sbt-ray-format.md` 2.2), placed by its transform."""
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from .._custom_types import ArrayLike, Matrix4
+from .._materials import Material
+from .._math import safe_div
+from .._validate import check_positive, concrete, float_array
+from ._shape import INF, first_valid, init_shape
+from ._transform import scale, translate
+
+
+class Box(eqx.Module):
+    """A box: the unit cube mapped by `transform`, or given by `center` and `size` (3 edge lengths)."""
+
+    material: Material
+    transform: Matrix4
+
+    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None, *,
+                 center: ArrayLike | None = None, size: ArrayLike | None = None):
+        if center is not None or size is not None:
+            if transform is not None:
+                raise ValueError("Box: give either transform or center/size, not both")
+            s = float_array(1.0 if size is None else size, (3,))
+            if concrete(s) is not None:
+                check_positive("Box", "size", s)
+            c = float_array((0.0, 0.0, 0.0) if center is None else center, (3,))
+            transform = translate(c[0], c[1], c[2]) @ scale(s[0], s[1], s[2])
+        init_shape(self, material, transform)
+
+    def params(self) -> tuple:
+        return ()
+
+    @staticmethod
+    def candidates(params: tuple, o, d):
+        """Slab test (Kay and Kajiya): entry = max of the per-axis near planes, exit = min of the far
+        planes; points on edges count as hits. A ray parallel to a slab is inside it or misses."""
+        lo, hi = [], []
+        for i in range(3):
+            parallel = d[i] == 0
+            inside = jnp.abs(o[i]) <= 0.5
+            t_a = safe_div(-0.5 - o[i], d[i])
+            t_b = safe_div(0.5 - o[i], d[i])
+            lo.append(jnp.where(parallel, jnp.where(inside, -INF, INF), jnp.minimum(t_a, t_b)))
+            hi.append(jnp.where(parallel, jnp.where(inside, INF, -INF), jnp.maximum(t_a, t_b)))
+        lo, hi = jnp.stack(lo), jnp.stack(hi)
+        t_in, t_out = jnp.max(lo), jnp.min(hi)
+        hit = (t_in <= t_out) & jnp.isfinite(t_in) & jnp.isfinite(t_out)
+        axis_in, axis_out = jnp.argmax(lo), jnp.argmin(hi)
+        sign = jnp.where(d >= 0, 1.0, -1.0)
+        n_in = -sign * (jnp.arange(3) == axis_in)
+        n_out = sign * (jnp.arange(3) == axis_out)
+        t = jnp.stack([first_valid(hit, t_in), first_valid(hit, t_out)])
+        return t, jnp.stack([n_in, n_out])

@@ -1,0 +1,104 @@
+"""Cylinders and truncated cones about the z axis, z in [0, height] (`sbt-ray-format.md` 2.2).
+
+Both share one kernel: the surface x^2 + y^2 = r(z)^2 with r(z) = r0 + (r1 - r0) z / h, plus the
+optional caps z = 0 (radius r0) and z = h (radius r1). The cylinder is r0 = r1 = 1, h = 1.
+"""
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from .._custom_types import ArrayLike, Matrix4, Scalar
+from .._materials import Material
+from .._math import safe_div, safe_sqrt
+from .._validate import check_positive, concrete, float_array
+from ._shape import INF, first_valid, init_shape
+
+
+def _frustum_candidates(o, d, height, r0, r1, capped):
+    """Side roots of A t^2 + 2 B t + C = 0 in the cancellation-free form (t = q / A, C / q, which
+    also gives the single root -C / 2B when A = 0), then the two cap discs."""
+    k = (r1 - r0) / height
+    r_o = r0 + k * o[2]
+    a = d[0] ** 2 + d[1] ** 2 - (k * d[2]) ** 2
+    b = o[0] * d[0] + o[1] * d[1] - k * r_o * d[2]
+    c = o[0] ** 2 + o[1] ** 2 - r_o**2
+    disc = b * b - a * c
+    side_hit = disc > 0
+    q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
+    side_t = jnp.stack([safe_div(q, a, INF), safe_div(c, q, INF)])
+    side_z = o[2] + jnp.where(jnp.isfinite(side_t), side_t, 0.0) * d[2]
+    side_ok = side_hit & jnp.isfinite(side_t) & (side_z >= 0) & (side_z <= height)
+    side_t = first_valid(side_ok, side_t)
+    side_p = o[None, :] + jnp.where(side_ok, side_t, 0.0)[:, None] * d[None, :]
+    side_n = jnp.stack(
+        [side_p[:, 0], side_p[:, 1], -k * (r0 + k * side_p[:, 2])], axis=-1)
+
+    cap_t, cap_n = [], []
+    for z, r, sign in ((0.0, r0, -1.0), (height, r1, 1.0)):
+        t = safe_div(z - o[2], d[2], INF)
+        tt = jnp.where(jnp.isfinite(t), t, 0.0)
+        x, y = o[0] + tt * d[0], o[1] + tt * d[1]
+        ok = capped & jnp.isfinite(t) & (x * x + y * y <= r * r)
+        cap_t.append(first_valid(ok, t))
+        cap_n.append(jnp.stack([0.0 * x, 0.0 * x, sign + 0.0 * x]))
+    t = jnp.concatenate([side_t, jnp.stack(cap_t)])
+    return t, jnp.concatenate([side_n, jnp.stack(cap_n)])
+
+
+class Cylinder(eqx.Module):
+    """Radius 1 about the z axis, z in [0, 1], with or without the end caps; placed by `transform`."""
+
+    material: Material
+    transform: Matrix4
+    capped: bool = eqx.field(static=True)
+
+    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None,
+                 capped: bool = True):
+        init_shape(self, material, transform)
+        self.capped = bool(capped)
+
+    def params(self) -> tuple:
+        return (jnp.asarray(self.capped),)
+
+    @staticmethod
+    def candidates(params: tuple, o, d):
+        (capped,) = params
+        one = jnp.ones((), o.dtype)
+        return _frustum_candidates(o, d, one, one, one, capped)
+
+
+class Cone(eqx.Module):
+    """A truncated cone about the z axis: radius `bottom_radius` at z = 0, `top_radius` at
+    z = `height`; placed by `transform`."""
+
+    material: Material
+    transform: Matrix4
+    height: Scalar
+    bottom_radius: Scalar
+    top_radius: Scalar
+    capped: bool = eqx.field(static=True)
+
+    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None,
+                 height: ArrayLike = 1.0, bottom_radius: ArrayLike = 1.0,
+                 top_radius: ArrayLike = 0.0, capped: bool = True):
+        init_shape(self, material, transform)
+        self.height = float_array(height)
+        self.bottom_radius = float_array(bottom_radius)
+        self.top_radius = float_array(top_radius)
+        self.capped = bool(capped)
+        check_positive("Cone", "height", self.height)
+        for name in ("bottom_radius", "top_radius"):
+            r = concrete(getattr(self, name))
+            if r is not None and not (r >= 0):
+                raise ValueError(f"Cone.{name} must be >= 0, got {float(r)}")
+        r0, r1 = concrete(self.bottom_radius), concrete(self.top_radius)
+        if r0 is not None and r1 is not None and r0 == 0 and r1 == 0:
+            raise ValueError("Cone: bottom_radius and top_radius cannot both be 0")
+
+    def params(self) -> tuple:
+        return (self.height, self.bottom_radius, self.top_radius, jnp.asarray(self.capped))
+
+    @staticmethod
+    def candidates(params: tuple, o, d):
+        height, r0, r1, capped = params
+        return _frustum_candidates(o, d, height, r0, r1, capped)

@@ -1,0 +1,74 @@
+"""Triangle meshes. Intersection is Moller-Trumbore in world space, per triangle; the scene stacks
+the triangles of every mesh into one group (a BVH over them comes with scene files)."""
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .._custom_types import ArrayLike, Float, Int, Matrix4
+from .._materials import Material
+from .._math import cross, dot, safe_div, safe_normalize, transform_normal, transform_point
+from .._validate import check_finite, float_array
+from ._shape import INF, first_valid, init_shape
+
+
+class TriangleMesh(eqx.Module):
+    """A triangle mesh: `vertices` (V, 3), `faces` (F, 3) vertex indices, optional per-vertex
+    `normals` (V, 3) for smooth shading; placed by `transform`."""
+
+    material: Material
+    transform: Matrix4
+    vertices: Float[ArrayLike, "V 3"]
+    faces: Int[ArrayLike, "F 3"]
+    normals: Float[ArrayLike, "V 3"] | None
+
+    def __init__(self, vertices: ArrayLike, faces: ArrayLike, normals: ArrayLike | None = None,
+                 material: Material | None = None, transform: ArrayLike | None = None):
+        init_shape(self, material, transform)
+        self.vertices = float_array(vertices)
+        self.faces = jnp.asarray(faces, dtype=jnp.int32)
+        self.normals = None if normals is None else float_array(normals)
+        v = self.vertices
+        if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] == 0:
+            raise ValueError(f"TriangleMesh.vertices must have shape (V, 3), V > 0, got {v.shape}")
+        check_finite("TriangleMesh", "vertices", v)
+        f = np.asarray(self.faces)
+        if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0:
+            raise ValueError(f"TriangleMesh.faces must have shape (F, 3), F > 0, got {f.shape}")
+        if f.min() < 0 or f.max() >= v.shape[0]:
+            bad = int(np.argmax((f < 0).any(1) | (f >= v.shape[0]).any(1)))
+            raise ValueError(f"TriangleMesh.faces[{bad}] = {f[bad].tolist()} is out of range for "
+                             f"{v.shape[0]} vertices")
+        if self.normals is not None:
+            if self.normals.shape != v.shape:
+                raise ValueError(f"TriangleMesh.normals must have shape {v.shape}, got "
+                                 f"{self.normals.shape}")
+            check_finite("TriangleMesh", "normals", self.normals)
+
+    def triangles(self):
+        """World-space corners (F, 3, 3) and corner normals (F, 3, 3) (geometric if none given)."""
+        v = transform_point(self.transform, self.vertices)[self.faces]
+        if self.normals is None:
+            n = cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+            n = jnp.broadcast_to(n[:, None, :], v.shape)
+        else:
+            inv = jnp.linalg.inv(self.transform)
+            n = safe_normalize(transform_normal(inv, self.normals))[self.faces]
+        return v, n
+
+    @staticmethod
+    def candidates(params: tuple, o, d):
+        """Moller-Trumbore (1997): t, barycentrics u, v from Cramer's rule; a degenerate triangle
+        (det = 0) never hits. The normal interpolates the corner normals."""
+        v, n = params
+        e1, e2 = v[1] - v[0], v[2] - v[0]
+        p = cross(d, e2)
+        det = dot(e1, p)
+        s = o - v[0]
+        u = safe_div(dot(s, p), det)
+        q = cross(s, e1)
+        w = safe_div(dot(d, q), det)
+        t = safe_div(dot(e2, q), det, INF)
+        hit = (det != 0) & (u >= 0) & (w >= 0) & (u + w <= 1)
+        normal = (1 - u - w) * n[0] + u * n[1] + w * n[2]
+        return first_valid(hit, t)[None], normal[None]

@@ -1,0 +1,46 @@
+"""The unit sphere at the origin (`sbt-ray-format.md` 2.2), placed by its transform."""
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from .._custom_types import ArrayLike, Matrix4
+from .._materials import Material
+from .._math import dot, safe_div, safe_sqrt
+from .._validate import check_positive, concrete, float_array
+from ._shape import INF, first_valid, init_shape
+from ._transform import scale, translate
+
+
+class Sphere(eqx.Module):
+    """A sphere: the unit sphere mapped by `transform`, or given by `center` and `radius`."""
+
+    material: Material
+    transform: Matrix4
+
+    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None, *,
+                 center: ArrayLike | None = None, radius: ArrayLike | None = None):
+        if center is not None or radius is not None:
+            if transform is not None:
+                raise ValueError("Sphere: give either transform or center/radius, not both")
+            r = float_array(1.0 if radius is None else radius)
+            if concrete(r) is not None:
+                check_positive("Sphere", "radius", r)
+            c = float_array((0.0, 0.0, 0.0) if center is None else center, (3,))
+            transform = translate(c[0], c[1], c[2]) @ scale(r)
+        init_shape(self, material, transform)
+
+    def params(self) -> tuple:
+        return ()
+
+    @staticmethod
+    def candidates(params: tuple, o, d):
+        """Roots of |o + t d|^2 = 1 with the cancellation-free form q = -(b + sign(b) sqrt(disc)),
+        t = q / a and c / q (Numerical Recipes 5.6); a tangent ray (disc = 0) misses."""
+        a, b, c = dot(d, d), dot(o, d), dot(o, o) - 1.0
+        disc = b * b - a * c
+        hit = disc > 0
+        q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
+        ta, tb = safe_div(q, a, INF), safe_div(c, q, INF)
+        t = jnp.stack([first_valid(hit, jnp.minimum(ta, tb)), first_valid(hit, jnp.maximum(ta, tb))])
+        n = o[None, :] + jnp.where(jnp.isfinite(t), t, 0.0)[:, None] * d[None, :]
+        return t, n

@@ -1,0 +1,32 @@
+"""The square x, y in [-0.5, 0.5] in the plane z = 0 (`sbt-ray-format.md` 2.2); two-sided."""
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from .._custom_types import ArrayLike, Matrix4
+from .._materials import Material
+from .._math import safe_div
+from ._shape import INF, first_valid, init_shape
+
+
+class Square(eqx.Module):
+    """A unit square in the object's z = 0 plane, normal +z, placed by `transform`."""
+
+    material: Material
+    transform: Matrix4
+
+    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None):
+        init_shape(self, material, transform)
+
+    def params(self) -> tuple:
+        return ()
+
+    @staticmethod
+    def candidates(params: tuple, o, d):
+        """t = -o_z / d_z; a ray parallel to the plane misses."""
+        t = safe_div(-o[2], d[2], INF)
+        px, py = o[0] + jnp.where(jnp.isfinite(t), t, 0.0) * d[0], o[1] + jnp.where(
+            jnp.isfinite(t), t, 0.0) * d[1]
+        hit = jnp.isfinite(t) & (jnp.abs(px) <= 0.5) & (jnp.abs(py) <= 0.5)
+        n = jnp.zeros((1, 3), o.dtype).at[0, 2].set(1.0)
+        return first_valid(hit, t)[None], n

@@ -1,0 +1,3 @@
+"""Reading and writing the world outside the trace: images (and, later, scene and mesh files)."""
+
+from ._image import read_image as read_image, write_image as write_image
