@@ -42,15 +42,28 @@ class Camera(eqx.Module):
     sampling: Literal["center", "corner"] = eqx.field(static=True)
     basis: Literal["orthonormal", "as_written"] = eqx.field(static=True)
 
-    def __init__(self, position: ArrayLike = (0.0, 0.0, 0.0), viewdir: ArrayLike | None = None,
-                 look_at: ArrayLike | None = None, updir: ArrayLike = (0.0, 1.0, 0.0),
-                 fov: ArrayLike | None = None, aspect: ArrayLike | None = None, *,
-                 width: int, height: int, sampling: str = "center", basis: str = "orthonormal"):
+    def __init__(
+        self,
+        position: ArrayLike = (0.0, 0.0, 0.0),
+        viewdir: ArrayLike | None = None,
+        look_at: ArrayLike | None = None,
+        updir: ArrayLike = (0.0, 1.0, 0.0),
+        fov: ArrayLike | None = None,
+        aspect: ArrayLike | None = None,
+        *,
+        width: int,
+        height: int,
+        sampling: str = "center",
+        basis: str = "orthonormal",
+    ):
         if viewdir is not None and look_at is not None:
             raise ValueError("Camera: give viewdir or look_at, not both")
         self.position = _vec3(position)
-        self.viewdir = _vec3((0.0, 0.0, -1.0) if viewdir is None and look_at is None else
-                             viewdir) if look_at is None else None
+        self.viewdir = (
+            _vec3((0.0, 0.0, -1.0) if viewdir is None and look_at is None else viewdir)
+            if look_at is None
+            else None
+        )
         self.look_at = None if look_at is None else _vec3(look_at)
         self.updir = _vec3(updir)
         self.fov = None if fov is None else float_array(fov)
@@ -73,10 +86,13 @@ class Camera(eqx.Module):
         forward = concrete(self.forward())
         up = concrete(self.updir)
         if forward is not None and not np.any(forward != 0):
-            raise ValueError("Camera: the view direction has zero length "
-                             "(viewdir = 0, or look_at = position)")
+            raise ValueError(
+                "Camera: the view direction has zero length (viewdir = 0, or look_at = position)"
+            )
         if up is not None and forward is not None and not np.any(np.cross(forward, up) != 0):
-            raise ValueError(f"Camera.updir {up.tolist()} is zero or parallel to the view direction")
+            raise ValueError(
+                f"Camera.updir {up.tolist()} is zero or parallel to the view direction"
+            )
         fov = None if self.fov is None else concrete(self.fov)
         if fov is not None and not 0 < fov < 180:
             raise ValueError(f"Camera.fov must be in (0, 180) degrees, got {float(fov)}")
@@ -114,8 +130,9 @@ class Camera(eqx.Module):
         sx, sy = jnp.meshgrid(k, k, indexing="xy")
         return jnp.stack([sx.ravel(), sy.ravel()], axis=-1).astype(self.position.dtype)
 
-    def primary_rays(self, spp: int = 1) -> tuple[Float[Array, "n 3"], Float[Array, "n 3"],
-                                                   Int[Array, " n"]]:
+    def primary_rays(
+        self, spp: int = 1
+    ) -> tuple[Float[Array, "n 3"], Float[Array, "n 3"], Int[Array, " n"]]:
         """Rays for every pixel and sub-sample: origins (n, 3), unit directions (n, 3) and the
         pixel index of each ray (row-major, row 0 at the top), n = height * width * spp."""
         W, H = self.width, self.height

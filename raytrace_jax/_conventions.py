@@ -16,7 +16,7 @@ class Conventions:
       shadow rays.
     - `shadows`: `"transmissive"` multiplies the occluders' k_t; `"opaque"` gives 0 on any hit.
     - `ray_epsilon`: self-intersection offset and minimum hit distance in world units; `None`
-      scales it with the scene (1e-4 of the scene's extent in float32, 1e-9 in float64).
+      scales it with the scene (1e-5 of the scene's extent).
     """
 
     diffuse: Literal["one_sided", "two_sided"] = "one_sided"
@@ -26,12 +26,17 @@ class Conventions:
     ray_epsilon: float | None = None
 
     def __post_init__(self):
-        choices = {"diffuse": ("one_sided", "two_sided"), "specular": ("phong", "blinn"),
-                   "transmission": ("surface", "absorb"), "shadows": ("transmissive", "opaque")}
+        choices = {
+            "diffuse": ("one_sided", "two_sided"),
+            "specular": ("phong", "blinn"),
+            "transmission": ("surface", "absorb"),
+            "shadows": ("transmissive", "opaque"),
+        }
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
-                raise ValueError(f"Conventions.{name} must be one of {allowed}, "
-                                 f"got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"Conventions.{name} must be one of {allowed}, got {getattr(self, name)!r}"
+                )
         if self.ray_epsilon is not None and not self.ray_epsilon > 0:
             raise ValueError(f"Conventions.ray_epsilon must be > 0, got {self.ray_epsilon}")
 

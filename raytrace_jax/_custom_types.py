@@ -9,5 +9,16 @@ Matrix4 = Float[Array, "4 4"]
 RGB = Float[Array, "3"]
 Image = Float[Array, "height width 3"]
 
-__all__ = ["Array", "ArrayLike", "Bool", "Float", "Int", "Scalar", "Vec3", "Vecs3", "Matrix4",
-           "RGB", "Image"]
+__all__ = [
+    "Array",
+    "ArrayLike",
+    "Bool",
+    "Float",
+    "Int",
+    "Scalar",
+    "Vec3",
+    "Vecs3",
+    "Matrix4",
+    "RGB",
+    "Image",
+]

@@ -55,15 +55,17 @@ def build_groups(objects: tuple, kinds: tuple[type, ...]) -> tuple[Group, ...]:
             tris = [o.triangles() for _, o in members]
             v = jnp.concatenate([t[0] for t in tris])
             n = jnp.concatenate([t[1] for t in tris])
-            ids = jnp.concatenate([jnp.full(t[0].shape[0], i, jnp.int32)
-                                   for (i, _), t in zip(members, tris)])
+            ids = jnp.concatenate(
+                [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
+            )
             groups.append(Group(kind.candidates, (v, n), None, ids))
         else:
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
             w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
             ids = jnp.array([i for i, _ in members], jnp.int32)
-            groups.append(Group(kind.candidates, params if members[0][1].params() else (),
-                                w2o, ids))
+            groups.append(
+                Group(kind.candidates, params if members[0][1].params() else (), w2o, ids)
+            )
     return tuple(groups)
 
 
@@ -92,8 +94,9 @@ def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple
     k = group.size
     leaves = (group.params, group.world_to_object, extra)
     r = len(rays)
-    pair = jax.vmap(jax.vmap(per_item, in_axes=(0, 0, 0) + (None,) * r),
-                    in_axes=(None, None, None) + (0,) * r)
+    pair = jax.vmap(
+        jax.vmap(per_item, in_axes=(0, 0, 0) + (None,) * r), in_axes=(None, None, None) + (0,) * r
+    )
     if k <= CHUNK:
         return combine(init, pair(*leaves, *rays), jnp.arange(k))
     n_chunks = -(-k // CHUNK)
@@ -164,8 +167,17 @@ def intersect(groups: tuple[Group, ...], o: Array, d: Array, tmin) -> Hit:
     return Hit(mask=mask, t=t, normal=normal, object_id=object_id)
 
 
-def transmittance(groups: tuple[Group, ...], transmissive: Array, o: Array, d: Array, tmax: Array,
-                  tmin, *, shadows: str, absorb: bool) -> Array:
+def transmittance(
+    groups: tuple[Group, ...],
+    transmissive: Array,
+    o: Array,
+    d: Array,
+    tmax: Array,
+    tmin,
+    *,
+    shadows: str,
+    absorb: bool,
+) -> Array:
     """Fraction (n, 3) of light let through along the shadow rays o + t d, tmin < t < tmax.
 
     Each object crossed multiplies by its k_t (`shadows="transmissive"`), or by k_t^s with s the
@@ -192,9 +204,16 @@ def transmittance(groups: tuple[Group, ...], transmissive: Array, o: Array, d: A
 
     result = jnp.ones_like(o)
     for g in groups:
+
         def combine(carry, f, ids, k=g.size):
             return carry * jnp.prod(jnp.where((ids < k)[:, None], f, 1.0), axis=1)
 
-        result = _fold(g, functools.partial(per_item, g), combine, result, (o, d, tmax),
-                       extra=transmissive[g.object_id])
+        result = _fold(
+            g,
+            functools.partial(per_item, g),
+            combine,
+            result,
+            (o, d, tmax),
+            extra=transmissive[g.object_id],
+        )
     return result

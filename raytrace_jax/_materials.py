@@ -2,7 +2,7 @@
 
 import equinox as eqx
 
-from ._custom_types import RGB, ArrayLike, Scalar
+from ._custom_types import RGB, Scalar
 from ._validate import check_finite, check_positive, float_array
 
 _rgb = lambda x: float_array(x, (3,))
@@ -29,7 +29,14 @@ class Material(eqx.Module):
     index: Scalar = eqx.field(converter=float_array, default=1.0)
 
     def __check_init__(self):
-        for name in ("emissive", "ambient", "diffuse", "specular", "reflective", "transmissive",
-                     "shininess"):
+        for name in (
+            "emissive",
+            "ambient",
+            "diffuse",
+            "specular",
+            "reflective",
+            "transmissive",
+            "shininess",
+        ):
             check_finite("Material", name, getattr(self, name))
         check_positive("Material", "index", self.index)

@@ -90,8 +90,13 @@ def refract(d: Array, n: Array, eta: Array) -> tuple[Array, Array]:
 def transform_point(m: Array, p: Array) -> Array:
     """Affine 4x4 matrix m (..., 4, 4) applied to points p (..., 3), written out component-wise."""
     return jnp.stack(
-        [m[..., i, 0] * p[..., 0] + m[..., i, 1] * p[..., 1] + m[..., i, 2] * p[..., 2] + m[..., i, 3]
-         for i in range(3)],
+        [
+            m[..., i, 0] * p[..., 0]
+            + m[..., i, 1] * p[..., 1]
+            + m[..., i, 2] * p[..., 2]
+            + m[..., i, 3]
+            for i in range(3)
+        ],
         axis=-1,
     )
 
@@ -99,8 +104,10 @@ def transform_point(m: Array, p: Array) -> Array:
 def transform_vector(m: Array, v: Array) -> Array:
     """The linear part of m (..., 4, 4) applied to vectors v (..., 3)."""
     return jnp.stack(
-        [m[..., i, 0] * v[..., 0] + m[..., i, 1] * v[..., 1] + m[..., i, 2] * v[..., 2]
-         for i in range(3)],
+        [
+            m[..., i, 0] * v[..., 0] + m[..., i, 1] * v[..., 1] + m[..., i, 2] * v[..., 2]
+            for i in range(3)
+        ],
         axis=-1,
     )
 
@@ -108,7 +115,11 @@ def transform_vector(m: Array, v: Array) -> Array:
 def transform_normal(m_inv: Array, n: Array) -> Array:
     """Normal n (..., 3) mapped by the inverse transpose of m, given m's inverse (..., 4, 4)."""
     return jnp.stack(
-        [m_inv[..., 0, i] * n[..., 0] + m_inv[..., 1, i] * n[..., 1] + m_inv[..., 2, i] * n[..., 2]
-         for i in range(3)],
+        [
+            m_inv[..., 0, i] * n[..., 0]
+            + m_inv[..., 1, i] * n[..., 1]
+            + m_inv[..., 2, i] * n[..., 2]
+            for i in range(3)
+        ],
         axis=-1,
     )

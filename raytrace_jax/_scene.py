@@ -79,8 +79,9 @@ class Features:
 
     @classmethod
     def of(cls, scene: Scene) -> "Features":
-        kinds = tuple(k for k in (*ANALYTIC_KINDS, TriangleMesh)
-                      if any(type(o) is k for o in scene.objects))
+        kinds = tuple(
+            k for k in (*ANALYTIC_KINDS, TriangleMesh) if any(type(o) is k for o in scene.objects)
+        )
         return cls(
             kinds=kinds,
             may_reflect=tuple(_may_be_nonzero(o.material.reflective) for o in scene.objects),

@@ -57,19 +57,31 @@ class Lights(NamedTuple):
         for light in lights:
             point = isinstance(light, PointLight)
             zero = jnp.zeros(3, dtype)
-            rows.append((
-                jnp.asarray(point),
-                light.position if point else zero,
-                zero if point else light.direction,
-                light.color,
-                jnp.stack([light.constant, light.linear, light.quadratic]) if point else zero,
-            ))
+            rows.append(
+                (
+                    jnp.asarray(point),
+                    light.position if point else zero,
+                    zero if point else light.direction,
+                    light.color,
+                    jnp.stack([light.constant, light.linear, light.quadratic]) if point else zero,
+                )
+            )
         return cls(*(jnp.stack(col) for col in zip(*rows)))
 
 
-def shade(p: Array, n: Array, d: Array, mat: Materials, ambient: Array, lights: Lights | None,
-          groups: tuple[Group, ...], transmissive: Array, eps, conventions: Conventions,
-          transmissive_shadows: bool) -> Array:
+def shade(
+    p: Array,
+    n: Array,
+    d: Array,
+    mat: Materials,
+    ambient: Array,
+    lights: Lights | None,
+    groups: tuple[Group, ...],
+    transmissive: Array,
+    eps,
+    conventions: Conventions,
+    transmissive_shadows: bool,
+) -> Array:
     """Phong colour (n, 3) at hit points p (n, 3) with unit normals n facing the incoming unit
     directions d (n, 3), for per-ray materials `mat`."""
     colour = mat.emissive + mat.ambient * ambient
@@ -82,15 +94,18 @@ def shade(p: Array, n: Array, d: Array, mat: Materials, ambient: Array, lights: 
     def one_light(total, light: Lights):
         to_light = light.position - p
         dist = norm(to_light)
-        l_dir = jnp.where(light.is_point, safe_normalize(to_light), safe_normalize(-light.direction))
+        l_dir = jnp.where(
+            light.is_point, safe_normalize(to_light), safe_normalize(-light.direction)
+        )
         a, b, c = light.attenuation[0], light.attenuation[1], light.attenuation[2]
         falloff = jnp.minimum(1.0, safe_div(1.0, a + b * dist + c * dist**2, 1.0))
         falloff = jnp.where(light.is_point, falloff, 1.0)
         n_dot_l = dot(n, l_dir)
         side = jnp.where((n_dot_l >= 0)[:, None], n, -n)  # shadow rays leave on the light's side
         tmax = jnp.where(light.is_point, dist, INF)
-        shadow = transmittance(groups, transmissive, p + eps * side, l_dir, tmax, eps,
-                               shadows=shadows, absorb=absorb)
+        shadow = transmittance(
+            groups, transmissive, p + eps * side, l_dir, tmax, eps, shadows=shadows, absorb=absorb
+        )
         if conventions.diffuse == "two_sided":
             lambert = jnp.abs(n_dot_l)
         else:

@@ -51,12 +51,16 @@ def scene_extent(scene: Scene) -> Array:
     return jax.lax.stop_gradient(jnp.max(jnp.stack(sizes)))
 
 
+# The default offset as a fraction of the scene's extent: ~90 float32 ulps of the largest coordinate,
+# the same in float64 so that both precisions trace the same geometry.
+RELATIVE_EPSILON = 1e-5
+
+
 def ray_epsilon(scene: Scene, dtype) -> Array:
     """The self-intersection offset: the conventions' absolute value, or scaled with the scene."""
     if scene.conventions.ray_epsilon is not None:
         return jnp.asarray(scene.conventions.ray_epsilon, dtype)
-    relative = 1e-4 if jnp.finfo(dtype).bits <= 32 else 1e-9
-    return relative * jnp.maximum(scene_extent(scene), jnp.finfo(dtype).tiny)
+    return RELATIVE_EPSILON * jnp.maximum(scene_extent(scene), jnp.finfo(dtype).tiny)
 
 
 def _compact(rays: Rays, capacity: int) -> tuple[Rays, Array]:
@@ -71,9 +75,18 @@ def _compact(rays: Rays, capacity: int) -> tuple[Rays, Array]:
     return kept, jnp.maximum(count - capacity, 0)
 
 
-def trace(scene: Scene, features: Features, origins: Array, directions: Array, pixel: Array,
-          n_pixels: int, *, depth: int, capacity: float, threshold: float
-          ) -> tuple[Float[Array, "n_pixels 3"], Array]:
+def trace(
+    scene: Scene,
+    features: Features,
+    origins: Array,
+    directions: Array,
+    pixel: Array,
+    n_pixels: int,
+    *,
+    depth: int,
+    capacity: float,
+    threshold: float,
+) -> tuple[Float[Array, "n_pixels 3"], Array]:
     """Sum of the colours of all ray paths into their pixels, (n_pixels, 3), and the number of
     rays dropped because a level's buffer was full."""
     dtype = origins.dtype
@@ -95,8 +108,9 @@ def trace(scene: Scene, features: Features, origins: Array, directions: Array, p
     tmin = 0.0
     for level in range(depth + 1):
         if not groups:
-            image = image.at[rays.pixel].add(jnp.where(rays.active[:, None],
-                                                       rays.weight * scene.background, 0.0))
+            image = image.at[rays.pixel].add(
+                jnp.where(rays.active[:, None], rays.weight * scene.background, 0.0)
+            )
             break
         hit = intersect(groups, rays.origin, rays.direction, tmin)
         live = rays.active & hit.mask
@@ -107,10 +121,24 @@ def trace(scene: Scene, features: Features, origins: Array, directions: Array, p
         p = rays.origin + hit.t[:, None] * d
         n_facing = face_forward(hit.normal, d)
         mat = mats.at(hit.object_id)
-        local = shade(p, n_facing, d, mat, scene.ambient, lights, groups, mats.transmissive, eps,
-                      conv, transmissive_shadows=features.refraction)
-        colour = jnp.where(live[:, None], weight * local,
-                           jnp.where(rays.active[:, None], rays.weight * scene.background, 0.0))
+        local = shade(
+            p,
+            n_facing,
+            d,
+            mat,
+            scene.ambient,
+            lights,
+            groups,
+            mats.transmissive,
+            eps,
+            conv,
+            transmissive_shadows=features.refraction,
+        )
+        colour = jnp.where(
+            live[:, None],
+            weight * local,
+            jnp.where(rays.active[:, None], rays.weight * scene.background, 0.0),
+        )
         image = image.at[rays.pixel].add(colour)
         if level == depth:
             break
@@ -122,17 +150,30 @@ def trace(scene: Scene, features: Features, origins: Array, directions: Array, p
 
         children = []
         if features.reflection:
-            children.append(spawn(p + eps * n_facing, reflect(d, n_facing),
-                                  weight * mat.reflective, rays.medium,
-                                  live & may_reflect[hit.object_id]))
+            children.append(
+                spawn(
+                    p + eps * n_facing,
+                    reflect(d, n_facing),
+                    weight * mat.reflective,
+                    rays.medium,
+                    live & may_reflect[hit.object_id],
+                )
+            )
         if features.refraction:
             entering = dot(d, hit.normal) < 0
             eta = jnp.where(entering, 1.0 / mat.index, mat.index)
             direction, ok = refract(d, n_facing, eta)
             child_weight = weight if absorb else weight * mat.transmissive
             medium = jnp.where(entering[:, None], mat.transmissive, 1.0)
-            children.append(spawn(p - eps * n_facing, direction, child_weight, medium,
-                                  live & ok & may_transmit[hit.object_id]))
+            children.append(
+                spawn(
+                    p - eps * n_facing,
+                    direction,
+                    child_weight,
+                    medium,
+                    live & ok & may_transmit[hit.object_id],
+                )
+            )
         if not children:
             break
         rays = Rays(*(jnp.concatenate(x) for x in zip(*children)))
@@ -143,20 +184,39 @@ def trace(scene: Scene, features: Features, origins: Array, directions: Array, p
 
 
 @functools.partial(jax.jit, static_argnames=("features", "depth", "spp", "capacity", "threshold"))
-def _render(scene: Scene, features: Features, depth: int, spp: int, capacity: float,
-            threshold: float) -> tuple[Image, Array]:
+def _render(
+    scene: Scene, features: Features, depth: int, spp: int, capacity: float, threshold: float
+) -> tuple[Image, Array]:
     cam = scene.camera
     origins, directions, pixel = cam.primary_rays(spp)
-    total, dropped = trace(scene, features, origins, directions, pixel, cam.width * cam.height,
-                           depth=depth, capacity=capacity, threshold=threshold)
+    total, dropped = trace(
+        scene,
+        features,
+        origins,
+        directions,
+        pixel,
+        cam.width * cam.height,
+        depth=depth,
+        capacity=capacity,
+        threshold=threshold,
+    )
     return (total / spp).reshape(cam.height, cam.width, 3), dropped
 
 
 @functools.partial(jax.jit, static_argnames=("features", "depth", "capacity", "threshold"))
 def _trace_rays(scene, features, origins, directions, depth, capacity, threshold):
     n = origins.shape[0]
-    return trace(scene, features, origins, directions, jnp.arange(n), n, depth=depth,
-                 capacity=capacity, threshold=threshold)
+    return trace(
+        scene,
+        features,
+        origins,
+        directions,
+        jnp.arange(n),
+        n,
+        depth=depth,
+        capacity=capacity,
+        threshold=threshold,
+    )
 
 
 def _run(fn, scene: Scene, capacity: float, *args):
@@ -166,15 +226,17 @@ def _run(fn, scene: Scene, capacity: float, *args):
     while True:
         result, dropped = fn(scene, features, *args, capacity=capacity)
         if isinstance(dropped, jax.core.Tracer):
-            return eqx.error_if(result, dropped > 0,
-                                "ray buffer overflow: raise `capacity` (rays were dropped)")
+            return eqx.error_if(
+                result, dropped > 0, "ray buffer overflow: raise `capacity` (rays were dropped)"
+            )
         if int(dropped) == 0:
             return result
         capacity *= 2.0
 
 
-def render(scene: Scene, *, depth: int = 5, spp: int = 1, capacity: float = 1.0,
-           threshold: float = 0.0) -> Image:
+def render(
+    scene: Scene, *, depth: int = 5, spp: int = 1, capacity: float = 1.0, threshold: float = 0.0
+) -> Image:
     """Render `scene` as one compiled XLA program.
 
     **Arguments:**
@@ -192,20 +254,28 @@ def render(scene: Scene, *, depth: int = 5, spp: int = 1, capacity: float = 1.0,
     return _run(run, scene, capacity)
 
 
-def trace_rays(scene: Scene, origins: Float[Array, "n 3"], directions: Float[Array, "n 3"], *,
-               depth: int = 5, capacity: float = 1.0, threshold: float = 0.0
-               ) -> Float[Array, "n 3"]:
+def trace_rays(
+    scene: Scene,
+    origins: Float[Array, "n 3"],
+    directions: Float[Array, "n 3"],
+    *,
+    depth: int = 5,
+    capacity: float = 1.0,
+    threshold: float = 0.0,
+) -> Float[Array, "n 3"]:
     """Colours (n, 3) seen along the given rays (directions are normalised here)."""
     _check_options(depth, capacity, threshold)
     dtype = jnp.result_type(float)
     origins = jnp.asarray(origins, dtype).reshape(-1, 3)
     directions = jnp.asarray(directions, dtype).reshape(-1, 3)
     if origins.shape != directions.shape:
-        raise ValueError(f"trace_rays: origins {origins.shape} and directions {directions.shape} "
-                         "differ in shape")
+        raise ValueError(
+            f"trace_rays: origins {origins.shape} and directions {directions.shape} differ in shape"
+        )
     directions = safe_normalize(directions)
-    run = lambda s, f, *, capacity: _trace_rays(s, f, origins, directions, depth, capacity,
-                                                threshold)
+    run = lambda s, f, *, capacity: _trace_rays(
+        s, f, origins, directions, depth, capacity, threshold
+    )
     return _run(run, scene, capacity)
 
 

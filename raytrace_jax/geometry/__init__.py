@@ -1,11 +1,14 @@
 """Primitives in their SBT object spaces, placed by affine transforms."""
 
 from ._box import Box as Box
-from ._cone import Cone as Cone, Cylinder as Cylinder
+from ._cone import Cone as Cone
+from ._cone import Cylinder as Cylinder
 from ._mesh import TriangleMesh as TriangleMesh
 from ._sphere import Sphere as Sphere
 from ._square import Square as Square
-from ._transform import rotate as rotate, scale as scale, translate as translate
+from ._transform import rotate as rotate
+from ._transform import scale as scale
+from ._transform import translate as translate
 
 Shape = Sphere | Box | Square | Cylinder | Cone | TriangleMesh
 ANALYTIC_KINDS = (Sphere, Box, Square, Cylinder, Cone)

@@ -17,8 +17,14 @@ class Box(eqx.Module):
     material: Material
     transform: Matrix4
 
-    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None, *,
-                 center: ArrayLike | None = None, size: ArrayLike | None = None):
+    def __init__(
+        self,
+        material: Material | None = None,
+        transform: ArrayLike | None = None,
+        *,
+        center: ArrayLike | None = None,
+        size: ArrayLike | None = None,
+    ):
         if center is not None or size is not None:
             if transform is not None:
                 raise ValueError("Box: give either transform or center/size, not both")

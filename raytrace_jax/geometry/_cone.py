@@ -30,8 +30,7 @@ def _frustum_candidates(o, d, height, r0, r1, capped):
     side_ok = side_hit & jnp.isfinite(side_t) & (side_z >= 0) & (side_z <= height)
     side_t = first_valid(side_ok, side_t)
     side_p = o[None, :] + jnp.where(side_ok, side_t, 0.0)[:, None] * d[None, :]
-    side_n = jnp.stack(
-        [side_p[:, 0], side_p[:, 1], -k * (r0 + k * side_p[:, 2])], axis=-1)
+    side_n = jnp.stack([side_p[:, 0], side_p[:, 1], -k * (r0 + k * side_p[:, 2])], axis=-1)
 
     cap_t, cap_n = [], []
     for z, r, sign in ((0.0, r0, -1.0), (height, r1, 1.0)):
@@ -52,8 +51,12 @@ class Cylinder(eqx.Module):
     transform: Matrix4
     capped: bool = eqx.field(static=True)
 
-    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None,
-                 capped: bool = True):
+    def __init__(
+        self,
+        material: Material | None = None,
+        transform: ArrayLike | None = None,
+        capped: bool = True,
+    ):
         init_shape(self, material, transform)
         self.capped = bool(capped)
 
@@ -78,9 +81,15 @@ class Cone(eqx.Module):
     top_radius: Scalar
     capped: bool = eqx.field(static=True)
 
-    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None,
-                 height: ArrayLike = 1.0, bottom_radius: ArrayLike = 1.0,
-                 top_radius: ArrayLike = 0.0, capped: bool = True):
+    def __init__(
+        self,
+        material: Material | None = None,
+        transform: ArrayLike | None = None,
+        height: ArrayLike = 1.0,
+        bottom_radius: ArrayLike = 1.0,
+        top_radius: ArrayLike = 0.0,
+        capped: bool = True,
+    ):
         init_shape(self, material, transform)
         self.height = float_array(height)
         self.bottom_radius = float_array(bottom_radius)

@@ -22,8 +22,14 @@ class TriangleMesh(eqx.Module):
     faces: Int[ArrayLike, "F 3"]
     normals: Float[ArrayLike, "V 3"] | None
 
-    def __init__(self, vertices: ArrayLike, faces: ArrayLike, normals: ArrayLike | None = None,
-                 material: Material | None = None, transform: ArrayLike | None = None):
+    def __init__(
+        self,
+        vertices: ArrayLike,
+        faces: ArrayLike,
+        normals: ArrayLike | None = None,
+        material: Material | None = None,
+        transform: ArrayLike | None = None,
+    ):
         init_shape(self, material, transform)
         self.vertices = float_array(vertices)
         self.faces = jnp.asarray(faces, dtype=jnp.int32)
@@ -37,12 +43,15 @@ class TriangleMesh(eqx.Module):
             raise ValueError(f"TriangleMesh.faces must have shape (F, 3), F > 0, got {f.shape}")
         if f.min() < 0 or f.max() >= v.shape[0]:
             bad = int(np.argmax((f < 0).any(1) | (f >= v.shape[0]).any(1)))
-            raise ValueError(f"TriangleMesh.faces[{bad}] = {f[bad].tolist()} is out of range for "
-                             f"{v.shape[0]} vertices")
+            raise ValueError(
+                f"TriangleMesh.faces[{bad}] = {f[bad].tolist()} is out of range for "
+                f"{v.shape[0]} vertices"
+            )
         if self.normals is not None:
             if self.normals.shape != v.shape:
-                raise ValueError(f"TriangleMesh.normals must have shape {v.shape}, got "
-                                 f"{self.normals.shape}")
+                raise ValueError(
+                    f"TriangleMesh.normals must have shape {v.shape}, got {self.normals.shape}"
+                )
             check_finite("TriangleMesh", "normals", self.normals)
 
     def triangles(self):

@@ -19,8 +19,9 @@ INF = float("inf")
 def init_shape(shape, material: Material | None, transform) -> None:
     """Set and check the fields every primitive has (called from each primitive's `__init__`)."""
     shape.material = Material() if material is None else material
-    shape.transform = jnp.eye(4, dtype=jnp.result_type(float)) if transform is None else (
-        float_array(transform))
+    shape.transform = (
+        jnp.eye(4, dtype=jnp.result_type(float)) if transform is None else (float_array(transform))
+    )
     check_transform(type(shape).__name__, shape.transform)
 
 

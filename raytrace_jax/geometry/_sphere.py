@@ -17,8 +17,14 @@ class Sphere(eqx.Module):
     material: Material
     transform: Matrix4
 
-    def __init__(self, material: Material | None = None, transform: ArrayLike | None = None, *,
-                 center: ArrayLike | None = None, radius: ArrayLike | None = None):
+    def __init__(
+        self,
+        material: Material | None = None,
+        transform: ArrayLike | None = None,
+        *,
+        center: ArrayLike | None = None,
+        radius: ArrayLike | None = None,
+    ):
         if center is not None or radius is not None:
             if transform is not None:
                 raise ValueError("Sphere: give either transform or center/radius, not both")
@@ -41,6 +47,8 @@ class Sphere(eqx.Module):
         hit = disc > 0
         q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
         ta, tb = safe_div(q, a, INF), safe_div(c, q, INF)
-        t = jnp.stack([first_valid(hit, jnp.minimum(ta, tb)), first_valid(hit, jnp.maximum(ta, tb))])
+        t = jnp.stack(
+            [first_valid(hit, jnp.minimum(ta, tb)), first_valid(hit, jnp.maximum(ta, tb))]
+        )
         n = o[None, :] + jnp.where(jnp.isfinite(t), t, 0.0)[:, None] * d[None, :]
         return t, n

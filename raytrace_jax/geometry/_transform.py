@@ -19,8 +19,9 @@ def scale(sx: ArrayLike, sy: ArrayLike | None = None, sz: ArrayLike | None = Non
     if (sy is None) != (sz is None):
         raise ValueError("scale takes one factor or three")
     s = float_array(sx)
-    factors = jnp.stack([s, s, s]) if sy is None else jnp.stack(
-        [s, float_array(sy), float_array(sz)])
+    factors = (
+        jnp.stack([s, s, s]) if sy is None else jnp.stack([s, float_array(sy), float_array(sz)])
+    )
     return jnp.diag(jnp.concatenate([factors, jnp.ones(1, factors.dtype)]))
 
 
@@ -48,7 +49,9 @@ def check_transform(owner: str, m) -> None:
     if a.shape != (4, 4):
         raise ValueError(f"{owner}.transform must have shape (4, 4), got {a.shape}")
     if not np.allclose(a[3], [0, 0, 0, 1]):
-        raise ValueError(f"{owner}.transform must be affine (last row 0 0 0 1), got {a[3].tolist()}")
+        raise ValueError(
+            f"{owner}.transform must be affine (last row 0 0 0 1), got {a[3].tolist()}"
+        )
     lin = a[:3, :3].astype(np.float64)
     size = np.abs(lin).max()
     if size == 0 or abs(np.linalg.det(lin)) <= 1e-12 * size**3:

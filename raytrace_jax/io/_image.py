@@ -49,8 +49,9 @@ def write_image(path: str | os.PathLike, image, *, encoding: Encoding = "srgb") 
     if out is None:
         raise ValueError(f"write_image: no OpenImageIO writer for {path}: {oiio.geterror()}")
     height, width, channels = pixels.shape
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix,
-                               dir=path.parent if str(path.parent) else ".")
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent if str(path.parent) else "."
+    )
     os.close(fd)
     try:
         if not out.open(tmp, oiio.ImageSpec(width, height, channels, fmt)):

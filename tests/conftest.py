@@ -1,0 +1,30 @@
+import os
+import sys
+from pathlib import Path
+
+import jax
+import pytest
+
+jax.config.update("jax_debug_nans", True)
+
+ROOT = Path(__file__).resolve().parent.parent
+SHARED = ROOT.parent / "shared"
+sys.path.insert(0, str(ROOT / "examples"))
+
+
+@pytest.fixture
+def x64():
+    """Run the test body with float64 as the default float type."""
+    with jax.enable_x64(True):
+        yield
+
+
+def shared_path(*parts) -> Path:
+    """A path under ../shared, skipping the test where it is absent (a user's clone)."""
+    path = SHARED.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"{path} not present")
+    return path
+
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")

@@ -1,0 +1,22 @@
+"""Small scenes and checks shared by the tests."""
+
+import numpy as np
+
+import raytrace_jax as rt
+
+
+def look_down_z(width=33, height=33, distance=5.0, **kw) -> rt.Camera:
+    return rt.Camera(
+        (0.0, 0.0, distance), viewdir=(0.0, 0.0, -1.0), width=width, height=height, **kw
+    )
+
+
+def rmse(a, b) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+def one_ray(scene, origin, direction, depth=5):
+    return np.asarray(
+        rt.trace_rays(scene, np.asarray([origin]), np.asarray([direction]), depth=depth)
+    )[0]

@@ -1,0 +1,52 @@
+"""Image files: EXR keeps linear floats, 8-bit formats encode sRGB or raw, writes are atomic."""
+
+import colour
+import numpy as np
+import pytest
+
+import raytrace_jax as rt
+
+
+def _gradient_image():
+    rng = np.random.default_rng(0)
+    return rng.uniform(0, 1, size=(7, 9, 3)).astype(np.float32)
+
+
+def test_exr_round_trip_is_exact(tmp_path):
+    image = _gradient_image() * 4.0 - 1.0  # linear data outside [0, 1] too
+    rt.write_image(tmp_path / "a.exr", image)
+    back = rt.read_image(tmp_path / "a.exr")
+    assert back.dtype == np.float32
+    np.testing.assert_array_equal(back, image)
+
+
+def test_png_round_trip_within_one_step(tmp_path):
+    image = _gradient_image()
+    rt.write_image(tmp_path / "a.png", image)
+    back = rt.read_image(tmp_path / "a.png")
+    encoded = lambda x: np.asarray(colour.cctf_encoding(x, function="sRGB"))
+    assert np.abs(encoded(back) - encoded(image)).max() <= 0.5 / 255 + 1e-6
+
+
+def test_raw_png_truncates_like_the_reference_binary(tmp_path):
+    image = np.array([[[0.0, 0.5, 1.0], [1.5, -0.2, 254.9 / 255]]], np.float32)
+    rt.write_image(tmp_path / "a.png", image, encoding="raw")
+    back = rt.read_image(tmp_path / "a.png", encoding="raw")
+    np.testing.assert_array_equal(np.round(back * 255), [[[0, 127, 255], [255, 0, 254]]])
+
+
+def test_failed_write_keeps_the_old_file(tmp_path):
+    good = tmp_path / "a.png"
+    rt.write_image(good, _gradient_image())
+    before = good.read_bytes()
+    with pytest.raises(ValueError, match="NaN"):
+        rt.write_image(good, np.full((4, 4, 3), np.nan, np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        rt.write_image(good, np.zeros((4, 4, 7), np.float32))
+    assert good.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.png"]  # no temporary left behind
+
+
+def test_unwritable_format(tmp_path):
+    with pytest.raises(ValueError, match="no OpenImageIO writer"):
+        rt.write_image(tmp_path / "a.notaformat", _gradient_image())

@@ -1,0 +1,205 @@
+"""The Whitted recursion end to end: shading, shadows, reflection, refraction."""
+
+import math
+
+import jax
+import numpy as np
+import pytest
+from helpers import look_down_z, one_ray, rmse
+
+import raytrace_jax as rt
+from raytrace_jax._scene import Features
+from raytrace_jax._tracer import trace
+
+
+def test_lambert_pixel_matches_hand_computation(x64):
+    kd, color = np.array([0.7, 0.5, 0.3]), np.array([1.0, 0.9, 0.8])
+    a, b, c = 0.5, 0.1, 0.02
+    light_pos = np.array([3.0, 4.0, 5.0])
+    scene = rt.Scene(
+        look_down_z(),
+        (rt.Sphere(rt.Material(diffuse=kd), center=(0, 0, 0), radius=1.0),),
+        (rt.PointLight(light_pos, color, constant=a, linear=b, quadratic=c),),
+    )
+    image = np.asarray(rt.render(scene, depth=0))
+    p, n = np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 1.0])
+    d = np.linalg.norm(light_pos - p)
+    expected = (
+        kd * color * max(0.0, n @ (light_pos - p) / d) * min(1.0, 1 / (a + b * d + c * d * d))
+    )
+    np.testing.assert_allclose(image[16, 16], expected, rtol=1e-6, atol=1e-9)
+
+
+def _shadow_scene(blocker_kt):
+    ground = rt.Square(
+        rt.Material(diffuse=0.8, ambient=0.5, emissive=(0.01, 0.02, 0.03)),
+        rt.rotate((1, 0, 0), -math.pi / 2) @ rt.scale(20),
+    )
+    blocker = rt.Sphere(
+        rt.Material(diffuse=0.3, transmissive=blocker_kt), center=(0, 2, 0), radius=0.5
+    )
+    light = rt.PointLight((0, 5, 0), 1.0, constant=1.0, quadratic=0.0)
+    cam = rt.Camera((0, 1, 6), look_at=(0, 0, 0), width=8, height=8)
+    return rt.Scene(cam, (ground, blocker), (light,), ambient=0.2)
+
+
+@pytest.mark.parametrize("kt", [0.0, (0.3, 0.5, 0.7)])
+def test_shadow_behind_blocker(x64, kt):
+    scene = _shadow_scene(kt)
+    # a ray straight down onto the ground point under the blocker, from just above the ground
+    colour = one_ray(scene, (0.0, 0.5, 0.0), (0.0, -1.0, 0.0), depth=0)
+    base = np.array([0.01, 0.02, 0.03]) + 0.5 * 0.2
+    direct = 0.8 * 1.0 * 1.0  # kd * colour * N.L, attenuation min(1, 1/1)
+    np.testing.assert_allclose(colour, base + np.asarray(kt) * direct, rtol=1e-9, atol=1e-12)
+
+
+def test_opaque_shadow_mode_ignores_transmission(x64):
+    scene = _shadow_scene((0.3, 0.5, 0.7))
+    opaque = rt.Scene(
+        scene.camera,
+        scene.objects,
+        scene.lights,
+        scene.ambient,
+        conventions=rt.Conventions(shadows="opaque"),
+    )
+    colour = one_ray(opaque, (0.0, 0.5, 0.0), (0.0, -1.0, 0.0), depth=0)
+    np.testing.assert_allclose(colour, np.array([0.01, 0.02, 0.03]) + 0.1, rtol=1e-9)
+
+
+def _small_world(extra=()):
+    red = rt.Sphere(
+        rt.Material(diffuse=(0.8, 0.1, 0.1), specular=0.5, shininess=30),
+        center=(0.3, 0.0, -2.0),
+        radius=0.7,
+    )
+    floor = rt.Box(rt.Material(diffuse=0.6, reflective=0.3), center=(0, -1.2, -1), size=(8, 0.2, 8))
+    lights = (rt.PointLight((2, 3, 3), 1.0), rt.DirectionalLight((-1, -1, -1), (0.3, 0.3, 0.4)))
+    cam = rt.Camera((0, 0.5, 4), look_at=(0, -0.3, -1), fov=40, width=24, height=20)
+    return rt.Scene(cam, (red, floor, *extra), lights, ambient=0.1)
+
+
+def test_invisible_glass(x64):
+    glass = rt.Sphere(rt.Material(transmissive=1.0, index=1.0), center=(-0.2, 0.0, 0.5), radius=0.6)
+    with_glass = rt.render(_small_world((glass,)), depth=6)
+    without = rt.render(_small_world(), depth=4)  # the glass adds an entering and a leaving level
+    assert np.abs(np.asarray(with_glass) - np.asarray(without)).max() < 1e-5
+
+
+def _slab_scene(index, kt, target_center, target_radius, background=0.0):
+    slab = rt.Box(rt.Material(transmissive=kt, index=index), rt.scale(100.0, 1.0, 100.0))
+    target = rt.Sphere(rt.Material(emissive=1.0), center=target_center, radius=target_radius)
+    cam = rt.Camera((0, 5, 0), viewdir=(0, -1, 0), updir=(0, 0, -1), width=4, height=4)
+    return rt.Scene(cam, (slab, target), (), background=background)
+
+
+def test_slab_lateral_shift_is_snell(x64):
+    n, h, ti = 1.5, 1.0, math.radians(40.0)
+    tt = math.asin(math.sin(ti) / n)
+    shift = h * math.sin(ti - tt) / math.cos(tt)
+    d = np.array([math.sin(ti), -math.cos(ti), 0.0])
+    origin = np.array([0.0, 0.5, 0.0]) - 2.0 * d  # the ray enters the top face at x = 0
+    # 3 units below the bottom face, on the exit ray: the entry point's line moved by `shift`
+    # perpendicular to d, i.e. by shift / cos(ti) along x.
+    below = 3.0
+    exit_x = h * math.tan(tt)
+    on_line = np.array([exit_x + below * math.tan(ti), -0.5 - below, 0.0])
+    straight = np.array([(h + below) * math.tan(ti), -0.5 - below, 0.0])
+    assert abs((straight[0] - on_line[0]) * math.cos(ti) - shift) < 1e-12
+    r = 2e-3
+    kt = 0.8
+    hit = one_ray(_slab_scene(n, kt, on_line, r), origin, d)
+    np.testing.assert_allclose(hit, kt * kt, rtol=1e-9)  # k_t at both surfaces
+    for wrong in (straight, on_line + [3 * r / math.cos(ti), 0, 0], on_line - [3 * r, 0, 0]):
+        assert np.all(one_ray(_slab_scene(n, kt, wrong, r), origin, d) == 0)
+
+
+@pytest.mark.parametrize(
+    "delta, escapes", [(-1e-7, True), (1e-7, False), (-1e-3, True), (1e-3, False)]
+)
+def test_total_internal_reflection_at_critical_angle(x64, delta, escapes):
+    n = 1.5
+    theta = math.asin(1 / n) + delta
+    slab = rt.Box(rt.Material(transmissive=0.5, index=n), rt.scale(100.0, 1.0, 100.0))
+    cam = rt.Camera((0, 5, 0), viewdir=(0, -1, 0), updir=(0, 0, -1), width=4, height=4)
+    scene = rt.Scene(cam, (slab,), (), background=1.0)
+    # from inside the slab up to its top face (y = 0.5) at `theta` from the normal
+    colour = one_ray(scene, (0.0, 0.0, 0.0), (math.sin(theta), math.cos(theta), 0.0), depth=3)
+    np.testing.assert_allclose(colour, 0.5 if escapes else 0.0, rtol=1e-12)
+
+
+def test_mirror_square_shows_mirrored_scene(x64):
+    mirror = rt.Square(
+        rt.Material(reflective=1.0), rt.rotate((1, 0, 0), -math.pi / 2) @ rt.scale(200)
+    )
+    ball = rt.Sphere(
+        rt.Material(diffuse=(0.2, 0.6, 0.9), specular=0.5, shininess=20, ambient=0.3),
+        center=(0.4, 4.0, -0.3),
+        radius=1.0,
+    )
+    lights = (rt.PointLight((0.5, 1.0, 1.0), 1.0),)
+    cam = rt.Camera(
+        (0, 2, 0), viewdir=(0.05, -1, 0.1), updir=(0, 0, -1), fov=70, width=32, height=24
+    )
+    tight = rt.Conventions(ray_epsilon=1e-10)  # the same offsets in both scenes
+    scene = rt.Scene(cam, (mirror, ball), lights, ambient=0.1, conventions=tight)
+    # Through the mirror (the plane y = 0) the camera sees the mirror image of the world.
+    flip = np.diag([1.0, -1.0, 1.0])
+    mball = rt.Sphere(ball.material, center=flip @ np.array([0.4, 4.0, -0.3]), radius=1.0)
+    mirrored = rt.Scene(
+        cam, (mball,), (rt.PointLight((0.5, -1.0, 1.0), 1.0),), ambient=0.1, conventions=tight
+    )
+    a = np.asarray(rt.render(scene, depth=1))
+    b = np.asarray(rt.render(mirrored, depth=0))
+    assert b.max() > 0.2 and (b.max(-1) == 0).any()  # the ball and the background are in view
+    np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_showcase_float32_matches_float64():
+    from showcase import showcase_scene
+
+    single = np.asarray(rt.render(showcase_scene(64, 64), depth=5))
+    with jax.enable_x64(True):
+        double = np.asarray(rt.render(showcase_scene(64, 64), depth=5))
+    assert double.dtype == np.float64 and single.dtype == np.float32
+    assert rmse(single, double) < 1e-4
+
+
+def _equation_count(jaxpr) -> int:
+    total = 0
+    for eqn in jaxpr.eqns:
+        total += 1
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (list, tuple)) else (value,):
+                inner = getattr(sub, "jaxpr", None)
+                if inner is not None:
+                    total += _equation_count(getattr(inner, "jaxpr", inner))
+    return total
+
+
+def test_program_grows_linearly_with_depth():
+    from showcase import showcase_scene
+
+    scene = showcase_scene(8, 8)
+    features = Features.of(scene)
+    o, d, pix = scene.camera.primary_rays()
+
+    def count(depth):
+        fn = lambda s: trace(s, features, o, d, pix, 64, depth=depth, capacity=1.0, threshold=0.0)
+        return _equation_count(jax.make_jaxpr(fn)(scene).jaxpr)
+
+    counts = [count(depth) for depth in range(1, 7)]
+    steps = np.diff(counts)
+    # every level after the first compacted one adds the same program (not 2^depth)
+    assert np.all(steps[1:] == steps[1]), counts
+    assert counts[-1] < 7 * counts[0], counts
+
+
+def test_spp_is_deterministic_and_box_filtered(x64):
+    scene = _small_world()
+    four = np.asarray(rt.render(scene, depth=1, spp=4))
+    np.testing.assert_array_equal(four, np.asarray(rt.render(scene, depth=1, spp=4)))
+    # spp = 4 is the mean of the 2x2 stratified sub-images: render at twice the resolution
+    big = rt.Camera(scene.camera.position, look_at=(0, -0.3, -1), fov=40, width=48, height=40)
+    fine = np.asarray(rt.render(rt.Scene(big, scene.objects, scene.lights, scene.ambient), depth=1))
+    pooled = fine.reshape(20, 2, 24, 2, 3).mean(axis=(1, 3))
+    np.testing.assert_allclose(four, pooled, atol=1e-9)
