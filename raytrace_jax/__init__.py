@@ -20,6 +20,11 @@ from .geometry import TriangleMesh as TriangleMesh
 from .geometry import rotate as rotate
 from .geometry import scale as scale
 from .geometry import translate as translate
+from .io import Compat as Compat
+from .io import SceneError as SceneError
+from .io import load_mesh as load_mesh
+from .io import load_scene as load_scene
+from .io import parse_scene as parse_scene
 from .io import read_image as read_image
 from .io import write_image as write_image
 

@@ -98,7 +98,7 @@ def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple
         jax.vmap(per_item, in_axes=(0, 0, 0) + (None,) * r), in_axes=(None, None, None) + (0,) * r
     )
     if k <= CHUNK:
-        return combine(init, pair(*leaves, *rays), jnp.arange(k))
+        return combine(init, pair(*leaves, *rays), jnp.arange(k, dtype=jnp.int32))
     n_chunks = -(-k // CHUNK)
     pad = n_chunks * CHUNK - k
 
@@ -107,7 +107,7 @@ def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple
         return x.reshape(n_chunks, CHUNK, *x.shape[1:])
 
     chunks = jax.tree.map(chunked, leaves)
-    chunk_ids = jnp.arange(n_chunks * CHUNK).reshape(n_chunks, CHUNK)
+    chunk_ids = jnp.arange(n_chunks * CHUNK, dtype=jnp.int32).reshape(n_chunks, CHUNK)
 
     def step(carry, xs):
         leaves_c, ids_c = xs

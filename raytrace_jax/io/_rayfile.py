@@ -1,0 +1,650 @@
+"""The SBT-raytracer `.ray` scene format (`sbt-ray-format.md`): a recursive-descent parser that
+builds a `Scene`, with `file:line:col` on every error.
+
+Everything is checked on the host before anything is traced: an unknown keyword, a bad value or a
+malformed structure raises `SceneError` and no partial scene is returned.
+"""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .._camera import Camera
+from .._conventions import LECTURE, UT2026, Conventions
+from .._lights import DirectionalLight, PointLight
+from .._materials import Material
+from .._scene import Scene
+from ..geometry import Box, Cone, Cylinder, Sphere, Square, TriangleMesh
+from ._tokens import SceneError, Token, tokenize
+
+
+@dataclasses.dataclass(frozen=True)
+class Compat:
+    """How a `.ray` file is read (the version switches of `sbt-ray-format.md` section 4).
+
+    **Attributes:**
+    - `kr_defaults_to_ks`: a material's k_r copies k_s when `specular` is parsed (OLD, UW13, UT13).
+    - `shininess_scale`: the Phong exponent is `shininess * shininess_scale` (OLD files: 128).
+    - `orthogonalize_updir`: build an orthonormal camera frame; False uses the vectors as written.
+    - `sampling`: `"center"` or `"corner"` pixel samples.
+    - `conventions`: the render conventions the scene carries (diffuse, transmission, epsilon).
+    - `float32_numbers`: round every number in the file to float32, as the UT 2026 binary reads
+      scenes from JSON translations that store float32 values.
+    """
+
+    kr_defaults_to_ks: bool = False
+    shininess_scale: float = 1.0
+    orthogonalize_updir: bool = True
+    sampling: str = "center"
+    conventions: Conventions = LECTURE
+    float32_numbers: bool = False
+
+
+PRESETS = {
+    # Lecture semantics, orthonormal camera, pixel centres: the documented default.
+    "default": Compat(),
+    # Reproduces the UT CS354 2026 reference binary (`sbt-ray-format.md` section 5).
+    "ut2026": Compat(orthogonalize_updir=False, sampling="corner", conventions=UT2026,
+                     float32_numbers=True),
+    # The older skeletons (UW CSE 457 / CSEP 557 2013, UT 2013): k_r = k_s, RAY_EPSILON 1e-5.
+    "uw13": Compat(kr_defaults_to_ks=True, conventions=Conventions(ray_epsilon=1e-5)),
+}
+
+# Keywords of student and course extensions, named in the error so users know why a file fails.
+EXTENSIONS = {
+    "spot_light", "area_light", "skybox", "bump_mapping", "metaball", "torus_knot", "particles",
+    "fluid", "emitter", "warn_light", "enable_motion_blur", "emission", "absorb", "diffuse_map",
+    "normal_map", "csg", "texture", "cubemap", "time", "motion", "torus",
+}
+MAX_NESTING = 200
+_RGB_FIELDS = ("emissive", "ambient", "diffuse", "specular", "reflective", "transmissive")
+
+
+def _resolve(compat: str | Compat) -> Compat:
+    if isinstance(compat, Compat):
+        return compat
+    if compat not in PRESETS:
+        raise ValueError(f"unknown compat preset {compat!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[compat]
+
+
+def load_scene(path: str | Path, *, compat: str | Compat = "default", width: int = 512,
+               height: int | None = None) -> Scene:
+    """Read an SBT `.ray` file into a `Scene`.
+
+    **Arguments:**
+    - `compat`: a preset name (`"default"`, `"ut2026"`, `"uw13"`) or a `Compat`.
+    - `width`, `height`: image size; `height` defaults to `int(width / aspectratio + 0.5)`.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="strict")
+    except UnicodeDecodeError as e:
+        raise SceneError(f"{path}:1:1: not a text file ({e.reason} at byte {e.start})") from None
+    return parse_scene(text, source=path, compat=compat, width=width, height=height)
+
+
+def parse_scene(text: str, *, source: str | Path = "<string>", compat: str | Compat = "default",
+                width: int = 512, height: int | None = None) -> Scene:
+    """Parse the text of a `.ray` file (see `load_scene`); mesh paths are relative to `source`."""
+    if "\x00" in text:
+        raise SceneError(f"{source}:1:1: not a text file (NUL byte)")
+    return _Parser(tokenize(text, source), source, _resolve(compat)).scene(width, height)
+
+
+@dataclasses.dataclass
+class _Primitive:
+    """A primitive as parsed, built into a shape once the whole file is read."""
+
+    kind: str
+    token: Token
+    transform: np.ndarray
+    material: dict
+    attrs: dict
+
+
+class _Parser:
+    def __init__(self, tokens: list[Token], source, compat: Compat):
+        self.tokens, self.pos, self.source, self.compat = tokens, 0, source, compat
+        self.camera: dict = {}
+        self.camera_token: Token | None = None
+        self.lights: list = []
+        self.ambient = np.zeros(3)
+        self.named: dict[str, dict] = {}
+        self.primitives: list[_Primitive] = []
+        self.depth = 0
+
+    # -- tokens ---------------------------------------------------------------------------
+    def error(self, message: str, token: Token | None = None) -> SceneError:
+        t = token or self.peek()
+        return SceneError(f"{self.source}:{t.line}:{t.col}: {message}")
+
+    def peek(self, ahead: int = 0) -> Token:
+        return self.tokens[min(self.pos + ahead, len(self.tokens) - 1)]
+
+    def next(self) -> Token:
+        t = self.peek()
+        self.pos = min(self.pos + 1, len(self.tokens) - 1)
+        return t
+
+    def at(self, value: str, kind: str | None = None) -> bool:
+        t = self.peek()
+        return t.value == value and t.kind in ((kind,) if kind else ("punct", "word"))
+
+    def expect(self, value: str, what: str | None = None) -> Token:
+        t = self.peek()
+        if t.value != value or t.kind not in ("punct", "word"):
+            raise self.error(f"expected '{value}'{' ' + what if what else ''}, found "
+                             f"{t.describe()}")
+        return self.next()
+
+    def optional(self, value: str) -> bool:
+        if self.at(value, "punct"):
+            self.next()
+            return True
+        return False
+
+    def number(self, what: str) -> float:
+        t = self.peek()
+        if t.kind != "number":
+            raise self.error(f"expected a number for {what}, found {t.describe()}")
+        value = float(self.next().value)
+        return float(np.float32(value)) if self.compat.float32_numbers else value
+
+    def vector(self, n: int, what: str) -> np.ndarray:
+        self.expect("(", f"to open the {n} numbers of {what}")
+        values = [self.number(what)]
+        for _ in range(n - 1):
+            self.expect(",", f"between the numbers of {what}")
+            values.append(self.number(what))
+        self.expect(")", f"after the {n} numbers of {what}")
+        return np.array(values)
+
+    def scalar_or_vector(self, n: int, what: str) -> np.ndarray:
+        if self.peek().kind == "number":
+            return np.full(n, self.number(what))
+        return self.vector(n, what)
+
+    def boolean(self, what: str) -> bool:
+        t = self.peek()
+        if t.kind == "word" and t.value in ("true", "false"):
+            self.next()
+            return t.value == "true"
+        if t.kind == "number":
+            return self.number(what) != 0
+        raise self.error(f"expected true or false for {what}, found {t.describe()}")
+
+    def identifier(self, what: str) -> str:
+        t = self.peek()
+        if t.kind in ("word", "string"):
+            return str(self.next().value)
+        raise self.error(f"expected a name for {what}, found {t.describe()}")
+
+    def unknown(self, t: Token, where: str) -> SceneError:
+        if t.kind == "word" and t.value in EXTENSIONS:
+            return self.error(f"'{t.value}' is an extension of the SBT format that raytrace_jax "
+                              f"does not support ({where})", t)
+        return self.error(f"unknown keyword {t.describe()} {where}", t)
+
+    # -- file -----------------------------------------------------------------------------
+    def scene(self, width: int, height: int | None) -> Scene:
+        t = self.next()
+        if t.kind != "word" or t.value != "SBT-raytracer":
+            raise self.error(f"a .ray file starts with 'SBT-raytracer 1.0', found {t.describe()}",
+                             t)
+        version = self.number("the format version")
+        if version > 1.1:
+            raise self.error(f"unsupported SBT-raytracer version {version}", t)
+        default = self.new_material(None)
+        while self.peek().kind != "end":
+            t = self.peek()
+            if self.optional(";"):
+                continue
+            if t.kind == "word" and t.value == "camera":
+                self.next()
+                self.parse_camera(t)
+            elif t.kind == "word" and t.value in ("point_light", "directional_light"):
+                self.next()
+                self.parse_light(t)
+            elif t.kind == "word" and t.value == "ambient_light":
+                self.next()
+                self.parse_ambient()
+            elif t.kind == "word" and t.value == "material":
+                default = self.material_statement(default)
+            else:
+                self.element(np.eye(4), default)
+        return self.build(width, height)
+
+    # -- blocks ---------------------------------------------------------------------------
+    def block(self, what: str, handlers: dict) -> None:
+        """`{ key = value [;] ... }` dispatching each key to a handler(token)."""
+        self.expect("{", f"to open the {what} block")
+        while not self.optional("}"):
+            t = self.peek()
+            if self.optional(";"):
+                continue
+            if t.kind == "end":
+                raise self.error(f"the {what} block is not closed ('}}' expected)")
+            if t.kind != "word" or t.value not in handlers:
+                raise self.unknown(t, f"in a {what} block")
+            self.next()
+            handlers[t.value](t)
+
+    def assign(self) -> None:
+        self.expect("=", f"after '{self.tokens[self.pos - 1].value}'")
+
+    def parse_camera(self, token: Token) -> None:
+        self.camera_token = self.camera_token or token  # later blocks update earlier ones
+        cam = self.camera
+
+        def vec_field(name, n=3):
+            def handle(t):
+                self.assign()
+                cam[name] = (self.vector(n, f"camera {t.value}"), t)
+                self.optional(";")
+            return handle
+
+        def scalar_field(name):
+            def handle(t):
+                self.assign()
+                cam[name] = (self.number(f"camera {t.value}"), t)
+                self.optional(";")
+            return handle
+
+        self.block("camera", {
+            "position": vec_field("position"), "viewdir": vec_field("viewdir"),
+            "updir": vec_field("updir"), "look_at": vec_field("look_at"),
+            "quaternian": vec_field("quaternion", 4), "quaternion": vec_field("quaternion", 4),
+            "aspectratio": scalar_field("aspectratio"), "fov": scalar_field("fov"),
+        })
+
+    def parse_light(self, token: Token) -> None:
+        fields: dict = {}
+        point = token.value == "point_light"
+
+        def once(name, parse):
+            def handle(t):
+                if name in fields:
+                    raise self.error(f"{token.value}: '{t.value}' given twice", t)
+                self.assign()
+                fields[name] = parse(t)
+                self.optional(";")
+            return handle
+
+        vec = lambda t: self.vector(3, f"{token.value} {t.value}")
+        num = lambda t: self.number(f"{token.value} {t.value}")
+        handlers = {"color": once("color", vec), "colour": once("color", vec)}
+        if point:
+            handlers |= {"position": once("position", vec),
+                         "constant_attenuation_coeff": once("constant", num),
+                         "linear_attenuation_coeff": once("linear", num),
+                         "quadratic_attenuation_coeff": once("quadratic", num)}
+        else:
+            handlers["direction"] = once("direction", vec)
+        self.block(token.value, handlers)
+        required = ("position", "color") if point else ("direction", "color")
+        for name in required:
+            if name not in fields:
+                raise self.error(f"{token.value} needs a '{name}'", token)
+        try:
+            light = PointLight(**fields) if point else DirectionalLight(**fields)
+        except ValueError as e:
+            raise self.error(f"{token.value}: {e}", token) from None
+        self.lights.append(light)
+
+    def parse_ambient(self) -> None:
+        def colour(t):
+            self.assign()
+            self.ambient = self.ambient + self.vector(3, f"ambient_light {t.value}")
+            self.optional(";")
+
+        self.block("ambient_light", {"color": colour, "colour": colour})
+
+    # -- materials ------------------------------------------------------------------------
+    def new_material(self, base: dict | None) -> dict:
+        if base is not None:
+            return dict(base)
+        zero = np.zeros(3)
+        return {f: zero for f in _RGB_FIELDS} | {"shininess": 0.0, "index": 1.0}
+
+    def material_statement(self, current: dict) -> dict:
+        """`material = { ... } | name` as a statement: returns the new default material."""
+        self.expect("material")
+        self.assign()
+        material = self.material_value(current)
+        self.optional(";")
+        return material
+
+    def material_value(self, base: dict) -> dict:
+        """A material block (a copy of `base` with the listed keys changed) or a name."""
+        t = self.peek()
+        if t.kind in ("word", "string") and not self.at("{", "punct"):
+            name = str(self.next().value)
+            if name not in self.named:
+                raise self.error(f"unknown material name '{name}'", t)
+            return dict(self.named[name])
+        m = self.new_material(base)
+
+        def rgb(t):
+            self.assign()
+            self.refuse_map(t)
+            value = self.scalar_or_vector(3, f"material {t.value}")
+            m[t.value] = value
+            if t.value == "specular" and self.compat.kr_defaults_to_ks:
+                m["reflective"] = value
+            self.optional(";")
+
+        def scalar(t):
+            self.assign()
+            self.refuse_map(t)
+            m[t.value] = self.number(f"material {t.value}")
+            self.optional(";")
+
+        def name(t):
+            self.optional("=")  # NEW writes `name foo;`, OLD `name = foo`
+            ident = self.identifier("the material name")
+            if ident in self.named:
+                raise self.error(f"material '{ident}' is defined twice", t)
+            names.append(ident)
+            self.optional(";")
+
+        names: list[str] = []
+        self.block("material", {f: rgb for f in _RGB_FIELDS} | {
+            "shininess": scalar, "index": scalar, "name": name})
+        for ident in names:
+            self.named[ident] = m
+        return m
+
+    def refuse_map(self, key: Token) -> None:
+        """Texture maps are part of the grammar, but not (yet) of the renderer."""
+        if self.at("map", "word"):
+            t = self.next()
+            self.expect("(", "after 'map'")
+            name = self.identifier("the texture file")
+            raise self.error(f"material {key.value} = map(\"{name}\"): texture maps are not "
+                             "supported", t)
+
+    # -- geometry -------------------------------------------------------------------------
+    def element(self, matrix: np.ndarray, material: dict) -> None:
+        """A primitive, a transform of one element, or a `{ ... }` group."""
+        self.depth += 1
+        if self.depth > MAX_NESTING:
+            raise self.error(f"transforms and groups nested deeper than {MAX_NESTING}")
+        t = self.peek()
+        if t.kind == "punct" and t.value == "{":
+            self.next()
+            local = material
+            while not self.optional("}"):
+                if self.peek().kind == "end":
+                    raise self.error("the group is not closed ('}' expected)")
+                if self.optional(";"):
+                    continue
+                if self.at("material", "word"):
+                    local = self.material_statement(local)
+                else:
+                    self.element(matrix, local)
+        elif t.kind == "word" and t.value in ("translate", "rotate", "scale", "transform"):
+            self.next()
+            self.expect("(", f"after '{t.value}'")
+            local = self.transform_args(t)
+            self.element(matrix @ local, material)
+            self.expect(")", f"to close '{t.value}' (it takes exactly one element)")
+            self.optional(";")
+        elif t.kind == "word" and t.value in ("sphere", "box", "square", "cylinder", "cone"):
+            self.next()
+            self.primitive(t, matrix, material)
+        elif t.kind == "word" and t.value in ("trimesh", "polymesh"):
+            self.next()
+            self.mesh(t, matrix, material)
+        else:
+            raise self.unknown(t, "where a scene element was expected") if t.kind == "word" else (
+                self.error(f"expected a scene element, found {t.describe()}"))
+        self.depth -= 1
+
+    def transform_args(self, t: Token) -> np.ndarray:
+        what = f"'{t.value}'"
+        if t.value == "transform":
+            rows = []
+            for i in range(4):
+                rows.append(self.vector(4, f"row {i + 1} of {what}"))
+                self.expect(",", f"after row {i + 1} of {what}")
+            m = np.array(rows)
+            if not np.allclose(m[3], [0, 0, 0, 1]):
+                raise self.error(f"the last row of {what} must be (0, 0, 0, 1)", t)
+            return m
+        count = {"translate": 3, "rotate": 4, "scale": 1}[t.value]
+        values = []
+        for _ in range(count):
+            values.append(self.number(f"an argument of {what}"))
+            self.expect(",", f"between the arguments of {what}")
+        if t.value == "scale" and self.peek().kind == "number":
+            values.append(self.number(f"an argument of {what}"))
+            self.expect(",", f"between the arguments of {what}")
+            values.append(self.number(f"an argument of {what}"))
+            self.expect(",", f"between the arguments of {what}")
+        m = np.eye(4)
+        if t.value == "translate":
+            m[:3, 3] = values
+        elif t.value == "scale":
+            s = values * 3 if len(values) == 1 else values
+            if any(v == 0 for v in s):
+                raise self.error(f"{what} by zero makes the transform singular", t)
+            m[:3, :3] = np.diag(s)
+        else:
+            axis, angle = np.array(values[:3]), values[3]
+            length = np.linalg.norm(axis)
+            if length == 0:
+                raise self.error(f"{what}: the rotation axis is the zero vector", t)
+            x, y, z = axis / length
+            k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+            m[:3, :3] = np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * (k @ k)
+        return m
+
+    def primitive(self, t: Token, matrix: np.ndarray, material: dict) -> None:
+        attrs: dict = {}
+        mat = {"value": material}
+
+        def set_material(tok):
+            self.assign()
+            mat["value"] = self.material_value(material)
+            self.optional(";")
+
+        def named(tok):
+            self.assign()
+            self.identifier("the object name")
+            self.optional(";")
+
+        def number(tok):
+            self.assign()
+            attrs[tok.value] = self.number(f"{t.value} {tok.value}")
+            self.optional(";")
+
+        def capped(tok):
+            self.assign()
+            attrs["capped"] = self.boolean(f"{t.value} capped")
+            self.optional(";")
+
+        handlers = {"material": set_material, "name": named}
+        if t.value in ("cylinder", "cone"):
+            handlers["capped"] = capped
+        if t.value == "cone":
+            handlers |= {"height": number, "bottom_radius": number, "top_radius": number}
+        self.block(t.value, handlers)
+        self.primitives.append(_Primitive(t.value, t, matrix, mat["value"], attrs))
+
+    def mesh(self, t: Token, matrix: np.ndarray, material: dict) -> None:
+        attrs: dict = {}
+        mat = {"value": material}
+
+        def list_of(what, item):
+            self.assign()
+            self.expect("(", f"to open the {what} list")
+            items = []
+            if not self.at(")", "punct"):
+                items.append(item())
+                while self.optional(","):
+                    items.append(item())
+            self.expect(")", f"to close the {what} list")
+            self.expect(";", f"after the {what} list (required in trimesh blocks)")
+            return items
+
+        def face():
+            t0 = self.peek()
+            self.expect("(", "to open a face")
+            idx = [self.number("a face index")]
+            while self.optional(","):
+                idx.append(self.number("a face index"))
+            self.expect(")", "to close a face")
+            if len(idx) < 3:
+                raise self.error(f"a face needs at least 3 indices, got {len(idx)}", t0)
+            if any(i != int(i) for i in idx):
+                raise self.error("face indices must be integers", t0)
+            return [int(i) for i in idx], t0
+
+        handlers = {
+            "points": lambda tok: attrs.__setitem__("points", (list_of(
+                "points", lambda: self.vector(3, "a mesh point")), tok)),
+            "normals": lambda tok: attrs.__setitem__("normals", (list_of(
+                "normals", lambda: self.vector(3, "a mesh normal")), tok)),
+            "texture_uv": lambda tok: list_of("texture_uv", lambda: self.vector(2, "a uv")),
+            "faces": lambda tok: attrs.__setitem__("faces", (list_of("faces", face), tok)),
+            "materials": lambda tok: attrs.__setitem__("materials", (list_of(
+                "materials", lambda: self.material_value(material)), tok)),
+        }
+
+        def set_material(tok):
+            self.assign()
+            mat["value"] = self.material_value(material)
+            self.optional(";")
+
+        def gennormals(tok):
+            if self.optional("="):  # OLD: gennormals = true
+                attrs["gennormals"] = self.boolean("gennormals")
+            else:
+                attrs["gennormals"] = True
+            self.optional(";")
+
+        def named(tok):
+            self.assign()
+            self.identifier("the object name")
+            self.optional(";")
+
+        def objfile(tok):
+            self.assign()
+            attrs["objfile"] = (self.identifier("the mesh file"), tok)
+            self.optional(";")
+
+        handlers |= {"material": set_material, "gennormals": gennormals, "name": named,
+                     "objfile": objfile}
+        self.block(t.value, handlers)
+        self.primitives.append(_Primitive("mesh", t, matrix, mat["value"], attrs))
+
+    # -- building -------------------------------------------------------------------------
+    def material_of(self, m: dict) -> Material:
+        fields = dict(m)
+        fields["shininess"] = fields["shininess"] * self.compat.shininess_scale
+        return Material(**fields)
+
+    def build(self, width: int, height: int | None) -> Scene:
+        camera = self.build_camera(width, height)
+        objects = []
+        for p in self.primitives:
+            try:
+                objects.extend(self.build_primitive(p))
+            except SceneError:
+                raise
+            except ValueError as e:
+                raise self.error(f"{p.kind}: {e}", p.token) from None
+        return Scene(camera, tuple(objects), tuple(self.lights), ambient=self.ambient,
+                     conventions=self.compat.conventions)
+
+    def build_camera(self, width: int, height: int | None) -> Camera:
+        cam = {k: v for k, (v, _) in self.camera.items()}
+        token = self.camera_token or self.tokens[0]
+        aspect = cam.get("aspectratio", 1.0)
+        if not aspect > 0:
+            raise self.error("camera aspectratio must be > 0", self.camera["aspectratio"][1])
+        if height is None:
+            height = max(1, int(width / aspect + 0.5))
+        kwargs = dict(position=cam.get("position", (0.0, 0.0, 0.0)), fov=cam.get("fov"),
+                      aspect=aspect, width=width, height=height, sampling=self.compat.sampling,
+                      basis="orthonormal" if self.compat.orthogonalize_updir else "as_written")
+        if "quaternion" in cam:
+            r, i, j, k = cam["quaternion"]
+            m = np.array([
+                [1 - 2 * (i * i + j * j), 2 * (r * i - j * k), 2 * (j * r + i * k)],
+                [2 * (r * i + j * k), 1 - 2 * (j * j + r * r), 2 * (i * j - r * k)],
+                [2 * (j * r - i * k), 2 * (i * j + r * k), 1 - 2 * (i * i + r * r)],
+            ])  # the skeleton's Camera::setLook(r, i, j, k); columns are the camera axes
+            kwargs |= dict(viewdir=-m[:, 2], updir=m[:, 1])
+        if "look_at" in cam:
+            kwargs |= dict(look_at=cam["look_at"], updir=cam.get("updir", (0.0, 1.0, 0.0)))
+        elif "viewdir" in cam or "updir" in cam:
+            kwargs |= dict(viewdir=cam.get("viewdir", (0.0, 0.0, -1.0)),
+                           updir=cam.get("updir", (0.0, 1.0, 0.0)))
+        try:
+            return Camera(**kwargs)
+        except ValueError as e:
+            raise self.error(f"camera: {e}", token) from None
+
+    def build_primitive(self, p: _Primitive) -> list:
+        material = self.material_of(p.material)
+        transform = p.transform
+        if p.kind == "sphere":
+            return [Sphere(material, transform)]
+        if p.kind == "box":
+            return [Box(material, transform)]
+        if p.kind == "square":
+            return [Square(material, transform)]
+        if p.kind == "cylinder":
+            return [Cylinder(material, transform, capped=p.attrs.get("capped", True))]
+        if p.kind == "cone":
+            r0 = max(p.attrs.get("bottom_radius", 1.0), 1e-4)  # as the skeleton clamps them
+            r1 = max(p.attrs.get("top_radius", 0.0), 1e-4)
+            return [Cone(material, transform, height=p.attrs.get("height", 1.0),
+                         bottom_radius=r0, top_radius=r1, capped=p.attrs.get("capped", True))]
+        return self.build_mesh(p, material)
+
+    def build_mesh(self, p: _Primitive, material: Material) -> list:
+        from ._meshes import load_mesh, vertex_normals
+
+        if "objfile" in p.attrs:
+            name, tok = p.attrs["objfile"]
+            path = Path(self.source).parent / name
+            if not path.exists():
+                raise self.error(f"objfile: mesh file '{path}' not found", tok)
+            mesh = load_mesh(path, material=material)
+            return [TriangleMesh(mesh.vertices, mesh.faces, mesh.normals, material, p.transform)]
+        if "points" not in p.attrs or "faces" not in p.attrs:
+            raise self.error(f"{p.token.value} needs 'points' and 'faces'", p.token)
+        points = np.array(p.attrs["points"][0], dtype=float).reshape(-1, 3)
+        triangles = []
+        for idx, tok in p.attrs["faces"][0]:
+            if min(idx) < 0 or max(idx) >= len(points):
+                raise self.error(f"bad face {tuple(idx)}: {len(points)} points", tok)
+            triangles += [(idx[0], idx[k], idx[k + 1]) for k in range(1, len(idx) - 1)]
+        faces = np.array(triangles, dtype=np.int32).reshape(-1, 3)
+        if len(faces) == 0:
+            raise self.error(f"{p.token.value} has no faces", p.token)
+        normals = None
+        for key in ("normals", "materials"):
+            if key in p.attrs and len(p.attrs[key][0]) != len(points):
+                raise self.error(f"{len(p.attrs[key][0])} {key} for {len(points)} points",
+                                 p.attrs[key][1])
+        if "normals" in p.attrs:
+            normals = np.array(p.attrs["normals"][0], dtype=float)
+        elif p.attrs.get("gennormals"):
+            normals = vertex_normals(points, faces)
+        if "materials" not in p.attrs:
+            return [TriangleMesh(points, faces, normals, material, p.transform)]
+        # Per-vertex materials: each triangle takes the mean of its corners' materials.
+        corner = [self.material_of(m) for m in p.attrs["materials"][0]]
+        meshes = []
+        for tri in faces:
+            fields = {f: np.mean([np.asarray(getattr(corner[i], f)) for i in tri], axis=0)
+                      for f in Material.__dataclass_fields__}
+            meshes.append(TriangleMesh(points, tri[None], normals, Material(**fields),
+                                       p.transform))
+        return meshes
