@@ -8,15 +8,18 @@ differentiable in the object's parameters (pbrt-v4's split of `Intersect`; Diffe
 """
 
 import functools
+import hashlib
 from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._custom_types import Array, Float, Int
 from ._math import safe_normalize, safe_pow, transform_normal, transform_point, transform_vector
 from .geometry import TriangleMesh
+from .geometry._bvh import BVH, build_bvh, bvh_closest
 
 INF = float("inf")
 CHUNK = 16  # objects tested per step; larger groups are folded with a scan over chunks
@@ -30,6 +33,7 @@ class Group(eqx.Module):
     params: tuple
     world_to_object: Float[Array, "k 4 4"] | None
     object_id: Int[Array, " k"]
+    bvh: BVH | None = None
 
     @property
     def size(self) -> int:
@@ -46,8 +50,11 @@ class Hit(eqx.Module):
     object_id: Array
 
 
-def build_groups(objects: tuple, kinds: tuple[type, ...]) -> tuple[Group, ...]:
-    """One `Group` per kind present, in the static order of `kinds` (traced: differentiable)."""
+def build_groups(
+    objects: tuple, kinds: tuple[type, ...], bvh: BVH | None = None
+) -> tuple[Group, ...]:
+    """One `Group` per kind present, in the static order of `kinds` (traced: differentiable).
+    `bvh`, if given, indexes the triangles of all meshes in their stacked order."""
     groups = []
     for kind in kinds:
         members = [(i, o) for i, o in enumerate(objects) if type(o) is kind]
@@ -58,7 +65,7 @@ def build_groups(objects: tuple, kinds: tuple[type, ...]) -> tuple[Group, ...]:
             ids = jnp.concatenate(
                 [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
             )
-            groups.append(Group(kind.candidates, (v, n), None, ids))
+            groups.append(Group(kind.candidates, (v, n), None, ids, bvh))
         else:
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
             w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
@@ -69,6 +76,28 @@ def build_groups(objects: tuple, kinds: tuple[type, ...]) -> tuple[Group, ...]:
     return tuple(groups)
 
 
+BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than traversal
+_bvh_cache: dict[tuple, BVH] = {}
+
+
+def scene_bvh(objects: tuple, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
+    """A BVH over the world-space triangles of all meshes (in `build_groups` order), built on the
+    host; None when there are few triangles or the meshes are traced (then all are tested)."""
+    meshes = [o for o in objects if isinstance(o, TriangleMesh)]
+    leaves = jax.tree.leaves([(m.vertices, m.transform) for m in meshes])
+    if not meshes or any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return None
+    tris = np.concatenate([np.asarray(m.triangles()[0], np.float64) for m in meshes])
+    if len(tris) < min_triangles:
+        return None
+    key = (tris.shape, hashlib.sha1(tris.tobytes()).hexdigest())
+    if key not in _bvh_cache:
+        if len(_bvh_cache) > 8:
+            _bvh_cache.clear()
+        _bvh_cache[key] = build_bvh(tris)
+    return _bvh_cache[key]
+
+
 def _local(group: Group, params, w2o, o, d):
     """One item's candidates (t, n) for one ray, in the item's own space."""
     if w2o is not None:
@@ -77,10 +106,18 @@ def _local(group: Group, params, w2o, o, d):
 
 
 def _nearest(t: Array, tmin) -> tuple[Array, Array]:
-    """Smallest candidate beyond tmin over the last axis (inf if none) and its position."""
-    t = jnp.where(t > tmin, t, INF)
-    j = jnp.argmin(t, axis=-1)
-    return jnp.take_along_axis(t, j[..., None], axis=-1)[..., 0], j
+    """Smallest candidate beyond tmin over the last (small) axis, inf if none, and its position.
+
+    Unrolled over the candidates: on XLA:CPU a reduction over a tiny trailing axis does not fuse
+    (`../shared/docs/measurements.md`), elementwise minima do."""
+    best = jnp.full(t.shape[:-1], INF, t.dtype)
+    which = jnp.zeros(t.shape[:-1], jnp.int32)
+    for j in range(t.shape[-1]):
+        tj = t[..., j]
+        better = (tj > tmin) & (tj < best)
+        best = jnp.where(better, tj, best)
+        which = jnp.where(better, j, which)
+    return best, which
 
 
 def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple, extra=None):
@@ -116,10 +153,18 @@ def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple
     return jax.lax.scan(step, init, (chunks, chunk_ids))[0]
 
 
-def _closest_item(group: Group, o, d, tmin) -> tuple[Array, Array]:
-    """Distance (n,) and index (n,) of the nearest item each ray hits beyond tmin; no gradient."""
+def _closest_item(group: Group, o, d, tmin, tmax=None) -> tuple[Array, Array]:
+    """Distance (n,) and index (n,) of the nearest item each ray hits in (tmin, tmax) (inf and
+    0 if none); no gradient."""
     group, o, d = jax.lax.stop_gradient((group, o, d))
     k = group.size
+    if group.bvh is not None:
+        v, nrm = group.params
+
+        def triangle_t(i, o, d):
+            return _nearest(group.candidates((v[i], nrm[i]), o, d)[0], tmin)[0]
+
+        return bvh_closest(group.bvh, triangle_t, o, d, tmin, tmax)
 
     def per_item(params, w2o, _, o, d):
         return _nearest(_local(group, params, w2o, o, d)[0], tmin)[0]
@@ -132,8 +177,10 @@ def _closest_item(group: Group, o, d, tmin) -> tuple[Array, Array]:
         return jnp.where(better, t_best, carry[0]), jnp.where(better, ids[j], carry[1])
 
     n = o.shape[0]
-    init = (jnp.full(n, INF, o.dtype), jnp.zeros(n, jnp.int32))
-    return _fold(group, per_item, combine, init, (o, d))
+    far = jnp.full(n, INF, o.dtype) if tmax is None else tmax
+    init = (far, jnp.zeros(n, jnp.int32))
+    t, item = _fold(group, per_item, combine, init, (o, d))
+    return jnp.where(t < far, t, INF), item
 
 
 def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
@@ -142,7 +189,7 @@ def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
     w2o = None if group.world_to_object is None else group.world_to_object[item]
     t, n = jax.vmap(lambda p, m, o, d: _local(group, p, m, o, d))(params, w2o, o, d)
     t, j = _nearest(t, tmin)
-    n = jnp.take_along_axis(n, j[:, None, None], axis=1)[:, 0]
+    n = sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
     if w2o is not None:
         n = transform_normal(w2o, n)
     return t, safe_normalize(n)
@@ -182,7 +229,8 @@ def transmittance(
 
     Each object crossed multiplies by its k_t (`shadows="transmissive"`), or by k_t^s with s the
     length of the segment inside it (`absorb`), or by 0 (`shadows="opaque"`); `transmissive` is the
-    per-object k_t table (objects, 3). Which objects are crossed carries no gradient.
+    per-object k_t table (objects, 3). Meshes are surfaces, not solids: the first mesh triangle
+    met multiplies by its mesh's k_t once. Which objects are crossed carries no gradient.
     """
     if not absorb:
         o, d, groups = jax.lax.stop_gradient((o, d, groups))
@@ -190,12 +238,13 @@ def transmittance(
 
     def per_item(group, params, w2o, kt, o, d, tmax):
         t = _local(group, params, w2o, o, d)[0]
-        crossed = jnp.any((t > tmin) & (t < tmax))
+        ts = [t[j] for j in range(t.shape[0])]
+        crossed = functools.reduce(jnp.logical_or, [(x > tmin) & (x < tmax) for x in ts])
         if opaque:
             factor = jnp.zeros_like(kt)
         elif absorb:
-            t_in = jnp.min(t)
-            t_out = jnp.max(jnp.where(jnp.isfinite(t), t, -INF))
+            t_in = functools.reduce(jnp.minimum, ts)
+            t_out = functools.reduce(jnp.maximum, [jnp.where(jnp.isfinite(x), x, -INF) for x in ts])
             inside = jnp.maximum(jnp.minimum(t_out, tmax) - jnp.maximum(t_in, 0.0), 0.0)
             factor = jnp.where(kt > 0, safe_pow(kt, jnp.where(crossed, inside, 0.0)), 0.0)
         else:
@@ -204,6 +253,12 @@ def transmittance(
 
     result = jnp.ones_like(o)
     for g in groups:
+        if g.world_to_object is None:  # triangles: attenuate once, by the first mesh met
+            t, item = _closest_item(g, o, d, tmin, tmax)
+            kt = transmissive[g.object_id[item]]
+            factor = jnp.zeros_like(kt) if opaque else kt
+            result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
+            continue
 
         def combine(carry, f, ids, k=g.size):
             return carry * jnp.prod(jnp.where((ids < k)[:, None], f, 1.0), axis=1)

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array, Float, Image
-from ._intersect import build_groups, intersect
+from ._intersect import build_groups, intersect, scene_bvh
 from ._math import dot, face_forward, reflect, refract, safe_normalize, safe_pow
 from ._scene import Features, Scene
 from ._shading import Lights, Materials, shade
@@ -86,13 +86,14 @@ def trace(
     depth: int,
     capacity: float,
     threshold: float,
+    bvh=None,
 ) -> tuple[Float[Array, "n_pixels 3"], Array]:
     """Sum of the colours of all ray paths into their pixels, (n_pixels, 3), and the number of
-    rays dropped because a level's buffer was full."""
+    rays dropped because a level's buffer was full. `bvh` accelerates the mesh group."""
     dtype = origins.dtype
     conv = scene.conventions
     absorb = conv.transmission == "absorb"
-    groups = build_groups(scene.objects, features.kinds)
+    groups = build_groups(scene.objects, features.kinds, bvh)
     mats = Materials.of(scene.objects)
     lights = Lights.of(scene.lights, dtype) if features.n_lights else None
     eps = ray_epsilon(scene, dtype)
@@ -183,9 +184,12 @@ def trace(
     return image, dropped
 
 
-@functools.partial(jax.jit, static_argnames=("features", "depth", "spp", "capacity", "threshold"))
+_STATIC = ("features", "depth", "spp", "capacity", "threshold")
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
 def _render(
-    scene: Scene, features: Features, depth: int, spp: int, capacity: float, threshold: float
+    scene: Scene, features: Features, bvh, depth: int, spp: int, capacity: float, threshold: float
 ) -> tuple[Image, Array]:
     cam = scene.camera
     origins, directions, pixel = cam.primary_rays(spp)
@@ -199,12 +203,23 @@ def _render(
         depth=depth,
         capacity=capacity,
         threshold=threshold,
+        bvh=bvh,
     )
     return (total / spp).reshape(cam.height, cam.width, 3), dropped
 
 
-@functools.partial(jax.jit, static_argnames=("features", "depth", "capacity", "threshold"))
-def _trace_rays(scene, features, origins, directions, depth, capacity, threshold):
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _trace_rays(
+    scene: Scene,
+    features: Features,
+    bvh,
+    origins,
+    directions,
+    depth: int,
+    spp: int,
+    capacity: float,
+    threshold: float,
+) -> tuple[Array, Array]:
     n = origins.shape[0]
     return trace(
         scene,
@@ -216,15 +231,17 @@ def _trace_rays(scene, features, origins, directions, depth, capacity, threshold
         depth=depth,
         capacity=capacity,
         threshold=threshold,
+        bvh=bvh,
     )
 
 
-def _run(fn, scene: Scene, capacity: float, *args):
+def _run(fn, scene: Scene, accelerate: bool, capacity: float, **options):
     """Call a compiled tracer; on buffer overflow retry with twice the capacity (host values), or
     raise under an outer transformation (jit, grad) where the count cannot be read."""
     features = Features.of(scene)
+    bvh = scene_bvh(scene.objects) if accelerate else None
     while True:
-        result, dropped = fn(scene, features, *args, capacity=capacity)
+        result, dropped = fn(scene, features, bvh, capacity=capacity, **options)
         if isinstance(dropped, jax.core.Tracer):
             return eqx.error_if(
                 result, dropped > 0, "ray buffer overflow: raise `capacity` (rays were dropped)"
@@ -235,7 +252,13 @@ def _run(fn, scene: Scene, capacity: float, *args):
 
 
 def render(
-    scene: Scene, *, depth: int = 5, spp: int = 1, capacity: float = 1.0, threshold: float = 0.0
+    scene: Scene,
+    *,
+    depth: int = 5,
+    spp: int = 1,
+    capacity: float = 1.0,
+    threshold: float = 0.0,
+    accelerate: bool = True,
 ) -> Image:
     """Render `scene` as one compiled XLA program.
 
@@ -245,13 +268,13 @@ def render(
     - `capacity`: ray buffer size per level as a fraction of the primary rays; an overflow is
       retried with twice the capacity, never silently dropped.
     - `threshold`: rays whose path weight falls below it (all channels) are not traced.
+    - `accelerate`: use a BVH for meshes with many triangles (else every triangle is tested).
 
     **Returns:** linear RGB, shape (height, width, 3), row 0 at the top.
     """
     _check_options(depth, capacity, threshold)
     scene.camera.sample_offsets(spp)  # validates spp before tracing
-    run = lambda s, f, *, capacity: _render(s, f, depth, spp, capacity, threshold)
-    return _run(run, scene, capacity)
+    return _run(_render, scene, accelerate, capacity, depth=depth, spp=spp, threshold=threshold)
 
 
 def trace_rays(
@@ -262,6 +285,7 @@ def trace_rays(
     depth: int = 5,
     capacity: float = 1.0,
     threshold: float = 0.0,
+    accelerate: bool = True,
 ) -> Float[Array, "n 3"]:
     """Colours (n, 3) seen along the given rays (directions are normalised here)."""
     _check_options(depth, capacity, threshold)
@@ -272,11 +296,8 @@ def trace_rays(
         raise ValueError(
             f"trace_rays: origins {origins.shape} and directions {directions.shape} differ in shape"
         )
-    directions = safe_normalize(directions)
-    run = lambda s, f, *, capacity: _trace_rays(
-        s, f, origins, directions, depth, capacity, threshold
-    )
-    return _run(run, scene, capacity)
+    run = functools.partial(_trace_rays, origins=origins, directions=safe_normalize(directions))
+    return _run(run, scene, accelerate, capacity, depth=depth, spp=1, threshold=threshold)
 
 
 def _check_options(depth, capacity, threshold):

@@ -1,4 +1,5 @@
-"""Command line: `raytrace-jax demo` renders the showcase scene of `examples/`."""
+"""Command line: `raytrace-jax render SCENE -o OUT` renders a `.ray` or mesh file;
+`raytrace-jax demo` renders the showcase scene of `examples/`."""
 
 import argparse
 import importlib.util
@@ -8,8 +9,14 @@ from pathlib import Path
 
 import jax
 
+from ._camera import Camera
+from ._lights import PointLight
+from ._materials import Material
+from ._scene import Scene
 from ._tracer import render
-from .io import write_image
+from .io import PRESETS, SceneError, load_mesh, load_scene, write_image
+
+MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb"}
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -51,6 +58,47 @@ def demo(args) -> int:
     return 0
 
 
+def mesh_scene(path: Path, width: int, height: int) -> Scene:
+    """A mesh file alone: a grey material, a camera framing its bounding sphere, a headlight."""
+    mesh = load_mesh(path, material=Material(diffuse=0.7, ambient=0.2, specular=0.3, shininess=40))
+    v = mesh.vertices
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    centre, radius = (lo + hi) / 2, float(jax.numpy.linalg.norm(hi - lo)) / 2 or 1.0
+    eye = centre + jax.numpy.array([0.0, 0.3, 1.0]) * (radius / 0.45)
+    camera = Camera(eye, look_at=centre, fov=45, width=width, height=height)
+    light = PointLight(eye, 1.0, constant=1.0, quadratic=0.0)
+    return Scene(camera, (mesh,), (light,), ambient=0.1)
+
+
+def render_command(args) -> int:
+    path = Path(args.scene)
+    out = Path(args.output)
+    if args.precision == "float64":
+        jax.config.update("jax_enable_x64", True)
+    try:
+        if path.suffix.lower() in MESH_SUFFIXES:
+            scene = mesh_scene(path, args.width, args.height or args.width)
+        else:
+            scene = load_scene(path, compat=args.compat, width=args.width, height=args.height)
+    except (SceneError, OSError) as e:
+        print(f"raytrace-jax: {e}", file=sys.stderr)
+        return 2
+    raw = args.compat == "ut2026" if args.encoding is None else args.encoding == "raw"
+    t0 = time.perf_counter()
+    image = jax.block_until_ready(render(scene, depth=args.depth, spp=args.spp))
+    first = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    image = jax.block_until_ready(render(scene, depth=args.depth, spp=args.spp))
+    steady = time.perf_counter() - t0
+    write_image(out, image, encoding="raw" if raw else "srgb")
+    print(
+        f"{path.name} {scene.camera.width}x{scene.camera.height} depth {args.depth} spp "
+        f"{args.spp} {args.precision}: compile + render {first:.2f} s, render {steady:.3f} s "
+        f"-> {out}"
+    )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="raytrace-jax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -62,6 +110,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--spp", type=int, default=1)
     p.add_argument("--repeats", type=int, default=3, help="steady-state renders to time")
     p.set_defaults(run=demo)
+    r = sub.add_parser("render", help="render a .ray scene or a mesh file")
+    r.add_argument("scene")
+    r.add_argument("-o", "--output", required=True, help="output image (.png, .exr, .jpg, ...)")
+    r.add_argument("--width", type=int, default=512)
+    r.add_argument("--height", type=int, default=None, help="default: width / aspectratio")
+    r.add_argument("--depth", type=int, default=5)
+    r.add_argument("--spp", type=int, default=1)
+    r.add_argument("--compat", choices=sorted(PRESETS), default="default")
+    r.add_argument("--precision", choices=("float32", "float64"), default="float32")
+    r.add_argument(
+        "--encoding",
+        choices=("srgb", "raw"),
+        default=None,
+        help="8-bit encoding (default: raw for --compat ut2026, else srgb)",
+    )
+    r.set_defaults(run=render_command)
     args = parser.parse_args(argv)
     return args.run(args)
 

@@ -50,12 +50,18 @@ class Box(eqx.Module):
             t_b = safe_div(0.5 - o[i], d[i])
             lo.append(jnp.where(parallel, jnp.where(inside, -INF, INF), jnp.minimum(t_a, t_b)))
             hi.append(jnp.where(parallel, jnp.where(inside, INF, -INF), jnp.maximum(t_a, t_b)))
-        lo, hi = jnp.stack(lo), jnp.stack(hi)
-        t_in, t_out = jnp.max(lo), jnp.min(hi)
+        t_in = jnp.maximum(jnp.maximum(lo[0], lo[1]), lo[2])
+        t_out = jnp.minimum(jnp.minimum(hi[0], hi[1]), hi[2])
         hit = (t_in <= t_out) & jnp.isfinite(t_in) & jnp.isfinite(t_out)
-        axis_in, axis_out = jnp.argmax(lo), jnp.argmin(hi)
         sign = jnp.where(d >= 0, 1.0, -1.0)
-        n_in = -sign * (jnp.arange(3) == axis_in)
-        n_out = sign * (jnp.arange(3) == axis_out)
+        # the face entered is the slab whose near plane is the last crossed (first one on ties)
+        in_x = lo[0] == t_in
+        in_y = ~in_x & (lo[1] == t_in)
+        out_x = hi[0] == t_out
+        out_y = ~out_x & (hi[1] == t_out)
+        axis_in = jnp.stack([in_x, in_y, ~in_x & ~in_y])
+        axis_out = jnp.stack([out_x, out_y, ~out_x & ~out_y])
+        n_in = -sign * axis_in
+        n_out = sign * axis_out
         t = jnp.stack([first_valid(hit, t_in), first_valid(hit, t_out)])
         return t, jnp.stack([n_in, n_out])

@@ -24,8 +24,9 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(total, length, out=np.zeros_like(total), where=length > 0)
 
 
-def load_mesh(path: str | Path, *, material: Material | None = None,
-              transform=None) -> TriangleMesh:
+def load_mesh(
+    path: str | Path, *, material: Material | None = None, transform=None
+) -> TriangleMesh:
     """Load a mesh file as one triangulated `TriangleMesh` (a glTF scene is flattened with its node
     transforms). Vertex normals come from the file when it has them, else trimesh computes them."""
     path = Path(path)

@@ -30,8 +30,6 @@ class Compat:
     - `orthogonalize_updir`: build an orthonormal camera frame; False uses the vectors as written.
     - `sampling`: `"center"` or `"corner"` pixel samples.
     - `conventions`: the render conventions the scene carries (diffuse, transmission, epsilon).
-    - `float32_numbers`: round every number in the file to float32, as the UT 2026 binary reads
-      scenes from JSON translations that store float32 values.
     """
 
     kr_defaults_to_ks: bool = False
@@ -39,24 +37,40 @@ class Compat:
     orthogonalize_updir: bool = True
     sampling: str = "center"
     conventions: Conventions = LECTURE
-    float32_numbers: bool = False
 
 
 PRESETS = {
     # Lecture semantics, orthonormal camera, pixel centres: the documented default.
     "default": Compat(),
     # Reproduces the UT CS354 2026 reference binary (`sbt-ray-format.md` section 5).
-    "ut2026": Compat(orthogonalize_updir=False, sampling="corner", conventions=UT2026,
-                     float32_numbers=True),
+    "ut2026": Compat(orthogonalize_updir=False, sampling="corner", conventions=UT2026),
     # The older skeletons (UW CSE 457 / CSEP 557 2013, UT 2013): k_r = k_s, RAY_EPSILON 1e-5.
     "uw13": Compat(kr_defaults_to_ks=True, conventions=Conventions(ray_epsilon=1e-5)),
 }
 
 # Keywords of student and course extensions, named in the error so users know why a file fails.
 EXTENSIONS = {
-    "spot_light", "area_light", "skybox", "bump_mapping", "metaball", "torus_knot", "particles",
-    "fluid", "emitter", "warn_light", "enable_motion_blur", "emission", "absorb", "diffuse_map",
-    "normal_map", "csg", "texture", "cubemap", "time", "motion", "torus",
+    "spot_light",
+    "area_light",
+    "skybox",
+    "bump_mapping",
+    "metaball",
+    "torus_knot",
+    "particles",
+    "fluid",
+    "emitter",
+    "warn_light",
+    "enable_motion_blur",
+    "emission",
+    "absorb",
+    "diffuse_map",
+    "normal_map",
+    "csg",
+    "texture",
+    "cubemap",
+    "time",
+    "motion",
+    "torus",
 }
 MAX_NESTING = 200
 _RGB_FIELDS = ("emissive", "ambient", "diffuse", "specular", "reflective", "transmissive")
@@ -70,8 +84,13 @@ def _resolve(compat: str | Compat) -> Compat:
     return PRESETS[compat]
 
 
-def load_scene(path: str | Path, *, compat: str | Compat = "default", width: int = 512,
-               height: int | None = None) -> Scene:
+def load_scene(
+    path: str | Path,
+    *,
+    compat: str | Compat = "default",
+    width: int = 512,
+    height: int | None = None,
+) -> Scene:
     """Read an SBT `.ray` file into a `Scene`.
 
     **Arguments:**
@@ -86,8 +105,14 @@ def load_scene(path: str | Path, *, compat: str | Compat = "default", width: int
     return parse_scene(text, source=path, compat=compat, width=width, height=height)
 
 
-def parse_scene(text: str, *, source: str | Path = "<string>", compat: str | Compat = "default",
-                width: int = 512, height: int | None = None) -> Scene:
+def parse_scene(
+    text: str,
+    *,
+    source: str | Path = "<string>",
+    compat: str | Compat = "default",
+    width: int = 512,
+    height: int | None = None,
+) -> Scene:
     """Parse the text of a `.ray` file (see `load_scene`); mesh paths are relative to `source`."""
     if "\x00" in text:
         raise SceneError(f"{source}:1:1: not a text file (NUL byte)")
@@ -136,8 +161,9 @@ class _Parser:
     def expect(self, value: str, what: str | None = None) -> Token:
         t = self.peek()
         if t.value != value or t.kind not in ("punct", "word"):
-            raise self.error(f"expected '{value}'{' ' + what if what else ''}, found "
-                             f"{t.describe()}")
+            raise self.error(
+                f"expected '{value}'{' ' + what if what else ''}, found {t.describe()}"
+            )
         return self.next()
 
     def optional(self, value: str) -> bool:
@@ -150,8 +176,7 @@ class _Parser:
         t = self.peek()
         if t.kind != "number":
             raise self.error(f"expected a number for {what}, found {t.describe()}")
-        value = float(self.next().value)
-        return float(np.float32(value)) if self.compat.float32_numbers else value
+        return float(self.next().value)
 
     def vector(self, n: int, what: str) -> np.ndarray:
         self.expect("(", f"to open the {n} numbers of {what}")
@@ -184,16 +209,20 @@ class _Parser:
 
     def unknown(self, t: Token, where: str) -> SceneError:
         if t.kind == "word" and t.value in EXTENSIONS:
-            return self.error(f"'{t.value}' is an extension of the SBT format that raytrace_jax "
-                              f"does not support ({where})", t)
+            return self.error(
+                f"'{t.value}' is an extension of the SBT format that raytrace_jax "
+                f"does not support ({where})",
+                t,
+            )
         return self.error(f"unknown keyword {t.describe()} {where}", t)
 
     # -- file -----------------------------------------------------------------------------
     def scene(self, width: int, height: int | None) -> Scene:
         t = self.next()
         if t.kind != "word" or t.value != "SBT-raytracer":
-            raise self.error(f"a .ray file starts with 'SBT-raytracer 1.0', found {t.describe()}",
-                             t)
+            raise self.error(
+                f"a .ray file starts with 'SBT-raytracer 1.0', found {t.describe()}", t
+            )
         version = self.number("the format version")
         if version > 1.1:
             raise self.error(f"unsupported SBT-raytracer version {version}", t)
@@ -244,6 +273,7 @@ class _Parser:
                 self.assign()
                 cam[name] = (self.vector(n, f"camera {t.value}"), t)
                 self.optional(";")
+
             return handle
 
         def scalar_field(name):
@@ -251,14 +281,22 @@ class _Parser:
                 self.assign()
                 cam[name] = (self.number(f"camera {t.value}"), t)
                 self.optional(";")
+
             return handle
 
-        self.block("camera", {
-            "position": vec_field("position"), "viewdir": vec_field("viewdir"),
-            "updir": vec_field("updir"), "look_at": vec_field("look_at"),
-            "quaternian": vec_field("quaternion", 4), "quaternion": vec_field("quaternion", 4),
-            "aspectratio": scalar_field("aspectratio"), "fov": scalar_field("fov"),
-        })
+        self.block(
+            "camera",
+            {
+                "position": vec_field("position"),
+                "viewdir": vec_field("viewdir"),
+                "updir": vec_field("updir"),
+                "look_at": vec_field("look_at"),
+                "quaternian": vec_field("quaternion", 4),
+                "quaternion": vec_field("quaternion", 4),
+                "aspectratio": scalar_field("aspectratio"),
+                "fov": scalar_field("fov"),
+            },
+        )
 
     def parse_light(self, token: Token) -> None:
         fields: dict = {}
@@ -271,16 +309,19 @@ class _Parser:
                 self.assign()
                 fields[name] = parse(t)
                 self.optional(";")
+
             return handle
 
         vec = lambda t: self.vector(3, f"{token.value} {t.value}")
         num = lambda t: self.number(f"{token.value} {t.value}")
         handlers = {"color": once("color", vec), "colour": once("color", vec)}
         if point:
-            handlers |= {"position": once("position", vec),
-                         "constant_attenuation_coeff": once("constant", num),
-                         "linear_attenuation_coeff": once("linear", num),
-                         "quadratic_attenuation_coeff": once("quadratic", num)}
+            handlers |= {
+                "position": once("position", vec),
+                "constant_attenuation_coeff": once("constant", num),
+                "linear_attenuation_coeff": once("linear", num),
+                "quadratic_attenuation_coeff": once("quadratic", num),
+            }
         else:
             handlers["direction"] = once("direction", vec)
         self.block(token.value, handlers)
@@ -351,8 +392,10 @@ class _Parser:
             self.optional(";")
 
         names: list[str] = []
-        self.block("material", {f: rgb for f in _RGB_FIELDS} | {
-            "shininess": scalar, "index": scalar, "name": name})
+        self.block(
+            "material",
+            {f: rgb for f in _RGB_FIELDS} | {"shininess": scalar, "index": scalar, "name": name},
+        )
         for ident in names:
             self.named[ident] = m
         return m
@@ -363,8 +406,9 @@ class _Parser:
             t = self.next()
             self.expect("(", "after 'map'")
             name = self.identifier("the texture file")
-            raise self.error(f"material {key.value} = map(\"{name}\"): texture maps are not "
-                             "supported", t)
+            raise self.error(
+                f'material {key.value} = map("{name}"): texture maps are not supported', t
+            )
 
     # -- geometry -------------------------------------------------------------------------
     def element(self, matrix: np.ndarray, material: dict) -> None:
@@ -399,8 +443,11 @@ class _Parser:
             self.next()
             self.mesh(t, matrix, material)
         else:
-            raise self.unknown(t, "where a scene element was expected") if t.kind == "word" else (
-                self.error(f"expected a scene element, found {t.describe()}"))
+            raise (
+                self.unknown(t, "where a scene element was expected")
+                if t.kind == "word"
+                else (self.error(f"expected a scene element, found {t.describe()}"))
+            )
         self.depth -= 1
 
     def transform_args(self, t: Token) -> np.ndarray:
@@ -504,14 +551,17 @@ class _Parser:
             return [int(i) for i in idx], t0
 
         handlers = {
-            "points": lambda tok: attrs.__setitem__("points", (list_of(
-                "points", lambda: self.vector(3, "a mesh point")), tok)),
-            "normals": lambda tok: attrs.__setitem__("normals", (list_of(
-                "normals", lambda: self.vector(3, "a mesh normal")), tok)),
+            "points": lambda tok: attrs.__setitem__(
+                "points", (list_of("points", lambda: self.vector(3, "a mesh point")), tok)
+            ),
+            "normals": lambda tok: attrs.__setitem__(
+                "normals", (list_of("normals", lambda: self.vector(3, "a mesh normal")), tok)
+            ),
             "texture_uv": lambda tok: list_of("texture_uv", lambda: self.vector(2, "a uv")),
             "faces": lambda tok: attrs.__setitem__("faces", (list_of("faces", face), tok)),
-            "materials": lambda tok: attrs.__setitem__("materials", (list_of(
-                "materials", lambda: self.material_value(material)), tok)),
+            "materials": lambda tok: attrs.__setitem__(
+                "materials", (list_of("materials", lambda: self.material_value(material)), tok)
+            ),
         }
 
         def set_material(tok):
@@ -536,8 +586,12 @@ class _Parser:
             attrs["objfile"] = (self.identifier("the mesh file"), tok)
             self.optional(";")
 
-        handlers |= {"material": set_material, "gennormals": gennormals, "name": named,
-                     "objfile": objfile}
+        handlers |= {
+            "material": set_material,
+            "gennormals": gennormals,
+            "name": named,
+            "objfile": objfile,
+        }
         self.block(t.value, handlers)
         self.primitives.append(_Primitive("mesh", t, matrix, mat["value"], attrs))
 
@@ -557,8 +611,13 @@ class _Parser:
                 raise
             except ValueError as e:
                 raise self.error(f"{p.kind}: {e}", p.token) from None
-        return Scene(camera, tuple(objects), tuple(self.lights), ambient=self.ambient,
-                     conventions=self.compat.conventions)
+        return Scene(
+            camera,
+            tuple(objects),
+            tuple(self.lights),
+            ambient=self.ambient,
+            conventions=self.compat.conventions,
+        )
 
     def build_camera(self, width: int, height: int | None) -> Camera:
         cam = {k: v for k, (v, _) in self.camera.items()}
@@ -568,22 +627,32 @@ class _Parser:
             raise self.error("camera aspectratio must be > 0", self.camera["aspectratio"][1])
         if height is None:
             height = max(1, int(width / aspect + 0.5))
-        kwargs = dict(position=cam.get("position", (0.0, 0.0, 0.0)), fov=cam.get("fov"),
-                      aspect=aspect, width=width, height=height, sampling=self.compat.sampling,
-                      basis="orthonormal" if self.compat.orthogonalize_updir else "as_written")
+        kwargs = dict(
+            position=cam.get("position", (0.0, 0.0, 0.0)),
+            fov=cam.get("fov"),
+            aspect=aspect,
+            width=width,
+            height=height,
+            sampling=self.compat.sampling,
+            basis="orthonormal" if self.compat.orthogonalize_updir else "as_written",
+        )
         if "quaternion" in cam:
             r, i, j, k = cam["quaternion"]
-            m = np.array([
-                [1 - 2 * (i * i + j * j), 2 * (r * i - j * k), 2 * (j * r + i * k)],
-                [2 * (r * i + j * k), 1 - 2 * (j * j + r * r), 2 * (i * j - r * k)],
-                [2 * (j * r - i * k), 2 * (i * j + r * k), 1 - 2 * (i * i + r * r)],
-            ])  # the skeleton's Camera::setLook(r, i, j, k); columns are the camera axes
+            m = np.array(
+                [
+                    [1 - 2 * (i * i + j * j), 2 * (r * i - j * k), 2 * (j * r + i * k)],
+                    [2 * (r * i + j * k), 1 - 2 * (j * j + r * r), 2 * (i * j - r * k)],
+                    [2 * (j * r - i * k), 2 * (i * j + r * k), 1 - 2 * (i * i + r * r)],
+                ]
+            )  # the skeleton's Camera::setLook(r, i, j, k); columns are the camera axes
             kwargs |= dict(viewdir=-m[:, 2], updir=m[:, 1])
         if "look_at" in cam:
             kwargs |= dict(look_at=cam["look_at"], updir=cam.get("updir", (0.0, 1.0, 0.0)))
         elif "viewdir" in cam or "updir" in cam:
-            kwargs |= dict(viewdir=cam.get("viewdir", (0.0, 0.0, -1.0)),
-                           updir=cam.get("updir", (0.0, 1.0, 0.0)))
+            kwargs |= dict(
+                viewdir=cam.get("viewdir", (0.0, 0.0, -1.0)),
+                updir=cam.get("updir", (0.0, 1.0, 0.0)),
+            )
         try:
             return Camera(**kwargs)
         except ValueError as e:
@@ -603,8 +672,16 @@ class _Parser:
         if p.kind == "cone":
             r0 = max(p.attrs.get("bottom_radius", 1.0), 1e-4)  # as the skeleton clamps them
             r1 = max(p.attrs.get("top_radius", 0.0), 1e-4)
-            return [Cone(material, transform, height=p.attrs.get("height", 1.0),
-                         bottom_radius=r0, top_radius=r1, capped=p.attrs.get("capped", True))]
+            return [
+                Cone(
+                    material,
+                    transform,
+                    height=p.attrs.get("height", 1.0),
+                    bottom_radius=r0,
+                    top_radius=r1,
+                    capped=p.attrs.get("capped", True),
+                )
+            ]
         return self.build_mesh(p, material)
 
     def build_mesh(self, p: _Primitive, material: Material) -> list:
@@ -631,8 +708,9 @@ class _Parser:
         normals = None
         for key in ("normals", "materials"):
             if key in p.attrs and len(p.attrs[key][0]) != len(points):
-                raise self.error(f"{len(p.attrs[key][0])} {key} for {len(points)} points",
-                                 p.attrs[key][1])
+                raise self.error(
+                    f"{len(p.attrs[key][0])} {key} for {len(points)} points", p.attrs[key][1]
+                )
         if "normals" in p.attrs:
             normals = np.array(p.attrs["normals"][0], dtype=float)
         elif p.attrs.get("gennormals"):
@@ -643,8 +721,9 @@ class _Parser:
         corner = [self.material_of(m) for m in p.attrs["materials"][0]]
         meshes = []
         for tri in faces:
-            fields = {f: np.mean([np.asarray(getattr(corner[i], f)) for i in tri], axis=0)
-                      for f in Material.__dataclass_fields__}
-            meshes.append(TriangleMesh(points, tri[None], normals, Material(**fields),
-                                       p.transform))
+            fields = {
+                f: np.mean([np.asarray(getattr(corner[i], f)) for i in tri], axis=0)
+                for f in Material.__dataclass_fields__
+            }
+            meshes.append(TriangleMesh(points, tri[None], normals, Material(**fields), p.transform))
         return meshes
