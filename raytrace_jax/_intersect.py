@@ -164,7 +164,8 @@ def _closest_item(group: Group, o, d, tmin, tmax=None) -> tuple[Array, Array]:
         def triangle_t(i, o, d):
             return _nearest(group.candidates((v[i], nrm[i]), o, d)[0], tmin)[0]
 
-        return bvh_closest(group.bvh, triangle_t, o, d, tmin, tmax)
+        t, item = bvh_closest(group.bvh, triangle_t, o, d, tmin, tmax)
+        return jnp.where(t < (INF if tmax is None else tmax), t, INF), item
 
     def per_item(params, w2o, _, o, d):
         return _nearest(_local(group, params, w2o, o, d)[0], tmin)[0]

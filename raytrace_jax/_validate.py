@@ -9,8 +9,13 @@ import numpy as np
 
 
 def float_array(x, shape: tuple[int, ...] | None = None) -> jax.Array:
-    """`x` as an array of JAX's default float dtype, broadcast to `shape` if given."""
-    a = jnp.asarray(x, dtype=jnp.result_type(float))
+    """`x` as an array of JAX's default float dtype, broadcast to `shape` if given. Values too
+    large for the dtype become inf (and are then refused by `check_finite`), without a warning."""
+    dtype = jnp.result_type(float)
+    if not isinstance(x, jax.Array | jax.core.Tracer):
+        with np.errstate(over="ignore"):
+            x = np.asarray(x, dtype=dtype)
+    a = jnp.asarray(x, dtype=dtype)
     return a if shape is None else jnp.broadcast_to(a, shape)
 
 

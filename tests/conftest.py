@@ -10,6 +10,7 @@ jax.config.update("jax_debug_nans", True)
 ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 sys.path.insert(0, str(ROOT / "examples"))
+sys.path.insert(0, str(ROOT / "tests"))
 
 
 @pytest.fixture

@@ -1,0 +1,110 @@
+"""The real SBT corpus (../shared, skipped where absent): standard files load and render,
+extension files are refused by name, and the UT 2026 reference images are reproduced."""
+
+import re
+
+import jax
+import numpy as np
+import pytest
+from conftest import SHARED, shared_path
+
+import raytrace_jax as rt
+
+SBT = SHARED / "scenes/sbt"
+
+
+def _grammar() -> dict[str, str]:
+    if not (SBT / "SOURCES.md").exists():
+        return {}
+    rows = re.findall(r"^\| `(.+?)` \|.*\| (standard|ext:\S+) \|", (SBT / "SOURCES.md").read_text(),
+                      re.M)
+    return dict(rows)
+
+
+GRAMMAR = _grammar()
+STANDARD = sorted(n for n, g in GRAMMAR.items() if g == "standard")
+EXTENSION = sorted(n for n, g in GRAMMAR.items() if g != "standard")
+# Texture maps are standard grammar, but the corpus ships no texture images (and the renderer
+# has no textures yet): those files must be refused with a message naming map(...).
+TEXTURED = {n for n in STANDARD if (SBT / n).exists() and "map(" in (SBT / n).read_text()}
+SMALL = [n for n in STANDARD if n not in TEXTURED and (SBT / n).stat().st_size < 3000]
+
+
+@pytest.mark.parametrize("name", STANDARD or ["-"])
+def test_standard_files_load(name):
+    path = shared_path("scenes/sbt", name)
+    if name in TEXTURED:
+        with pytest.raises(rt.SceneError, match="texture maps"):
+            rt.load_scene(path, width=32)
+    else:
+        scene = rt.load_scene(path, width=32)
+        assert isinstance(scene, rt.Scene)
+
+
+@pytest.mark.parametrize("name", EXTENSION or ["-"])
+def test_extension_files_are_refused_by_name(name):
+    path = shared_path("scenes/sbt", name)
+    with pytest.raises(rt.SceneError) as info:
+        rt.load_scene(path, width=32)
+    message = str(info.value)
+    assert re.match(r".+:\d+:\d+: ", message)
+    keyword = GRAMMAR[name].removeprefix("ext:")
+    # the reported word is the first unknown one, or the construct that uses it
+    named = ("extension", "expected", "not found", "texture maps", "malformed")
+    assert keyword in message or any(word in message for word in named), message
+
+
+def _render_small(name):
+    scene = rt.load_scene(shared_path("scenes/sbt", name), width=128)
+    image = np.asarray(rt.render(scene, depth=5))
+    assert image.shape[1] == 128 and np.all(np.isfinite(image))
+
+
+@pytest.mark.parametrize("name", SMALL[:6] or ["-"])
+def test_some_standard_files_render_finite(name):
+    _render_small(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n in STANDARD if n not in TEXTURED] or ["-"])
+def test_every_standard_file_renders_finite(name):
+    _render_small(name)
+
+
+# PSNR (dB) of our UT 2026 preset against the reference binary's images, 512x512, depth 5,
+# float64, raw 8-bit; measured with `python benchmarks/reference_images.py` and pinned here.
+# docs/reference-images.md explains each difference.
+REFERENCE = {
+    "aashish-sheshadri_cube": 99, "aashish-sheshadri_cyl_ambient": 99,
+    "aashish-sheshadri_cylinder": 99, "aashish-sheshadri_simple": 99,
+    "aashish-sheshadri_sphere_reflect": 99, "aashish-sheshadri_sphere_refract": 99,
+    "cyl_diffuse": 99, "scene": 99, "sphere_refract_simple": 99, "spheres1": 99, "trans": 99,
+    "aashish-sheshadri_box_cyl_reflect": 70, "aashish-sheshadri_box_cyl_transp_shadow": 60,
+    "box_cyl_opaque_shadow": 60, "chipbuster_sphere_refract2": 60, "reflection": 60,
+    "aashish-sheshadri_sphere_refract4": 44, "sphere_box": 43,
+}
+FAST = ["cyl_diffuse", "scene", "spheres1"]
+
+
+def psnr_against_reference(name: str) -> float:
+    ref = rt.read_image(shared_path("scenes/sbt/reference_ut2026", f"{name}.std.png"),
+                        encoding="raw")[..., :3]
+    with jax.enable_x64(True):
+        scene = rt.load_scene(SBT / f"{name}.ray", compat="ut2026", width=ref.shape[1],
+                              height=ref.shape[0])
+        image = np.asarray(rt.render(scene, depth=5))
+    ours = np.floor(255 * np.clip(image, 0, 1))
+    theirs = np.round(255 * ref)
+    mse = np.mean((ours - theirs) ** 2)
+    return float("inf") if mse == 0 else float(10 * np.log10(255**2 / mse))
+
+
+@pytest.mark.parametrize("name", FAST)
+def test_reference_images_fast(name):
+    assert psnr_against_reference(name) >= REFERENCE[name]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(REFERENCE))
+def test_reference_images(name):
+    assert psnr_against_reference(name) >= max(REFERENCE[name], 40)

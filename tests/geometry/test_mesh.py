@@ -1,0 +1,86 @@
+"""Triangle meshes: file loading through trimesh, the BVH against brute force and trimesh."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+import raytrace_jax as rt
+from raytrace_jax._intersect import build_groups, intersect, scene_bvh
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".off", ".glb"])
+def test_load_mesh_formats(tmp_path, suffix):
+    source = trimesh.creation.icosphere(subdivisions=1)
+    path = tmp_path / f"ball{suffix}"
+    source.export(path)
+    mesh = rt.load_mesh(path)
+    assert mesh.faces.shape == (len(source.faces), 3)
+    v = np.asarray(mesh.vertices)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-5)  # on the sphere
+    n = np.asarray(mesh.normals)
+    assert np.all(np.sum(n * v, axis=1) > 0.8)  # unit outward normals (face normals for STL)
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
+
+
+def test_load_mesh_errors(tmp_path):
+    with pytest.raises(rt.SceneError, match="not found"):
+        rt.load_mesh(tmp_path / "missing.obj")
+    bad = tmp_path / "bad.ply"
+    bad.write_text("ply\nformat nonsense\n")
+    with pytest.raises(rt.SceneError, match="bad.ply"):
+        rt.load_mesh(bad)
+
+
+def _random_rays(n, seed=0):
+    rng = np.random.default_rng(seed)
+    o = rng.normal(size=(n, 3))
+    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.normal(size=(n, 3)) * 0.6 - o
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def test_bvh_hits_match_brute_force_and_trimesh(x64):
+    ball = trimesh.creation.icosphere(subdivisions=3)
+    mesh = rt.TriangleMesh(ball.vertices, ball.faces)
+    o, d = _random_rays(300)
+    bvh = scene_bvh((mesh,))
+    assert bvh is not None
+    fast = intersect(build_groups((mesh,), (rt.TriangleMesh,), bvh), jnp.asarray(o),
+                     jnp.asarray(d), 0.0)
+    slow = intersect(build_groups((mesh,), (rt.TriangleMesh,)), jnp.asarray(o), jnp.asarray(d),
+                     0.0)
+    np.testing.assert_array_equal(fast.mask, slow.mask)
+    np.testing.assert_array_equal(fast.t, slow.t)
+    np.testing.assert_array_equal(fast.normal, slow.normal)
+    locations, index_ray, index_tri = ball.ray.intersects_location(o, d, multiple_hits=False)
+    hit = np.asarray(fast.mask)
+    assert hit.sum() == len(index_ray) and 0.3 < hit.mean() < 1
+    t_trimesh = np.linalg.norm(locations - o[index_ray], axis=1)
+    np.testing.assert_allclose(np.asarray(fast.t)[index_ray], t_trimesh, rtol=1e-5)
+    # the same triangle: our world normal is the face normal trimesh stores for it
+    np.testing.assert_allclose(np.asarray(fast.normal)[index_ray], ball.face_normals[index_tri],
+                               atol=1e-6)
+
+
+def test_accelerated_render_equals_brute_force():
+    ball = trimesh.creation.icosphere(subdivisions=2)
+    mesh = rt.TriangleMesh(ball.vertices, ball.faces, material=rt.Material(diffuse=0.8,
+                                                                           reflective=0.3))
+    floor = rt.Box(rt.Material(diffuse=0.5), center=(0, -1.5, 0), size=(6, 0.2, 6))
+    cam = rt.Camera((0, 1, 4), look_at=(0, 0, 0), width=24, height=24)
+    scene = rt.Scene(cam, (mesh, floor), (rt.PointLight((2, 3, 2), 1.0),), ambient=0.1)
+    a = rt.render(scene, depth=2)
+    b = rt.render(scene, depth=2, accelerate=False)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_degenerate_and_sliver_triangles_never_hit_wrongly():
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1e-7, 1, 0]], float)
+    mesh = rt.TriangleMesh(v, [[0, 1, 2], [0, 3, 4]])  # collinear; a sliver of width 1e-7
+    o = jnp.array([[0.5, 0.0, 1.0], [0.5e-7, 0.5, 1.0], [0.5, 0.5, 1.0]])
+    d = jnp.array([[0.0, 0.0, -1.0]] * 3)
+    hit = intersect(build_groups((mesh,), (rt.TriangleMesh,)), o, d, 0.0)
+    np.testing.assert_array_equal(np.asarray(hit.mask), [False, True, False])
+    assert jax.numpy.all(jnp.isfinite(hit.normal))
