@@ -4,6 +4,8 @@ from ._camera import Camera as Camera
 from ._conventions import LECTURE as LECTURE
 from ._conventions import UT2026 as UT2026
 from ._conventions import Conventions as Conventions
+from ._gradcheck import GradientCheck as GradientCheck
+from ._gradcheck import check_gradients as check_gradients
 from ._lights import DirectionalLight as DirectionalLight
 from ._lights import PointLight as PointLight
 from ._materials import Material as Material

@@ -16,8 +16,9 @@ SBT = SHARED / "scenes/sbt"
 def _grammar() -> dict[str, str]:
     if not (SBT / "SOURCES.md").exists():
         return {}
-    rows = re.findall(r"^\| `(.+?)` \|.*\| (standard|ext:\S+) \|", (SBT / "SOURCES.md").read_text(),
-                      re.M)
+    rows = re.findall(
+        r"^\| `(.+?)` \|.*\| (standard|ext:\S+) \|", (SBT / "SOURCES.md").read_text(), re.M
+    )
     return dict(rows)
 
 
@@ -75,23 +76,36 @@ def test_every_standard_file_renders_finite(name):
 # float64, raw 8-bit; measured with `python benchmarks/reference_images.py` and pinned here.
 # docs/reference-images.md explains each difference.
 REFERENCE = {
-    "aashish-sheshadri_cube": 99, "aashish-sheshadri_cyl_ambient": 99,
-    "aashish-sheshadri_cylinder": 99, "aashish-sheshadri_simple": 99,
-    "aashish-sheshadri_sphere_reflect": 99, "aashish-sheshadri_sphere_refract": 99,
-    "cyl_diffuse": 99, "scene": 99, "sphere_refract_simple": 99, "spheres1": 99, "trans": 99,
-    "aashish-sheshadri_box_cyl_reflect": 70, "aashish-sheshadri_box_cyl_transp_shadow": 60,
-    "box_cyl_opaque_shadow": 60, "chipbuster_sphere_refract2": 60, "reflection": 60,
-    "aashish-sheshadri_sphere_refract4": 44, "sphere_box": 43,
+    "aashish-sheshadri_cube": 99,
+    "aashish-sheshadri_cyl_ambient": 99,
+    "aashish-sheshadri_cylinder": 99,
+    "aashish-sheshadri_simple": 99,
+    "aashish-sheshadri_sphere_reflect": 99,
+    "aashish-sheshadri_sphere_refract": 99,
+    "cyl_diffuse": 99,
+    "scene": 99,
+    "sphere_refract_simple": 99,
+    "spheres1": 99,
+    "trans": 99,
+    "aashish-sheshadri_box_cyl_reflect": 70,
+    "aashish-sheshadri_box_cyl_transp_shadow": 60,
+    "box_cyl_opaque_shadow": 60,
+    "chipbuster_sphere_refract2": 60,
+    "reflection": 60,
+    "aashish-sheshadri_sphere_refract4": 44,
+    "sphere_box": 43,
 }
 FAST = ["cyl_diffuse", "scene", "spheres1"]
 
 
 def psnr_against_reference(name: str) -> float:
-    ref = rt.read_image(shared_path("scenes/sbt/reference_ut2026", f"{name}.std.png"),
-                        encoding="raw")[..., :3]
+    ref = rt.read_image(
+        shared_path("scenes/sbt/reference_ut2026", f"{name}.std.png"), encoding="raw"
+    )[..., :3]
     with jax.enable_x64(True):
-        scene = rt.load_scene(SBT / f"{name}.ray", compat="ut2026", width=ref.shape[1],
-                              height=ref.shape[0])
+        scene = rt.load_scene(
+            SBT / f"{name}.ray", compat="ut2026", width=ref.shape[1], height=ref.shape[0]
+        )
         image = np.asarray(rt.render(scene, depth=5))
     ours = np.floor(255 * np.clip(image, 0, 1))
     theirs = np.round(255 * ref)

@@ -35,18 +35,24 @@ def test_comments_colour_spellings_and_optional_semicolons():
 
 
 def test_transforms_compose_outermost_last():
-    scene = parse("translate(0, 0, -2, scale(15, 15, 1, rotate(0, 0, 1, 1.5707963267948966,"
-                  " box {})));")
+    scene = parse(
+        "translate(0, 0, -2, scale(15, 15, 1, rotate(0, 0, 1, 1.5707963267948966, box {})));"
+    )
     m = np.asarray(scene.objects[0].transform)
-    expected = (np.asarray(rt.translate(0, 0, -2)) @ np.asarray(rt.scale(15, 15, 1))
-                @ np.asarray(rt.rotate((0, 0, 1), math.pi / 2)))
+    expected = (
+        np.asarray(rt.translate(0, 0, -2))
+        @ np.asarray(rt.scale(15, 15, 1))
+        @ np.asarray(rt.rotate((0, 0, 1), math.pi / 2))
+    )
     np.testing.assert_allclose(m, expected, atol=1e-6)
 
 
 def test_transform_rows_and_uniform_scale():
     scene = parse("transform((1,0,0,4), (0,2,0,5), (0,0,3,6), (0,0,0,1), scale(2, sphere {}))")
-    np.testing.assert_allclose(np.asarray(scene.objects[0].transform),
-                               [[2, 0, 0, 4], [0, 4, 0, 5], [0, 0, 6, 6], [0, 0, 0, 1]])
+    np.testing.assert_allclose(
+        np.asarray(scene.objects[0].transform),
+        [[2, 0, 0, 4], [0, 4, 0, 5], [0, 0, 6, 6], [0, 0, 0, 1]],
+    )
 
 
 def test_default_named_and_group_materials_inherit():
@@ -70,8 +76,9 @@ def test_default_named_and_group_materials_inherit():
 
 def test_kr_defaults_to_ks_switch_and_shininess_scale():
     compat = rt.Compat(kr_defaults_to_ks=True, shininess_scale=128.0)
-    scene = parse("sphere { material = { specular = (0.3, 0.4, 0.5); shininess = 0.5; } }",
-                  compat=compat)
+    scene = parse(
+        "sphere { material = { specular = (0.3, 0.4, 0.5); shininess = 0.5; } }", compat=compat
+    )
     np.testing.assert_allclose(scene.objects[0].material.reflective, [0.3, 0.4, 0.5])
     assert float(scene.objects[0].material.shininess) == 64.0
 
@@ -107,28 +114,41 @@ def test_showcase_ray_matches_the_python_scene(x64):
     np.testing.assert_allclose(a, b, atol=1e-9)
 
 
-@pytest.mark.parametrize("text, where, message", [
-    ("sphere { materal = { } }", "2:10", "unknown keyword 'materal'"),
-    ("spot_light { position = (0,0,0) }", "2:1", "'spot_light' is an extension"),
-    ("sphere { material = { diffuse = (1, 2) } }", "2:38", "expected ','"),
-    ("sphere { material = { index = -1 } }", "2:1", "Material.index"),
-    ("scale(-1, 0, 1, sphere {})", "2:1", "singular"),
-    ("translate(1, 2, 3, sphere {}", "2:29", "to close 'translate'"),
-    ("sphere {", "2:9", "not closed"),
-    ("polymesh { points = ((0,0,0)); faces = ((0, 1, 2)); }", "2:41", "bad face"),
-    ("polymesh { points = ((0,0,0),(1,0,0),(0,1,0)); faces = ((0, 1)); }", "2:57", "at least 3"),
-    ("polymesh { points = ((0,0,0),(1,0,0),(0,1,0)) faces = ((0, 1, 2)); }", "2:47",
-     "required"),
-    ("sphere { material = { diffuse = map(\"a.bmp\"); } }", "2:33", "texture maps"),
-    ("sphere { material = nosuch; }", "2:21", "unknown material name"),
-    ("point_light { colour = (1,1,1); }", "2:1", "needs a 'position'"),
-    ("point_light { position = (0,0,0); position = (1,1,1); color = (1,1,1) }", "2:35",
-     "given twice"),
-    ("sphere { material = { diffuse = (1e999, 0, 0) } }", "2:34", "out of range"),
-    ("/* never closed", "2:1", "unterminated"),
-    ("sphere { } / ", "2:12", "lone '/'"),
-    ("camera { fov = 200; }", "2:1", "fov"),
-])
+@pytest.mark.parametrize(
+    "text, where, message",
+    [
+        ("sphere { materal = { } }", "2:10", "unknown keyword 'materal'"),
+        ("spot_light { position = (0,0,0) }", "2:1", "'spot_light' is an extension"),
+        ("sphere { material = { diffuse = (1, 2) } }", "2:38", "expected ','"),
+        ("sphere { material = { index = -1 } }", "2:1", "Material.index"),
+        ("scale(-1, 0, 1, sphere {})", "2:1", "singular"),
+        ("translate(1, 2, 3, sphere {}", "2:29", "to close 'translate'"),
+        ("sphere {", "2:9", "not closed"),
+        ("polymesh { points = ((0,0,0)); faces = ((0, 1, 2)); }", "2:41", "bad face"),
+        (
+            "polymesh { points = ((0,0,0),(1,0,0),(0,1,0)); faces = ((0, 1)); }",
+            "2:57",
+            "at least 3",
+        ),
+        (
+            "polymesh { points = ((0,0,0),(1,0,0),(0,1,0)) faces = ((0, 1, 2)); }",
+            "2:47",
+            "required",
+        ),
+        ('sphere { material = { diffuse = map("a.bmp"); } }', "2:33", "texture maps"),
+        ("sphere { material = nosuch; }", "2:21", "unknown material name"),
+        ("point_light { colour = (1,1,1); }", "2:1", "needs a 'position'"),
+        (
+            "point_light { position = (0,0,0); position = (1,1,1); color = (1,1,1) }",
+            "2:35",
+            "given twice",
+        ),
+        ("sphere { material = { diffuse = (1e999, 0, 0) } }", "2:34", "out of range"),
+        ("/* never closed", "2:1", "unterminated"),
+        ("sphere { } / ", "2:12", "lone '/'"),
+        ("camera { fov = 200; }", "2:1", "fov"),
+    ],
+)
 def test_errors_name_file_line_and_column(text, where, message):
     with pytest.raises(rt.SceneError, match=message) as info:
         parse(text)

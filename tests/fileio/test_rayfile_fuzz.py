@@ -13,13 +13,16 @@ import raytrace_jax as rt
 def _corpus() -> list[str]:
     files = sorted((ROOT / "examples/scenes").glob("*.ray"))
     if SHARED.exists():  # the real corpus too, where present (small files: parsing stays fast)
-        files += [p for p in sorted((SHARED / "scenes/sbt").glob("*.ray"))
-                  if p.stat().st_size < 4000]
+        files += [
+            p for p in sorted((SHARED / "scenes/sbt").glob("*.ray")) if p.stat().st_size < 4000
+        ]
     return [p.read_text(errors="replace") for p in files]
 
 
 CORPUS = _corpus()
-TOKEN = re.compile(r"\s+|//[^\n]*|/\*.*?\*/|\"[^\"\n]*\"|[A-Za-z_][\w\-]*|[0-9.\-][0-9.\-e]*|.", re.S)
+TOKEN = re.compile(
+    r"\s+|//[^\n]*|/\*.*?\*/|\"[^\"\n]*\"|[A-Za-z_][\w\-]*|[0-9.\-][0-9.\-e]*|.", re.S
+)
 EXAMPLES = int(os.environ.get("RAYTRACE_JAX_FUZZ_EXAMPLES", "500"))
 
 
@@ -27,8 +30,9 @@ EXAMPLES = int(os.environ.get("RAYTRACE_JAX_FUZZ_EXAMPLES", "500"))
 def mutated(draw):
     text = draw(st.sampled_from(CORPUS))
     tokens = TOKEN.findall(text)
-    kind = draw(st.sampled_from(["truncate", "delete", "duplicate", "bytes", "huge", "nest",
-                                 "swap"]))
+    kind = draw(
+        st.sampled_from(["truncate", "delete", "duplicate", "bytes", "huge", "nest", "swap"])
+    )
     i = draw(st.integers(0, max(0, len(tokens) - 1)))
     if kind == "truncate":
         tokens = tokens[:i]
@@ -41,8 +45,22 @@ def mutated(draw):
         noise = draw(st.binary(min_size=1, max_size=12)).decode("latin-1")
         tokens.insert(i, noise)
     elif kind == "huge":
-        tokens.insert(i, draw(st.sampled_from(["1e308", "-1e308", "1e400", "nan", "-0",
-                                               "1e-400", "123456789012345678901234567890"])))
+        tokens.insert(
+            i,
+            draw(
+                st.sampled_from(
+                    [
+                        "1e308",
+                        "-1e308",
+                        "1e400",
+                        "nan",
+                        "-0",
+                        "1e-400",
+                        "123456789012345678901234567890",
+                    ]
+                )
+            ),
+        )
     elif kind == "nest":
         depth = draw(st.integers(1, 400))
         tokens.insert(i, "translate(0,0,0," * depth + "sphere{}" + ")" * depth)

@@ -47,10 +47,10 @@ def test_bvh_hits_match_brute_force_and_trimesh(x64):
     o, d = _random_rays(300)
     bvh = scene_bvh((mesh,))
     assert bvh is not None
-    fast = intersect(build_groups((mesh,), (rt.TriangleMesh,), bvh), jnp.asarray(o),
-                     jnp.asarray(d), 0.0)
-    slow = intersect(build_groups((mesh,), (rt.TriangleMesh,)), jnp.asarray(o), jnp.asarray(d),
-                     0.0)
+    fast = intersect(
+        build_groups((mesh,), (rt.TriangleMesh,), bvh), jnp.asarray(o), jnp.asarray(d), 0.0
+    )
+    slow = intersect(build_groups((mesh,), (rt.TriangleMesh,)), jnp.asarray(o), jnp.asarray(d), 0.0)
     np.testing.assert_array_equal(fast.mask, slow.mask)
     np.testing.assert_array_equal(fast.t, slow.t)
     np.testing.assert_array_equal(fast.normal, slow.normal)
@@ -60,14 +60,16 @@ def test_bvh_hits_match_brute_force_and_trimesh(x64):
     t_trimesh = np.linalg.norm(locations - o[index_ray], axis=1)
     np.testing.assert_allclose(np.asarray(fast.t)[index_ray], t_trimesh, rtol=1e-5)
     # the same triangle: our world normal is the face normal trimesh stores for it
-    np.testing.assert_allclose(np.asarray(fast.normal)[index_ray], ball.face_normals[index_tri],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(fast.normal)[index_ray], ball.face_normals[index_tri], atol=1e-6
+    )
 
 
 def test_accelerated_render_equals_brute_force():
     ball = trimesh.creation.icosphere(subdivisions=2)
-    mesh = rt.TriangleMesh(ball.vertices, ball.faces, material=rt.Material(diffuse=0.8,
-                                                                           reflective=0.3))
+    mesh = rt.TriangleMesh(
+        ball.vertices, ball.faces, material=rt.Material(diffuse=0.8, reflective=0.3)
+    )
     floor = rt.Box(rt.Material(diffuse=0.5), center=(0, -1.5, 0), size=(6, 0.2, 6))
     cam = rt.Camera((0, 1, 4), look_at=(0, 0, 0), width=24, height=24)
     scene = rt.Scene(cam, (mesh, floor), (rt.PointLight((2, 3, 2), 1.0),), ambient=0.1)

@@ -1,0 +1,204 @@
+"""Hard numerical cases: images and gradients stay finite, and match finite differences where the
+pixel is smooth in the parameter (float64)."""
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import raytrace_jax as rt
+
+
+def _finite_everything(scene, rays=None, depth=3):
+    """Image and the gradient of its sum with respect to every float leaf: all finite."""
+
+    def loss(s):
+        out = rt.render(s, depth=depth) if rays is None else rt.trace_rays(s, *rays, depth=depth)
+        return jnp.sum(out), out
+
+    (value, out), grads = eqx.filter_value_and_grad(loss, has_aux=True)(scene)
+    assert np.all(np.isfinite(np.asarray(out)))
+    for g in jax.tree.leaves(eqx.filter(grads, eqx.is_inexact_array)):
+        assert np.all(np.isfinite(np.asarray(g)))
+    return np.asarray(out), grads
+
+
+def _assert_matches_fd(scene, where, rays, depth=3, tol=1e-6):
+    for check in rt.check_gradients(scene, where, rays=rays, depth=depth):
+        assert check.error < tol or abs(check.ad - check.fd) < 1e-9, str(check)
+
+
+def _lit_floor(*extra, background=0.0, conventions=rt.LECTURE):
+    floor = rt.Square(
+        rt.Material(diffuse=(0.8, 0.6, 0.4), ambient=0.2),
+        rt.translate(0, -2, 0) @ rt.rotate((1, 0, 0), -math.pi / 2) @ rt.scale(40),
+    )
+    light = rt.PointLight((1.0, 4.0, 2.0), 1.0, constant=1.0, quadratic=0.02)
+    cam = rt.Camera((0, 0, 5), look_at=(0, -0.5, 0), width=6, height=6)
+    return rt.Scene(
+        cam, (floor, *extra), (light,), ambient=0.1, background=background, conventions=conventions
+    )
+
+
+def _glass(index, center=(0.0, 0.0, 0.0), radius=1.0, kt=0.9):
+    return rt.Sphere(
+        rt.Material(transmissive=kt, reflective=0.1, specular=0.5, shininess=50, index=index),
+        center=center,
+        radius=radius,
+    )
+
+
+def _ray(o, d):
+    d = np.asarray(d, float)
+    return (np.asarray([o], float), np.asarray([d / np.linalg.norm(d)]))
+
+
+INDEX = lambda s: s.objects[1].material.index  # noqa: E731
+KT = lambda s: s.objects[1].material.transmissive  # noqa: E731
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("index", [1.0, 0.7, 10.0, 1.0001])
+def test_index_extremes_match_finite_differences_slow(x64, index):
+    test_index_extremes_match_finite_differences(x64, index)
+
+
+@pytest.mark.parametrize("index", [1.5])
+def test_index_extremes_match_finite_differences(x64, index):
+    scene = _lit_floor(_glass(index))
+    rays = _ray((0.05, 0.3, 5.0), (0.0, -0.12, -1.0))  # through the sphere onto the floor
+    _finite_everything(scene, rays)
+    _assert_matches_fd(scene, lambda s: (INDEX(s), KT(s)), rays)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delta", [-1e-7, 1e-7, 0.0])
+def test_critical_angle_finite_and_smooth_in_kt(x64, delta):
+    n = 1.5
+    theta = math.asin(1 / n) + delta
+    slab = rt.Box(rt.Material(transmissive=0.5, index=n), rt.scale(100.0, 1.0, 100.0))
+    scene = _lit_floor(slab, background=(0.3, 0.5, 0.7))
+    rays = _ray((0.0, 0.0, 0.0), (math.sin(theta), math.cos(theta), 0.0))
+    _finite_everything(scene, rays)
+    _assert_matches_fd(scene, lambda s: (KT(s),), rays)
+
+
+@pytest.mark.slow
+def test_grazing_and_tangent_rays(x64):
+    sphere = rt.Sphere(
+        rt.Material(
+            diffuse=0.7, specular=0.5, shininess=20, reflective=0.5, transmissive=0.3, index=1.3
+        ),
+        center=(0, 0, 0),
+        radius=1.0,
+    )
+    scene = _lit_floor(sphere)
+    eps = 1e-9
+    origins = np.array(
+        [[1.0 - eps, 0.0, 5.0], [1.0, 0.0, 5.0], [1.0 + eps, 0.0, 5.0], [0.0, 1.0 - 1e-6, 5.0]]
+    )
+    dirs = np.tile([0.0, 0.0, -1.0], (4, 1))
+    out, _ = _finite_everything(scene, (origins, dirs))
+    # the exactly tangent ray (disc = 0) misses the sphere and lands on the floor far behind
+    assert out.shape == (4, 3)
+
+
+def test_ray_parallel_to_square_misses(x64):
+    square = rt.Square(rt.Material(emissive=1.0), rt.scale(2.0))
+    scene = _lit_floor(square)
+    out, _ = _finite_everything(scene, _ray((-3.0, 0.0, 0.0), (1.0, 0.0, 0.0)))
+    np.testing.assert_array_equal(out, 0.0)
+
+
+PRIMITIVES = {
+    "sphere": (rt.Sphere(rt.Material(emissive=1.0)), (0.0, 0.0, 1.0), (0.0, 0.0, 1.0)),
+    "box": (rt.Box(rt.Material(emissive=1.0)), (0.0, 0.0, 0.5), (0.0, 0.3, 1.0)),
+    "square": (rt.Square(rt.Material(emissive=1.0)), (0.1, 0.1, 0.0), (0.0, 0.2, 1.0)),
+    "cylinder": (rt.Cylinder(rt.Material(emissive=1.0)), (1.0, 0.0, 0.5), (1.0, 0.1, 0.0)),
+    "cone": (
+        rt.Cone(rt.Material(emissive=1.0), bottom_radius=1.0, top_radius=0.5),
+        (0.75, 0.0, 0.5),
+        (1.0, 0.0, 0.2),
+    ),
+    "mesh": (
+        rt.TriangleMesh(
+            [[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], material=rt.Material(emissive=1.0)
+        ),
+        (0.2, 0.2, 0.0),
+        (0.0, 0.1, 1.0),
+    ),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(PRIMITIVES))
+def test_rays_leaving_a_surface_do_not_hit_it(x64, kind):
+    shape, origin, direction = PRIMITIVES[kind]
+    scene = rt.Scene(rt.Camera((0, 0, 9), width=2, height=2), (shape,), (), background=0.25)
+    out, _ = _finite_everything(scene, _ray(origin, direction))
+    np.testing.assert_allclose(out, 0.25)  # straight to the background, no self-hit
+
+
+@pytest.mark.slow
+def test_nested_glass_air_bubble_and_camera_inside(x64):
+    outer = _glass(1.5, radius=1.2)
+    inner = _glass(1.33, radius=0.5)
+    bubble = _glass(1.0 / 1.5, center=(0.0, 0.6, 0.0), radius=0.2)  # air inside glass
+    scene = _lit_floor(outer, inner, bubble)
+    _finite_everything(scene, _ray((0.03, 0.1, 5.0), (0.0, -0.1, -1.0)), depth=6)
+    inside = rt.Scene(
+        rt.Camera((0.0, 0.0, 0.0), viewdir=(0, -0.3, -1), width=6, height=6),
+        scene.objects,
+        scene.lights,
+        scene.ambient,
+    )
+    _finite_everything(inside, depth=4)
+
+
+@pytest.mark.slow
+def test_coincident_surfaces_degenerate_triangles_zero_materials(x64):
+    a = rt.Square(rt.Material(diffuse=0.5), rt.scale(3.0))
+    b = rt.Square(rt.Material(diffuse=0.2, reflective=0.5), rt.scale(3.0))
+    sliver = rt.TriangleMesh(
+        [[0, 0, 1], [1, 0, 1], [2, 0, 1], [0, 1, 1], [1e-9, 1, 1]], [[0, 1, 2], [0, 3, 4]]
+    )
+    zero = rt.Sphere(rt.Material(), center=(0.5, 0.5, 0.5), radius=0.3)
+    scene = _lit_floor(a, b, sliver, zero)
+    _finite_everything(scene, depth=3)
+
+
+@pytest.mark.parametrize("size", [1e-3, pytest.param(1e4, marks=pytest.mark.slow)])
+def test_scene_scale_does_not_change_the_image(size):
+    def world(s):
+        glass = rt.Sphere(
+            rt.Material(transmissive=0.8, reflective=0.2, index=1.4), center=(0, 0, 0), radius=s
+        )
+        ball = rt.Sphere(
+            rt.Material(diffuse=(0.9, 0.3, 0.2), specular=0.4, shininess=30),
+            center=(1.2 * s, -0.2 * s, -1.5 * s),
+            radius=0.6 * s,
+        )
+        floor = rt.Box(rt.Material(diffuse=0.6), center=(0, -1.5 * s, 0), size=(10 * s, s, 10 * s))
+        light = rt.PointLight((2 * s, 4 * s, 3 * s), 1.0, constant=1.0, quadratic=0.0)
+        cam = rt.Camera((0, s, 5 * s), look_at=(0, -0.3 * s, 0), width=24, height=24)
+        return rt.Scene(cam, (glass, ball, floor), (light,), ambient=0.1)
+
+    unit = np.asarray(rt.render(world(1.0), depth=4))
+    scaled = np.asarray(rt.render(world(size), depth=4))
+    assert np.all(np.isfinite(scaled))
+    assert np.mean(np.abs(unit - scaled) > 1e-2) < 0.01  # a few edge pixels may flip
+
+
+@pytest.mark.slow
+def test_depth_zero_and_threshold_masked_rays(x64):
+    scene = _lit_floor(_glass(1.5))
+    _finite_everything(scene, depth=0)
+
+    def loss(s):
+        return jnp.sum(rt.render(s, depth=4, threshold=0.5))
+
+    grads = eqx.filter_grad(loss)(scene)
+    kt_grad = grads.objects[1].material.transmissive
+    assert np.all(np.isfinite(kt_grad))
