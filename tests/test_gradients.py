@@ -1,0 +1,51 @@
+"""Gradients of images: attached through refraction, usable by optimistix, and the limits."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import raytrace_jax as rt
+
+
+def test_fit_example_recovers_kr_and_kt(x64):
+    from fit_materials import main
+
+    kr, kt = main(size=24, true=(0.7, 0.8), start=(0.3, 0.45))
+    assert abs(kr - 0.7) < 1e-4 and abs(kt - 0.8) < 1e-4
+
+
+def test_gradient_through_refraction_moves_the_landing_point(x64):
+    """d(colour)/d(index) along a ray through a glass sphere onto a lit floor is not zero and
+    matches finite differences: the refracted ray's landing point moves with the index."""
+    floor = rt.Box(rt.Material(diffuse=0.8), center=(0, -2, 0), size=(40, 0.2, 40))
+    glass = rt.Sphere(rt.Material(transmissive=1.0, index=1.5), center=(0, 0, 0), radius=1.0)
+    light = rt.PointLight((0.0, 3.0, 0.0), 1.0, constant=1.0, quadratic=0.05)
+    scene = rt.Scene(rt.Camera((0, 0, 5), width=2, height=2), (floor, glass), (light,))
+    rays = (np.array([[0.3, 1.4, 5.0]]), np.array([[0.0, -0.2, -1.0]]))  # lands on the floor
+    (check,) = rt.check_gradients(
+        scene, lambda s: (s.objects[1].material.index,), rays=rays, depth=3
+    )
+    assert abs(check.ad) > 1e-3 and check.error < 1e-6, str(check)
+
+
+def test_partition_selects_parameters(x64):
+    """The equinox way: differentiate only a chosen part of the scene."""
+    glass = rt.Sphere(
+        rt.Material(transmissive=0.9, reflective=0.1, index=1.5), center=(0, 0, 0), radius=1.0
+    )
+    wall = rt.Square(rt.Material(diffuse=0.7, emissive=0.1), rt.translate(0, 0, -3) @ rt.scale(9))
+    scene = rt.Scene(
+        rt.Camera((0, 0, 4), width=6, height=6),
+        (glass, wall),
+        (rt.DirectionalLight((0, 0, -1), 1.0),),
+    )
+    spec = jax.tree.map(lambda _: False, scene)
+    spec = eqx.tree_at(
+        lambda s: (s.objects[0].material.index, s.lights[0].color), spec, (True, True)
+    )
+    params, static = eqx.partition(scene, spec)
+    grads = jax.grad(lambda p: jnp.sum(rt.render(eqx.combine(p, static), depth=3)))(params)
+    assert np.isfinite(float(grads.objects[0].material.index))
+    assert np.all(np.asarray(grads.lights[0].color) > 0)
+    assert grads.objects[1].material.diffuse is None  # not selected, not differentiated
