@@ -1,0 +1,75 @@
+"""Closest-hit throughput of the mesh BVH against brute force and, where installed, Embree.
+
+    python benchmarks/bvh_throughput.py [--subdivisions 6] [--rays 65536]
+
+Random rays (origins on a sphere of radius 3, aimed near the centre) against a trimesh icosphere
+(subdivisions 6: 81,920 triangles, as in ../shared/docs/measurements.md). Prints build time,
+Mrays/s (median of 5, float32, this machine) and agreement with Embree's hits (embreex, `bench`
+extra) when it is importable.
+"""
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import trimesh
+
+import raytrace_jax as rt
+from raytrace_jax._intersect import build_groups, intersect, scene_bvh
+
+
+def median_seconds(fn, *args, repeats=5):
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def main(subdivisions: int, n: int):
+    ball = trimesh.creation.icosphere(subdivisions=subdivisions)
+    mesh = rt.TriangleMesh(ball.vertices, ball.faces)
+    rng = np.random.default_rng(0)
+    o = rng.normal(size=(n, 3))
+    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.normal(size=(n, 3)) * 0.5 - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t0 = time.perf_counter()
+    bvh = scene_bvh((mesh,))
+    build = time.perf_counter() - t0
+    groups = build_groups((mesh,), (rt.TriangleMesh,), bvh)
+    closest = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).t)
+    oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
+    seconds = median_seconds(closest, oj, dj)
+    print(f"{len(ball.faces)} triangles, {n} random rays: BVH build {build:.1f} s, "
+          f"{n / seconds / 1e6:.3f} Mrays/s (median of 5)")
+    t = np.asarray(closest(oj, dj))
+    try:
+        import embreex  # noqa: F401
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    except ImportError:
+        print("embreex not installed (pip install '.[bench]'): no Embree comparison")
+        return
+    embree = RayMeshIntersector(ball)
+    t0 = time.perf_counter()
+    locations, index_ray, _ = embree.intersects_location(o, d, multiple_hits=False)
+    embree_seconds = time.perf_counter() - t0
+    t_embree = np.full(n, np.inf)
+    t_embree[index_ray] = np.linalg.norm(locations - o[index_ray], axis=1)
+    same = np.isfinite(t) == np.isfinite(t_embree)
+    both = np.isfinite(t) & np.isfinite(t_embree)
+    print(f"Embree (trimesh wrapper, includes Python overhead): {n / embree_seconds / 1e6:.3f} "
+          f"Mrays/s; ratio {embree_seconds / seconds:.3f}; same hit/miss on {same.mean():.4%}, "
+          f"max relative t difference {np.max(np.abs(t[both] - t_embree[both]) / t_embree[both]):.1e}")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--subdivisions", type=int, default=6)
+    parser.add_argument("--rays", type=int, default=65536)
+    args = parser.parse_args()
+    main(args.subdivisions, args.rays)
