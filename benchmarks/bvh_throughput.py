@@ -45,8 +45,10 @@ def main(subdivisions: int, n: int):
     closest = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).t)
     oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
     seconds = median_seconds(closest, oj, dj)
-    print(f"{len(ball.faces)} triangles, {n} random rays: BVH build {build:.1f} s, "
-          f"{n / seconds / 1e6:.3f} Mrays/s (median of 5)")
+    print(
+        f"{len(ball.faces)} triangles, {n} random rays: BVH build {build:.1f} s, "
+        f"{n / seconds / 1e6:.3f} Mrays/s (median of 5)"
+    )
     t = np.asarray(closest(oj, dj))
     try:
         import embreex  # noqa: F401
@@ -62,9 +64,11 @@ def main(subdivisions: int, n: int):
     t_embree[index_ray] = np.linalg.norm(locations - o[index_ray], axis=1)
     same = np.isfinite(t) == np.isfinite(t_embree)
     both = np.isfinite(t) & np.isfinite(t_embree)
-    print(f"Embree (trimesh wrapper, includes Python overhead): {n / embree_seconds / 1e6:.3f} "
-          f"Mrays/s; ratio {embree_seconds / seconds:.3f}; same hit/miss on {same.mean():.4%}, "
-          f"max relative t difference {np.max(np.abs(t[both] - t_embree[both]) / t_embree[both]):.1e}")
+    print(
+        f"Embree (trimesh wrapper, includes Python overhead): {n / embree_seconds / 1e6:.3f} "
+        f"Mrays/s; ratio {embree_seconds / seconds:.3f}; same hit/miss on {same.mean():.4%}, "
+        f"max relative t difference {np.max(np.abs(t[both] - t_embree[both]) / t_embree[both]):.1e}"
+    )
 
 
 if __name__ == "__main__":

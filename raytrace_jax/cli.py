@@ -3,6 +3,7 @@
 
 import argparse
 import importlib.util
+import os
 import sys
 import time
 from pathlib import Path
@@ -99,7 +100,21 @@ def render_command(args) -> int:
     return 0
 
 
+# XLA:CPU's newer fusion emitters compile this tracer's kernels into code that ran 1.4x (showcase)
+# to 9x (a scene with every primitive kind) slower than the classic emitters; measured with
+# `python benchmarks/xla_cpu_flags.py`. Read when the CPU backend starts, so set before any work.
+CPU_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+
+
+def use_recommended_cpu_flags() -> None:
+    """Add CPU_FLAGS to XLA_FLAGS unless the user chose a value for that flag."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} {CPU_FLAGS}".strip()
+
+
 def main(argv: list[str] | None = None) -> int:
+    use_recommended_cpu_flags()
     parser = argparse.ArgumentParser(prog="raytrace-jax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("demo", help="render the showcase scene")

@@ -1,10 +1,12 @@
-import os
 import sys
 from pathlib import Path
 
 import jax
 import pytest
 
+from raytrace_jax.cli import use_recommended_cpu_flags
+
+use_recommended_cpu_flags()  # as the CLI does (before the first computation starts the backend)
 jax.config.update("jax_debug_nans", True)
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -26,6 +28,3 @@ def shared_path(*parts) -> Path:
     if not path.exists():
         pytest.skip(f"{path} not present")
     return path
-
-
-os.environ.setdefault("JAX_PLATFORMS", "cpu")
