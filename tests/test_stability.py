@@ -66,6 +66,7 @@ def test_index_extremes_match_finite_differences_slow(x64, index):
     test_index_extremes_match_finite_differences(x64, index)
 
 
+@pytest.mark.slow  # tests/test_gradients.py checks an index gradient in the default run
 @pytest.mark.parametrize("index", [1.5])
 def test_index_extremes_match_finite_differences(x64, index):
     scene = _lit_floor(_glass(index))
