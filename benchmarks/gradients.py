@@ -45,7 +45,9 @@ def median_time(fn, *args) -> float:
 
 
 def main(sizes, depth):
-    print("| size | forward s | gradient s | time ratio | forward MB | gradient MB | memory ratio |")
+    print(
+        "| size | forward s | gradient s | time ratio | forward MB | gradient MB | memory ratio |"
+    )
     print("|---|---|---|---|---|---|---|")
     for size in sizes:
         scene = showcase_scene(size, size)
@@ -64,8 +66,11 @@ def main(sizes, depth):
         t_f, t_g = median_time(f, params), median_time(g, params)
         m_f = compiled_bytes(f.lower(params).compile())
         m_g = compiled_bytes(g.lower(params).compile())
-        print(f"| {size} | {t_f:.3f} | {t_g:.3f} | {t_g / t_f:.2f} | {m_f / 2**20:.0f} | "
-              f"{m_g / 2**20:.0f} | {m_g / m_f:.2f} |", flush=True)
+        print(
+            f"| {size} | {t_f:.3f} | {t_g:.3f} | {t_g / t_f:.2f} | {m_f / 2**20:.0f} | "
+            f"{m_g / 2**20:.0f} | {m_g / m_f:.2f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":
