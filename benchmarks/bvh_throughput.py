@@ -42,12 +42,12 @@ def main(subdivisions: int, n: int):
     bvh = scene_bvh((mesh,))
     build = time.perf_counter() - t0
     groups = build_groups((mesh,), (rt.TriangleMesh,), bvh)
+
     def nearest_t(o, d):
         hit = intersect(groups, o, d, 0.0)
         return jnp.where(hit.mask, hit.t, jnp.inf)
 
     closest = jax.jit(nearest_t)
-    )
     oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
     seconds = median_seconds(closest, oj, dj)
     print(
