@@ -7,12 +7,16 @@ byte = floor(255 c), no transfer function.
 
 import os
 import tempfile
+import warnings
 from pathlib import Path
 from typing import Literal
 
-import colour
 import numpy as np
 import OpenImageIO as oiio
+
+with warnings.catch_warnings():  # colour-science warns at import when matplotlib is absent
+    warnings.filterwarnings("ignore", message=".*Matplotlib.*")
+    import colour
 
 FLOAT_FORMATS = {".exr", ".hdr", ".pfm"}
 Encoding = Literal["srgb", "raw"]
