@@ -39,9 +39,3 @@ def check_positive(owner: str, field: str, x) -> None:
     a = concrete(x)
     if a is not None and not np.all(a > 0):
         raise ValueError(f"{owner}.{field} must be > 0, got {a.tolist()}")
-
-
-def check_shape(owner: str, field: str, x: jax.Array, shape: tuple[int, ...]) -> None:
-    """Raise ValueError when `x` does not have `shape`."""
-    if x.shape != shape:
-        raise ValueError(f"{owner}.{field} must have shape {shape}, got {x.shape}")
