@@ -52,7 +52,7 @@ def main(sizes, depth):
     for size in sizes:
         scene = showcase_scene(size, size)
         target = rt.render(scene, depth=depth) * 0.9
-        features = Features.of(jax.tree.map(lambda x: x, scene))
+        features = Features.of(scene)
         params, static = eqx.partition(scene, eqx.is_inexact_array)
 
         def forward(p):

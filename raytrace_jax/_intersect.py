@@ -70,9 +70,7 @@ def build_groups(
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
             w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
             ids = jnp.array([i for i, _ in members], jnp.int32)
-            groups.append(
-                Group(kind.candidates, params if members[0][1].params() else (), w2o, ids)
-            )
+            groups.append(Group(kind.candidates, params, w2o, ids))
     return tuple(groups)
 
 

@@ -85,12 +85,7 @@ def render_command(args) -> int:
         print(f"raytrace-jax: {e}", file=sys.stderr)
         return 2
     raw = args.compat == "ut2026" if args.encoding is None else args.encoding == "raw"
-    t0 = time.perf_counter()
-    image = jax.block_until_ready(render(scene, depth=args.depth, spp=args.spp))
-    first = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    image = jax.block_until_ready(render(scene, depth=args.depth, spp=args.spp))
-    steady = time.perf_counter() - t0
+    image, first, (steady,) = _timed_render(scene, 1, depth=args.depth, spp=args.spp)
     write_image(out, image, encoding="raw" if raw else "srgb")
     print(
         f"{path.name} {scene.camera.width}x{scene.camera.height} depth {args.depth} spp "

@@ -103,8 +103,9 @@ def test_grazing_and_tangent_rays(x64):
     )
     dirs = np.tile([0.0, 0.0, -1.0], (4, 1))
     out, _ = _finite_everything(scene, (origins, dirs))
-    # the exactly tangent ray (disc = 0) misses the sphere and lands on the floor far behind
-    assert out.shape == (4, 3)
+    # the exactly tangent ray (disc = 0) misses the sphere: it sees what it sees without it
+    floor_only = rt.trace_rays(_lit_floor(), origins[1:2], dirs[1:2], depth=3)
+    np.testing.assert_allclose(out[1], np.asarray(floor_only)[0], rtol=1e-12)
 
 
 def test_ray_parallel_to_square_misses(x64):

@@ -25,10 +25,8 @@ class Square(eqx.Module):
     def candidates(params: tuple, o, d):
         """t = -o_z / d_z; a ray parallel to the plane misses."""
         t = safe_div(-o[2], d[2], INF)
-        px, py = (
-            o[0] + jnp.where(jnp.isfinite(t), t, 0.0) * d[0],
-            o[1] + jnp.where(jnp.isfinite(t), t, 0.0) * d[1],
-        )
+        finite_t = jnp.where(jnp.isfinite(t), t, 0.0)
+        px, py = o[0] + finite_t * d[0], o[1] + finite_t * d[1]
         hit = jnp.isfinite(t) & (jnp.abs(px) <= 0.5) & (jnp.abs(py) <= 0.5)
         n = jnp.zeros((1, 3), o.dtype).at[0, 2].set(1.0)
         return first_valid(hit, t)[None], n

@@ -6,7 +6,6 @@ malformed structure raises `SceneError` and no partial scene is returned.
 """
 
 import dataclasses
-import math
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ from .._conventions import LECTURE, UT2026, Conventions
 from .._lights import DirectionalLight, PointLight
 from .._materials import Material
 from .._scene import Scene
-from ..geometry import Box, Cone, Cylinder, Sphere, Square, TriangleMesh
+from ..geometry import Box, Cone, Cylinder, Sphere, Square, TriangleMesh, rotate, scale, translate
 from ._tokens import SceneError, Token, tokenize
 
 
@@ -471,23 +470,17 @@ class _Parser:
             self.expect(",", f"between the arguments of {what}")
             values.append(self.number(f"an argument of {what}"))
             self.expect(",", f"between the arguments of {what}")
-        m = np.eye(4)
         if t.value == "translate":
-            m[:3, 3] = values
+            local = translate(*values)
         elif t.value == "scale":
-            s = values * 3 if len(values) == 1 else values
-            if any(v == 0 for v in s):
+            if any(v == 0 for v in values):
                 raise self.error(f"{what} by zero makes the transform singular", t)
-            m[:3, :3] = np.diag(s)
+            local = scale(*values)
         else:
-            axis, angle = np.array(values[:3]), values[3]
-            length = np.linalg.norm(axis)
-            if length == 0:
+            if not any(values[:3]):
                 raise self.error(f"{what}: the rotation axis is the zero vector", t)
-            x, y, z = axis / length
-            k = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
-            m[:3, :3] = np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * (k @ k)
-        return m
+            local = rotate(values[:3], values[3])
+        return np.asarray(local, dtype=np.float64)
 
     def primitive(self, t: Token, matrix: np.ndarray, material: dict) -> None:
         attrs: dict = {}
