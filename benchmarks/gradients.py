@@ -26,7 +26,7 @@ from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
 from raytrace_jax._scene import Features  # noqa: E402
-from raytrace_jax._tracer import _render  # noqa: E402
+from raytrace_jax._tracer import TraceOptions, render_image  # noqa: E402
 
 
 def compiled_bytes(compiled) -> int:
@@ -52,11 +52,11 @@ def main(sizes, depth):
     for size in sizes:
         scene = showcase_scene(size, size)
         target = rt.render(scene, depth=depth) * 0.9
-        features = Features.of(scene)
+        options = TraceOptions(Features.of(scene), depth, capacity=1.0, threshold=0.0)
         params, static = eqx.partition(scene, eqx.is_inexact_array)
 
         def forward(p):
-            return _render(eqx.combine(p, static), features, None, depth, 1, 1.0, 0.0)[0]
+            return render_image(eqx.combine(p, static), None, options, spp=1)[0]
 
         def loss(p):
             return jnp.sum((forward(p) - target) ** 2)

@@ -1,5 +1,6 @@
 """raytrace_jax: a differentiable, jit-compiled Whitted ray tracer in pure JAX."""
 
+from ._batch import render_batch as render_batch
 from ._camera import Camera as Camera
 from ._conventions import LECTURE as LECTURE
 from ._conventions import UT2026 as UT2026

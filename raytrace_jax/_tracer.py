@@ -4,11 +4,13 @@ The lecture's recursive `traceRay` becomes a loop over ray *levels*: level l hol
 at depth l, with its weight (the product of k_r, k_t along its path), the pixel it belongs to and
 the medium it travels in. Each level is one intersection over its whole batch; the reflected and
 refracted children of its hits are gathered into a fixed-capacity buffer for the next level
-(compaction), so the program grows linearly with depth and the work with the rays that matter.
+(compaction), so every level is the same program (one `lax.scan` body whatever the depth) and the
+work grows with the rays that matter, not with 2^depth.
 """
 
 import functools
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import equinox as eqx
@@ -17,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array, Float, Image
+from ._devices import device_mesh, map_batch
 from ._intersect import build_groups, intersect, scene_bvh
 from ._math import dot, face_forward, reflect, refract, safe_normalize, safe_pow
 from ._scene import Features, Scene
@@ -63,33 +66,47 @@ def ray_epsilon(scene: Scene, dtype) -> Array:
     return RELATIVE_EPSILON * jnp.maximum(scene_extent(scene), jnp.finfo(dtype).tiny)
 
 
+def _pad(rays: Rays, size: int) -> Rays:
+    """Extend a batch with inactive rays to `size`."""
+    extra = size - rays.active.shape[0]
+    return Rays(*(jnp.concatenate([x, jnp.zeros((extra, *x.shape[1:]), x.dtype)]) for x in rays))
+
+
 def _compact(rays: Rays, capacity: int) -> tuple[Rays, Array]:
     """Gather the active rays into the first slots of a buffer of `capacity`; also return how many
     active rays did not fit (they are dropped and must be reported)."""
     count = jnp.sum(rays.active)
-    if rays.active.shape[0] <= capacity:
-        return rays, jnp.zeros((), count.dtype)
     (index,) = jnp.nonzero(rays.active, size=capacity, fill_value=0)
     gathered = Rays(*(x[index] for x in rays))
     kept = gathered._replace(active=jnp.arange(capacity) < count)
-    return kept, jnp.maximum(count - capacity, 0)
+    return kept, jnp.maximum(count - capacity, 0).astype(jnp.int32)
 
 
 def trace(
     scene: Scene,
-    features: Features,
     origins: Array,
     directions: Array,
     pixel: Array,
+    active: Array | None,
     n_pixels: int,
     *,
+    features: Features,
     depth: int,
     capacity: float,
     threshold: float,
     bvh=None,
 ) -> tuple[Float[Array, "n_pixels 3"], Array]:
     """Sum of the colours of all ray paths into their pixels, (n_pixels, 3), and the number of
-    rays dropped because a level's buffer was full. `bvh` accelerates the mesh group."""
+    rays dropped because a level's buffer was full. Rays (n,) start at `origins` along unit
+    `directions` towards `pixel`; `active` marks those to trace (None: all). `bvh` accelerates the
+    mesh group.
+
+    With a finite `capacity` every level runs on a buffer of the same shape (the primary rays are
+    padded to it, or compacted into it after level 0 when `capacity < 1`), so the levels are one
+    `lax.scan`: one compiled body whatever the depth, rematerialised (`jax.checkpoint`) in the
+    backward pass so a gradient keeps only each level's rays. `capacity=inf` unrolls the dense,
+    uncompacted tree instead (buffers of 2^l N rays): the baseline the benchmarks compare with.
+    """
     dtype = origins.dtype
     conv = scene.conventions
     absorb = conv.transmission == "absorb"
@@ -100,19 +117,18 @@ def trace(
     may_reflect = jnp.asarray(features.may_reflect)
     may_transmit = jnp.asarray(features.may_transmit)
     n = origins.shape[0]
-    cap = max(1, math.ceil(capacity * n))
+    dense = math.isinf(capacity)
 
     ones = jnp.ones((n, 3), dtype)
-    rays = Rays(origins, directions, ones, ones, pixel, jnp.ones(n, bool))
+    active = jnp.ones(n, bool) if active is None else active
+    rays = Rays(origins, directions, ones, ones, pixel, active)
     image = jnp.zeros((n_pixels, 3), dtype)
-    dropped = jnp.zeros((), jnp.int32)
-    tmin = 0.0
-    for level in range(depth + 1):
-        if not groups:
-            image = image.at[rays.pixel].add(
-                jnp.where(rays.active[:, None], rays.weight * scene.background, 0.0)
-            )
-            break
+    no_drops = jnp.zeros((), jnp.int32)
+    if not groups:
+        return image.at[pixel].add(jnp.where(active[:, None], scene.background, 0.0)), no_drops
+
+    def level(rays: Rays, tmin) -> tuple[Array, Rays | None]:
+        """One level: the colour (m, 3) each ray brings to its pixel, and its children (2m or m)."""
         hit = intersect(groups, rays.origin, rays.direction, tmin)
         live = rays.active & hit.mask
         weight = rays.weight
@@ -140,9 +156,6 @@ def trace(
             weight * local,
             jnp.where(rays.active[:, None], rays.weight * scene.background, 0.0),
         )
-        image = image.at[rays.pixel].add(colour)
-        if level == depth:
-            break
 
         def spawn(origin, direction, child_weight, medium, mask):
             if threshold > 0:
@@ -176,72 +189,104 @@ def trace(
                 )
             )
         if not children:
-            break
-        rays = Rays(*(jnp.concatenate(x) for x in zip(*children)))
-        rays, lost = _compact(rays, cap)
-        dropped = dropped + lost.astype(dropped.dtype)
-        tmin = eps
+            return colour, None
+        return colour, Rays(*(jnp.concatenate(x) for x in zip(*children)))
+
+    if not (features.reflection or features.refraction):
+        depth = 0
+    if dense or depth == 0:
+        colour, children = level(rays, 0.0)
+        image = image.at[rays.pixel].add(colour)
+        for _ in range(depth):
+            rays = children
+            colour, children = level(rays, eps)
+            image = image.at[rays.pixel].add(colour)
+        return image, no_drops
+
+    cap = max(1, math.ceil(capacity * n))
+    tmins = jnp.full(depth + 1, eps).at[0].set(0.0)  # primary rays start at the eye
+    if cap >= n:  # the primary rays fit the buffer: every level is the same program
+        rays, dropped = _pad(rays, cap), no_drops
+    else:
+        colour, children = level(rays, 0.0)
+        image = image.at[rays.pixel].add(colour)
+        rays, dropped = _compact(children, cap)
+        tmins = tmins[1:]
+
+    @jax.checkpoint
+    def body(carry, xs):
+        image, rays, dropped = carry
+        tmin, last = xs
+        colour, children = level(rays, tmin)
+        image = image.at[rays.pixel].add(colour)
+        children, lost = _compact(children._replace(active=children.active & ~last), cap)
+        return (image, children, dropped + lost), None
+
+    last = jnp.arange(tmins.shape[0]) == tmins.shape[0] - 1  # the deepest children are not traced
+    (image, _, dropped), _ = jax.lax.scan(body, (image, rays, dropped), (tmins, last))
     return image, dropped
 
 
-_STATIC = ("features", "depth", "spp", "capacity", "threshold")
+class TraceOptions(NamedTuple):
+    """The static settings of a compiled render (hashable: a jit static argument)."""
+
+    features: Features
+    depth: int
+    capacity: float
+    threshold: float
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
-def _render(
-    scene: Scene, features: Features, bvh, depth: int, spp: int, capacity: float, threshold: float
-) -> tuple[Image, Array]:
-    cam = scene.camera
+def _row_blocks(cam, spp: int, blocks: int):
+    """Primary rays dealt to `blocks` devices by image row, round-robin (each gets a share of the
+    busy and the empty parts of the image): origins, directions, pixels and the active mask, each
+    with a leading axis of `blocks`; rows padding the last round are inactive."""
     origins, directions, pixel = cam.primary_rays(spp)
-    total, dropped = trace(
-        scene,
-        features,
-        origins,
-        directions,
-        pixel,
-        cam.width * cam.height,
-        depth=depth,
-        capacity=capacity,
-        threshold=threshold,
-        bvh=bvh,
-    )
+    rows = -(-cam.height // blocks) * blocks
+    per_row = cam.width * spp
+    active = jnp.arange(rows * per_row) < origins.shape[0]
+
+    def deal(x):
+        x = jnp.concatenate([x, jnp.repeat(x[:1], rows * per_row - x.shape[0], axis=0)])
+        x = x.reshape(rows // blocks, blocks, per_row, *x.shape[1:])
+        return jnp.swapaxes(x, 0, 1).reshape(blocks, (rows // blocks) * per_row, *x.shape[3:])
+
+    return tuple(deal(x) for x in (origins, directions, pixel, active))
+
+
+def render_image(scene: Scene, bvh, options: TraceOptions, spp: int, mesh=None):
+    """The traced body of `render`: the image (height, width, 3) and the rays dropped; with a
+    device `mesh`, the image rows are spread over its devices."""
+    cam = scene.camera
+    n_pixels = cam.width * cam.height
+
+    def run(rays, shared):
+        scene, bvh = shared
+        return trace(scene, *rays, n_pixels, bvh=bvh, **options._asdict())
+
+    blocks = 1 if mesh is None else mesh.devices.size
+    if mesh is None:
+        total, dropped = run((*cam.primary_rays(spp), None), (scene, bvh))
+    else:
+        totals, dropped = map_batch(run, _row_blocks(cam, spp, blocks), (scene, bvh), blocks, mesh)
+        total, dropped = jnp.sum(totals, axis=0), jnp.max(dropped)
     return (total / spp).reshape(cam.height, cam.width, 3), dropped
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
-def _trace_rays(
-    scene: Scene,
-    features: Features,
-    bvh,
-    origins,
-    directions,
-    depth: int,
-    spp: int,
-    capacity: float,
-    threshold: float,
-) -> tuple[Array, Array]:
+_render = jax.jit(render_image, static_argnames=("options", "spp", "mesh"))
+
+
+@functools.partial(jax.jit, static_argnames=("options",))
+def _trace_rays(scene: Scene, bvh, origins, directions, options: TraceOptions):
     n = origins.shape[0]
-    return trace(
-        scene,
-        features,
-        origins,
-        directions,
-        jnp.arange(n),
-        n,
-        depth=depth,
-        capacity=capacity,
-        threshold=threshold,
-        bvh=bvh,
-    )
+    return trace(scene, origins, directions, jnp.arange(n), None, n, bvh=bvh, **options._asdict())
 
 
-def _run(fn, scene: Scene, accelerate: bool, capacity: float, **options):
-    """Call a compiled tracer; on buffer overflow retry with twice the capacity (host values), or
-    raise under an outer transformation (jit, grad) where the count cannot be read."""
-    features = Features.of(scene)
-    bvh = scene_bvh(scene.objects) if accelerate else None
+def run_with_retry(call, capacity: float):
+    """`call(capacity) -> (result, dropped)`; on a buffer overflow retry with twice the capacity
+    (host values), or raise under an outer transformation (jit, grad, vmap) where the count of
+    dropped rays cannot be read."""
     while True:
-        result, dropped = fn(scene, features, bvh, capacity=capacity, **options)
+        result, dropped = call(capacity)
         if isinstance(dropped, jax.core.Tracer):
             return eqx.error_if(
                 result, dropped > 0, "ray buffer overflow: raise `capacity` (rays were dropped)"
@@ -259,6 +304,7 @@ def render(
     capacity: float = 1.0,
     threshold: float = 0.0,
     accelerate: bool = True,
+    devices: Sequence[jax.Device] | None = None,
 ) -> Image:
     """Render `scene` as one compiled XLA program.
 
@@ -269,12 +315,21 @@ def render(
       retried with twice the capacity, never silently dropped.
     - `threshold`: rays whose path weight falls below it (all channels) are not traced.
     - `accelerate`: use a BVH for meshes with many triangles (else every triangle is tested).
+    - `devices`: spread the image rows over these devices (e.g. `jax.devices()`); None: one device.
 
     **Returns:** linear RGB, shape (height, width, 3), row 0 at the top.
     """
-    _check_options(depth, capacity, threshold)
+    check_options(depth, capacity, threshold)
     scene.camera.sample_offsets(spp)  # validates spp before tracing
-    return _run(_render, scene, accelerate, capacity, depth=depth, spp=spp, threshold=threshold)
+    features = Features.of(scene)
+    bvh = scene_bvh(scene.objects) if accelerate else None
+    mesh = device_mesh(devices)
+
+    def call(capacity):
+        options = TraceOptions(features, depth, capacity, threshold)
+        return _render(scene, bvh, options, spp, mesh)
+
+    return run_with_retry(call, capacity)
 
 
 def trace_rays(
@@ -288,7 +343,7 @@ def trace_rays(
     accelerate: bool = True,
 ) -> Float[Array, "n 3"]:
     """Colours (n, 3) seen along the given rays (directions are normalised here)."""
-    _check_options(depth, capacity, threshold)
+    check_options(depth, capacity, threshold)
     dtype = jnp.result_type(float)
     origins = jnp.asarray(origins, dtype).reshape(-1, 3)
     directions = jnp.asarray(directions, dtype).reshape(-1, 3)
@@ -296,11 +351,19 @@ def trace_rays(
         raise ValueError(
             f"trace_rays: origins {origins.shape} and directions {directions.shape} differ in shape"
         )
-    run = functools.partial(_trace_rays, origins=origins, directions=safe_normalize(directions))
-    return _run(run, scene, accelerate, capacity, depth=depth, spp=1, threshold=threshold)
+    features = Features.of(scene)
+    bvh = scene_bvh(scene.objects) if accelerate else None
+    directions = safe_normalize(directions)
+
+    def call(capacity):
+        options = TraceOptions(features, depth, capacity, threshold)
+        return _trace_rays(scene, bvh, origins, directions, options)
+
+    return run_with_retry(call, capacity)
 
 
-def _check_options(depth, capacity, threshold):
+def check_options(depth, capacity, threshold):
+    """Validate the render options on the host, before anything is traced."""
     if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 0:
         raise ValueError(f"depth must be an integer >= 0, got {depth!r}")
     if not capacity > 0:

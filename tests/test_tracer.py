@@ -164,34 +164,49 @@ def test_showcase_float32_matches_float64():
     assert rmse(single, double) < 1e-4
 
 
-def _equation_count(jaxpr) -> int:
+def _equation_count(jaxpr: jax.extend.core.Jaxpr) -> int:
+    """Equations in a jaxpr, counting those of sub-jaxprs (scan, cond, checkpoint, pjit)."""
     total = 0
     for eqn in jaxpr.eqns:
         total += 1
         for value in eqn.params.values():
             for sub in value if isinstance(value, (list, tuple)) else (value,):
-                inner = getattr(sub, "jaxpr", None)
-                if inner is not None:
-                    total += _equation_count(getattr(inner, "jaxpr", inner))
+                if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                    sub = sub.jaxpr
+                if isinstance(sub, jax.extend.core.Jaxpr):
+                    total += _equation_count(sub)
     return total
 
 
-def test_program_grows_linearly_with_depth():
+def test_program_size_does_not_grow_with_depth():
     from showcase import showcase_scene
 
     scene = showcase_scene(8, 8)
     features = Features.of(scene)
     o, d, pix = scene.camera.primary_rays()
 
-    def count(depth):
-        fn = lambda s: trace(s, features, o, d, pix, 64, depth=depth, capacity=1.0, threshold=0.0)
+    def count(depth, capacity):
+        options = dict(features=features, depth=depth, capacity=capacity, threshold=0.0)
+        fn = lambda s: trace(s, o, d, pix, None, 64, **options)
         return _equation_count(jax.make_jaxpr(fn)(scene).jaxpr)
 
-    counts = [count(depth) for depth in range(1, 7)]
-    steps = np.diff(counts)
-    # every level after the first compacted one adds the same program (not 2^depth)
-    assert np.all(steps[1:] == steps[1]), counts
-    assert counts[-1] < 7 * counts[0], counts
+    # compacted levels are one scan body: the program is the same for every depth >= 1
+    compacted = [count(depth, 1.0) for depth in range(1, 6)]
+    assert len(set(compacted)) == 1, compacted
+    # with capacity < 1 the primary level is compacted into the smaller buffer: one more body
+    assert count(3, 0.5) == count(5, 0.5) < 2.2 * compacted[0]
+    # the dense, uncompacted tree unrolls one program per level
+    dense = np.array([count(depth, math.inf) for depth in range(0, 4)])
+    assert np.all(np.diff(dense) > 0.8 * dense[0]), dense
+
+
+def test_dense_and_compacted_trees_agree(x64):
+    from showcase import showcase_scene
+
+    scene = showcase_scene(24, 24)
+    compacted = rt.render(scene, depth=4)
+    np.testing.assert_allclose(rt.render(scene, depth=4, capacity=math.inf), compacted, atol=1e-12)
+    np.testing.assert_allclose(rt.render(scene, depth=4, capacity=0.3), compacted, atol=1e-12)
 
 
 def test_spp_is_deterministic_and_box_filtered(x64):

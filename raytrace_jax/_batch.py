@@ -1,0 +1,111 @@
+"""Many variants of one scene in one program: `render_batch`, vmapped and sharded over devices.
+
+The scenes must share their structure (the same kinds of objects and lights in the same order,
+camera size and conventions); their float leaves may differ. Leaves equal in every scene are
+given whole to each element, the others are stacked along a batch axis, so a batch of camera
+views of one mesh holds the mesh once.
+"""
+
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._custom_types import Array, Float
+from ._devices import device_mesh, map_batch
+from ._intersect import scene_bvh
+from ._scene import Features, Scene
+from ._tracer import TraceOptions, check_options, render_image, run_with_retry
+from .geometry import TriangleMesh
+
+
+def _same(leaves: list) -> bool:
+    first = leaves[0]
+    if all(x is first for x in leaves):
+        return True
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return False
+    return all(np.array_equal(np.asarray(x), np.asarray(first)) for x in leaves[1:])
+
+
+def _split(scenes: list[Scene]):
+    """(stacked leaves that differ, leaves shared by all, which leaves are stacked, treedef)."""
+    flat = [jax.tree.flatten(s) for s in scenes]
+    treedef = flat[0][1]
+    for i, (_, other) in enumerate(flat[1:], start=1):
+        if other != treedef:
+            raise ValueError(
+                f"render_batch: scenes[{i}] differs from scenes[0] in structure (the objects and "
+                "lights, their kinds and order, the camera's size and sampling, the conventions)"
+            )
+    columns = list(zip(*(leaves for leaves, _ in flat)))
+    stacked = tuple(not _same(list(column)) for column in columns)
+    batched = [jnp.stack(c) for c, s in zip(columns, stacked) if s]
+    shared = [c[0] for c, s in zip(columns, stacked) if not s]
+    return batched, shared, stacked, treedef
+
+
+def _merge(batched, shared, stacked, treedef) -> Scene:
+    batched, shared = iter(batched), iter(shared)
+    return jax.tree.unflatten(treedef, [next(batched) if s else next(shared) for s in stacked])
+
+
+def _union(features: list[Features]) -> Features:
+    """Features covering every scene of the batch: a branch is compiled if any scene needs it."""
+    first = features[0]
+    return Features(
+        kinds=first.kinds,
+        may_reflect=tuple(map(any, zip(*(f.may_reflect for f in features)))),
+        may_transmit=tuple(map(any, zip(*(f.may_transmit for f in features)))),
+        n_lights=first.n_lights,
+    )
+
+
+def _render_stacked(batched, shared, stacked, treedef, size, bvh, options, spp, mesh):
+    def one(batched, shared):
+        scene = _merge(batched, shared, stacked, treedef)
+        return render_image(scene, bvh, options, spp)
+
+    images, dropped = map_batch(one, batched, shared, size, mesh)
+    return images, jnp.max(dropped)
+
+
+_compiled = jax.jit(
+    _render_stacked, static_argnames=("stacked", "treedef", "size", "options", "spp", "mesh")
+)
+
+
+def render_batch(
+    scenes: Sequence[Scene],
+    *,
+    depth: int = 5,
+    spp: int = 1,
+    capacity: float = 1.0,
+    threshold: float = 0.0,
+    accelerate: bool = True,
+    devices: Sequence[jax.Device] | None = None,
+) -> Float[Array, "batch height width 3"]:
+    """Render scenes of one structure as one vmapped XLA program, (batch, height, width, 3).
+
+    Options as for `render`; `devices` (e.g. `jax.devices()`) shards the batch over them, each
+    device rendering its share of the scenes (the batch is padded to a multiple of their number).
+    Differentiable like `render`: the scenes may be built from traced parameters.
+    """
+    scenes = list(scenes)
+    if not scenes or not all(isinstance(s, Scene) for s in scenes):
+        raise ValueError("render_batch: give a non-empty sequence of Scene")
+    check_options(depth, capacity, threshold)
+    scenes[0].camera.sample_offsets(spp)
+    batched, shared, stacked, treedef = _split(scenes)
+    features = _union([Features.of(s) for s in scenes])
+    meshes = [[o for o in s.objects if isinstance(o, TriangleMesh)] for s in scenes]
+    same_meshes = all(_same(list(c)) for c in zip(*(jax.tree.leaves(m) for m in meshes)))
+    bvh = scene_bvh(scenes[0].objects) if accelerate and same_meshes else None
+    mesh = device_mesh(devices)
+
+    def call(capacity):
+        options = TraceOptions(features, depth, capacity, threshold)
+        return _compiled(batched, shared, stacked, treedef, len(scenes), bvh, options, spp, mesh)
+
+    return run_with_retry(call, capacity)

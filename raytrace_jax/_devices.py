@@ -1,0 +1,57 @@
+"""Spreading a batch over devices: a vmap whose leading axis is sharded with `jax.shard_map`.
+
+Every batch element (a scene of `render_batch`, a block of image rows of `render`) is independent,
+so each device runs the vmapped program on its own slice of the batch and nothing is communicated
+until the results are gathered. Multi-host: call `jax.distributed.initialize()` in every process
+first; `jax.devices()` then lists the devices of all hosts and the same code runs unchanged.
+"""
+
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+AXIS = "batch"
+
+
+def device_mesh(devices: Sequence[jax.Device] | None) -> Mesh | None:
+    """A one-axis mesh over `devices` (None or a single device: no sharding)."""
+    if devices is None:
+        return None
+    devices = list(devices)
+    if not devices or not all(isinstance(d, jax.Device) for d in devices):
+        raise ValueError(f"devices must be a non-empty sequence of jax devices, got {devices!r}")
+    if len(set(devices)) != len(devices):
+        raise ValueError("devices: each device may be given once")
+    return None if len(devices) == 1 else Mesh(np.array(devices), (AXIS,))
+
+
+def _pad_to(x, size: int):
+    """Repeat the last element along the leading axis to reach `size` (results are cut off)."""
+    extra = size - x.shape[0]
+    return x if extra == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+
+
+def map_batch(fn: Callable, batched, shared, size: int, mesh: Mesh | None):
+    """`vmap(fn, in_axes=(0, None))(batched, shared)` over a batch of `size`, the batch axis
+    sharded over `mesh`.
+
+    `batched` is a pytree whose leaves share a leading batch axis of `size` (it may have none);
+    `shared` is given whole to every element. The batch is padded to a multiple of the device
+    count and cut back after.
+    """
+    if mesh is None:
+        return jax.vmap(fn, in_axes=(0, None), axis_size=size)(batched, shared)
+    devices = mesh.devices.size
+    local = -(-size // devices)
+    padded = jax.tree.map(lambda x: _pad_to(x, local * devices), batched)
+    sharded = jax.shard_map(
+        jax.vmap(fn, in_axes=(0, None), axis_size=local),
+        mesh=mesh,
+        in_specs=(PartitionSpec(AXIS), PartitionSpec()),
+        out_specs=PartitionSpec(AXIS),
+        check_vma=False,  # the tracer's loop carries start replicated (constants) and vary after
+    )
+    return jax.tree.map(lambda y: y[:size], sharded(padded, shared))

@@ -1,0 +1,106 @@
+"""Batches of scenes (vmap) and sharding over devices: the same images and gradients as one by one.
+
+The suite runs with four host CPU devices (`jax_num_cpu_devices` in conftest.py, the same as
+`XLA_FLAGS=--xla_force_host_platform_device_count=4`).
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from showcase import showcase_scene
+
+import raytrace_jax as rt
+
+DEPTH = 3
+mirror_kr = lambda s: s.objects[2].material.reflective
+eye = lambda s: s.camera.position
+
+
+def _variants(factors, size=(20, 14)):
+    """Showcase scenes with the mirror's k_r scaled and the eye moved: (scenes, base)."""
+    base = showcase_scene(*size)
+    scenes = [
+        eqx.tree_at(
+            lambda s: (mirror_kr(s), eye(s)),
+            base,
+            (mirror_kr(base) * f, eye(base) + jnp.array([f - 0.5, 0.0, 0.0])),
+        )
+        for f in factors
+    ]
+    return scenes, base
+
+
+def test_four_devices_are_visible():
+    assert len(jax.devices()) == 4
+
+
+def test_batch_equals_one_render_per_scene(x64):
+    scenes, _ = _variants([0.2, 0.6, 1.0])
+    batch = rt.render_batch(scenes, depth=DEPTH)
+    assert batch.shape == (3, 14, 20, 3)
+    for image, scene in zip(batch, scenes):
+        np.testing.assert_allclose(image, rt.render(scene, depth=DEPTH), rtol=0, atol=1e-12)
+    assert np.ptp(np.asarray(batch), axis=0).max() > 0.05  # the variants really differ
+
+
+def test_vmap_of_render_equals_render_batch(x64):
+    scenes, base = _variants([0.3, 0.9])
+
+    def one(f):
+        return rt.render(eqx.tree_at(mirror_kr, base, mirror_kr(base) * f), depth=DEPTH)
+
+    mapped = jax.vmap(one)(jnp.array([0.3, 0.9]))
+    kr_only = [eqx.tree_at(mirror_kr, base, mirror_kr(base) * f) for f in (0.3, 0.9)]
+    np.testing.assert_allclose(mapped, rt.render_batch(kr_only, depth=DEPTH), atol=1e-12)
+
+
+def test_sharded_batch_equals_unsharded(x64):
+    scenes, _ = _variants([0.1, 0.4, 0.7, 0.8, 1.0])  # 5 scenes on 4 devices: padded
+    sharded = rt.render_batch(scenes, depth=DEPTH, devices=jax.devices())
+    np.testing.assert_allclose(sharded, rt.render_batch(scenes, depth=DEPTH), atol=1e-12)
+
+
+def test_rows_sharded_render_equals_render(x64):
+    scene = showcase_scene(22, 13)  # 13 rows on 4 devices: the last round is padded
+    for spp in (1, 4):
+        sharded = rt.render(scene, depth=DEPTH, spp=spp, devices=jax.devices())
+        np.testing.assert_allclose(sharded, rt.render(scene, depth=DEPTH, spp=spp), atol=1e-12)
+
+
+def test_gradient_through_a_sharded_batch_equals_unsharded(x64):
+    _, base = _variants([])
+    target = rt.render(base, depth=DEPTH)
+
+    def loss(factors, devices):
+        scenes = [eqx.tree_at(mirror_kr, base, mirror_kr(base) * f) for f in factors]
+        return jnp.sum((rt.render_batch(scenes, depth=DEPTH, devices=devices) - target) ** 2)
+
+    factors = jnp.array([0.3, 0.6, 1.4])
+    unsharded = jax.grad(loss)(factors, None)
+    sharded = jax.grad(loss)(factors, tuple(jax.devices()))
+    np.testing.assert_allclose(sharded, unsharded, rtol=1e-10)
+    assert unsharded[0] < 0 < unsharded[2]  # too dull below 1, too bright above
+
+
+def test_leaves_equal_in_every_scene_are_not_stacked():
+    from raytrace_jax._batch import _split
+
+    scenes, base = _variants([0.2, 0.5])
+    batched, shared, stacked, _ = _split(scenes)
+    assert len(batched) == 2  # the mirror's k_r and the eye
+    assert sum(stacked) == 2 and len(shared) == len(jax.tree.leaves(base)) - 2
+
+
+def test_bad_batches_are_refused():
+    scenes, base = _variants([0.5])
+    other = rt.Scene(base.camera, base.objects[:-1], base.lights)
+    with pytest.raises(ValueError, match=r"scenes\[1\] differs"):
+        rt.render_batch([base, other], depth=1)
+    with pytest.raises(ValueError, match="non-empty sequence of Scene"):
+        rt.render_batch([], depth=1)
+    with pytest.raises(ValueError, match="devices"):
+        rt.render_batch(scenes, depth=1, devices=[])
+    with pytest.raises(ValueError, match="once"):
+        rt.render(base, depth=1, devices=[jax.devices()[0]] * 2)
