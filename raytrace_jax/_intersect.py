@@ -15,6 +15,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.ad_checkpoint import checkpoint_name
 
 from ._custom_types import Array, Float, Int
 from ._math import safe_normalize, safe_pow, transform_normal, transform_point, transform_vector
@@ -197,7 +198,7 @@ def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
 def intersect(groups: tuple[Group, ...], o: Array, d: Array, tmin) -> Hit:
     """The closest hit beyond `tmin` of each ray (origins o and unit directions d, (n, 3))."""
     n = o.shape[0]
-    best = [_closest_item(g, o, d, tmin) for g in groups]
+    best = [checkpoint_name(_closest_item(g, o, d, tmin), "closest") for g in groups]
     t_all = jnp.stack([b[0] for b in best])
     winner = jnp.argmin(t_all, axis=0)
     mask = jnp.isfinite(jnp.min(t_all, axis=0))

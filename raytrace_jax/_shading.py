@@ -6,10 +6,12 @@ with f the point-light distance attenuation min(1, 1 / (a + b d + c d^2)) and S 
 transmittance along the ray to the light.
 """
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.ad_checkpoint import checkpoint_name
 
 from ._conventions import Conventions
 from ._custom_types import Array
@@ -18,6 +20,8 @@ from ._lights import PointLight
 from ._math import dot, norm, safe_div, safe_normalize, safe_pow
 
 INF = float("inf")
+# a light's shading is recomputed in the backward pass, but not its shadow ray's search
+KEEP_SHADOWS = jax.checkpoint_policies.save_only_these_names("shadow")
 
 
 class Materials(NamedTuple):
@@ -91,6 +95,7 @@ def shade(
     shadows = conventions.shadows if transmissive_shadows else "opaque"
     absorb = transmissive_shadows and conventions.transmission == "absorb"
 
+    @functools.partial(jax.checkpoint, policy=KEEP_SHADOWS)
     def one_light(total, light: Lights):
         to_light = light.position - p
         dist = norm(to_light)
@@ -106,6 +111,7 @@ def shade(
         shadow = transmittance(
             groups, transmissive, p + eps * side, l_dir, tmax, eps, shadows=shadows, absorb=absorb
         )
+        shadow = checkpoint_name(shadow, "shadow")
         if conventions.diffuse == "two_sided":
             lambert = jnp.abs(n_dot_l)
         else:

@@ -82,6 +82,9 @@ def _compact(rays: Rays, capacity: int) -> tuple[Rays, Array]:
     return kept, jnp.maximum(count - capacity, 0).astype(jnp.int32)
 
 
+_KEEP_SEARCHES = jax.checkpoint_policies.save_only_these_names("closest", "shadow")
+
+
 def trace(
     scene: Scene,
     origins: Array,
@@ -213,7 +216,9 @@ def trace(
         rays, dropped = _compact(children, cap)
         tmins = tmins[1:]
 
-    @jax.checkpoint
+    # in the backward pass each level is recomputed, except the searches (which object a ray or a
+    # shadow ray meets), whose results are kept: they have no gradient and cost most of the forward
+    @functools.partial(jax.checkpoint, policy=_KEEP_SEARCHES)
     def body(carry, xs):
         image, rays, dropped = carry
         tmin, last = xs
@@ -263,10 +268,10 @@ def render_image(scene: Scene, bvh, options: TraceOptions, spp: int, mesh=None):
         scene, bvh = shared
         return trace(scene, *rays, n_pixels, bvh=bvh, **options._asdict())
 
-    blocks = 1 if mesh is None else mesh.devices.size
     if mesh is None:
         total, dropped = run((*cam.primary_rays(spp), None), (scene, bvh))
     else:
+        blocks = mesh.devices.size
         totals, dropped = map_batch(run, _row_blocks(cam, spp, blocks), (scene, bvh), blocks, mesh)
         total, dropped = jnp.sum(totals, axis=0), jnp.max(dropped)
     return (total / spp).reshape(cam.height, cam.width, 3), dropped

@@ -1,0 +1,222 @@
+"""Against Mitsuba 3 on this machine, in one run: time to a given error, and ray-cast throughput.
+
+    python benchmarks/vs_mitsuba.py [--size 256] [--out benchmarks/out]
+
+Needs the `bench` extra plus Mitsuba (`pip install mitsuba`; its CPU variant `llvm_ad_rgb` needs
+libLLVM >= 17, e.g. `apt-get install libllvm19`, found through DRJIT_LIBLLVM_PATH).
+
+1. The showcase's geometry (ground, back wall, mirror, glass and diffuse spheres, a point light) in
+   our Whitted tracer and in Mitsuba's path tracer (max_depth 6). The two solve different light
+   transport, so each is measured against its own converged image: ours float64, depth 10, spp 64;
+   Mitsuba's 1024 spp. For each, RMSE and steady-state time per sample count, and the time to
+   reach RMSE 0.02, 0.01 and 0.005 (interpolated in log-log; '-' if not reached).
+2. Closest-hit ray casts on a UV sphere of about 100k triangles: our BVH, Mitsuba's `ray_intersect`
+   and Embree (embreex), Mrays/s on the same random rays, and how often their hits agree.
+"""
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from raytrace_jax.cli import use_recommended_cpu_flags
+
+use_recommended_cpu_flags()
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "examples"))
+
+from showcase import showcase_scene  # noqa: E402
+
+import raytrace_jax as rt  # noqa: E402
+
+TARGETS = (0.02, 0.01, 0.005)
+
+
+def mitsuba():
+    os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
+    import mitsuba as mi
+
+    mi.set_variant("llvm_ad_rgb")
+    return mi
+
+
+def median(fn, repeats=3):
+    fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def mitsuba_scene(mi, size: int):
+    """The showcase in Mitsuba: rectangles span [-1, 1]^2, so half our squares' scales."""
+    T = mi.ScalarTransform4f
+    rgb = lambda *v: {"type": "rgb", "value": list(v)}
+    return mi.load_dict(
+        {
+            "type": "scene",
+            "integrator": {"type": "path", "max_depth": 6},
+            "sensor": {
+                "type": "perspective",
+                "fov": 45,
+                "fov_axis": "y",
+                "to_world": T().look_at(origin=[0, 1.3, 6], target=[0, -0.2, -0.5], up=[0, 1, 0]),
+                "film": {
+                    "type": "hdrfilm",
+                    "width": size,
+                    "height": size,
+                    "rfilter": {"type": "box"},
+                    "pixel_format": "rgb",
+                    "component_format": "float32",
+                },
+                "sampler": {"type": "independent"},
+            },
+            "ground": {
+                "type": "rectangle",
+                "to_world": T().translate([0, -1, 0]).rotate([1, 0, 0], -90).scale(12),
+                "bsdf": {"type": "diffuse", "reflectance": rgb(0.6, 0.6, 0.6)},
+            },
+            "back": {
+                "type": "rectangle",
+                "to_world": T().translate([0, 5, -8]).scale([12, 6, 1]),
+                "bsdf": {"type": "diffuse", "reflectance": rgb(0.25, 0.35, 0.55)},
+            },
+            "mirror": {
+                "type": "sphere",
+                "center": [-1.6, 0.0, -1.5],
+                "radius": 1.0,
+                "bsdf": {"type": "conductor"},
+            },
+            "glass": {
+                "type": "sphere",
+                "center": [0.55, -0.2, 0.4],
+                "radius": 0.8,
+                "bsdf": {"type": "dielectric", "int_ior": 1.5},
+            },
+            "diffuse": {
+                "type": "sphere",
+                "center": [1.9, -0.35, -1.6],
+                "radius": 0.65,
+                "bsdf": {"type": "diffuse", "reflectance": rgb(0.8, 0.2, 0.15)},
+            },
+            "light": {"type": "point", "position": [4, 6, 5], "intensity": rgb(30, 28, 26)},
+        }
+    )
+
+
+def time_to(errors: dict[int, tuple[float, float]], target: float) -> str:
+    """Seconds to reach `target` RMSE, interpolated in log-log between measured sample counts."""
+    pts = sorted(errors.values())  # (seconds, rmse) by time
+    for (t0, e0), (t1, e1) in zip(pts, pts[1:]):
+        if e0 <= target:
+            return f"{t0:.3f}"
+        if e1 <= target:
+            a = (math.log(target) - math.log(e0)) / (math.log(e1) - math.log(e0))
+            return f"{math.exp(math.log(t0) + a * (math.log(t1) - math.log(t0))):.3f}"
+    return f"{pts[0][0]:.3f}" if pts and pts[0][1] <= target else "-"
+
+
+def rmse(a, b) -> float:
+    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
+
+
+def convergence(size: int):
+    mi = mitsuba()
+    print(f"## Time to error, {size}x{size}, {os.cpu_count()} cores\n", flush=True)
+    with jax.enable_x64(True):
+        ours_ref = np.asarray(rt.render(showcase_scene(size, size), depth=10, spp=64))
+    scene = showcase_scene(size, size)
+    ours = {}
+    for spp in (1, 4, 9, 16, 36):
+        render = lambda spp=spp: jax.block_until_ready(rt.render(scene, depth=5, spp=spp))
+        ours[spp] = (median(render), rmse(render(), ours_ref))
+    mscene = mitsuba_scene(mi, size)
+    theirs_ref = np.asarray(mi.render(mscene, spp=1024, seed=99))
+    theirs = {}
+    for spp in (1, 4, 16, 64, 256):
+        render = lambda spp=spp: np.asarray(mi.render(mscene, spp=spp, seed=7))
+        theirs[spp] = (median(render), rmse(render(), theirs_ref))
+    print("| renderer | spp | steady s | RMSE vs own converged image |\n|---|---|---|---|")
+    for name, table in (("raytrace_jax Whitted, depth 5, f32", ours), ("Mitsuba path", theirs)):
+        for spp, (t, e) in table.items():
+            print(f"| {name} | {spp} | {t:.3f} | {e:.2e} |")
+    print("\n| renderer | " + " | ".join(f"s to RMSE {x}" for x in TARGETS) + " |")
+    print("|---|" + "---|" * len(TARGETS))
+    for name, table in (("raytrace_jax", ours), ("Mitsuba path", theirs)):
+        print(f"| {name} | " + " | ".join(time_to(table, x) for x in TARGETS) + " |")
+    print(flush=True)
+
+
+def ray_casts(n: int):
+    import trimesh
+
+    from raytrace_jax._intersect import build_groups, intersect, scene_bvh
+
+    mi = mitsuba()
+    ball = trimesh.creation.uv_sphere(radius=1.0, count=[225, 225])
+    rng = np.random.default_rng(0)
+    o = rng.normal(size=(n, 3))
+    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.normal(size=(n, 3)) * 0.5 - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    print(f"## Closest-hit ray casts: {len(ball.faces)} triangles, {n} random rays\n")
+    print("| caster | Mrays/s | hits agree with Embree |\n|---|---|---|")
+
+    mesh = rt.TriangleMesh(ball.vertices, ball.faces)
+    groups = build_groups((mesh,), (rt.TriangleMesh,), scene_bvh((mesh,)))
+    ours = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)
+    oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
+    seconds = median(lambda: jax.block_until_ready(ours(oj, dj)))
+    ours_hit = np.asarray(ours(oj, dj))
+
+    mesh_mi = mi.Mesh("ball", len(ball.vertices), len(ball.faces))
+    params = mi.traverse(mesh_mi)
+    params["vertex_positions"] = mi.Float(np.asarray(ball.vertices, np.float32).ravel())
+    params["faces"] = mi.UInt32(np.asarray(ball.faces, np.uint32).ravel())
+    params.update()
+    mscene = mi.load_dict({"type": "scene", "ball": mesh_mi})
+    rays = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+
+    def cast():
+        si = mscene.ray_intersect(rays)
+        return np.asarray(si.is_valid())
+
+    mi_seconds = median(cast)
+    mi_hit = cast()
+    rows = [
+        ("raytrace_jax BVH (float32)", seconds, ours_hit),
+        ("Mitsuba ray_intersect", mi_seconds, mi_hit),
+    ]
+    try:
+        import embreex.rtcore_scene as rtcs
+        from embreex.mesh_construction import TriangleMesh as EmbreeMesh
+
+        scene = rtcs.EmbreeScene()
+        EmbreeMesh(scene, np.asarray(ball.vertices[ball.faces], np.float32))
+        o32, d32 = o.astype(np.float32), d.astype(np.float32)
+        embree_seconds = median(lambda: scene.run(o32, d32))
+        embree_hit = scene.run(o32, d32) >= 0
+        rows.append(("Embree 4 (embreex)", embree_seconds, embree_hit))
+    except ImportError:
+        embree_hit = None
+    for name, s, hit in rows:
+        agree = "-" if embree_hit is None else f"{np.mean(hit == embree_hit):.4%}"
+        print(f"| {name} | {n / s / 1e6:.3f} | {agree} |")
+    print(flush=True)
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--size", type=int, default=256)
+    parser.add_argument("--rays", type=int, default=65536)
+    args = parser.parse_args()
+    convergence(args.size)
+    ray_casts(args.rays)
