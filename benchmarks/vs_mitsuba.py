@@ -9,7 +9,8 @@ libLLVM >= 17, e.g. `apt-get install libllvm19`, found through DRJIT_LIBLLVM_PAT
    our Whitted tracer and in Mitsuba's path tracer (max_depth 6). The two solve different light
    transport, so each is measured against its own converged image: ours float64, depth 10, spp 64;
    Mitsuba's 1024 spp. For each, RMSE and steady-state time per sample count, and the time to
-   reach RMSE 0.02, 0.01 and 0.005 (interpolated in log-log; '-' if not reached).
+   reach a relative RMSE (RMSE / mean of the converged image) of 0.1, 0.05 and 0.02 (interpolated
+   in log-log; '-' if not reached).
 2. Closest-hit ray casts on a UV sphere of about 100k triangles: our BVH, Mitsuba's `ray_intersect`
    and Embree (embreex), Mrays/s on the same random rays, and how often their hits agree.
 """
@@ -35,7 +36,7 @@ from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
 
-TARGETS = (0.02, 0.01, 0.005)
+TARGETS = (0.1, 0.05, 0.02)  # relative RMSE: the two images differ in overall brightness
 
 
 def mitsuba():
@@ -124,8 +125,10 @@ def time_to(errors: dict[int, tuple[float, float]], target: float) -> str:
     return f"{pts[0][0]:.3f}" if pts and pts[0][1] <= target else "-"
 
 
-def rmse(a, b) -> float:
-    return float(np.sqrt(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2)))
+def rmse(a, reference) -> float:
+    """RMSE relative to the reference's mean value."""
+    a, reference = np.asarray(a, np.float64), np.asarray(reference, np.float64)
+    return float(np.sqrt(np.mean((a - reference) ** 2)) / np.mean(reference))
 
 
 def convergence(size: int):
@@ -144,37 +147,40 @@ def convergence(size: int):
     for spp in (1, 4, 16, 64, 256):
         render = lambda spp=spp: np.asarray(mi.render(mscene, spp=spp, seed=7))
         theirs[spp] = (median(render), rmse(render(), theirs_ref))
-    print("| renderer | spp | steady s | RMSE vs own converged image |\n|---|---|---|---|")
+    print("| renderer | spp | steady s | relative RMSE vs own converged image |\n|---|---|---|---|")
     for name, table in (("raytrace_jax Whitted, depth 5, f32", ours), ("Mitsuba path", theirs)):
         for spp, (t, e) in table.items():
             print(f"| {name} | {spp} | {t:.3f} | {e:.2e} |")
-    print("\n| renderer | " + " | ".join(f"s to RMSE {x}" for x in TARGETS) + " |")
+    print("\n| renderer | " + " | ".join(f"s to rel. RMSE {x}" for x in TARGETS) + " |")
     print("|---|" + "---|" * len(TARGETS))
     for name, table in (("raytrace_jax", ours), ("Mitsuba path", theirs)):
         print(f"| {name} | " + " | ".join(time_to(table, x) for x in TARGETS) + " |")
     print(flush=True)
 
 
-def ray_casts(n: int):
+def ray_casts(n: int, n_ours: int):
     import trimesh
 
     from raytrace_jax._intersect import build_groups, intersect, scene_bvh
 
     mi = mitsuba()
-    ball = trimesh.creation.uv_sphere(radius=1.0, count=[225, 225])
+    ball = trimesh.creation.uv_sphere(radius=1.0, count=[160, 160])
     rng = np.random.default_rng(0)
     o = rng.normal(size=(n, 3))
     o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
     d = rng.normal(size=(n, 3)) * 0.5 - o
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    print(f"## Closest-hit ray casts: {len(ball.faces)} triangles, {n} random rays\n")
+    print(
+        f"## Closest-hit ray casts: {len(ball.faces)} triangles, random rays (ours: the first "
+        f"{n_ours} of them)\n"
+    )
     print("| caster | Mrays/s | hits agree with Embree |\n|---|---|---|")
 
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)
     groups = build_groups((mesh,), (rt.TriangleMesh,), scene_bvh((mesh,)))
     ours = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)
-    oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
-    seconds = median(lambda: jax.block_until_ready(ours(oj, dj)))
+    oj, dj = jnp.asarray(o[:n_ours], jnp.float32), jnp.asarray(d[:n_ours], jnp.float32)
+    seconds = median(lambda: jax.block_until_ready(ours(oj, dj))) * n / n_ours
     ours_hit = np.asarray(ours(oj, dj))
 
     mesh_mi = mi.Mesh("ball", len(ball.vertices), len(ball.faces))
@@ -208,7 +214,8 @@ def ray_casts(n: int):
     except ImportError:
         embree_hit = None
     for name, s, hit in rows:
-        agree = "-" if embree_hit is None else f"{np.mean(hit == embree_hit):.4%}"
+        m = len(hit)
+        agree = "-" if embree_hit is None else f"{np.mean(hit == embree_hit[:m]):.4%}"
         print(f"| {name} | {n / s / 1e6:.3f} | {agree} |")
     print(flush=True)
 
@@ -216,7 +223,8 @@ def ray_casts(n: int):
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--size", type=int, default=256)
-    parser.add_argument("--rays", type=int, default=65536)
+    parser.add_argument("--rays", type=int, default=1 << 20)
+    parser.add_argument("--rays-ours", type=int, default=1 << 16)
     args = parser.parse_args()
     convergence(args.size)
-    ray_casts(args.rays)
+    ray_casts(args.rays, args.rays_ours)

@@ -30,6 +30,7 @@ class Group(eqx.Module):
     """All primitives of one kind: stacked kernel parameters, world-to-object transforms (None for
     triangles, which are stored in world space) and the scene index of each item's object."""
 
+    kind: str = eqx.field(static=True)  # the primitive class's name, e.g. "Sphere"
     candidates: Callable = eqx.field(static=True)
     params: tuple
     world_to_object: Float[Array, "k 4 4"] | None
@@ -66,12 +67,12 @@ def build_groups(
             ids = jnp.concatenate(
                 [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
             )
-            groups.append(Group(kind.candidates, (v, n), None, ids, bvh))
+            groups.append(Group(kind.__name__, kind.candidates, (v, n), None, ids, bvh))
         else:
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
             w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
             ids = jnp.array([i for i, _ in members], jnp.int32)
-            groups.append(Group(kind.candidates, params, w2o, ids))
+            groups.append(Group(kind.__name__, kind.candidates, params, w2o, ids))
     return tuple(groups)
 
 
@@ -163,7 +164,8 @@ def _closest_item(group: Group, o, d, tmin, tmax=None) -> tuple[Array, Array]:
         def triangle_t(i, o, d):
             return _nearest(group.candidates((v[i], nrm[i]), o, d)[0], tmin)[0]
 
-        t, item = bvh_closest(group.bvh, triangle_t, o, d, tmin, tmax)
+        with jax.named_scope("bvh"):
+            t, item = bvh_closest(group.bvh, triangle_t, o, d, tmin, tmax)
         return jnp.where(t < (INF if tmax is None else tmax), t, INF), item
 
     def per_item(params, w2o, _, o, d):
@@ -198,7 +200,10 @@ def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
 def intersect(groups: tuple[Group, ...], o: Array, d: Array, tmin) -> Hit:
     """The closest hit beyond `tmin` of each ray (origins o and unit directions d, (n, 3))."""
     n = o.shape[0]
-    best = [checkpoint_name(_closest_item(g, o, d, tmin), "closest") for g in groups]
+    best = []
+    for g in groups:
+        with jax.named_scope(g.kind):
+            best.append(checkpoint_name(_closest_item(g, o, d, tmin), "closest"))
     t_all = jnp.stack([b[0] for b in best])
     winner = jnp.argmin(t_all, axis=0)
     mask = jnp.isfinite(jnp.min(t_all, axis=0))

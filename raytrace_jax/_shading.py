@@ -108,9 +108,17 @@ def shade(
         n_dot_l = dot(n, l_dir)
         side = jnp.where((n_dot_l >= 0)[:, None], n, -n)  # shadow rays leave on the light's side
         tmax = jnp.where(light.is_point, dist, INF)
-        shadow = transmittance(
-            groups, transmissive, p + eps * side, l_dir, tmax, eps, shadows=shadows, absorb=absorb
-        )
+        with jax.named_scope("shadow_rays"):
+            shadow = transmittance(
+                groups,
+                transmissive,
+                p + eps * side,
+                l_dir,
+                tmax,
+                eps,
+                shadows=shadows,
+                absorb=absorb,
+            )
         shadow = checkpoint_name(shadow, "shadow")
         if conventions.diffuse == "two_sided":
             lambert = jnp.abs(n_dot_l)

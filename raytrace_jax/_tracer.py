@@ -167,30 +167,32 @@ def trace(
 
         children = []
         if features.reflection:
-            children.append(
-                spawn(
-                    p + eps * n_facing,
-                    reflect(d, n_facing),
-                    weight * mat.reflective,
-                    rays.medium,
-                    live & may_reflect[hit.object_id],
+            with jax.named_scope("reflection"):
+                children.append(
+                    spawn(
+                        p + eps * n_facing,
+                        reflect(d, n_facing),
+                        weight * mat.reflective,
+                        rays.medium,
+                        live & may_reflect[hit.object_id],
+                    )
                 )
-            )
         if features.refraction:
-            entering = dot(d, hit.normal) < 0
-            eta = jnp.where(entering, 1.0 / mat.index, mat.index)
-            direction, ok = refract(d, n_facing, eta)
-            child_weight = weight if absorb else weight * mat.transmissive
-            medium = jnp.where(entering[:, None], mat.transmissive, 1.0)
-            children.append(
-                spawn(
-                    p - eps * n_facing,
-                    direction,
-                    child_weight,
-                    medium,
-                    live & ok & may_transmit[hit.object_id],
+            with jax.named_scope("refraction"):
+                entering = dot(d, hit.normal) < 0
+                eta = jnp.where(entering, 1.0 / mat.index, mat.index)
+                direction, ok = refract(d, n_facing, eta)
+                child_weight = weight if absorb else weight * mat.transmissive
+                medium = jnp.where(entering[:, None], mat.transmissive, 1.0)
+                children.append(
+                    spawn(
+                        p - eps * n_facing,
+                        direction,
+                        child_weight,
+                        medium,
+                        live & ok & may_transmit[hit.object_id],
+                    )
                 )
-            )
         if not children:
             return colour, None
         return colour, Rays(*(jnp.concatenate(x) for x in zip(*children)))

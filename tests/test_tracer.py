@@ -2,12 +2,15 @@
 
 import math
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import look_down_z, one_ray, rmse
 
 import raytrace_jax as rt
+from raytrace_jax._intersect import scene_bvh
 from raytrace_jax._scene import Features
 from raytrace_jax._tracer import trace
 
@@ -218,3 +221,67 @@ def test_spp_is_deterministic_and_box_filtered(x64):
     fine = np.asarray(rt.render(rt.Scene(big, scene.objects, scene.lights, scene.ambient), depth=1))
     pooled = fine.reshape(20, 2, 24, 2, 3).mean(axis=(1, 3))
     np.testing.assert_allclose(four, pooled, atol=1e-9)
+
+
+def _scopes(jaxpr: jax.extend.core.Jaxpr) -> set[str]:
+    """Every named scope the equations of a jaxpr (and its sub-jaxprs) were traced in."""
+    names = set()
+    for eqn in jaxpr.eqns:
+        names.update(str(eqn.source_info.name_stack).split("/"))
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (list, tuple)) else (value,):
+                if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                    sub = sub.jaxpr
+                if isinstance(sub, jax.extend.core.Jaxpr):
+                    names |= _scopes(sub)
+    return names
+
+
+def test_program_models_only_what_the_scene_needs():
+    import trimesh
+
+    cam = rt.Camera((0, 0, 5), width=4, height=4)
+    ball = rt.Sphere(rt.Material(diffuse=0.5), center=(0, 0, 0), radius=1)
+    floor = rt.Square(
+        rt.Material(diffuse=0.5), rt.translate(0, -1, 0) @ rt.rotate((1, 0, 0), -1.57)
+    )
+    light = (rt.PointLight((2, 3, 4), 1.0),)
+    kr = lambda s: s.objects[0].material.reflective
+    kt = lambda s: s.objects[0].material.transmissive
+
+    def scopes(scene, traced=None):
+        o, d, pix = scene.camera.primary_rays()
+
+        def fn(scene, features):
+            options = dict(features=features, depth=3, capacity=1.0, threshold=0.0)
+            return trace(scene, o, d, pix, None, 16, **options)
+
+        if traced is None:
+            return _scopes(jax.make_jaxpr(lambda s: fn(s, Features.of(scene)))(scene).jaxpr)
+
+        # a traced leaf (being differentiated) keeps its branch, whatever its value now
+        def run(x):
+            s = eqx.tree_at(traced, scene, x)
+            return fn(s, Features.of(s))
+
+        return _scopes(jax.make_jaxpr(run)(traced(scene)).jaxpr)
+
+    plain = rt.Scene(cam, (ball, floor), light)
+    names = scopes(plain)
+    assert {"Sphere", "Square", "shadow_rays"} <= names
+    assert not names & {"reflection", "refraction", "Box", "Cylinder", "Cone", "TriangleMesh"}
+    assert "shadow_rays" not in scopes(rt.Scene(cam, (ball, floor), ()))
+    mirror = eqx.tree_at(kr, plain, jnp.full(3, 0.5))
+    assert "reflection" in scopes(mirror) and "refraction" not in scopes(mirror)
+    glass = eqx.tree_at(kt, plain, jnp.full(3, 0.5))
+    assert "refraction" in scopes(glass) and "reflection" not in scopes(glass)
+    assert "refraction" in scopes(plain, traced=kt)  # k_t = 0 now, but being fitted
+    blob = trimesh.creation.icosphere(subdivisions=2)  # 320 triangles: the BVH is used
+    mesh = rt.TriangleMesh(blob.vertices, blob.faces, material=rt.Material(diffuse=0.5))
+    o, d, pix = cam.primary_rays()
+    with_mesh = rt.Scene(cam, (mesh, floor), light)
+    options = dict(features=Features.of(with_mesh), depth=1, capacity=1.0, threshold=0.0)
+    bvh = scene_bvh(with_mesh.objects)
+    fn = lambda s: trace(s, o, d, pix, None, 16, bvh=bvh, **options)
+    names = _scopes(jax.make_jaxpr(fn)(with_mesh).jaxpr)
+    assert {"TriangleMesh", "bvh", "Square"} <= names and "Sphere" not in names
