@@ -1,10 +1,11 @@
 """Forward and forward+backward cost of a render: time and compiled memory, as ratios.
 
-    python benchmarks/gradients.py [--sizes 256 512] [--depth 5]
+    python benchmarks/gradients.py [--sizes 256 512] [--depth 5] [--out benchmarks/out]
 
 For the showcase scene: the gradient of a squared-error image loss with respect to every material
 and light parameter. Memory is XLA's compiled-buffer analysis of each program (arguments, outputs
-and temporaries: the peak the program needs), time the median of 3 runs after compilation.
+and temporaries: the peak the program needs), time the median of 3 runs after compilation. Prints
+a table and writes the ratios as a bar plot (gradients.png).
 """
 
 import argparse
@@ -44,7 +45,31 @@ def median_time(fn, *args) -> float:
     return float(np.median(runs))
 
 
-def main(sizes, depth):
+def plot(rows, path: Path):
+    """Time and memory ratios per image size, against the targets (3x time, 4x memory)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = [str(r[0]) for r in rows]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r[1] for r in rows], 0.4, label="time: gradient / forward")
+    ax.bar(x + 0.2, [r[2] for r in rows], 0.4, label="memory: gradient / forward")
+    ax.axhline(3, c="C0", ls=":", label="time target 3x")
+    ax.axhline(4, c="C1", ls=":", label="memory target 4x")
+    ax.set(xticks=x, xticklabels=sizes, xlabel="image size (pixels per side)", ylabel="ratio")
+    ax.set_title("showcase gradient, every parameter", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    print(f"wrote {path}")
+
+
+def main(sizes, depth, out: Path):
+    rows = []
     print(
         "| size | forward s | gradient s | time ratio | forward MB | gradient MB | memory ratio |"
     )
@@ -71,11 +96,14 @@ def main(sizes, depth):
             f"{m_g / 2**20:.0f} | {m_g / m_f:.2f} |",
             flush=True,
         )
+        rows.append((size, t_g / t_f, m_g / m_f))
+    plot(rows, out / "gradients.png")
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
     parser.add_argument("--depth", type=int, default=5)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out")
     args = parser.parse_args()
-    main(args.sizes, args.depth)
+    main(args.sizes, args.depth, args.out)

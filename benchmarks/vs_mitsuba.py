@@ -1,6 +1,6 @@
 """Against Mitsuba 3 on this machine, in one run: time to a given error, and ray-cast throughput.
 
-    python benchmarks/vs_mitsuba.py [--size 256] [--out benchmarks/out]
+    python benchmarks/vs_mitsuba.py [--size 256] [--out benchmarks/out]   (tables; vs_mitsuba.png)
 
 Needs the `bench` extra plus Mitsuba (`pip install mitsuba`; its CPU variant `llvm_ad_rgb` needs
 libLLVM >= 17, e.g. `apt-get install libllvm19`, found through DRJIT_LIBLLVM_PATH).
@@ -156,6 +156,7 @@ def convergence(size: int):
     for name, table in (("raytrace_jax", ours), ("Mitsuba path", theirs)):
         print(f"| {name} | " + " | ".join(time_to(table, x) for x in TARGETS) + " |")
     print(flush=True)
+    return {"raytrace_jax (Whitted)": ours, "Mitsuba 3 (path)": theirs}
 
 
 def ray_casts(n: int, n_ours: int):
@@ -218,6 +219,38 @@ def ray_casts(n: int, n_ours: int):
         agree = "-" if embree_hit is None else f"{np.mean(hit == embree_hit[:m]):.4%}"
         print(f"| {name} | {n / s / 1e6:.3f} | {agree} |")
     print(flush=True)
+    return {name: n / s / 1e6 for name, s, _ in rows}
+
+
+def plot(curves: dict, throughput: dict, path: Path):
+    """Relative RMSE against time per renderer (log-log), and ray-cast throughput."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for name, table in curves.items():
+        times, errors = zip(*table.values())
+        a.plot(times, errors, "o-", label=name)
+        for spp, (t, e) in table.items():
+            a.annotate(f"{spp} spp", (t, e), fontsize=6, xytext=(3, 2), textcoords="offset points")
+    a.set(
+        xscale="log",
+        yscale="log",
+        xlabel="steady-state render (s)",
+        ylabel="relative RMSE vs own converged image",
+        title="time to error (showcase)",
+    )
+    a.legend(fontsize=7)
+    b.barh(list(throughput), list(throughput.values()), color=["C3", "C0", "C2"][: len(throughput)])
+    b.set(
+        xscale="log", xlabel="Mrays/s (closest hit, log scale)", title="ray casts, ~100k triangles"
+    )
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
@@ -225,6 +258,7 @@ if __name__ == "__main__":
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--rays", type=int, default=1 << 20)
     parser.add_argument("--rays-ours", type=int, default=1 << 16)
+    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out")
     args = parser.parse_args()
-    convergence(args.size)
-    ray_casts(args.rays, args.rays_ours)
+    curves = convergence(args.size)
+    plot(curves, ray_casts(args.rays, args.rays_ours), args.out / "vs_mitsuba.png")

@@ -285,3 +285,21 @@ def test_program_models_only_what_the_scene_needs():
     fn = lambda s: trace(s, o, d, pix, None, 16, bvh=bvh, **options)
     names = _scopes(jax.make_jaxpr(fn)(with_mesh).jaxpr)
     assert {"TriangleMesh", "bvh", "Square"} <= names and "Sphere" not in names
+
+
+def test_buffer_overflow_is_counted_retried_and_raised_under_jit(x64):
+    from showcase import showcase_scene
+
+    from raytrace_jax._tracer import TraceOptions, _render
+
+    scene = showcase_scene(24, 24)
+    features = Features.of(scene)
+    dropped = lambda capacity: int(
+        _render(scene, None, TraceOptions(features, 4, capacity, 0.0), 1, None)[1]
+    )
+    assert dropped(1.0) == 0  # the default buffer holds the showcase's rays
+    assert dropped(0.1) > 0  # the count is reported, not hidden
+    full = rt.render(scene, depth=4)
+    np.testing.assert_array_equal(rt.render(scene, depth=4, capacity=0.1), full)  # retried
+    with pytest.raises(Exception, match="ray buffer overflow"):
+        jax.block_until_ready(jax.jit(lambda s: rt.render(s, depth=4, capacity=0.1))(scene))
