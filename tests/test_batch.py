@@ -104,3 +104,16 @@ def test_bad_batches_are_refused():
         rt.render_batch(scenes, depth=1, devices=[])
     with pytest.raises(ValueError, match="once"):
         rt.render(base, depth=1, devices=[jax.devices()[0]] * 2)
+
+
+def test_orbit_example_renders_each_view_as_render_does():
+    from orbit_views import contact_sheet, main, orbit
+
+    images = main(views=4, size=12, out=None, depth=2)
+    scenes = orbit(showcase_scene(12, 12), 4)
+    for image, scene in zip(images, scenes):
+        np.testing.assert_allclose(image, rt.render(scene, depth=2), atol=1e-5)
+    assert np.abs(images[0] - images[2]).max() > 0.1  # opposite sides look different
+    sheet = contact_sheet(images, columns=3)
+    assert sheet.shape == (24, 36, 3)
+    np.testing.assert_array_equal(sheet[12:, :12], images[3])
