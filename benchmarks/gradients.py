@@ -10,7 +10,6 @@ a table and writes the ratios as a bar plot (gradients.png).
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
 import equinox as eqx
@@ -23,26 +22,12 @@ from raytrace_jax.cli import use_recommended_cpu_flags
 use_recommended_cpu_flags()
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
+from _timing import compiled_mb, first_and_median  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
 from raytrace_jax._scene import Features  # noqa: E402
 from raytrace_jax._tracer import TraceOptions, render_image  # noqa: E402
-
-
-def compiled_bytes(compiled) -> int:
-    m = compiled.memory_analysis()
-    return m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
-
-
-def median_time(fn, *args) -> float:
-    jax.block_until_ready(fn(*args))
-    runs = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        runs.append(time.perf_counter() - t0)
-    return float(np.median(runs))
 
 
 def plot(rows, path: Path):
@@ -88,12 +73,11 @@ def main(sizes, depth, out: Path):
 
         f = jax.jit(forward)
         g = jax.jit(jax.grad(loss))
-        t_f, t_g = median_time(f, params), median_time(g, params)
-        m_f = compiled_bytes(f.lower(params).compile())
-        m_g = compiled_bytes(g.lower(params).compile())
+        t_f, t_g = (first_and_median(lambda h=h: h(params))[2] for h in (f, g))
+        m_f, m_g = (compiled_mb(h.lower(params).compile()) for h in (f, g))
         print(
-            f"| {size} | {t_f:.3f} | {t_g:.3f} | {t_g / t_f:.2f} | {m_f / 2**20:.0f} | "
-            f"{m_g / 2**20:.0f} | {m_g / m_f:.2f} |",
+            f"| {size} | {t_f:.3f} | {t_g:.3f} | {t_g / t_f:.2f} | {m_f:.0f} | {m_g:.0f} | "
+            f"{m_g / m_f:.2f} |",
             flush=True,
         )
         rows.append((size, t_g / t_f, m_g / m_f))

@@ -17,7 +17,6 @@ Each pair renders the same image (the difference is printed).
 import argparse
 import dataclasses
 import sys
-import time
 from pathlib import Path
 
 import equinox as eqx
@@ -30,6 +29,7 @@ from raytrace_jax.cli import use_recommended_cpu_flags
 use_recommended_cpu_flags()
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
+from _timing import first_and_median  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 from raytrace_jax import _math, _shading, _tracer  # noqa: E402
@@ -40,14 +40,10 @@ from raytrace_jax.geometry import _mesh, _sphere  # noqa: E402
 USERS = (_math, _shading, _tracer, _mesh, _sphere)
 
 
-def steady(fn, repeats=3):
-    image = jax.block_until_ready(fn())
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return np.asarray(image), float(np.median(times))
+def steady(fn):
+    """(image, median s) of `fn()` after a first call."""
+    image, _, seconds = first_and_median(fn)
+    return np.asarray(image), seconds
 
 
 def render(scene, depth, features=None, capacity=1.0):

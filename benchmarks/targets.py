@@ -12,7 +12,6 @@ and in XLA's compiled-buffer memory. Medians of 3 steady runs.
 import argparse
 import math
 import sys
-import time
 from pathlib import Path
 
 import equinox as eqx
@@ -25,28 +24,12 @@ from raytrace_jax.cli import use_recommended_cpu_flags
 use_recommended_cpu_flags()
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
+from _timing import compiled_mb, first_and_median  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
 from raytrace_jax._scene import Features  # noqa: E402
 from raytrace_jax._tracer import TraceOptions, render_image  # noqa: E402
-
-
-def first_and_median(fn, repeats=3):
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    return out, first, float(np.median(runs))
-
-
-def compiled_mb(fn, *args) -> float:
-    m = jax.jit(fn).lower(*args).compile().memory_analysis()
-    return (m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes) / 2**20
 
 
 def main(size: int, depth: int):
@@ -84,7 +67,7 @@ def main(size: int, depth: int):
     f, g = jax.jit(forward), jax.jit(jax.grad(loss))
     _, _, t_f = first_and_median(lambda: f(params))
     _, _, t_g = first_and_median(lambda: g(params))
-    m_f, m_g = compiled_mb(forward, params), compiled_mb(jax.grad(loss), params)
+    m_f, m_g = (compiled_mb(h.lower(params).compile()) for h in (f, g))
     print(
         f"\ngradient: {t_g:.3f} s vs forward {t_f:.3f} s ({t_g / t_f:.2f}x); compiled "
         f"buffers {m_g:.0f} MB vs {m_f:.0f} MB ({m_g / m_f:.2f}x)"

@@ -104,8 +104,7 @@ def render_batch(
     bvh = scene_bvh(scenes[0].objects) if accelerate and same_meshes else None
     mesh = device_mesh(devices)
 
-    def call(capacity):
-        options = TraceOptions(features, depth, capacity, threshold)
+    def call(options):
         return _compiled(batched, shared, stacked, treedef, len(scenes), bvh, options, spp, mesh)
 
-    return run_with_retry(call, capacity)
+    return run_with_retry(call, TraceOptions(features, depth, capacity, threshold))

@@ -288,19 +288,19 @@ def _trace_rays(scene: Scene, bvh, origins, directions, options: TraceOptions):
     return trace(scene, origins, directions, jnp.arange(n), None, n, bvh=bvh, **options._asdict())
 
 
-def run_with_retry(call, capacity: float):
-    """`call(capacity) -> (result, dropped)`; on a buffer overflow retry with twice the capacity
+def run_with_retry(call, options: TraceOptions):
+    """`call(options) -> (result, dropped)`; on a buffer overflow retry with twice the capacity
     (host values), or raise under an outer transformation (jit, grad, vmap) where the count of
     dropped rays cannot be read."""
     while True:
-        result, dropped = call(capacity)
+        result, dropped = call(options)
         if isinstance(dropped, jax.core.Tracer):
             return eqx.error_if(
                 result, dropped > 0, "ray buffer overflow: raise `capacity` (rays were dropped)"
             )
         if int(dropped) == 0:
             return result
-        capacity *= 2.0
+        options = options._replace(capacity=2.0 * options.capacity)
 
 
 def render(
@@ -332,11 +332,8 @@ def render(
     bvh = scene_bvh(scene.objects) if accelerate else None
     mesh = device_mesh(devices)
 
-    def call(capacity):
-        options = TraceOptions(features, depth, capacity, threshold)
-        return _render(scene, bvh, options, spp, mesh)
-
-    return run_with_retry(call, capacity)
+    options = TraceOptions(features, depth, capacity, threshold)
+    return run_with_retry(lambda options: _render(scene, bvh, options, spp, mesh), options)
 
 
 def trace_rays(
@@ -362,11 +359,8 @@ def trace_rays(
     bvh = scene_bvh(scene.objects) if accelerate else None
     directions = safe_normalize(directions)
 
-    def call(capacity):
-        options = TraceOptions(features, depth, capacity, threshold)
-        return _trace_rays(scene, bvh, origins, directions, options)
-
-    return run_with_retry(call, capacity)
+    options = TraceOptions(features, depth, capacity, threshold)
+    return run_with_retry(lambda o: _trace_rays(scene, bvh, origins, directions, o), options)
 
 
 def check_options(depth, capacity, threshold):
