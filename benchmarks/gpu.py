@@ -4,27 +4,27 @@
 
 On the first device JAX finds (pip install 'jax[cuda12]' on the GPU machine): the showcase's first
 render (compile + run) and steady-state render, float32 and float64 (error of float32 against it),
-the gradient of an image loss with respect to every parameter, and a batch of 16 material variants
-(`render_batch`), each the median of 3 runs. Prints one markdown table naming the device.
+the gradient of an image loss with respect to every parameter (time and memory against the
+forward, as benchmarks/gradients.py measures them; no first-call column), and a batch of 16
+material variants (`render_batch`), each the median of 3 runs. Prints one markdown table naming the device.
 """
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
 from _timing import first_and_median  # noqa: E402
+from gradients import forward_and_gradient  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
-from raytrace_jax._scene import Features  # noqa: E402
-from raytrace_jax._tracer import TraceOptions, render_image  # noqa: E402
 
 
 def main(size: int, depth: int):
@@ -39,15 +39,10 @@ def main(size: int, depth: int):
     rows.append(("render float32", first, steady, f"RMSE vs float64 {err:.1e}"))
     rows.append(("render float64", first64, steady64, ""))
 
-    # the program pruned for the scene's concrete structure, as benchmarks/gradients.py does
-    # (rt.render under grad of every leaf would compile every branch: see docs/speed.md)
-    options = TraceOptions(Features.of(scene), depth, capacity=1.0, threshold=0.0)
-    params, static = eqx.partition(scene, eqx.is_inexact_array)
-    target = image * 0.9
-    image_of = lambda p: render_image(eqx.combine(p, static), None, options, spp=1)[0]
-    grad = jax.jit(jax.grad(lambda p: jnp.sum((image_of(p) - target) ** 2)))
-    _, first_g, steady_g = first_and_median(lambda: grad(params))
-    rows.append(("gradient (every leaf)", first_g, steady_g, f"{steady_g / steady:.1f}x render"))
+    t_f, t_g, m_f, m_g = forward_and_gradient(scene, depth)
+    rows.append(
+        ("gradient (every leaf)", math.nan, t_g, f"{t_g / t_f:.1f}x, {m_g:.0f} MB vs {m_f:.0f} MB")
+    )
 
     mirror = lambda s: s.objects[2].material.reflective
     batch = [eqx.tree_at(mirror, scene, mirror(scene) * f) for f in np.linspace(0.1, 1.0, 16)]

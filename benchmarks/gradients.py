@@ -53,6 +53,26 @@ def plot(rows, path: Path):
     print(f"wrote {path}")
 
 
+def forward_and_gradient(scene: rt.Scene, depth: int) -> tuple[float, float, float, float]:
+    """Median seconds and compiled MB of the forward render and of the gradient of a squared-error
+    loss with respect to every float leaf: (t_forward, t_gradient, mb_forward, mb_gradient). The
+    program is pruned for the scene's concrete structure (as `render` compiles it)."""
+    target = rt.render(scene, depth=depth) * 0.9
+    options = TraceOptions(Features.of(scene), depth, capacity=1.0, threshold=0.0)
+    params, static = eqx.partition(scene, eqx.is_inexact_array)
+
+    def forward(p):
+        return render_image(eqx.combine(p, static), None, options, spp=1)[0]
+
+    def loss(p):
+        return jnp.sum((forward(p) - target) ** 2)
+
+    f, g = jax.jit(forward), jax.jit(jax.grad(loss))
+    t_f, t_g = (first_and_median(lambda h=h: h(params))[2] for h in (f, g))
+    m_f, m_g = (compiled_mb(h.lower(params).compile()) for h in (f, g))
+    return t_f, t_g, m_f, m_g
+
+
 def main(sizes, depth, out: Path):
     rows = []
     print(
@@ -61,20 +81,7 @@ def main(sizes, depth, out: Path):
     print("|---|---|---|---|---|---|---|")
     for size in sizes:
         scene = showcase_scene(size, size)
-        target = rt.render(scene, depth=depth) * 0.9
-        options = TraceOptions(Features.of(scene), depth, capacity=1.0, threshold=0.0)
-        params, static = eqx.partition(scene, eqx.is_inexact_array)
-
-        def forward(p):
-            return render_image(eqx.combine(p, static), None, options, spp=1)[0]
-
-        def loss(p):
-            return jnp.sum((forward(p) - target) ** 2)
-
-        f = jax.jit(forward)
-        g = jax.jit(jax.grad(loss))
-        t_f, t_g = (first_and_median(lambda h=h: h(params))[2] for h in (f, g))
-        m_f, m_g = (compiled_mb(h.lower(params).compile()) for h in (f, g))
+        t_f, t_g, m_f, m_g = forward_and_gradient(scene, depth)
         print(
             f"| {size} | {t_f:.3f} | {t_g:.3f} | {t_g / t_f:.2f} | {m_f:.0f} | {m_g:.0f} | "
             f"{m_g / m_f:.2f} |",

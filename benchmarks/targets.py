@@ -14,9 +14,7 @@ import math
 import sys
 from pathlib import Path
 
-import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from raytrace_jax.cli import use_recommended_cpu_flags
@@ -24,12 +22,11 @@ from raytrace_jax.cli import use_recommended_cpu_flags
 use_recommended_cpu_flags()
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
-from _timing import compiled_mb, first_and_median  # noqa: E402
+from _timing import first_and_median  # noqa: E402
+from gradients import forward_and_gradient  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
-from raytrace_jax._scene import Features  # noqa: E402
-from raytrace_jax._tracer import TraceOptions, render_image  # noqa: E402
 
 
 def main(size: int, depth: int):
@@ -59,15 +56,7 @@ def main(size: int, depth: int):
         ]
         print(f"| {d} | " + " | ".join(f"{s:.3f}" for s in row) + " |" * (4 - len(row)), flush=True)
 
-    options = TraceOptions(Features.of(scene), depth, 1.0, 0.0)
-    params, static = eqx.partition(scene, eqx.is_inexact_array)
-    target = image * 0.9
-    forward = lambda p: render_image(eqx.combine(p, static), None, options, 1)[0]
-    loss = lambda p: jnp.sum((forward(p) - target) ** 2)
-    f, g = jax.jit(forward), jax.jit(jax.grad(loss))
-    _, _, t_f = first_and_median(lambda: f(params))
-    _, _, t_g = first_and_median(lambda: g(params))
-    m_f, m_g = (compiled_mb(h.lower(params).compile()) for h in (f, g))
+    t_f, t_g, m_f, m_g = forward_and_gradient(scene, depth)
     print(
         f"\ngradient: {t_g:.3f} s vs forward {t_f:.3f} s ({t_g / t_f:.2f}x); compiled "
         f"buffers {m_g:.0f} MB vs {m_f:.0f} MB ({m_g / m_f:.2f}x)"
