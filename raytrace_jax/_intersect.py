@@ -23,6 +23,7 @@ from .geometry import TriangleMesh
 from .geometry._bvh import BVH, build_bvh, bvh_closest
 
 INF = float("inf")
+FAR = 1e30  # the length to a directional light: finite, so k_t^FAR and its gradient are 0
 CHUNK = 16  # objects tested per step; larger groups are folded with a scan over chunks
 
 
@@ -36,6 +37,7 @@ class Group(eqx.Module):
     world_to_object: Float[Array, "k 4 4"] | None
     object_id: Int[Array, " k"]
     bvh: BVH | None = None
+    open_surface: Callable | None = eqx.field(static=True, default=None)  # params -> bool
 
     @property
     def size(self) -> int:
@@ -72,7 +74,10 @@ def build_groups(
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
             w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
             ids = jnp.array([i for i, _ in members], jnp.int32)
-            groups.append(Group(kind.__name__, kind.candidates, params, w2o, ids))
+            opened = getattr(kind, "open_surface", None)
+            groups.append(
+                Group(kind.__name__, kind.candidates, params, w2o, ids, open_surface=opened)
+            )
     return tuple(groups)
 
 
@@ -236,6 +241,7 @@ def transmittance(
     *,
     shadows: str,
     absorb: bool,
+    inside_of: Array | None = None,
 ) -> Array:
     """Fraction (n, 3) of light let through along the shadow rays o + t d, tmin < t < tmax.
 
@@ -243,26 +249,41 @@ def transmittance(
     length of the segment inside it (`absorb`), or by 0 (`shadows="opaque"`); `transmissive` is the
     per-object k_t table (objects, 3). Meshes are surfaces, not solids: the first mesh triangle
     met multiplies by its mesh's k_t once. Which objects are crossed carries no gradient.
+
+    Open surfaces (uncapped cylinders and cones) enclose nothing. Given `inside_of` (n,), they
+    shadow as in the UT 2026 reference, whose hits on them always face the ray, so that a ray
+    never leaves them: only a ray that starts inside, on the object `inside_of` (the shaded one,
+    when its light is behind the normal; -1 for none), is attenuated, over the length to its next
+    crossing (or to the light). Without `inside_of` every crossing blocks or attenuates.
     """
     if not absorb:
         o, d, groups = jax.lax.stop_gradient((o, d, groups))
     opaque = shadows == "opaque"
 
-    def per_item(group, params, w2o, kt, o, d, tmax):
+    def per_item(group, params, w2o, extra, o, d, tmax, start_id):
+        kt, object_id = extra
         t = _local(group, params, w2o, o, d)[0]
         ts = [t[j] for j in range(t.shape[0])]
         crossed = functools.reduce(jnp.logical_or, [(x > tmin) & (x < tmax) for x in ts])
-        if opaque:
-            factor = jnp.zeros_like(kt)
-        elif absorb:
+        if absorb:
             t_in = functools.reduce(jnp.minimum, ts)
             t_out = functools.reduce(jnp.maximum, [jnp.where(jnp.isfinite(x), x, -INF) for x in ts])
             inside = jnp.maximum(jnp.minimum(t_out, tmax) - jnp.maximum(t_in, 0.0), 0.0)
-            factor = jnp.where(kt > 0, safe_pow(kt, jnp.where(crossed, inside, 0.0)), 0.0)
+            inside = jnp.where(crossed, inside, 0.0)
+        if inside_of is not None and group.open_surface is not None:
+            is_open = group.open_surface(params)
+            crossed = jnp.where(is_open, start_id == object_id, crossed)
+            if absorb:
+                inside = jnp.where(is_open, _open_inside(ts, tmin, tmax), inside)
+        if opaque:
+            factor = jnp.zeros_like(kt)
+        elif absorb:
+            factor = jnp.where(kt > 0, safe_pow(kt, inside), 0.0)
         else:
             factor = kt
         return jnp.where(crossed, factor, 1.0)
 
+    start = jnp.full(o.shape[0], -1, jnp.int32) if inside_of is None else inside_of
     result = jnp.ones_like(o)
     for g in groups:
         if g.world_to_object is None:  # triangles: attenuate once, by the first mesh met
@@ -283,7 +304,14 @@ def transmittance(
             functools.partial(per_item, g),
             combine,
             result,
-            (o, d, tmax),
-            extra=transmissive[g.object_id],
+            (o, d, tmax, start),
+            extra=(transmissive[g.object_id], g.object_id),
         )
     return result
+
+
+def _open_inside(ts: list, tmin, tmax) -> Array:
+    """Length from the start of a ray inside an open surface to its next crossing of it (`ts`,
+    inf where none) or to the light."""
+    first = jnp.minimum(_nearest(jnp.stack(ts), tmin)[0], tmax)
+    return jnp.where(jnp.isfinite(first), first, FAR)  # k_t^FAR = 0 with finite gradients

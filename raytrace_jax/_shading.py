@@ -77,6 +77,7 @@ def shade(
     p: Array,
     n: Array,
     d: Array,
+    object_id: Array,
     mat: Materials,
     ambient: Array,
     lights: Lights | None,
@@ -86,14 +87,15 @@ def shade(
     conventions: Conventions,
     transmissive_shadows: bool,
 ) -> Array:
-    """Phong colour (n, 3) at hit points p (n, 3) with unit normals n facing the incoming unit
-    directions d (n, 3), for per-ray materials `mat`."""
+    """Phong colour (n, 3) at hit points p (n, 3) on objects `object_id` (n,) with unit normals n
+    facing the incoming unit directions d (n, 3), for per-ray materials `mat`."""
     colour = mat.emissive + mat.ambient * ambient
     if lights is None:
         return colour
     view = -d
     shadows = conventions.shadows if transmissive_shadows else "opaque"
     absorb = transmissive_shadows and conventions.transmission == "absorb"
+    follow_open = conventions.transmission == "absorb"  # open surfaces as the UT 2026 reference
 
     @functools.partial(jax.checkpoint, policy=KEEP_SHADOWS)
     def one_light(total, light: Lights):
@@ -118,6 +120,7 @@ def shade(
                 eps,
                 shadows=shadows,
                 absorb=absorb,
+                inside_of=jnp.where(n_dot_l < 0, object_id, -1) if follow_open else None,
             )
         shadow = checkpoint_name(shadow, "shadow")
         if conventions.diffuse == "two_sided":

@@ -145,6 +145,7 @@ def trace(
             p,
             n_facing,
             d,
+            hit.object_id,
             mat,
             scene.ambient,
             lights,

@@ -2,7 +2,10 @@
 
 Both share one kernel: the surface x^2 + y^2 = r(z)^2 with r(z) = r0 + (r1 - r0) z / h, plus the
 optional caps z = 0 (radius r0) and z = h (radius r1). The cylinder is r0 = r1 = 1, h = 1.
+Without caps the side is an open surface, not a solid: `open_surface` tells the shadow code.
 """
+
+from typing import Literal
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -14,9 +17,10 @@ from .._validate import check_positive, concrete, float_array
 from ._shape import INF, first_valid, init_shape
 
 
-def _frustum_candidates(o, d, height, r0, r1, capped):
+def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
     """Side roots of A t^2 + 2 B t + C = 0 in the cancellation-free form (t = q / A, C / q, which
-    also gives the single root -C / 2B when A = 0), then the two cap discs."""
+    also gives the single root -C / 2B when A = 0), then the two cap discs. The side normal is the
+    gradient (x, y, -k r(z)), its z term scaled by `normal_z`."""
     k = (r1 - r0) / height
     r_o = r0 + k * o[2]
     a = d[0] ** 2 + d[1] ** 2 - (k * d[2]) ** 2
@@ -30,7 +34,8 @@ def _frustum_candidates(o, d, height, r0, r1, capped):
     side_ok = side_hit & jnp.isfinite(side_t) & (side_z >= 0) & (side_z <= height)
     side_t = first_valid(side_ok, side_t)
     side_p = o[None, :] + jnp.where(side_ok, side_t, 0.0)[:, None] * d[None, :]
-    side_n = jnp.stack([side_p[:, 0], side_p[:, 1], -k * (r0 + k * side_p[:, 2])], axis=-1)
+    side_z_n = -normal_z * k * (r0 + k * side_p[:, 2])
+    side_n = jnp.stack([side_p[:, 0], side_p[:, 1], side_z_n], axis=-1)
 
     cap_t, cap_n = [], []
     for z, r, sign in ((0.0, r0, -1.0), (height, r1, 1.0)):
@@ -64,6 +69,11 @@ class Cylinder(eqx.Module):
         return (jnp.asarray(self.capped),)
 
     @staticmethod
+    def open_surface(params: tuple):
+        """Whether the item encloses no volume (no caps)."""
+        return ~params[-1]
+
+    @staticmethod
     def candidates(params: tuple, o, d):
         (capped,) = params
         one = jnp.ones((), o.dtype)
@@ -72,7 +82,11 @@ class Cylinder(eqx.Module):
 
 class Cone(eqx.Module):
     """A truncated cone about the z axis: radius `bottom_radius` at z = 0, `top_radius` at
-    z = `height`; placed by `transform`."""
+    z = `height`; placed by `transform`.
+
+    `normal="sbt"` shades with the side normal of the SBT skeletons' cone, (x, y, -2 k r(z)) with
+    k = (r1 - r0) / h: the gradient with its z term doubled (x and y are not), which the UT 2026
+    reference images show; the default `"gradient"` is the true surface normal."""
 
     material: Material
     transform: Matrix4
@@ -80,6 +94,7 @@ class Cone(eqx.Module):
     bottom_radius: Scalar
     top_radius: Scalar
     capped: bool = eqx.field(static=True)
+    normal: str = eqx.field(static=True)
 
     def __init__(
         self,
@@ -89,8 +104,12 @@ class Cone(eqx.Module):
         bottom_radius: ArrayLike = 1.0,
         top_radius: ArrayLike = 0.0,
         capped: bool = True,
+        normal: Literal["gradient", "sbt"] = "gradient",
     ):
         init_shape(self, material, transform)
+        if normal not in ("gradient", "sbt"):
+            raise ValueError(f"Cone.normal must be 'gradient' or 'sbt', got {normal!r}")
+        self.normal = normal
         self.height = float_array(height)
         self.bottom_radius = float_array(bottom_radius)
         self.top_radius = float_array(top_radius)
@@ -105,9 +124,18 @@ class Cone(eqx.Module):
             raise ValueError("Cone: bottom_radius and top_radius cannot both be 0")
 
     def params(self) -> tuple:
-        return (self.height, self.bottom_radius, self.top_radius, jnp.asarray(self.capped))
+        normal_z = jnp.asarray(2.0 if self.normal == "sbt" else 1.0, self.height.dtype)
+        return (
+            self.height,
+            self.bottom_radius,
+            self.top_radius,
+            normal_z,
+            jnp.asarray(self.capped),
+        )
 
     @staticmethod
     def candidates(params: tuple, o, d):
-        height, r0, r1, capped = params
-        return _frustum_candidates(o, d, height, r0, r1, capped)
+        height, r0, r1, normal_z, capped = params
+        return _frustum_candidates(o, d, height, r0, r1, capped, normal_z)
+
+    open_surface = Cylinder.open_surface

@@ -28,6 +28,8 @@ class Compat:
     - `shininess_scale`: the Phong exponent is `shininess * shininess_scale` (OLD files: 128).
     - `orthogonalize_updir`: build an orthonormal camera frame; False uses the vectors as written.
     - `sampling`: `"center"` or `"corner"` pixel samples.
+    - `cone_normal`: `"gradient"` (the true normal) or `"sbt"` (the skeletons' cone normal, whose
+      z term is doubled; see `Cone`).
     - `conventions`: the render conventions the scene carries (diffuse, transmission, epsilon).
     """
 
@@ -35,6 +37,7 @@ class Compat:
     shininess_scale: float = 1.0
     orthogonalize_updir: bool = True
     sampling: str = "center"
+    cone_normal: str = "gradient"
     conventions: Conventions = LECTURE
 
 
@@ -42,7 +45,9 @@ PRESETS = {
     # Lecture semantics, orthonormal camera, pixel centres: the documented default.
     "default": Compat(),
     # Reproduces the UT CS354 2026 reference binary (`sbt-ray-format.md` section 5).
-    "ut2026": Compat(orthogonalize_updir=False, sampling="corner", conventions=UT2026),
+    "ut2026": Compat(
+        orthogonalize_updir=False, sampling="corner", cone_normal="sbt", conventions=UT2026
+    ),
     # The older skeletons (UW CSE 457 / CSEP 557 2013, UT 2013): k_r = k_s, RAY_EPSILON 1e-5.
     "uw13": Compat(kr_defaults_to_ks=True, conventions=Conventions(ray_epsilon=1e-5)),
 }
@@ -673,6 +678,7 @@ class _Parser:
                     bottom_radius=r0,
                     top_radius=r1,
                     capped=p.attrs.get("capped", True),
+                    normal=self.compat.cone_normal,
                 )
             ]
         return self.build_mesh(p, material)

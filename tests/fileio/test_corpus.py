@@ -76,6 +76,7 @@ def test_every_standard_file_renders_finite(name):
 # float64, raw 8-bit; measured with `python benchmarks/reference_images.py` and pinned here.
 # docs/reference-images.md explains each difference.
 REFERENCE = {
+    "aashish-sheshadri_cone": 99,
     "aashish-sheshadri_cube": 99,
     "aashish-sheshadri_cyl_ambient": 99,
     "aashish-sheshadri_cylinder": 99,
@@ -95,7 +96,7 @@ REFERENCE = {
     "aashish-sheshadri_sphere_refract4": 44,
     "sphere_box": 43,
 }
-FAST = ["cyl_diffuse", "scene", "spheres1"]
+FAST = ["aashish-sheshadri_cone", "cyl_diffuse", "scene", "spheres1"]
 
 
 def psnr_against_reference(name: str) -> float:
