@@ -62,16 +62,21 @@ def main(subdivisions: int, n: int):
         print("embreex not installed (pip install '.[bench]'): no Embree comparison")
         return
     embree = RayMeshIntersector(ball)
-    t0 = time.perf_counter()
-    locations, index_ray, _ = embree.intersects_location(o, d, multiple_hits=False)
-    embree_seconds = time.perf_counter() - t0
+    embree.intersects_location(o[:16], d[:16], multiple_hits=False)  # builds Embree's scene
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        locations, index_ray, _ = embree.intersects_location(o, d, multiple_hits=False)
+        times.append(time.perf_counter() - t0)
+    embree_seconds = float(np.median(times))
     t_embree = np.full(n, np.inf)
     t_embree[index_ray] = np.linalg.norm(locations - o[index_ray], axis=1)
     same = np.isfinite(t) == np.isfinite(t_embree)
     both = np.isfinite(t) & np.isfinite(t_embree)
     print(
-        f"Embree (trimesh wrapper, includes Python overhead): {n / embree_seconds / 1e6:.3f} "
-        f"Mrays/s; ratio {embree_seconds / seconds:.3f}; same hit/miss on {same.mean():.4%}, "
+        f"Embree (trimesh wrapper, includes its Python overhead; median of 5 after its build): "
+        f"{n / embree_seconds / 1e6:.3f} Mrays/s; ratio {embree_seconds / seconds:.3f}; "
+        f"same hit/miss on {same.mean():.4%}, "
         f"max relative t difference {np.max(np.abs(t[both] - t_embree[both]) / t_embree[both]):.1e}"
     )
 

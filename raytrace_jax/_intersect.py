@@ -164,13 +164,13 @@ def _closest_item(group: Group, o, d, tmin, tmax=None) -> tuple[Array, Array]:
     group, o, d = jax.lax.stop_gradient((group, o, d))
     k = group.size
     if group.bvh is not None:
-        v, nrm = group.params
+        v, _ = group.params
 
-        def triangle_t(i, o, d):
-            return _nearest(group.candidates((v[i], nrm[i]), o, d)[0], tmin)[0]
+        def triangle_t(corners, o, d):
+            return _nearest(group.candidates((corners, corners), o, d)[0], tmin)[0]
 
         with jax.named_scope("bvh"):
-            t, item = bvh_closest(group.bvh, triangle_t, o, d, tmin, tmax)
+            t, item = bvh_closest(group.bvh, triangle_t, v, o, d, tmin, tmax)
         return jnp.where(t < (INF if tmax is None else tmax), t, INF), item
 
     def per_item(params, w2o, _, o, d):

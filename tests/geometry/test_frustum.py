@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
+from helpers import one_ray
 
 import raytrace_jax as rt
-from helpers import one_ray
 
 
 @pytest.mark.parametrize("normal, z_factor", [("gradient", 1.0), ("sbt", 2.0)])

@@ -75,7 +75,9 @@ def test_accelerated_render_equals_brute_force():
     scene = rt.Scene(cam, (mesh, floor), (rt.PointLight((2, 3, 2), 1.0),), ambient=0.1)
     a = rt.render(scene, depth=2)
     b = rt.render(scene, depth=2, accelerate=False)
-    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # the same hits (asserted above); the two programs fuse the shading differently, so float32
+    # values may differ in the last few ulps
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-6, atol=1e-9)
 
 
 def test_degenerate_and_sliver_triangles_never_hit_wrongly():
