@@ -245,10 +245,11 @@ def transmittance(
 ) -> Array:
     """Fraction (n, 3) of light let through along the shadow rays o + t d, tmin < t < tmax.
 
-    Each object crossed multiplies by its k_t (`shadows="transmissive"`), or by k_t^s with s the
-    length of the segment inside it (`absorb`), or by 0 (`shadows="opaque"`); `transmissive` is the
-    per-object k_t table (objects, 3). Meshes are surfaces, not solids: the first mesh triangle
-    met multiplies by its mesh's k_t once. Which objects are crossed carries no gradient.
+    Each object crossed multiplies by its k_t (`shadows="transmissive"`) or by 0
+    (`shadows="opaque"`); with `absorb`, by k_t^s as the UT 2026 reference walks the ray (see
+    `_walk`). `transmissive` is the per-object k_t table (objects, 3). Meshes are surfaces, not
+    solids: the first mesh triangle met multiplies by its mesh's k_t once. Which objects are
+    crossed carries no gradient.
 
     Open surfaces (uncapped cylinders and cones) enclose nothing. Given `inside_of` (n,), they
     shadow as in the UT 2026 reference, whose hits on them always face the ray, so that a ray
@@ -259,30 +260,6 @@ def transmittance(
     if not absorb:
         o, d, groups = jax.lax.stop_gradient((o, d, groups))
     opaque = shadows == "opaque"
-
-    def per_item(group, params, w2o, extra, o, d, tmax, start_id):
-        kt, object_id = extra
-        t = _local(group, params, w2o, o, d)[0]
-        ts = [t[j] for j in range(t.shape[0])]
-        crossed = functools.reduce(jnp.logical_or, [(x > tmin) & (x < tmax) for x in ts])
-        if absorb:
-            t_in = functools.reduce(jnp.minimum, ts)
-            t_out = functools.reduce(jnp.maximum, [jnp.where(jnp.isfinite(x), x, -INF) for x in ts])
-            inside = jnp.maximum(jnp.minimum(t_out, tmax) - jnp.maximum(t_in, 0.0), 0.0)
-            inside = jnp.where(crossed, inside, 0.0)
-        if inside_of is not None and group.open_surface is not None:
-            is_open = group.open_surface(params)
-            crossed = jnp.where(is_open, start_id == object_id, crossed)
-            if absorb:
-                inside = jnp.where(is_open, _open_inside(ts, tmin, tmax), inside)
-        if opaque:
-            factor = jnp.zeros_like(kt)
-        elif absorb:
-            factor = jnp.where(kt > 0, safe_pow(kt, inside), 0.0)
-        else:
-            factor = kt
-        return jnp.where(crossed, factor, 1.0)
-
     start = jnp.full(o.shape[0], -1, jnp.int32) if inside_of is None else inside_of
     result = jnp.ones_like(o)
     for g in groups:
@@ -291,7 +268,21 @@ def transmittance(
             kt = transmissive[g.object_id[item]]
             factor = jnp.zeros_like(kt) if opaque else kt
             result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
-            continue
+    solids = tuple(g for g in groups if g.world_to_object is not None)
+    if absorb:
+        return result * _walk(solids, transmissive, o, d, tmax, tmin, start)
+
+    def per_item(group, params, w2o, extra, o, d, tmax, start_id):
+        kt, object_id = extra
+        t = _local(group, params, w2o, o, d)[0]
+        crossed = functools.reduce(
+            jnp.logical_or, [(t[j] > tmin) & (t[j] < tmax) for j in range(t.shape[0])]
+        )
+        if inside_of is not None and group.open_surface is not None:
+            crossed = jnp.where(group.open_surface(params), start_id == object_id, crossed)
+        return jnp.where(crossed, jnp.zeros_like(kt) if opaque else kt, 1.0)
+
+    for g in solids:
 
         def combine(carry, f, ids, k=g.size):
             f = jnp.where((ids < k)[:, None], f, 1.0)
@@ -310,8 +301,51 @@ def transmittance(
     return result
 
 
-def _open_inside(ts: list, tmin, tmax) -> Array:
-    """Length from the start of a ray inside an open surface to its next crossing of it (`ts`,
-    inf where none) or to the light."""
-    first = jnp.minimum(_nearest(jnp.stack(ts), tmin)[0], tmax)
+def _walk(groups, transmissive, o, d, tmax, tmin, start) -> Array:
+    """k_t^s attenuation (n, 3) of shadow rays as the UT 2026 reference walks them from hit to
+    hit: a hit that leaves a closed object multiplies by its k_t^s, s the distance from the hit
+    before it on the ray (of any object), or from the start (`sbt-ray-format.md` 3.3). Where
+    objects do not overlap this is the length inside each; where they do, each stretch counts
+    once, for the object that the ray leaves at its end (which matches sphere_box exactly).
+    Open surfaces are never left (see `transmittance`). Tests every object against every ray."""
+    hits, exits, kts, factor = [], [], [], 1.0
+    for g in groups:
+        kt_g = transmissive[g.object_id]
+
+        def per_item(params, w2o, kt, object_id, o, d, tmax, start_id, g=g):
+            t = _local(g, params, w2o, o, d)[0]
+            on_ray = (t > tmin) & (t < tmax)
+            t_out = jnp.max(jnp.where(jnp.isfinite(t), t, -INF))
+            leaves = (t_out > tmin) & (t_out < tmax)
+            own = None
+            if g.open_surface is not None:
+                is_open = g.open_surface(params)
+                leaves = leaves & ~is_open
+                starts_inside = is_open & (start_id == object_id)
+                own = jnp.where(starts_inside, safe_pow(kt, _open_inside(t, tmin, tmax)), 1.0)
+            return jnp.where(on_ray, t, -INF), jnp.where(leaves, t_out, INF), own
+
+        pair = jax.vmap(
+            jax.vmap(per_item, in_axes=(0, 0, 0, 0) + (None,) * 4),
+            in_axes=(None,) * 4 + (0,) * 4,
+        )
+        h, e, own = pair(g.params, g.world_to_object, kt_g, g.object_id, o, d, tmax, start)
+        hits.append(h.reshape(o.shape[0], -1))
+        exits.append(e)
+        kts.append(kt_g)
+        if own is not None:
+            factor = factor * jnp.prod(own, axis=1)
+    hits = jnp.sort(jnp.concatenate(hits, axis=1), axis=1)
+    exits = jnp.concatenate(exits, axis=1)
+    before = jax.vmap(functools.partial(jnp.searchsorted, side="left"))(hits, exits)
+    previous = jnp.take_along_axis(hits, jnp.maximum(before - 1, 0), axis=1)
+    previous = jnp.where(before > 0, jnp.maximum(previous, 0.0), 0.0)
+    length = jnp.where(jnp.isfinite(exits), exits - previous, 0.0)
+    return factor * jnp.prod(safe_pow(jnp.concatenate(kts)[None], length[..., None]), axis=1)
+
+
+def _open_inside(t: Array, tmin, tmax) -> Array:
+    """Length from the start of a ray inside an open surface to its next crossing of it (`t`,
+    (m,), inf where none) or to the light."""
+    first = jnp.minimum(_nearest(t, tmin)[0], tmax)
     return jnp.where(jnp.isfinite(first), first, FAR)  # k_t^FAR = 0 with finite gradients

@@ -56,6 +56,28 @@ def test_shadow_behind_blocker(x64, kt):
     np.testing.assert_allclose(colour, base + np.asarray(kt) * direct, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "spans, expected",
+    [
+        (((1, 3), (2, 4)), 0.5 * 0.25),  # overlapping: each stretch once, for the box left
+        (((1, 2), (3, 5)), 0.5 * 0.25**2),  # apart: k_t^(length inside) of each
+    ],
+)
+def test_absorbing_shadow_walks_from_hit_to_hit(x64, spans, expected):
+    # UT 2026 (sphere_box.ray): a hit leaving a box attenuates by k_t^(distance since the hit
+    # before it), so overlapping boxes along y in [1, 3] and [2, 4] give 0.5^1 * 0.25^1
+    floor = rt.Box(rt.Material(diffuse=0.8), center=(0, -0.5, 0), size=(10, 1, 10))
+    boxes = tuple(
+        rt.Box(rt.Material(transmissive=kt), center=(0, (a + b) / 2, 0), size=(1, b - a, 1))
+        for (a, b), kt in zip(spans, (0.5, 0.25))
+    )
+    light = rt.DirectionalLight((0, -1, 0), 1.0)
+    cam = rt.Camera((0, 1, 6), look_at=(0, 0, 0), width=4, height=4)
+    scene = rt.Scene(cam, (floor, *boxes), (light,), conventions=rt.UT2026)
+    colour = one_ray(scene, (0.0, 0.5, 0.0), (0.0, -1.0, 0.0), depth=0)
+    np.testing.assert_allclose(colour, 0.8 * expected, rtol=1e-9)
+
+
 def test_opaque_shadow_mode_ignores_transmission(x64):
     scene = _shadow_scene((0.3, 0.5, 0.7))
     opaque = rt.Scene(

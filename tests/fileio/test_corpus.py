@@ -94,7 +94,7 @@ REFERENCE = {
     "chipbuster_sphere_refract2": 60,
     "reflection": 60,
     "aashish-sheshadri_sphere_refract4": 44,
-    "sphere_box": 43,
+    "sphere_box": 100,
 }
 FAST = ["aashish-sheshadri_cone", "cyl_diffuse", "scene", "spheres1"]
 
