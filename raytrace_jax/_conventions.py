@@ -13,7 +13,7 @@ class Conventions:
     - `specular`: `"phong"` uses (R.V)^n; `"blinn"` uses (N.H)^n.
     - `transmission`: `"surface"` weights a refracted ray by k_t at the surface (lecture);
       `"absorb"` weights what a ray sees inside an object by k_t^length (UT 2026), for rays and
-      shadow rays.
+      shadow rays (these walked from hit to hit as the reference does; see `transmittance`).
     - `shadows`: `"transmissive"` multiplies the occluders' k_t; `"opaque"` gives 0 on any hit.
     - `ray_epsilon`: self-intersection offset and minimum hit distance in world units; `None`
       scales it with the scene (1e-5 of the scene's extent).
