@@ -59,6 +59,7 @@ def _union(features: list[Features]) -> Features:
         may_reflect=tuple(map(any, zip(*(f.may_reflect for f in features)))),
         may_transmit=tuple(map(any, zip(*(f.may_transmit for f in features)))),
         n_lights=first.n_lights,
+        vertex_materials=first.vertex_materials,  # part of the structure: the same in all
     )
 
 

@@ -21,6 +21,7 @@ from ._custom_types import Array, Float, Int
 from ._math import safe_normalize, safe_pow, transform_normal, transform_point, transform_vector
 from .geometry import TriangleMesh
 from .geometry._bvh import BVH, build_bvh, bvh_closest
+from .geometry._mesh import barycentric_hit
 
 INF = float("inf")
 FAR = 1e30  # the length to a directional light: finite, so k_t^FAR and its gradient are 0
@@ -46,12 +47,16 @@ class Group(eqx.Module):
 
 class Hit(eqx.Module):
     """Closest hits of a ray batch: `mask` (n,), `t` (n,) (0 on misses), unit world `normal`
-    (n, 3) pointing out of the surface, and `object_id` (n,)."""
+    (n, 3) pointing out of the surface, and `object_id` (n,). With `barycentrics`, also the
+    `triangle` (n,) (index in the mesh group; 0 off meshes) and its corners' weights `bary`
+    (n, 3) at the hit (0 off meshes)."""
 
     mask: Array
     t: Array
     normal: Array
     object_id: Array
+    triangle: Array | None = None
+    bary: Array | None = None
 
 
 def build_groups(
@@ -209,8 +214,11 @@ def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
     return t, safe_normalize(n)
 
 
-def intersect(groups: tuple[Group, ...], o: Array, d: Array, tmin) -> Hit:
-    """The closest hit beyond `tmin` of each ray (origins o and unit directions d, (n, 3))."""
+def intersect(
+    groups: tuple[Group, ...], o: Array, d: Array, tmin, barycentrics: bool = False
+) -> Hit:
+    """The closest hit beyond `tmin` of each ray (origins o and unit directions d, (n, 3));
+    `barycentrics` adds where on its triangle a ray hits a mesh."""
     n = o.shape[0]
     best = []
     for g in groups:
@@ -222,13 +230,18 @@ def intersect(groups: tuple[Group, ...], o: Array, d: Array, tmin) -> Hit:
     t = jnp.zeros(n, o.dtype)
     normal = jnp.zeros((n, 3), o.dtype)
     object_id = jnp.zeros(n, jnp.int32)
+    corners = (None, None)
     for gi, (g, (_, item)) in enumerate(zip(groups, best)):
         t_g, n_g = _hit_on_item(g, item, o, d, tmin)
         chosen = mask & (winner == gi)
         t = jnp.where(chosen, jnp.where(jnp.isfinite(t_g), t_g, 0.0), t)
         normal = jnp.where(chosen[:, None], n_g, normal)
         object_id = jnp.where(chosen, g.object_id[item], object_id)
-    return Hit(mask=mask, t=t, normal=normal, object_id=object_id)
+        if barycentrics and g.world_to_object is None:  # the one group of all mesh triangles
+            triangle = jnp.where(chosen, item, 0)
+            bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
+            corners = (triangle, jnp.where(chosen[:, None], bary, 0.0))
+    return Hit(mask, t, normal, object_id, *corners)
 
 
 def transmittance(
@@ -242,14 +255,16 @@ def transmittance(
     shadows: str,
     absorb: bool,
     inside_of: Array | None = None,
+    corner_transmissive: Array | None = None,
 ) -> Array:
     """Fraction (n, 3) of light let through along the shadow rays o + t d, tmin < t < tmax.
 
     Each object crossed multiplies by its k_t (`shadows="transmissive"`) or by 0
     (`shadows="opaque"`); with `absorb`, by k_t^s as the UT 2026 reference walks the ray (see
     `_walk`). `transmissive` is the per-object k_t table (objects, 3). Meshes are surfaces, not
-    solids: the first mesh triangle met multiplies by its mesh's k_t once. Which objects are
-    crossed carries no gradient.
+    solids: the first mesh triangle met multiplies by its mesh's k_t once (blended at the hit
+    from `corner_transmissive` (triangles, 3, 3) when given). Which objects are crossed carries
+    no gradient.
 
     Open surfaces (uncapped cylinders and cones) enclose nothing. Given `inside_of` (n,), they
     shadow as in the UT 2026 reference, whose hits on them always face the ray, so that a ray
@@ -266,6 +281,9 @@ def transmittance(
         if g.world_to_object is None:  # triangles: attenuate once, by the first mesh met
             t, item = _closest_item(g, o, d, tmin, tmax)
             kt = transmissive[g.object_id[item]]
+            if corner_transmissive is not None:
+                bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
+                kt = jnp.einsum("nc,nck->nk", bary, corner_transmissive[item])
             factor = jnp.zeros_like(kt) if opaque else kt
             result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
     solids = tuple(g for g in groups if g.world_to_object is not None)

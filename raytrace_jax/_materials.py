@@ -40,3 +40,12 @@ class Material(eqx.Module):
         ):
             check_finite("Material", name, getattr(self, name))
         check_positive("Material", "index", self.index)
+
+    @staticmethod
+    def stack(materials) -> "Material":
+        """One `Material` whose fields stack those of `materials` along a new leading axis
+        (e.g. per-vertex materials of a `TriangleMesh`)."""
+        import jax
+        import jax.numpy as jnp
+
+        return jax.tree.map(lambda *x: jnp.stack(x), *materials)

@@ -68,6 +68,7 @@ class Features:
     may_reflect: tuple[bool, ...]
     may_transmit: tuple[bool, ...]
     n_lights: int
+    vertex_materials: bool = False  # some mesh blends per-vertex materials
 
     @property
     def reflection(self) -> bool:
@@ -82,9 +83,18 @@ class Features:
         kinds = tuple(
             k for k in (*ANALYTIC_KINDS, TriangleMesh) if any(type(o) is k for o in scene.objects)
         )
+
+        def materials(o):
+            vertex = getattr(o, "vertex_materials", None)
+            return (o.material,) if vertex is None else (o.material, vertex)
+
+        def may(o, field):
+            return any(_may_be_nonzero(getattr(m, field)) for m in materials(o))
+
         return cls(
             kinds=kinds,
-            may_reflect=tuple(_may_be_nonzero(o.material.reflective) for o in scene.objects),
-            may_transmit=tuple(_may_be_nonzero(o.material.transmissive) for o in scene.objects),
+            may_reflect=tuple(may(o, "reflective") for o in scene.objects),
+            may_transmit=tuple(may(o, "transmissive") for o in scene.objects),
             n_lights=len(scene.lights),
+            vertex_materials=any(len(materials(o)) > 1 for o in scene.objects),
         )

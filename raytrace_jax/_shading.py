@@ -18,6 +18,7 @@ from ._custom_types import Array
 from ._intersect import Group, transmittance
 from ._lights import PointLight
 from ._math import dot, norm, safe_div, safe_normalize, safe_pow
+from .geometry import TriangleMesh
 
 INF = float("inf")
 # a light's shading is recomputed in the backward pass, but not its shadow ray's search
@@ -44,6 +45,23 @@ class Materials(NamedTuple):
     def at(self, object_id: Array) -> "Materials":
         """Per-ray materials for the objects hit."""
         return Materials(*(x[object_id] for x in self))
+
+    @classmethod
+    def of_corners(cls, objects: tuple) -> "Materials":
+        """The corner materials of every mesh triangle, in the mesh group's order: fields with
+        leading axes (triangles, 3)."""
+        ms = [o.corner_materials() for o in objects if isinstance(o, TriangleMesh)]
+        return cls(*(jnp.concatenate([getattr(m, f) for m in ms]) for f in cls._fields))
+
+    def blend(self, triangle: Array, bary: Array) -> "Materials":
+        """Per-ray materials interpolated at barycentrics `bary` (n, 3) on triangles (n,)."""
+
+        def mix(x):
+            corners = x[triangle]  # (n, 3, ...)
+            w = bary.reshape(bary.shape + (1,) * (corners.ndim - 2))
+            return sum(w[:, c] * corners[:, c] for c in range(3))
+
+        return Materials(*(mix(x) for x in self))
 
 
 class Lights(NamedTuple):
@@ -86,9 +104,11 @@ def shade(
     eps,
     conventions: Conventions,
     transmissive_shadows: bool,
+    corner_transmissive: Array | None = None,
 ) -> Array:
     """Phong colour (n, 3) at hit points p (n, 3) on objects `object_id` (n,) with unit normals n
-    facing the incoming unit directions d (n, 3), for per-ray materials `mat`."""
+    facing the incoming unit directions d (n, 3), for per-ray materials `mat`.
+    `corner_transmissive` (triangles, 3, 3), if given, is each mesh triangle's corner k_t."""
     colour = mat.emissive + mat.ambient * ambient
     if lights is None:
         return colour
@@ -121,6 +141,7 @@ def shade(
                 shadows=shadows,
                 absorb=absorb,
                 inside_of=jnp.where(n_dot_l < 0, object_id, -1) if follow_open else None,
+                corner_transmissive=corner_transmissive,
             )
         shadow = checkpoint_name(shadow, "shadow")
         if conventions.diffuse == "two_sided":

@@ -115,6 +115,8 @@ def trace(
     absorb = conv.transmission == "absorb"
     groups = build_groups(scene.objects, features.kinds, bvh)
     mats = Materials.of(scene.objects)
+    corners = Materials.of_corners(scene.objects) if features.vertex_materials else None
+    on_mesh = jnp.asarray([isinstance(o, TriangleMesh) for o in scene.objects])
     lights = Lights.of(scene.lights, dtype) if features.n_lights else None
     eps = ray_epsilon(scene, dtype)
     may_reflect = jnp.asarray(features.may_reflect)
@@ -132,7 +134,7 @@ def trace(
 
     def level(rays: Rays, tmin) -> tuple[Array, Rays | None]:
         """One level: the colour (m, 3) each ray brings to its pixel, and its children (2m or m)."""
-        hit = intersect(groups, rays.origin, rays.direction, tmin)
+        hit = intersect(groups, rays.origin, rays.direction, tmin, corners is not None)
         live = rays.active & hit.mask
         weight = rays.weight
         if absorb:  # Beer-style k_t^length for the segment just travelled inside a medium
@@ -141,6 +143,15 @@ def trace(
         p = rays.origin + hit.t[:, None] * d
         n_facing = face_forward(hit.normal, d)
         mat = mats.at(hit.object_id)
+        if corners is not None:  # per-vertex materials, blended at the hit
+            blended = corners.blend(hit.triangle, hit.bary)
+            mesh_hit = on_mesh[hit.object_id]
+            mat = Materials(
+                *(
+                    jnp.where(mesh_hit.reshape(-1, *[1] * (a.ndim - 1)), b, a)
+                    for a, b in zip(mat, blended)
+                )
+            )
         local = shade(
             p,
             n_facing,
@@ -154,6 +165,7 @@ def trace(
             eps,
             conv,
             transmissive_shadows=features.refraction,
+            corner_transmissive=None if corners is None else corners.transmissive,
         )
         colour = jnp.where(
             live[:, None],

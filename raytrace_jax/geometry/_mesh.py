@@ -2,6 +2,7 @@
 the triangles of every mesh into one group (a BVH over them comes with scene files)."""
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -14,13 +15,18 @@ from ._shape import INF, first_valid, init_shape
 
 class TriangleMesh(eqx.Module):
     """A triangle mesh: `vertices` (V, 3), `faces` (F, 3) vertex indices, optional per-vertex
-    `normals` (V, 3) for smooth shading; placed by `transform`."""
+    `normals` (V, 3) for smooth shading; placed by `transform`.
+
+    `vertex_materials`, optional, is a `Material` whose fields carry a leading axis V (one per
+    vertex, `Material.stack`): a hit takes the barycentric blend of its triangle's corners
+    (the SBT `materials` list); `material` then stands for the mesh as a whole."""
 
     material: Material
     transform: Matrix4
     vertices: Float[ArrayLike, "V 3"]
     faces: Int[ArrayLike, "F 3"]
     normals: Float[ArrayLike, "V 3"] | None
+    vertex_materials: Material | None
 
     def __init__(
         self,
@@ -29,8 +35,10 @@ class TriangleMesh(eqx.Module):
         normals: ArrayLike | None = None,
         material: Material | None = None,
         transform: ArrayLike | None = None,
+        vertex_materials: Material | None = None,
     ):
         init_shape(self, material, transform)
+        self.vertex_materials = vertex_materials
         self.vertices = float_array(vertices)
         self.faces = jnp.asarray(faces, dtype=jnp.int32)
         self.normals = None if normals is None else float_array(normals)
@@ -53,6 +61,13 @@ class TriangleMesh(eqx.Module):
                     f"TriangleMesh.normals must have shape {v.shape}, got {self.normals.shape}"
                 )
             check_finite("TriangleMesh", "normals", self.normals)
+        if vertex_materials is not None:
+            for name, x in zip(Material.__dataclass_fields__, jax.tree.leaves(vertex_materials)):
+                if jnp.shape(x)[:1] != (v.shape[0],):
+                    raise ValueError(
+                        f"TriangleMesh.vertex_materials.{name} must have {v.shape[0]} rows (one "
+                        f"per vertex), got shape {jnp.shape(x)}"
+                    )
 
     def triangles(self):
         """World-space corners (F, 3, 3) and corner normals (F, 3, 3) (geometric if none given)."""
@@ -65,19 +80,32 @@ class TriangleMesh(eqx.Module):
             n = safe_normalize(transform_normal(inv, self.normals))[self.faces]
         return v, n
 
+    def corner_materials(self) -> Material:
+        """The material at each corner of each triangle: fields with leading axes (F, 3)."""
+        if self.vertex_materials is None:
+            f = self.faces.shape[0]
+            return jax.tree.map(lambda x: jnp.broadcast_to(x, (f, 3, *x.shape)), self.material)
+        return jax.tree.map(lambda x: x[self.faces], self.vertex_materials)
+
     @staticmethod
     def candidates(params: tuple, o, d):
-        """Moller-Trumbore (1997): t, barycentrics u, v from Cramer's rule; a degenerate triangle
-        (det = 0) never hits. The normal interpolates the corner normals."""
+        """One triangle's hit distance (1,) (inf on a miss) and interpolated normal (1, 3)."""
         v, n = params
-        e1, e2 = v[1] - v[0], v[2] - v[0]
-        p = cross(d, e2)
-        det = dot(e1, p)
-        s = o - v[0]
-        u = safe_div(dot(s, p), det)
-        q = cross(s, e1)
-        w = safe_div(dot(d, q), det)
-        t = safe_div(dot(e2, q), det, INF)
-        hit = (det != 0) & (u >= 0) & (w >= 0) & (u + w <= 1)
-        normal = (1 - u - w) * n[0] + u * n[1] + w * n[2]
-        return first_valid(hit, t)[None], normal[None]
+        t, b = barycentric_hit(v, o, d)
+        normal = b[0] * n[0] + b[1] * n[1] + b[2] * n[2]
+        return t[None], normal[None]
+
+
+def barycentric_hit(v, o, d):
+    """Moller-Trumbore (1997) for corners v (3, 3): t (inf on a miss) and the barycentric weights
+    (3,) of the corners, from Cramer's rule; a degenerate triangle (det = 0) never hits."""
+    e1, e2 = v[1] - v[0], v[2] - v[0]
+    p = cross(d, e2)
+    det = dot(e1, p)
+    s = o - v[0]
+    u = safe_div(dot(s, p), det)
+    q = cross(s, e1)
+    w = safe_div(dot(d, q), det)
+    t = safe_div(dot(e2, q), det, INF)
+    hit = (det != 0) & (u >= 0) & (w >= 0) & (u + w <= 1)
+    return first_valid(hit, t), jnp.stack([1 - u - w, u, w])

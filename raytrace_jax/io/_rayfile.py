@@ -8,6 +8,7 @@ malformed structure raises `SceneError` and no partial scene is returned.
 import dataclasses
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from .._camera import Camera
@@ -716,13 +717,7 @@ class _Parser:
             normals = vertex_normals(points, faces)
         if "materials" not in p.attrs:
             return [TriangleMesh(points, faces, normals, material, p.transform)]
-        # Per-vertex materials: each triangle takes the mean of its corners' materials.
-        corner = [self.material_of(m) for m in p.attrs["materials"][0]]
-        meshes = []
-        for tri in faces:
-            fields = {
-                f: np.mean([np.asarray(getattr(corner[i], f)) for i in tri], axis=0)
-                for f in Material.__dataclass_fields__
-            }
-            meshes.append(TriangleMesh(points, tri[None], normals, Material(**fields), p.transform))
-        return meshes
+        # Per-vertex materials, blended at each hit; the mesh's own material is their mean.
+        vertex = Material.stack([self.material_of(m) for m in p.attrs["materials"][0]])
+        mean = jax.tree.map(lambda x: x.mean(axis=0), vertex)
+        return [TriangleMesh(points, faces, normals, mean, p.transform, vertex_materials=vertex)]

@@ -1,0 +1,62 @@
+"""Per-vertex materials of meshes (the SBT `materials` list): blended at the hit."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from helpers import one_ray
+
+import raytrace_jax as rt
+
+CORNERS = np.array([[-1.0, -1.0, 0.0], [2.0, -1.0, 0.0], [-1.0, 2.0, 0.0]])
+
+
+def _triangle(vertex_materials, lights=(), extra=()):
+    mesh = rt.TriangleMesh(CORNERS, [[0, 1, 2]], vertex_materials=vertex_materials)
+    cam = rt.Camera((0, 0, 5), look_at=(0, 0, 0), width=4, height=4)
+    return rt.Scene(cam, (mesh, *extra), lights)
+
+
+def test_emission_is_the_barycentric_blend(x64):
+    emissive = jnp.eye(3)  # red, green and blue corners
+    vertex = rt.Material.stack([rt.Material(emissive=e) for e in emissive])
+    # the point 0.2 v0 + 0.3 v1 + 0.5 v2, hit straight down the z axis
+    point = np.array([0.2, 0.3, 0.5]) @ CORNERS
+    colour = one_ray(_triangle(vertex), point + (0, 0, 3), (0, 0, -1), depth=0)
+    np.testing.assert_allclose(colour, [0.2, 0.3, 0.5], rtol=1e-12)
+
+    def red(e):
+        scene = _triangle(rt.Material.stack([rt.Material(emissive=x) for x in e]))
+        origin = jnp.asarray(point + (0, 0, 3))
+        return rt.trace_rays(scene, origin[None], jnp.array([[0.0, 0.0, -1.0]]), depth=0)[0, 0]
+
+    np.testing.assert_allclose(jax.grad(red)(emissive)[:, 0], [0.2, 0.3, 0.5], rtol=1e-12)
+
+
+def test_shadow_takes_the_transmission_at_the_crossing(x64):
+    # a floor at z = -1 lit from +z through the triangle, whose corners let through 1, 0, 0.5
+    vertex = rt.Material.stack([rt.Material(transmissive=k) for k in (1.0, 0.0, 0.5)])
+    floor = rt.Box(rt.Material(diffuse=1.0), center=(0, 0, -1.5), size=(10, 10, 1))
+    scene = _triangle(vertex, (rt.DirectionalLight((0, 0, -1), 1.0),), (floor,))
+    b = np.array([0.25, 0.25, 0.5])
+    point = b @ CORNERS + (0, 0, -1)
+    colour = one_ray(scene, point + (0, 0, 0.5), (0, 0, -1), depth=0)
+    np.testing.assert_allclose(colour, b @ [1.0, 0.0, 0.5], rtol=1e-12)
+
+
+def test_loader_keeps_one_mesh_with_vertex_materials():
+    scene = rt.parse_scene(
+        """SBT-raytracer 1.0
+        camera { position = (0, 0, 5); viewdir = (0, 0, -1); updir = (0, 1, 0); }
+        polymesh {
+          points = ((-1, -1, 0), (1, -1, 0), (1, 1, 0), (-1, 1, 0));
+          faces = ((0, 1, 2, 3));
+          materials = ({ emissive = (1, 0, 0); }, { emissive = (0, 1, 0); },
+                       { emissive = (0, 0, 1); }, { emissive = (1, 1, 1); });
+        }"""
+    )
+    (mesh,) = scene.objects
+    assert mesh.faces.shape == (2, 3) and mesh.vertex_materials.emissive.shape == (4, 3)
+    np.testing.assert_allclose(mesh.material.emissive, [0.5, 0.5, 0.5])
+    centre = one_ray(scene, (0.0, 0.0, 3.0), (0.0, 0.0, -1.0), depth=0)
+    # the middle of the fan diagonal from vertex 0 to vertex 2: half red, half blue
+    np.testing.assert_allclose(centre, [0.5, 0.0, 0.5], atol=1e-6)
