@@ -39,6 +39,7 @@ class Group(eqx.Module):
     object_id: Int[Array, " k"]
     bvh: BVH | None = None
     open_surface: Callable | None = eqx.field(static=True, default=None)  # params -> bool
+    members: tuple[int, ...] = eqx.field(static=True, default=())  # scene indices, meshes
 
     @property
     def size(self) -> int:
@@ -74,7 +75,17 @@ def build_groups(
             ids = jnp.concatenate(
                 [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
             )
-            groups.append(Group(kind.__name__, kind.candidates, (v, n), None, ids, bvh))
+            groups.append(
+                Group(
+                    kind.__name__,
+                    kind.candidates,
+                    (v, n),
+                    None,
+                    ids,
+                    bvh,
+                    members=tuple(i for i, _ in members),
+                )
+            )
         else:
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
             w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
@@ -163,23 +174,28 @@ def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple
     return jax.lax.scan(step, init, (chunks, chunk_ids))[0]
 
 
-def _closest_item(group: Group, o, d, tmin, tmax=None) -> tuple[Array, Array]:
+def _closest_item(group: Group, o, d, tmin, tmax=None, only=None) -> tuple[Array, Array]:
     """Distance (n,) and index (n,) of the nearest item each ray hits in (tmin, tmax) (inf and
-    0 if none); no gradient."""
+    0 if none), among the items of object `only` if given; no gradient."""
     group, o, d = jax.lax.stop_gradient((group, o, d))
     k = group.size
+
+    def keep(t, object_id):
+        return t if only is None else jnp.where(object_id == only, t, INF)
+
     if group.bvh is not None:
         v, _ = group.params
 
-        def triangle_t(corners, o, d):
-            return _nearest(group.candidates((corners, corners), o, d)[0], tmin)[0]
+        def triangle_t(tri, o, d):
+            corners, object_id = tri
+            return keep(_nearest(group.candidates((corners, corners), o, d)[0], tmin)[0], object_id)
 
         with jax.named_scope("bvh"):
-            t, item = bvh_closest(group.bvh, triangle_t, v, o, d, tmin, tmax)
+            t, item = bvh_closest(group.bvh, triangle_t, (v, group.object_id), o, d, tmin, tmax)
         return jnp.where(t < (INF if tmax is None else tmax), t, INF), item
 
-    def per_item(params, w2o, _, o, d):
-        return _nearest(_local(group, params, w2o, o, d)[0], tmin)[0]
+    def per_item(params, w2o, object_id, o, d):
+        return keep(_nearest(_local(group, params, w2o, o, d)[0], tmin)[0], object_id)
 
     def combine(carry, t, ids):
         t = jnp.where(ids < k, t, INF)  # padding items never win
@@ -198,7 +214,7 @@ def _closest_item(group: Group, o, d, tmin, tmax=None) -> tuple[Array, Array]:
     n = o.shape[0]
     far = jnp.full(n, INF, o.dtype) if tmax is None else tmax
     init = (far, jnp.zeros(n, jnp.int32))
-    t, item = _fold(group, per_item, combine, init, (o, d))
+    t, item = _fold(group, per_item, combine, init, (o, d), extra=group.object_id)
     return jnp.where(t < far, t, INF), item
 
 
@@ -262,7 +278,7 @@ def transmittance(
     Each object crossed multiplies by its k_t (`shadows="transmissive"`) or by 0
     (`shadows="opaque"`); with `absorb`, by k_t^s as the UT 2026 reference walks the ray (see
     `_walk`). `transmissive` is the per-object k_t table (objects, 3). Meshes are surfaces, not
-    solids: the first mesh triangle met multiplies by its mesh's k_t once (blended at the hit
+    solids: each mesh crossed multiplies by its k_t once (blended at its nearest crossing
     from `corner_transmissive` (triangles, 3, 3) when given). Which objects are crossed carries
     no gradient.
 
@@ -278,14 +294,17 @@ def transmittance(
     start = jnp.full(o.shape[0], -1, jnp.int32) if inside_of is None else inside_of
     result = jnp.ones_like(o)
     for g in groups:
-        if g.world_to_object is None:  # triangles: attenuate once, by the first mesh met
-            t, item = _closest_item(g, o, d, tmin, tmax)
-            kt = transmissive[g.object_id[item]]
-            if corner_transmissive is not None:
-                bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
-                kt = jnp.einsum("nc,nck->nk", bary, corner_transmissive[item])
-            factor = jnp.zeros_like(kt) if opaque else kt
-            result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
+        if g.world_to_object is None:  # triangles: each mesh met attenuates once
+            # the nearest triangle of all meshes is enough when it blocks or there is one mesh
+            meshes = (None,) if opaque or len(g.members) == 1 else g.members
+            for m in meshes:
+                t, item = _closest_item(g, o, d, tmin, tmax, only=m)
+                kt = transmissive[g.object_id[item]]
+                if corner_transmissive is not None:
+                    bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
+                    kt = jnp.einsum("nc,nck->nk", bary, corner_transmissive[item])
+                factor = jnp.zeros_like(kt) if opaque else kt
+                result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
     solids = tuple(g for g in groups if g.world_to_object is not None)
     if absorb:
         return result * _walk(solids, transmissive, o, d, tmax, tmin, start)

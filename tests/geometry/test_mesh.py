@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
+from helpers import one_ray
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import build_groups, intersect, scene_bvh
@@ -88,3 +89,26 @@ def test_degenerate_and_sliver_triangles_never_hit_wrongly():
     hit = intersect(build_groups((mesh,), (rt.TriangleMesh,)), o, d, 0.0)
     np.testing.assert_array_equal(np.asarray(hit.mask), [False, True, False])
     assert jax.numpy.all(jnp.isfinite(hit.normal))
+
+
+@pytest.mark.parametrize("accelerate", [False, True])
+def test_every_mesh_crossed_attenuates_the_shadow(x64, accelerate):
+    # two transmissive sheets (meshes of 2 or 200 triangles) above a floor lit from +z: the
+    # shadow ray crosses both, so the floor gets k_t1 * k_t2 (not only the nearer sheet's k_t)
+    def sheet(z, kt, n):
+        """A 4 x 4 square at height z, cut into n triangles."""
+        xs = np.linspace(-2, 2, n // 2 + 1)
+        m = len(xs)
+        verts = np.array([(x, y, z) for y in (-2.0, 2.0) for x in xs])
+        faces = [(i, i + 1, m + i + 1) for i in range(m - 1)]
+        faces += [(i, m + i + 1, m + i) for i in range(m - 1)]
+        return rt.TriangleMesh(verts, faces, material=rt.Material(transmissive=kt))
+
+    n = 200 if accelerate else 2
+    floor = rt.Box(rt.Material(diffuse=1.0), center=(0, 0, -0.5), size=(10, 10, 1))
+    light = rt.DirectionalLight((0, 0, -1), 1.0)
+    cam = rt.Camera((0, 0, 5), look_at=(0, 0, 0), width=4, height=4)
+    scene = rt.Scene(cam, (sheet(1.0, 0.5, n), sheet(2.0, 0.25, n), floor), (light,))
+    assert (scene_bvh(scene.objects) is not None) == accelerate
+    colour = one_ray(scene, (0.3, 0.2, 0.5), (0.0, 0.0, -1.0), depth=0)
+    np.testing.assert_allclose(colour, 0.5 * 0.25, rtol=1e-12)
