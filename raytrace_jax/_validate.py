@@ -15,6 +15,8 @@ def float_array(x, shape: tuple[int, ...] | None = None) -> jax.Array:
     if not isinstance(x, jax.Array | jax.core.Tracer):
         with np.errstate(over="ignore"):
             x = np.asarray(x, dtype=dtype)
+        # broadcast on the host: a NaN then reaches `check_finite` even under jax_debug_nans
+        return jnp.asarray(x if shape is None else np.broadcast_to(x, shape), dtype=dtype)
     a = jnp.asarray(x, dtype=dtype)
     return a if shape is None else jnp.broadcast_to(a, shape)
 

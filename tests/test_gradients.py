@@ -49,3 +49,35 @@ def test_partition_selects_parameters(x64):
     assert np.isfinite(float(grads.objects[0].material.index))
     assert np.all(np.asarray(grads.lights[0].color) > 0)
     assert grads.objects[1].material.diffuse is None  # not selected, not differentiated
+
+
+def test_gradient_through_overlapping_absorbing_media(x64):
+    """UT 2026 semantics (k_t^length along rays, shadow rays walked from hit to hit) through an
+    overlapping box and sphere, as in sphere_box.ray: AD of k_t and index matches finite
+    differences along a ray that crosses both and lands on a lit wall."""
+    box = rt.Box(
+        rt.Material(diffuse=(0.8, 0.8, 0.3), transmissive=0.5, index=1.3),
+        rt.rotate((1, 1, 1), 1.5),
+    )
+    ball = rt.Sphere(
+        rt.Material(diffuse=(0.5, 0.5, 0.9), transmissive=0.9, index=1.8), radius=0.7071
+    )
+    wall = rt.Box(rt.Material(diffuse=0.7), center=(0, 0, -3), size=(20, 20, 0.2))
+    light = rt.DirectionalLight((0.1, 0.0, -1.0), 1.0)
+    scene = rt.Scene(
+        rt.Camera((0, 0, 5), width=2, height=2), (box, ball, wall), (light,), conventions=rt.UT2026
+    )
+    rays = (np.array([[0.15, 0.1, 5.0]]), np.array([[0.0, 0.0, -1.0]]))
+    checks = rt.check_gradients(
+        scene,
+        lambda s: (
+            s.objects[0].material.transmissive,
+            s.objects[1].material.transmissive,
+            s.objects[1].material.index,
+        ),
+        rays=rays,
+        depth=4,
+    )
+    for check in checks:
+        assert np.isfinite(check.ad) and check.error < 1e-5, str(check)
+    assert all(abs(c.ad) > 1e-4 for c in checks[:6]), [str(c) for c in checks]

@@ -22,6 +22,13 @@ import raytrace_jax as rt
         (lambda: rt.Box(transform=np.full((4, 4), np.nan)), "Box.transform"),
         (lambda: rt.Cone(height=-1.0), "Cone.height"),
         (lambda: rt.Cone(bottom_radius=-0.5), "Cone.bottom_radius"),
+        (lambda: rt.Cone(normal="skeleton"), "Cone.normal"),
+        (
+            lambda: rt.TriangleMesh(
+                np.eye(3), [[0, 1, 2]], vertex_materials=rt.Material.stack([rt.Material()] * 2)
+            ),
+            "vertex_materials",
+        ),
         (lambda: rt.PointLight((0, 0, 0), 1.0, constant=0, linear=0, quadratic=0), "attenuation"),
         (lambda: rt.PointLight((0, math.nan, 0)), "PointLight.position"),
         (lambda: rt.DirectionalLight((0, 0, 0)), "non-zero"),

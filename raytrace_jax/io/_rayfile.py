@@ -438,7 +438,9 @@ class _Parser:
             self.next()
             self.expect("(", f"after '{t.value}'")
             local = self.transform_args(t)
-            self.element(matrix @ local, material)
+            with np.errstate(over="ignore", invalid="ignore"):  # huge factors: refused as
+                composed = matrix @ local  # a non-finite transform when the primitive is built
+            self.element(composed, material)
             self.expect(")", f"to close '{t.value}' (it takes exactly one element)")
             self.optional(";")
         elif t.kind == "word" and t.value in ("sphere", "box", "square", "cylinder", "cone"):
