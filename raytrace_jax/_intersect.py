@@ -248,16 +248,25 @@ def intersect(
     object_id = jnp.zeros(n, jnp.int32)
     corners = (None, None)
     for gi, (g, (_, item)) in enumerate(zip(groups, best)):
-        t_g, n_g = _hit_on_item(g, item, o, d, tmin)
         chosen = mask & (winner == gi)
+        if barycentrics and g.world_to_object is None:  # the one group of all mesh triangles
+            t_g, n_g, bary = _hit_on_triangle(g, item, o, d, tmin)
+            corners = (jnp.where(chosen, item, 0), jnp.where(chosen[:, None], bary, 0.0))
+        else:
+            t_g, n_g = _hit_on_item(g, item, o, d, tmin)
         t = jnp.where(chosen, jnp.where(jnp.isfinite(t_g), t_g, 0.0), t)
         normal = jnp.where(chosen[:, None], n_g, normal)
         object_id = jnp.where(chosen, g.object_id[item], object_id)
-        if barycentrics and g.world_to_object is None:  # the one group of all mesh triangles
-            triangle = jnp.where(chosen, item, 0)
-            bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
-            corners = (triangle, jnp.where(chosen[:, None], bary, 0.0))
     return Hit(mask, t, normal, object_id, *corners)
+
+
+def _hit_on_triangle(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array, Array]:
+    """`_hit_on_item` for the mesh group, with the corners' barycentric weights (n, 3)."""
+    v, nrm = group.params
+    t, bary = jax.vmap(barycentric_hit)(v[item], o, d)
+    corner_n = nrm[item]
+    n = sum(bary[:, c, None] * corner_n[:, c] for c in range(3))
+    return jnp.where(t > tmin, t, INF), safe_normalize(n), bary
 
 
 def transmittance(
