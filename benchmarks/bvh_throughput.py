@@ -15,19 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import trimesh
+from _timing import first_and_median
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import build_groups, intersect, scene_bvh
-
-
-def median_seconds(fn, *args, repeats=5):
-    jax.block_until_ready(fn(*args))
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def main(subdivisions: int, n: int):
@@ -49,7 +40,7 @@ def main(subdivisions: int, n: int):
 
     closest = jax.jit(nearest_t)
     oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
-    seconds = median_seconds(closest, oj, dj)
+    _, _, seconds = first_and_median(lambda: closest(oj, dj), repeats=5)
     print(
         f"{len(ball.faces)} triangles, {n} random rays: BVH build {build:.1f} s, "
         f"{n / seconds / 1e6:.3f} Mrays/s (median of 5)"
@@ -61,14 +52,11 @@ def main(subdivisions: int, n: int):
     except ImportError:
         print("embreex not installed (pip install '.[bench]'): no Embree comparison")
         return
-    embree = RayMeshIntersector(ball)
-    embree.intersects_location(o[:16], d[:16], multiple_hits=False)  # builds Embree's scene
-    times = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        locations, index_ray, _ = embree.intersects_location(o, d, multiple_hits=False)
-        times.append(time.perf_counter() - t0)
-    embree_seconds = float(np.median(times))
+    embree = RayMeshIntersector(ball)  # its first call builds Embree's scene: not counted
+    hits, _, embree_seconds = first_and_median(
+        lambda: embree.intersects_location(o, d, multiple_hits=False), repeats=5
+    )
+    locations, index_ray, _ = hits
     t_embree = np.full(n, np.inf)
     t_embree[index_ray] = np.linalg.norm(locations - o[index_ray], axis=1)
     same = np.isfinite(t) == np.isfinite(t_embree)

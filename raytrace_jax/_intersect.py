@@ -21,7 +21,7 @@ from ._custom_types import Array, Float, Int
 from ._math import safe_normalize, safe_pow, transform_normal, transform_point, transform_vector
 from .geometry import TriangleMesh
 from .geometry._bvh import BVH, build_bvh, bvh_closest
-from .geometry._mesh import barycentric_hit
+from .geometry._mesh import barycentric_hit, blend_corners
 
 INF = float("inf")
 FAR = 1e30  # the length to a directional light: finite, so k_t^FAR and its gradient are 0
@@ -264,9 +264,7 @@ def _hit_on_triangle(group: Group, item: Array, o, d, tmin) -> tuple[Array, Arra
     """`_hit_on_item` for the mesh group, with the corners' barycentric weights (n, 3)."""
     v, nrm = group.params
     t, bary = jax.vmap(barycentric_hit)(v[item], o, d)
-    corner_n = nrm[item]
-    n = sum(bary[:, c, None] * corner_n[:, c] for c in range(3))
-    return jnp.where(t > tmin, t, INF), safe_normalize(n), bary
+    return jnp.where(t > tmin, t, INF), safe_normalize(blend_corners(bary, nrm[item])), bary
 
 
 def transmittance(
@@ -311,7 +309,7 @@ def transmittance(
                 kt = transmissive[g.object_id[item]]
                 if corner_transmissive is not None:
                     bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
-                    kt = jnp.einsum("nc,nck->nk", bary, corner_transmissive[item])
+                    kt = blend_corners(bary, corner_transmissive[item])
                 factor = jnp.zeros_like(kt) if opaque else kt
                 result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
     solids = tuple(g for g in groups if g.world_to_object is not None)
@@ -361,7 +359,9 @@ def _walk(groups, transmissive, o, d, tmax, tmin, start) -> Array:
         def per_item(params, w2o, kt, object_id, o, d, tmax, start_id, g=g):
             t = _local(g, params, w2o, o, d)[0]
             on_ray = (t > tmin) & (t < tmax)
-            t_out = jnp.max(jnp.where(jnp.isfinite(t), t, -INF))
+            t_out = functools.reduce(
+                jnp.maximum, [jnp.where(jnp.isfinite(x), x, -INF) for x in t]
+            )  # unrolled: XLA:CPU does not fuse reductions over a tiny axis
             leaves = (t_out > tmin) & (t_out < tmax)
             own = None
             if g.open_surface is not None:

@@ -19,6 +19,7 @@ from ._intersect import Group, transmittance
 from ._lights import PointLight
 from ._math import dot, norm, safe_div, safe_normalize, safe_pow
 from .geometry import TriangleMesh
+from .geometry._mesh import blend_corners
 
 INF = float("inf")
 # a light's shading is recomputed in the backward pass, but not its shadow ray's search
@@ -56,12 +57,13 @@ class Materials(NamedTuple):
     def blend(self, triangle: Array, bary: Array) -> "Materials":
         """Per-ray materials interpolated at barycentrics `bary` (n, 3) on triangles (n,)."""
 
-        def mix(x):
-            corners = x[triangle]  # (n, 3, ...)
-            w = bary.reshape(bary.shape + (1,) * (corners.ndim - 2))
-            return sum(w[:, c] * corners[:, c] for c in range(3))
+        return Materials(*(blend_corners(bary, x[triangle]) for x in self))
 
-        return Materials(*(mix(x) for x in self))
+    def where(self, mask: Array, other: "Materials") -> "Materials":
+        """`other` for the rays (n,) in `mask`, these materials elsewhere."""
+        return Materials(
+            *(jnp.where(mask.reshape(-1, *[1] * (a.ndim - 1)), b, a) for a, b in zip(self, other))
+        )
 
 
 class Lights(NamedTuple):

@@ -116,7 +116,6 @@ def trace(
     groups = build_groups(scene.objects, features.kinds, bvh)
     mats = Materials.of(scene.objects)
     corners = Materials.of_corners(scene.objects) if features.vertex_materials else None
-    on_mesh = jnp.asarray([isinstance(o, TriangleMesh) for o in scene.objects])
     lights = Lights.of(scene.lights, dtype) if features.n_lights else None
     eps = ray_epsilon(scene, dtype)
     may_reflect = jnp.asarray(features.may_reflect)
@@ -143,15 +142,9 @@ def trace(
         p = rays.origin + hit.t[:, None] * d
         n_facing = face_forward(hit.normal, d)
         mat = mats.at(hit.object_id)
-        if corners is not None:  # per-vertex materials, blended at the hit
-            blended = corners.blend(hit.triangle, hit.bary)
-            mesh_hit = on_mesh[hit.object_id]
-            mat = Materials(
-                *(
-                    jnp.where(mesh_hit.reshape(-1, *[1] * (a.ndim - 1)), b, a)
-                    for a, b in zip(mat, blended)
-                )
-            )
+        if corners is not None:  # per-vertex materials, blended at mesh hits (bary 0 elsewhere)
+            on_mesh = jnp.sum(hit.bary, axis=-1) > 0
+            mat = mat.where(on_mesh, corners.blend(hit.triangle, hit.bary))
         local = shade(
             p,
             n_facing,

@@ -92,8 +92,15 @@ class TriangleMesh(eqx.Module):
         """One triangle's hit distance (1,) (inf on a miss) and interpolated normal (1, 3)."""
         v, n = params
         t, b = barycentric_hit(v, o, d)
-        normal = b[0] * n[0] + b[1] * n[1] + b[2] * n[2]
-        return t[None], normal[None]
+        return t[None], blend_corners(b, n)[None]
+
+
+def blend_corners(b, x):
+    """The barycentric blend sum_c b_c x_c of corner values: weights b (..., 3), values x
+    (..., 3, *rest) with the corner axis where b has it."""
+    axis = b.ndim - 1
+    w = b.reshape(b.shape + (1,) * (x.ndim - b.ndim))
+    return sum(jnp.take(w, c, axis=axis) * jnp.take(x, c, axis=axis) for c in range(3))
 
 
 def barycentric_hit(v, o, d):

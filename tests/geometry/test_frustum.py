@@ -49,8 +49,9 @@ def test_open_tube_shadows(x64, conventions):
     # the outer wall at x = +1 faces the light in both conventions
     outer = one_ray(scene, (3.0, 0.0, 2.0), (-1.0, 0.0, 0.0), depth=0)
     np.testing.assert_allclose(outer, 0.5, atol=1e-12)
-    # light from -x: the same inner point has the light behind its normal, and the tube in the
-    # way (two-sided diffuse in UT 2026 would light it, the shadow ray starting inside does not)
-    scene = _tube_scene(conventions, (1.0, 0.0, 0.0))
-    inner = one_ray(scene, (0.0, 0.0, 2.0), (-1.0, 0.0, 0.0), depth=0)
-    np.testing.assert_allclose(inner, 0.0, atol=1e-12)
+    if ut:  # (the lecture's one-sided diffuse is 0 here whatever the shadow)
+        # light from -x: the same inner point has the light behind its normal; two-sided diffuse
+        # would light it, but the shadow ray starts inside the tube and is absorbed
+        scene = _tube_scene(conventions, (1.0, 0.0, 0.0))
+        inner = one_ray(scene, (0.0, 0.0, 2.0), (-1.0, 0.0, 0.0), depth=0)
+        np.testing.assert_allclose(inner, 0.0, atol=1e-12)
