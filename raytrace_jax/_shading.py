@@ -17,7 +17,7 @@ from ._conventions import Conventions
 from ._custom_types import Array
 from ._intersect import Group, transmittance
 from ._lights import PointLight
-from ._math import dot, norm, safe_div, safe_normalize, safe_pow
+from ._math import dot, norm, safe_normalize, safe_pow
 from .geometry import TriangleMesh
 from .geometry._mesh import blend_corners
 
@@ -127,7 +127,9 @@ def shade(
             light.is_point, safe_normalize(to_light), safe_normalize(-light.direction)
         )
         a, b, c = light.attenuation[0], light.attenuation[1], light.attenuation[2]
-        falloff = jnp.minimum(1.0, safe_div(1.0, a + b * dist + c * dist**2, 1.0))
+        # min(1, 1/x) written as 1/max(1, x): the same value for x >= 0 (coefficients are >= 0),
+        # without the 1/x branch whose derivative overflows near x = 0 (0 * inf in the backward)
+        falloff = 1.0 / jnp.maximum(1.0, a + b * dist + c * dist**2)
         falloff = jnp.where(light.is_point, falloff, 1.0)
         n_dot_l = dot(n, l_dir)
         side = jnp.where((n_dot_l >= 0)[:, None], n, -n)  # shadow rays leave on the light's side

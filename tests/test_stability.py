@@ -204,3 +204,25 @@ def test_depth_zero_and_threshold_masked_rays(x64):
     grads = eqx.filter_grad(loss)(scene)
     kt_grad = grads.objects[1].material.transmissive
     assert np.all(np.isfinite(kt_grad))
+
+
+def test_point_light_at_zero_distance_has_finite_attenuation_gradients():
+    """Found by the property test: a point light at distance 0 from a shaded point, with a tiny
+    constant term, made 1/(a + b d + c d^2) overflow in the backward pass (0 * inf = nan) though
+    the forward clamps it to 1. Here the points at distance 0 are the padding of the ray buffer
+    (capacity 2, a reflective floor: depth 1 runs on a padded buffer whose inactive rays sit at
+    the origin, where the light is). The attenuation is now
+    1/max(1, a + b d + c d^2)."""
+    floor = rt.Box(rt.Material(diffuse=0.5, reflective=0.3), center=(0, -1.5, 0), size=(4, 1, 4))
+    light = rt.PointLight((0, 0, 0), 1.0, constant=1.1754943508222875e-38, linear=0.0)
+    cam = rt.Camera((0, 3, 0.01), look_at=(0, 0, 0), width=3, height=3)
+    scene = rt.Scene(cam, (floor,), (light,))
+
+    def loss(lit):
+        lit_scene = eqx.tree_at(lambda s: s.lights, scene, (lit,))
+        return jnp.sum(rt.render(lit_scene, depth=1, capacity=2.0))
+
+    grads = jax.grad(loss)(light)
+    for name in ("constant", "linear", "quadratic", "position"):
+        assert np.all(np.isfinite(np.asarray(getattr(grads, name)))), name
+    assert float(grads.quadratic) < 0  # the floor is lit through the attenuation
