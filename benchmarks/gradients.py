@@ -17,9 +17,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from raytrace_jax.cli import use_recommended_cpu_flags
-
-use_recommended_cpu_flags()
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
 from _timing import compiled_mb, first_and_median  # noqa: E402

@@ -21,9 +21,6 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from raytrace_jax.cli import use_recommended_cpu_flags
-
-use_recommended_cpu_flags()
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT.parent / "shared" / "scenes" / "sbt"
 sys.path.insert(0, str(ROOT / "examples"))

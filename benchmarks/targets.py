@@ -17,9 +17,6 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from raytrace_jax.cli import use_recommended_cpu_flags
-
-use_recommended_cpu_flags()
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
 from _timing import first_and_median  # noqa: E402

@@ -26,9 +26,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from raytrace_jax.cli import use_recommended_cpu_flags
-
-use_recommended_cpu_flags()
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
 

@@ -58,9 +58,6 @@ def main(views: int = 8, size: int = 192, out: str | None = "orbit.png", depth: 
 
 
 if __name__ == "__main__":
-    from raytrace_jax.cli import use_recommended_cpu_flags
-
-    use_recommended_cpu_flags()
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--views", type=int, default=8)
     parser.add_argument("--size", type=int, default=192)

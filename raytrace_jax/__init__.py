@@ -1,5 +1,6 @@
 """raytrace_jax: a differentiable, jit-compiled Whitted ray tracer in pure JAX."""
 
+from . import _xla_flags  # noqa: F401  (first: selects XLA:CPU's fast emitters; see the module)
 from ._batch import render_batch as render_batch
 from ._camera import Camera as Camera
 from ._conventions import LECTURE as LECTURE
@@ -12,6 +13,7 @@ from ._lights import PointLight as PointLight
 from ._materials import Material as Material
 from ._scene import Features as Features
 from ._scene import Scene as Scene
+from ._showcase import showcase_scene as showcase_scene
 from ._tracer import render as render
 from ._tracer import trace_rays as trace_rays
 from .geometry import Box as Box

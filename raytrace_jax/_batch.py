@@ -16,7 +16,7 @@ from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
 from ._intersect import scene_bvh
 from ._scene import Features, Scene
-from ._tracer import TraceOptions, check_options, render_image, run_with_retry
+from ._tracer import TraceOptions, check_options, render_image, run_with_retry, structure_key
 from .geometry import TriangleMesh
 
 
@@ -44,6 +44,18 @@ def _split(scenes: list[Scene]):
     batched = [jnp.stack(c) for c, s in zip(columns, stacked) if s]
     shared = [c[0] for c, s in zip(columns, stacked) if not s]
     return batched, shared, stacked, treedef
+
+
+def _unstack(stacked: Scene) -> list[Scene]:
+    """The scenes of a Scene whose every leaf carries a leading batch axis of one size."""
+    sizes = {jnp.shape(x)[0] if jnp.ndim(x) else None for x in jax.tree.leaves(stacked)}
+    if len(sizes) != 1 or None in sizes:
+        raise ValueError(
+            "render_batch: a stacked Scene needs a leading batch axis of one size on every leaf, "
+            f"got leading sizes {sorted(map(str, sizes))}"
+        )
+    (size,) = sizes
+    return [jax.tree.map(lambda x: x[i], stacked) for i in range(size)]
 
 
 def _merge(batched, shared, stacked, treedef) -> Scene:
@@ -78,24 +90,28 @@ _compiled = jax.jit(
 
 
 def render_batch(
-    scenes: Sequence[Scene],
+    scenes: Sequence[Scene] | Scene,
     *,
     depth: int = 5,
     spp: int = 1,
-    capacity: float = 1.0,
+    capacity: float | None = None,
     threshold: float = 0.0,
     accelerate: bool = True,
     devices: Sequence[jax.Device] | None = None,
 ) -> Float[Array, "batch height width 3"]:
     """Render scenes of one structure as one vmapped XLA program, (batch, height, width, 3).
 
-    Options as for `render`; `devices` (e.g. `jax.devices()`) shards the batch over them, each
-    device rendering its share of the scenes (the batch is padded to a multiple of their number).
+    `scenes` is a sequence of scenes, or one Scene whose leaves are stacked along a leading axis
+    (e.g. `jax.tree.map(lambda *x: jnp.stack(x), *scenes)`). Options as for `render`; `devices`
+    (e.g. `jax.devices()`) shards the batch over them, each device rendering its share of the
+    scenes (the batch is padded to a multiple of their number).
     Differentiable like `render`: the scenes may be built from traced parameters.
     """
+    if isinstance(scenes, Scene):  # one Scene whose leaves are stacked along a leading axis
+        scenes = _unstack(scenes)
     scenes = list(scenes)
     if not scenes or not all(isinstance(s, Scene) for s in scenes):
-        raise ValueError("render_batch: give a non-empty sequence of Scene")
+        raise ValueError("render_batch: give a non-empty sequence of Scene, or a stacked Scene")
     check_options(depth, capacity, threshold)
     scenes[0].camera.sample_offsets(spp)
     batched, shared, stacked, treedef = _split(scenes)
@@ -108,4 +124,6 @@ def render_batch(
     def call(options):
         return _compiled(batched, shared, stacked, treedef, len(scenes), bvh, options, spp, mesh)
 
-    return run_with_retry(call, TraceOptions(features, depth, capacity, threshold))
+    options = TraceOptions(features, depth, capacity, threshold)
+    key = structure_key((batched, shared), options, "batch", stacked, spp, bvh is not None, mesh)
+    return run_with_retry(call, options, key)

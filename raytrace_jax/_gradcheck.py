@@ -18,20 +18,56 @@ from ._tracer import render, trace_rays
 
 @dataclasses.dataclass(frozen=True)
 class GradientCheck:
-    """One scalar parameter: `ad` and `fd` derivatives of the loss, their relative error, and the
-    finite-difference step that agreed best."""
+    """One scalar parameter, named by its path in the scene: the `ad` derivative of the loss, the
+    central finite differences `fds` at each of `steps`, and their relative `errors`.
+
+    Every step is reported, none is picked: `error` is the largest, `passed` says whether all are
+    within `rtol`, and `step_dependent` whether the finite differences themselves disagree by
+    more than `rtol` (the loss is not smooth at this scale: an edge crosses a sample, and the
+    derivative there is not what AD of the sampled image can give).
+    """
 
     parameter: str
     ad: float
-    fd: float
-    error: float
-    step: float
+    steps: tuple[float, ...]
+    fds: tuple[float, ...]
+    errors: tuple[float, ...]
+    rtol: float
+
+    @property
+    def error(self) -> float:
+        return max(self.errors)
+
+    @property
+    def fd(self) -> float:
+        """The finite difference that agrees least (the one `error` refers to)."""
+        return self.fds[self.errors.index(self.error)]
+
+    @property
+    def passed(self) -> bool:
+        return self.error <= self.rtol
+
+    @property
+    def step_dependent(self) -> bool:
+        scale = max(max(abs(f) for f in self.fds), abs(self.ad), 1e-12)
+        return (max(self.fds) - min(self.fds)) > self.rtol * scale
 
     def __str__(self) -> str:
-        return (
-            f"{self.parameter:32s} AD {self.ad: .9e}  FD {self.fd: .9e}  "
-            f"rel. error {self.error:.2e} (h = {self.step:g})"
+        verdict = "ok" if self.passed else "FAILED"
+        if self.step_dependent:
+            verdict += ", finite differences depend on the step (an edge?)"
+        rows = "".join(
+            f"\n    h = {h:<8g} FD {fd: .9e}  rel. error {e:.2e}"
+            for h, fd, e in zip(self.steps, self.fds, self.errors)
         )
+        return f"{self.parameter}: AD {self.ad: .9e} ({verdict}){rows}"
+
+
+def _leaf_names(scene: Scene, leaves: Sequence) -> list[str]:
+    """The path of each selected leaf in the scene (`.objects[0].material.index`), found by
+    identity; `where[i]` for a leaf that is not one of the scene's own arrays."""
+    paths = {id(x): jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_leaves_with_path(scene)}
+    return [paths.get(id(x), f"where[{i}]") for i, x in enumerate(leaves)]
 
 
 def check_gradients(
@@ -41,6 +77,7 @@ def check_gradients(
     loss: Callable[[jax.Array], jax.Array] | None = None,
     rays: tuple | None = None,
     steps: Sequence[float] = (1e-3, 1e-4, 1e-5, 1e-6),
+    rtol: float = 1e-4,
     **render_options,
 ) -> list[GradientCheck]:
     """Compare AD with central finite differences for every scalar in the leaves `where(scene)`.
@@ -50,10 +87,11 @@ def check_gradients(
       `lambda s: (s.objects[0].material.index, s.lights[0].color)`.
     - `loss`: image -> scalar (default: the sum of the image).
     - `rays`: `(origins, directions)` to check `trace_rays` along these rays instead of `render`.
-    - `steps`: finite-difference steps, relative to max(1, |x|); the best-agreeing one is kept.
+    - `steps`: finite-difference steps, relative to max(1, |x|); each one is reported.
+    - `rtol`: the relative error each step must meet for `passed`.
     - `render_options`: passed to `render` (depth, spp, ...).
 
-    **Returns:** one `GradientCheck` per scalar parameter.
+    **Returns:** one `GradientCheck` per scalar parameter, in the order of `where`'s leaves.
     """
     if jnp.result_type(float) != jnp.float64:
         raise ValueError(
@@ -61,7 +99,9 @@ def check_gradients(
             "and build the scene inside"
         )
     loss = (lambda image: jnp.sum(image)) if loss is None else loss
-    leaves = [jnp.asarray(x) for x in where(scene)]
+    selected = list(where(scene))
+    names = _leaf_names(scene, selected)
+    leaves = [jnp.asarray(x) for x in selected]
 
     def objective(values):
         s = eqx.tree_at(where, scene, values)
@@ -75,19 +115,15 @@ def check_gradients(
         for index in np.ndindex(leaf.shape):
             x = float(leaf[index])
             ad = float(grad[index])
-            best = None
-            for rel in steps:
-                h = rel * max(1.0, abs(x))
 
-                def at(value):
-                    values = list(leaves)
-                    values[i] = leaf.at[index].set(value)
-                    return float(objective(values))
+            def at(value):
+                values = list(leaves)
+                values[i] = leaf.at[index].set(value)
+                return float(objective(values))
 
-                fd = (at(x + h) - at(x - h)) / (2 * h)
-                error = abs(ad - fd) / max(abs(fd), abs(ad), 1e-12)
-                if best is None or error < best.error:
-                    name = f"where[{i}]" + (str(list(index)) if index else "")
-                    best = GradientCheck(name, ad, fd, error, h)
-            results.append(best)
+            hs = tuple(rel * max(1.0, abs(x)) for rel in steps)
+            fds = tuple((at(x + h) - at(x - h)) / (2 * h) for h in hs)
+            errors = tuple(abs(ad - fd) / max(abs(fd), abs(ad), 1e-12) for fd in fds)
+            name = names[i] + (str(list(index)) if index else "")
+            results.append(GradientCheck(name, ad, hs, fds, errors, rtol))
     return results

@@ -352,6 +352,8 @@ def _walk(groups, transmissive, o, d, tmax, tmin, start) -> Array:
     objects do not overlap this is the length inside each; where they do, each stretch counts
     once, for the object that the ray leaves at its end (which matches sphere_box exactly).
     Open surfaces are never left (see `transmittance`). Tests every object against every ray."""
+    if not groups:  # nothing closed to walk through (e.g. only meshes)
+        return jnp.ones_like(o)
     hits, exits, kts, factor = [], [], [], 1.0
     for g in groups:
         kt_g = transmissive[g.object_id]

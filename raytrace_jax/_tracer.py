@@ -57,13 +57,20 @@ def scene_extent(scene: Scene) -> Array:
 # The default offset as a fraction of the scene's extent: ~90 float32 ulps of the largest coordinate,
 # the same in float64 so that both precisions trace the same geometry.
 RELATIVE_EPSILON = 1e-5
+# No offset below this many machine epsilons of the extent: a hit point is rounded by a few ulps of
+# its coordinates, so a smaller offset (the UT 2026 preset's 1e-8 in float32) starts secondary rays
+# behind their surface (shadow acne). In float64 the floor is 1.4e-14 x the extent, far below 1e-8.
+FLOOR_EPSILONS = 64
 
 
 def ray_epsilon(scene: Scene, dtype) -> Array:
-    """The self-intersection offset: the conventions' absolute value, or scaled with the scene."""
+    """The self-intersection offset: the conventions' absolute value, or scaled with the scene;
+    never below FLOOR_EPSILONS machine epsilons of the scene's extent in `dtype`."""
+    extent = jnp.maximum(scene_extent(scene), jnp.finfo(dtype).tiny)
+    floor = FLOOR_EPSILONS * jnp.finfo(dtype).eps * extent
     if scene.conventions.ray_epsilon is not None:
-        return jnp.asarray(scene.conventions.ray_epsilon, dtype)
-    return RELATIVE_EPSILON * jnp.maximum(scene_extent(scene), jnp.finfo(dtype).tiny)
+        return jnp.maximum(jnp.asarray(scene.conventions.ray_epsilon, dtype), floor)
+    return jnp.maximum(RELATIVE_EPSILON * extent, floor)
 
 
 def _pad(rays: Rays, size: int) -> Rays:
@@ -72,14 +79,19 @@ def _pad(rays: Rays, size: int) -> Rays:
     return Rays(*(jnp.concatenate([x, jnp.zeros((extra, *x.shape[1:]), x.dtype)]) for x in rays))
 
 
-def _compact(rays: Rays, capacity: int) -> tuple[Rays, Array]:
-    """Gather the active rays into the first slots of a buffer of `capacity`; also return how many
-    active rays did not fit (they are dropped and must be reported)."""
-    count = jnp.sum(rays.active)
-    (index,) = jnp.nonzero(rays.active, size=capacity, fill_value=0)
+def _compact(rays: Rays, spare: Array, capacity: int) -> tuple[Rays, Array]:
+    """Gather the active rays into the first slots of a buffer of `capacity`, then the `spare`
+    rays (n,) into the slots left; also return how many *active* rays did not fit (they are
+    dropped and must be reported). Spare rays carry zero weight: they add nothing to the image,
+    only the derivative with respect to a coefficient at exactly 0, so they never overflow."""
+    n_active = jnp.sum(rays.active)
+    (first,) = jnp.nonzero(rays.active, size=capacity, fill_value=0)
+    (rest,) = jnp.nonzero(spare, size=capacity, fill_value=0)
+    slot = jnp.arange(capacity)
+    index = jnp.where(slot < n_active, first, rest[jnp.clip(slot - n_active, 0, capacity - 1)])
     gathered = Rays(*(x[index] for x in rays))
-    kept = gathered._replace(active=jnp.arange(capacity) < count)
-    return kept, jnp.maximum(count - capacity, 0).astype(jnp.int32)
+    kept = gathered._replace(active=slot < n_active + jnp.sum(spare))
+    return kept, jnp.maximum(n_active - capacity, 0).astype(jnp.int32)
 
 
 _KEEP_SEARCHES = jax.checkpoint_policies.save_only_these_names("closest", "shadow")
@@ -114,25 +126,25 @@ def trace(
     conv = scene.conventions
     absorb = conv.transmission == "absorb"
     groups = build_groups(scene.objects, features.kinds, bvh)
+    n = origins.shape[0]
+    active = jnp.ones(n, bool) if active is None else active
+    image = jnp.zeros((n_pixels, 3), dtype)
+    no_drops = jnp.zeros((), jnp.int32)
+    if not groups:  # an empty scene: every ray sees the background
+        return image.at[pixel].add(jnp.where(active[:, None], scene.background, 0.0)), no_drops
     mats = Materials.of(scene.objects)
     corners = Materials.of_corners(scene.objects) if features.vertex_materials else None
     lights = Lights.of(scene.lights, dtype) if features.n_lights else None
     eps = ray_epsilon(scene, dtype)
     may_reflect = jnp.asarray(features.may_reflect)
     may_transmit = jnp.asarray(features.may_transmit)
-    n = origins.shape[0]
     dense = math.isinf(capacity)
-
     ones = jnp.ones((n, 3), dtype)
-    active = jnp.ones(n, bool) if active is None else active
     rays = Rays(origins, directions, ones, ones, pixel, active)
-    image = jnp.zeros((n_pixels, 3), dtype)
-    no_drops = jnp.zeros((), jnp.int32)
-    if not groups:
-        return image.at[pixel].add(jnp.where(active[:, None], scene.background, 0.0)), no_drops
 
-    def level(rays: Rays, tmin) -> tuple[Array, Rays | None]:
-        """One level: the colour (m, 3) each ray brings to its pixel, and its children (2m or m)."""
+    def level(rays: Rays, tmin) -> tuple[Array, Rays | None, Array | None]:
+        """One level: the colour (m, 3) each ray brings to its pixel, its children (2m or m) and
+        which of them are spare (weight 0: see `_compact`)."""
         hit = intersect(groups, rays.origin, rays.direction, tmin, corners is not None)
         live = rays.active & hit.mask
         weight = rays.weight
@@ -167,9 +179,12 @@ def trace(
         )
 
         def spawn(origin, direction, child_weight, medium, mask):
-            if threshold > 0:
-                mask = mask & (jnp.max(jnp.abs(child_weight), axis=-1) >= threshold)
-            return Rays(origin, direction, child_weight, medium, rays.pixel, mask)
+            # a child of weight 0 (a traced coefficient that is 0, e.g. being fitted) is spare:
+            # traced only where the buffer has room, so it never overflows it
+            strength = jnp.max(jnp.abs(child_weight), axis=-1)
+            active = mask & (strength > 0) & (strength >= threshold)
+            spare = mask & (strength == 0) if threshold == 0 else jnp.zeros_like(mask)
+            return Rays(origin, direction, child_weight, medium, rays.pixel, active), spare
 
         children = []
         if features.reflection:
@@ -200,17 +215,18 @@ def trace(
                     )
                 )
         if not children:
-            return colour, None
-        return colour, Rays(*(jnp.concatenate(x) for x in zip(*children)))
+            return colour, None, None
+        rays_, spare = zip(*children)
+        return colour, Rays(*(jnp.concatenate(x) for x in zip(*rays_))), jnp.concatenate(spare)
 
     if not (features.reflection or features.refraction):
         depth = 0
-    if dense or depth == 0:
-        colour, children = level(rays, 0.0)
+    if dense or depth == 0:  # every child is traced, spare ones included (no buffer to fill)
+        colour, children, spare = level(rays, 0.0)
         image = image.at[rays.pixel].add(colour)
         for _ in range(depth):
-            rays = children
-            colour, children = level(rays, eps)
+            rays = children._replace(active=children.active | spare)
+            colour, children, spare = level(rays, eps)
             image = image.at[rays.pixel].add(colour)
         return image, no_drops
 
@@ -219,9 +235,9 @@ def trace(
     if cap >= n:  # the primary rays fit the buffer: every level is the same program
         rays, dropped = _pad(rays, cap), no_drops
     else:
-        colour, children = level(rays, 0.0)
+        colour, children, spare = level(rays, 0.0)
         image = image.at[rays.pixel].add(colour)
-        rays, dropped = _compact(children, cap)
+        rays, dropped = _compact(children, spare, cap)
         tmins = tmins[1:]
 
     # in the backward pass each level is recomputed, except the searches (which object a ray or a
@@ -230,9 +246,11 @@ def trace(
     def body(carry, xs):
         image, rays, dropped = carry
         tmin, last = xs
-        colour, children = level(rays, tmin)
+        colour, children, spare = level(rays, tmin)
         image = image.at[rays.pixel].add(colour)
-        children, lost = _compact(children._replace(active=children.active & ~last), cap)
+        children, lost = _compact(
+            children._replace(active=children.active & ~last), spare & ~last, cap
+        )
         return (image, children, dropped + lost), None
 
     last = jnp.arange(tmins.shape[0]) == tmins.shape[0] - 1  # the deepest children are not traced
@@ -245,7 +263,7 @@ class TraceOptions(NamedTuple):
 
     features: Features
     depth: int
-    capacity: float
+    capacity: float | None
     threshold: float
 
 
@@ -294,17 +312,47 @@ def _trace_rays(scene: Scene, bvh, origins, directions, options: TraceOptions):
     return trace(scene, origins, directions, jnp.arange(n), None, n, bvh=bvh, **options._asdict())
 
 
-def run_with_retry(call, options: TraceOptions):
-    """`call(options) -> (result, dropped)`; on a buffer overflow retry with twice the capacity
-    (host values), or raise under an outer transformation (jit, grad, vmap) where the count of
-    dropped rays cannot be read."""
+# The capacity that the last concrete run of each scene structure needed, by `structure_key`.
+_needed: dict[tuple, float] = {}
+
+
+def structure_key(tree, options: TraceOptions, *static) -> tuple:
+    """What decides the rays a render spawns, apart from values: the pytree structure (kinds,
+    camera size, conventions), leaf shapes, depth, threshold and any further static settings.
+    Features are left out: a traced scene's differ from a concrete one's only in branches whose
+    children have weight 0, which never take a slot from a child that counts (`_compact`)."""
+    leaves, treedef = jax.tree.flatten(tree)
+    shapes = tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves)
+    return (treedef, shapes, options.depth, options.threshold, *static)
+
+
+def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
+    """`call(options) -> (result, dropped)` with the buffer rule of `render`'s `capacity`.
+
+    `options.capacity` None is automatic: the capacity the last concrete run of the same
+    structure (`key`) needed, else 1.0. Where the count of dropped rays can be read (concrete
+    values, also under eager `grad`) an overflow is retried with twice the capacity and the
+    capacity that sufficed is remembered. Under jit or vmap it cannot be read: the remembered
+    capacity is used when there is one, else the dense tree (`capacity=inf`), which holds every
+    ray of any scene; an explicit capacity that overflows there raises (`eqx.error_if`).
+    """
+    auto = options.capacity is None
+    if auto:
+        options = options._replace(capacity=_needed.get(key, 1.0))
     while True:
         result, dropped = call(options)
         if isinstance(dropped, jax.core.Tracer):
+            if auto and key not in _needed:
+                return call(options._replace(capacity=math.inf))[0]
             return eqx.error_if(
-                result, dropped > 0, "ray buffer overflow: raise `capacity` (rays were dropped)"
+                result,
+                dropped > 0,
+                "ray buffer overflow under a transformation: pass a larger `capacity`, or "
+                "capacity=math.inf (the dense tree, which never overflows)",
             )
         if int(dropped) == 0:
+            if auto:
+                _needed[key] = options.capacity
             return result
         options = options._replace(capacity=2.0 * options.capacity)
 
@@ -314,7 +362,7 @@ def render(
     *,
     depth: int = 5,
     spp: int = 1,
-    capacity: float = 1.0,
+    capacity: float | None = None,
     threshold: float = 0.0,
     accelerate: bool = True,
     devices: Sequence[jax.Device] | None = None,
@@ -324,8 +372,11 @@ def render(
     **Arguments:**
     - `depth`: reflection/refraction levels after the primary hit (0: local shading only).
     - `spp`: samples per pixel on a deterministic stratified grid (a perfect square), box filter.
-    - `capacity`: ray buffer size per level as a fraction of the primary rays; an overflow is
-      retried with twice the capacity, never silently dropped.
+    - `capacity`: ray buffer size per level as a fraction of the primary rays; `inf` traces the
+      dense tree. An overflow is retried with twice the capacity, never silently dropped. None
+      (default): automatic, the capacity that the last concrete render of the same structure
+      needed (1.0 at first); under jit or vmap with no such render yet, the dense tree
+      (see `run_with_retry` and docs/speed.md).
     - `threshold`: rays whose path weight falls below it (all channels) are not traced.
     - `accelerate`: use a BVH for meshes with many triangles (else every triangle is tested).
     - `devices`: spread the image rows over these devices (e.g. `jax.devices()`); None: one device.
@@ -339,7 +390,8 @@ def render(
     mesh = device_mesh(devices)
 
     options = TraceOptions(features, depth, capacity, threshold)
-    return run_with_retry(lambda options: _render(scene, bvh, options, spp, mesh), options)
+    key = structure_key(scene, options, "render", spp, bvh is not None, mesh)
+    return run_with_retry(lambda options: _render(scene, bvh, options, spp, mesh), options, key)
 
 
 def trace_rays(
@@ -348,7 +400,7 @@ def trace_rays(
     directions: Float[Array, "n 3"],
     *,
     depth: int = 5,
-    capacity: float = 1.0,
+    capacity: float | None = None,
     threshold: float = 0.0,
     accelerate: bool = True,
 ) -> Float[Array, "n 3"]:
@@ -366,14 +418,16 @@ def trace_rays(
     directions = safe_normalize(directions)
 
     options = TraceOptions(features, depth, capacity, threshold)
-    return run_with_retry(lambda o: _trace_rays(scene, bvh, origins, directions, o), options)
+    key = structure_key((scene, origins), options, "trace_rays", bvh is not None)
+    call = lambda o: _trace_rays(scene, bvh, origins, directions, o)
+    return run_with_retry(call, options, key)
 
 
 def check_options(depth, capacity, threshold):
     """Validate the render options on the host, before anything is traced."""
     if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 0:
         raise ValueError(f"depth must be an integer >= 0, got {depth!r}")
-    if not capacity > 0:
-        raise ValueError(f"capacity must be > 0, got {capacity!r}")
+    if capacity is not None and not capacity > 0:
+        raise ValueError(f"capacity must be None or > 0, got {capacity!r}")
     if not threshold >= 0:
         raise ValueError(f"threshold must be >= 0, got {threshold!r}")

@@ -1,39 +1,46 @@
 """Command line: `raytrace-jax render SCENE -o OUT` renders a `.ray` or mesh file;
-`raytrace-jax demo` renders the showcase scene of `examples/`."""
+`raytrace-jax demo` renders the showcase scene shipped in the package.
+
+Every option and the output path are checked before anything is loaded or rendered; a bad one is
+reported in one line with exit code 2.
+"""
 
 import argparse
-import importlib.util
-import os
+import math
 import sys
 import time
 from pathlib import Path
 
 import jax
 
+from . import __version__
 from ._camera import Camera
 from ._lights import PointLight
 from ._materials import Material
 from ._scene import Scene
+from ._showcase import showcase_scene
 from ._tracer import render
 from .io import PRESETS, SceneError, load_mesh, load_scene, write_image
+from .io._image import check_output_path
 
 MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb"}
 
-EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows each default, except where the help text explains it already."""
+
+    def _get_help_string(self, action):
+        if action.default is None or "default" in (action.help or ""):
+            return action.help
+        return super()._get_help_string(action)
 
 
-def _load_example(name: str):
-    path = EXAMPLES / f"{name}.py"
-    if not path.exists():
-        raise SystemExit(f"raytrace-jax: {path} not found (the demo needs the source checkout)")
-    spec = importlib.util.spec_from_file_location(f"raytrace_jax_examples.{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+class UsageError(Exception):
+    """A bad option or path: reported in one line, exit code 2."""
 
 
 def _timed_render(scene, repeats: int, **options):
-    """Render once to compile (timed), then `repeats` more times; returns image, compile s, runs s."""
+    """Render once (timed: compile + run), then `repeats` more times; image, first s, runs s."""
     t0 = time.perf_counter()
     image = jax.block_until_ready(render(scene, **options))
     first = time.perf_counter() - t0
@@ -45,16 +52,39 @@ def _timed_render(scene, repeats: int, **options):
     return image, first, runs
 
 
+def _timing(first: float, runs: list[float]) -> str:
+    text = f"compile + render {first:.2f} s"
+    if runs:
+        text += f", median of {len(runs)} more {sorted(runs)[len(runs) // 2]:.3f} s"
+    return text
+
+
+def _check_common(args) -> None:
+    """Options shared by every command, checked on the host before any work."""
+    for name in ("width", "height"):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name} must be >= 1, got {value}")
+    if args.depth < 0:
+        raise UsageError(f"--depth must be >= 0, got {args.depth}")
+    if args.spp < 1 or math.isqrt(args.spp) ** 2 != args.spp:
+        raise UsageError(f"--spp must be a perfect square >= 1 (1, 4, 9, ...), got {args.spp}")
+    if args.time < 0:
+        raise UsageError(f"--time must be >= 0, got {args.time}")
+    try:
+        check_output_path(args.output)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
 def demo(args) -> int:
-    scene = _load_example("showcase").showcase_scene(args.width, args.height)
-    image, first, runs = _timed_render(scene, args.repeats, depth=args.depth, spp=args.spp)
-    runs.sort()
-    steady = runs[len(runs) // 2] if runs else float("nan")
+    _check_common(args)
+    scene = showcase_scene(args.width, args.height)
+    image, first, runs = _timed_render(scene, args.time, depth=args.depth, spp=args.spp)
     path = write_image(args.output, image)
     print(
         f"showcase {args.width}x{args.height} depth {args.depth} spp {args.spp} on "
-        f"{jax.devices()[0].platform}: first render (compile + run) {first:.2f} s, "
-        f"steady-state median of {len(runs)} {steady:.3f} s -> {path}"
+        f"{jax.devices()[0].platform}: {_timing(first, runs)} -> {path}"
     )
     return 0
 
@@ -72,63 +102,61 @@ def mesh_scene(path: Path, width: int, height: int) -> Scene:
 
 
 def render_command(args) -> int:
+    _check_common(args)
     path = Path(args.scene)
-    out = Path(args.output)
-    if args.precision == "float64":
+    if not path.is_file():
+        raise UsageError(f"{path}: no such scene file")
+    precision = args.precision or ("float64" if args.compat == "ut2026" else "float32")
+    if precision == "float64":
         jax.config.update("jax_enable_x64", True)
-    try:
-        if path.suffix.lower() in MESH_SUFFIXES:
-            scene = mesh_scene(path, args.width, args.height or args.width)
-        else:
-            scene = load_scene(path, compat=args.compat, width=args.width, height=args.height)
-    except (SceneError, OSError) as e:
-        print(f"raytrace-jax: {e}", file=sys.stderr)
-        return 2
+    if path.suffix.lower() in MESH_SUFFIXES:
+        scene = mesh_scene(path, args.width, args.height or args.width)
+    else:
+        scene = load_scene(path, compat=args.compat, width=args.width, height=args.height)
     raw = args.compat == "ut2026" if args.encoding is None else args.encoding == "raw"
-    image, first, (steady,) = _timed_render(scene, 1, depth=args.depth, spp=args.spp)
-    write_image(out, image, encoding="raw" if raw else "srgb")
+    image, first, runs = _timed_render(scene, args.time, depth=args.depth, spp=args.spp)
+    write_image(args.output, image, encoding="raw" if raw else "srgb")
     print(
         f"{path.name} {scene.camera.width}x{scene.camera.height} depth {args.depth} spp "
-        f"{args.spp} {args.precision}: compile + render {first:.2f} s, render {steady:.3f} s "
-        f"-> {out}"
+        f"{args.spp} {precision}: {_timing(first, runs)} -> {args.output}"
     )
     return 0
 
 
-# XLA:CPU's newer fusion emitters compile this tracer's kernels into code that ran 1.4x (showcase)
-# to 9x (a scene with every primitive kind) slower than the classic emitters; measured with
-# `python benchmarks/xla_cpu_flags.py`. Read when the CPU backend starts, so set before any work.
-CPU_FLAGS = "--xla_cpu_use_fusion_emitters=false"
+def _common_options(p: argparse.ArgumentParser, output: str | None) -> None:
+    if output is None:
+        p.add_argument("-o", "--output", required=True, help="output image (.png, .exr, .tif, ...)")
+    else:
+        p.add_argument("-o", "--output", default=output, help="output image")
+    p.add_argument("--depth", type=int, default=5, help="reflection/refraction levels")
+    p.add_argument("--spp", type=int, default=1, help="samples per pixel (a perfect square)")
+    p.add_argument("--time", type=int, default=0, metavar="N", help="render N more times, timed")
 
 
-def use_recommended_cpu_flags() -> None:
-    """Add CPU_FLAGS to XLA_FLAGS unless the user chose a value for that flag."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {CPU_FLAGS}".strip()
-
-
-def main(argv: list[str] | None = None) -> int:
-    use_recommended_cpu_flags()
-    parser = argparse.ArgumentParser(prog="raytrace-jax", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="render the showcase scene")
-    p.add_argument("-o", "--output", default="showcase.png")
-    p.add_argument("--width", type=int, default=512)
-    p.add_argument("--height", type=int, default=512)
-    p.add_argument("--depth", type=int, default=5)
-    p.add_argument("--spp", type=int, default=1)
-    p.add_argument("--repeats", type=int, default=3, help="steady-state renders to time")
+def parser() -> argparse.ArgumentParser:
+    fmt = _Help
+    top = argparse.ArgumentParser(prog="raytrace-jax", description=__doc__, formatter_class=fmt)
+    top.add_argument("--version", action="version", version=f"raytrace-jax {__version__}")
+    sub = top.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("demo", help="render the showcase scene", formatter_class=fmt)
+    _common_options(p, "showcase.png")
+    p.add_argument("--width", type=int, default=512, help="image width in pixels")
+    p.add_argument("--height", type=int, default=512, help="image height in pixels")
     p.set_defaults(run=demo)
-    r = sub.add_parser("render", help="render a .ray scene or a mesh file")
-    r.add_argument("scene")
-    r.add_argument("-o", "--output", required=True, help="output image (.png, .exr, .jpg, ...)")
-    r.add_argument("--width", type=int, default=512)
-    r.add_argument("--height", type=int, default=None, help="default: width / aspectratio")
-    r.add_argument("--depth", type=int, default=5)
-    r.add_argument("--spp", type=int, default=1)
-    r.add_argument("--compat", choices=sorted(PRESETS), default="default")
-    r.add_argument("--precision", choices=("float32", "float64"), default="float32")
+    r = sub.add_parser("render", help="render a .ray scene or a mesh file", formatter_class=fmt)
+    r.add_argument("scene", help="a .ray file, or a mesh file (.obj, .ply, .stl, .off, .gltf)")
+    _common_options(r, None)
+    r.add_argument("--width", type=int, default=512, help="image width in pixels")
+    r.add_argument(
+        "--height", type=int, default=None, help="image height (default: width / aspectratio)"
+    )
+    r.add_argument("--compat", choices=sorted(PRESETS), default="default", help="conventions")
+    r.add_argument(
+        "--precision",
+        choices=("float32", "float64"),
+        default=None,
+        help="(default: float64 for --compat ut2026, as its reference images, else float32)",
+    )
     r.add_argument(
         "--encoding",
         choices=("srgb", "raw"),
@@ -136,8 +164,16 @@ def main(argv: list[str] | None = None) -> int:
         help="8-bit encoding (default: raw for --compat ut2026, else srgb)",
     )
     r.set_defaults(run=render_command)
-    args = parser.parse_args(argv)
-    return args.run(args)
+    return top
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except (UsageError, SceneError, OSError) as e:
+        print(f"raytrace-jax: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -4,9 +4,8 @@ from pathlib import Path
 import jax
 import pytest
 
-from raytrace_jax.cli import use_recommended_cpu_flags
+import raytrace_jax  # noqa: F401  (selects the recommended XLA:CPU flags before any work)
 
-use_recommended_cpu_flags()  # as the CLI does (before the first computation starts the backend)
 jax.config.update("jax_debug_nans", True)
 # four host devices, as XLA_FLAGS=--xla_force_host_platform_device_count=4, for the sharding tests
 jax.config.update("jax_num_cpu_devices", 4)

@@ -24,9 +24,12 @@ def test_gradient_through_refraction_moves_the_landing_point(x64):
     scene = rt.Scene(rt.Camera((0, 0, 5), width=2, height=2), (floor, glass), (light,))
     rays = (np.array([[0.3, 1.4, 5.0]]), np.array([[0.0, -0.2, -1.0]]))  # lands on the floor
     (check,) = rt.check_gradients(
-        scene, lambda s: (s.objects[1].material.index,), rays=rays, depth=3
+        scene, lambda s: (s.objects[1].material.index,), rays=rays, depth=3, rtol=1e-5
     )
-    assert abs(check.ad) > 1e-3 and check.error < 1e-6, str(check)
+    assert abs(check.ad) > 1e-3 and check.passed and not check.step_dependent, str(check)
+    assert check.parameter == ".objects[1].material.index"
+    # central differences converge as h^2 towards AD: each tenth of the step, ~1/100 the error
+    assert all(b < a / 30 for a, b in zip(check.errors, check.errors[1:-1])), str(check)
 
 
 def test_partition_selects_parameters(x64):
@@ -77,7 +80,26 @@ def test_gradient_through_overlapping_absorbing_media(x64):
         ),
         rays=rays,
         depth=4,
+        rtol=1e-5,
     )
     for check in checks:
-        assert np.isfinite(check.ad) and check.error < 1e-5, str(check)
+        assert np.isfinite(check.ad) and check.passed, str(check)
     assert all(abs(c.ad) > 1e-4 for c in checks[:6]), [str(c) for c in checks]
+
+
+def test_check_reports_every_step_and_flags_edges(x64):
+    """Moving a point light moves a shadow edge across pixels: the finite differences then depend
+    on the step and the check fails, where the best of the steps could have agreed by chance.
+    The light's colour moves no edge: every step agrees."""
+    floor = rt.Box(rt.Material(diffuse=0.8), center=(0, -1.1, 0), size=(10, 0.2, 10))
+    ball = rt.Sphere(rt.Material(diffuse=0.5), center=(0, 0, 0), radius=0.6)
+    light = rt.PointLight((1.0, 3.0, 0.5), 1.0, constant=1.0, quadratic=0.0)
+    cam = rt.Camera((0, 1.5, 4), look_at=(0, -0.5, 0), width=12, height=12)
+    scene = rt.Scene(cam, (floor, ball), (light,))
+    steps = (1e-1, 1e-2, 1e-3)
+    moved = rt.check_gradients(scene, lambda s: (s.lights[0].position,), steps=steps, depth=0)
+    assert [c.parameter for c in moved] == [f".lights[0].position[{i}]" for i in range(3)]
+    assert all(len(c.fds) == 3 for c in moved)
+    assert any(c.step_dependent and not c.passed for c in moved), "\n".join(map(str, moved))
+    tinted = rt.check_gradients(scene, lambda s: (s.lights[0].color,), steps=steps, depth=0)
+    assert all(c.passed and not c.step_dependent for c in tinted), "\n".join(map(str, tinted))

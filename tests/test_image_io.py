@@ -1,5 +1,8 @@
 """Image files: EXR keeps linear floats, 8-bit formats encode sRGB or raw, writes are atomic."""
 
+import os
+import stat
+
 import colour
 import numpy as np
 import pytest
@@ -50,3 +53,47 @@ def test_failed_write_keeps_the_old_file(tmp_path):
 def test_unwritable_format(tmp_path):
     with pytest.raises(ValueError, match="no OpenImageIO writer"):
         rt.write_image(tmp_path / "a.notaformat", _gradient_image())
+
+
+@pytest.mark.parametrize("suffix", [".tif", ".pfm", ".exr"])
+def test_float_formats_round_trip_exactly(tmp_path, suffix):
+    image = _gradient_image() * 4.0 - 1.0
+    image[0, 0] = (1.0, 0.0, 0.0)  # top-left red: a flipped image would put it bottom-left
+    rt.write_image(tmp_path / f"a{suffix}", image)
+    np.testing.assert_array_equal(rt.read_image(tmp_path / f"a{suffix}"), image)
+
+
+def test_new_file_mode_follows_the_umask(tmp_path):
+    old = os.umask(0o027)
+    try:
+        rt.write_image(tmp_path / "a.png", _gradient_image())
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "a.png").stat().st_mode) == 0o640
+
+
+def test_overwritten_file_keeps_its_mode(tmp_path):
+    path = tmp_path / "a.png"
+    path.write_bytes(b"old")
+    path.chmod(0o664)
+    rt.write_image(path, _gradient_image())
+    assert stat.S_IMODE(path.stat().st_mode) == 0o664
+    assert path.read_bytes() != b"old"
+
+
+def test_symlink_is_written_through(tmp_path):
+    (tmp_path / "real").mkdir()
+    target = tmp_path / "real" / "a.png"
+    rt.write_image(target, np.zeros((2, 2, 3), np.float32))
+    link = tmp_path / "link.png"
+    link.symlink_to(target)
+    rt.write_image(link, _gradient_image())
+    assert link.is_symlink()
+    np.testing.assert_array_equal(rt.read_image(link), rt.read_image(target))
+    assert rt.read_image(target).shape == (7, 9, 3)
+    assert sorted(p.name for p in (tmp_path / "real").iterdir()) == ["a.png"]
+
+
+def test_missing_folder_is_refused_before_writing(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        rt.write_image(tmp_path / "no" / "a.png", _gradient_image())

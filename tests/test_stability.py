@@ -26,9 +26,9 @@ def _finite_everything(scene, rays=None, depth=3):
     return np.asarray(out), grads
 
 
-def _assert_matches_fd(scene, where, rays, depth=3, tol=1e-6):
-    for check in rt.check_gradients(scene, where, rays=rays, depth=depth):
-        assert check.error < tol or abs(check.ad - check.fd) < 1e-9, str(check)
+def _assert_matches_fd(scene, where, rays, depth=3, tol=1e-5):
+    for check in rt.check_gradients(scene, where, rays=rays, depth=depth, rtol=tol):
+        assert check.passed or abs(check.ad - check.fd) < 1e-9, str(check)
 
 
 def _lit_floor(*extra, background=0.0, conventions=rt.LECTURE):

@@ -24,23 +24,72 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(total, length, out=np.zeros_like(total), where=length > 0)
 
 
+def _file_normals(mesh: trimesh.Trimesh) -> np.ndarray | None:
+    """The vertex normals the file gave (trimesh keeps them in its cache until the mesh changes),
+    or None when it gave none."""
+    cache = getattr(getattr(mesh, "_cache", None), "cache", {})
+    normals = cache.get("vertex_normals")
+    if normals is None or np.shape(normals) != np.shape(mesh.vertices):
+        return None
+    return np.asarray(normals, dtype=float)
+
+
+def _read(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Vertices, triangles and the file's vertex normals (None unless every part has them) of a
+    mesh file; a scene (glTF) is flattened with its node transforms."""
+    loaded = trimesh.load(path, process=False)
+    parts = loaded.dump() if isinstance(loaded, trimesh.Scene) else [loaded]
+    parts = [m for m in parts if isinstance(m, trimesh.Trimesh) and len(m.faces)]
+    if not parts:
+        raise SceneError(f"{path}:1:1: the file holds no triangles")
+    normals = [_file_normals(m) for m in parts]
+    offsets = np.cumsum([0] + [len(m.vertices) for m in parts])
+    vertices = np.concatenate([np.asarray(m.vertices, dtype=float) for m in parts])
+    faces = np.concatenate([np.asarray(m.faces) + o for m, o in zip(parts, offsets)])
+    given = None if any(n is None for n in normals) else np.concatenate(normals)
+    return vertices, faces.astype(np.int32), given
+
+
 def load_mesh(
-    path: str | Path, *, material: Material | None = None, transform=None
+    path: str | Path,
+    *,
+    material: Material | None = None,
+    transform=None,
+    smooth: bool | float | None = None,
 ) -> TriangleMesh:
-    """Load a mesh file as one triangulated `TriangleMesh` (a glTF scene is flattened with its node
-    transforms). Vertex normals come from the file when it has them, else trimesh computes them."""
+    """Load a mesh file as one triangulated `TriangleMesh` (a glTF scene is flattened with its
+    node transforms).
+
+    `smooth` chooses the shading normals: None (default) takes the file's vertex normals when it
+    has them and is flat otherwise (each triangle its own normal, so a box stays a box); True
+    smooths across every edge (SBT `gennormals`: the mean of the adjacent faces' normals); a
+    float is a crease angle in radians, smooth across edges whose faces meet at a smaller angle
+    and sharp across the others (trimesh's `smooth_shade`); False is flat even where the file
+    has normals.
+    """
     path = Path(path)
     if not path.exists():
         raise SceneError(f"{path}:1:1: mesh file not found")
+    if smooth is not None and not isinstance(smooth, bool) and not 0 <= smooth <= np.pi:
+        raise ValueError(
+            f"load_mesh: smooth must be None, a bool or an angle in [0, pi], got {smooth}"
+        )
     try:
-        mesh = trimesh.load(path, force="mesh", process=False)
+        vertices, faces, given = _read(path)
+    except SceneError:
+        raise
     except Exception as e:  # trimesh raises many exception types for bad files
         raise SceneError(f"{path}:1:1: cannot read the mesh ({type(e).__name__}: {e})") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise SceneError(f"{path}:1:1: the file holds no triangles")
-    vertices = np.asarray(mesh.vertices, dtype=float)
-    faces = np.asarray(mesh.faces, dtype=np.int32)
     if not np.all(np.isfinite(vertices)):
         raise SceneError(f"{path}:1:1: the mesh has non-finite vertex coordinates")
-    normals = np.asarray(mesh.vertex_normals, dtype=float)
+    normals = None
+    if smooth is None:
+        normals = given
+    elif smooth is not False:  # smoothing needs shared vertices (an STL repeats them per face)
+        merged = trimesh.Trimesh(vertices, faces, process=False)
+        merged.merge_vertices()
+        if smooth is not True:  # a crease angle: split the vertices along the sharp edges
+            merged = trimesh.graph.smooth_shade(merged, angle=float(smooth))
+        vertices, faces = np.asarray(merged.vertices, float), np.asarray(merged.faces, np.int32)
+        normals = vertex_normals(vertices, faces) if smooth is True else merged.vertex_normals
     return TriangleMesh(vertices, faces, normals, material, transform)

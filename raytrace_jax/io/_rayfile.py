@@ -694,7 +694,7 @@ class _Parser:
             path = Path(self.source).parent / name
             if not path.exists():
                 raise self.error(f"objfile: mesh file '{path}' not found", tok)
-            mesh = load_mesh(path, material=material)
+            mesh = load_mesh(path, material=material, smooth=p.attrs.get("gennormals") or None)
             return [TriangleMesh(mesh.vertices, mesh.faces, mesh.normals, material, p.transform)]
         if "points" not in p.attrs or "faces" not in p.attrs:
             raise self.error(f"{p.token.value} needs 'points' and 'faces'", p.token)

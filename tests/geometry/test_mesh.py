@@ -16,13 +16,39 @@ def test_load_mesh_formats(tmp_path, suffix):
     source = trimesh.creation.icosphere(subdivisions=1)
     path = tmp_path / f"ball{suffix}"
     source.export(path)
-    mesh = rt.load_mesh(path)
+    mesh = rt.load_mesh(path, smooth=True)
     assert mesh.faces.shape == (len(source.faces), 3)
     v = np.asarray(mesh.vertices)
     np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-5)  # on the sphere
     n = np.asarray(mesh.normals)
-    assert np.all(np.sum(n * v, axis=1) > 0.8)  # unit outward normals (face normals for STL)
+    assert np.all(np.sum(n * v, axis=1) > 0.8)  # unit outward normals
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-6)
+
+
+def test_a_box_without_normals_stays_flat(tmp_path):
+    """A mesh file without normals is flat-shaded by default (not smoothed into a rounded tube);
+    `smooth=True` smooths across every edge; a crease angle keeps the box's 90-degree edges."""
+    path = tmp_path / "box.stl"
+    trimesh.creation.box().export(path)
+    assert rt.load_mesh(path).normals is None  # flat: each triangle's own normal
+    smooth = np.asarray(rt.load_mesh(path, smooth=True).normals)
+    assert np.all(np.abs(smooth).max(axis=1) < 0.99)  # corners: a blend of three faces
+    creased = rt.load_mesh(path, smooth=0.5)
+    n = np.asarray(creased.normals)
+    np.testing.assert_allclose(np.sort(np.abs(n), axis=1)[:, :2], 0.0, atol=1e-6)  # face normals
+    ball = tmp_path / "ball.stl"
+    trimesh.creation.icosphere(subdivisions=2).export(ball)
+    v = np.asarray(rt.load_mesh(ball, smooth=0.5).vertices)
+    assert len(v) < 3 * 320  # gentle edges: vertices shared, not split per face
+
+
+def test_file_normals_are_kept(tmp_path):
+    path = tmp_path / "tilted.obj"
+    path.write_text(
+        "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0.6 0.8\nvn 0 0.6 0.8\nvn 0 0.6 0.8\nf 1//1 2//2 3//3\n"
+    )
+    np.testing.assert_allclose(rt.load_mesh(path).normals, [[0, 0.6, 0.8]] * 3, atol=1e-6)
+    assert rt.load_mesh(path, smooth=False).normals is None
 
 
 def test_load_mesh_errors(tmp_path):

@@ -1,0 +1,111 @@
+"""The command line as a user runs it: one-line errors with exit code 2 before any rendering,
+`--version`, defaults in `--help`, one render unless timing is asked for, `demo` from the package."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import raytrace_jax as rt
+from raytrace_jax import cli
+
+ROOT = Path(__file__).resolve().parent.parent
+SLAB = ROOT / "examples" / "scenes" / "glass_slab.ray"
+
+
+def run(capsys, *argv):
+    code = cli.main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        (["--depth", "-1"], "--depth must be >= 0"),
+        (["--spp", "0"], "--spp must be a perfect square"),
+        (["--spp", "2"], "--spp must be a perfect square"),
+        (["--width", "0"], "--width must be >= 1"),
+        (["--height", "-3"], "--height must be >= 1"),
+        (["--time", "-1"], "--time must be >= 0"),
+    ],
+)
+def test_bad_options_are_one_line_errors(capsys, tmp_path, monkeypatch, options, message):
+    rendered = []
+    monkeypatch.setattr(cli, "render", lambda *a, **k: rendered.append(1))
+    code, out, err = run(capsys, "render", SLAB, "-o", tmp_path / "a.png", *options)
+    assert code == 2 and not rendered
+    assert err.startswith("raytrace-jax: error: ") and message in err
+    assert err.count("\n") == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    "output, message",
+    [("missing/a.png", "does not exist"), ("a.xyz", "no OpenImageIO writer"), (".", "directory")],
+)
+def test_bad_outputs_are_refused_before_rendering(capsys, tmp_path, monkeypatch, output, message):
+    rendered = []
+    monkeypatch.setattr(cli, "render", lambda *a, **k: rendered.append(1))
+    code, _, err = run(capsys, "render", SLAB, "-o", tmp_path / output)
+    assert code == 2 and not rendered and message in err and err.count("\n") == 1
+    assert ".tmp" not in err and sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_missing_and_malformed_scene_files(capsys, tmp_path):
+    code, _, err = run(capsys, "render", tmp_path / "none.ray", "-o", tmp_path / "a.png")
+    assert code == 2 and "no such scene file" in err
+    bad = tmp_path / "bad.ray"
+    bad.write_text("SBT-raytracer 1.0\nsphere { material = { diffuse = (1, 2); } }\n")
+    code, _, err = run(capsys, "render", bad, "-o", tmp_path / "a.png")
+    assert code == 2 and f"{bad}:2:" in err and err.count("\n") == 1
+
+
+def test_render_writes_one_image_with_one_render(capsys, tmp_path, monkeypatch):
+    calls = []
+    real = cli.render
+    monkeypatch.setattr(cli, "render", lambda *a, **k: calls.append(1) or real(*a, **k))
+    out = tmp_path / "slab.exr"
+    code, text, _ = run(capsys, "render", SLAB, "-o", out, "--width", 24, "--depth", 2)
+    assert code == 0 and len(calls) == 1 and str(out) in text
+    image = rt.read_image(out)
+    expected = rt.render(rt.load_scene(SLAB, width=24), depth=2)
+    np.testing.assert_allclose(image, expected, rtol=0, atol=1e-6)
+    code, text, _ = run(capsys, "render", SLAB, "-o", out, "--width", 8, "--time", 2)
+    assert code == 0 and len(calls) == 4 and "median of 2" in text
+
+
+def test_version_and_help_show_defaults(capsys):
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--version"])
+    assert info.value.code == 0 and rt.__version__ in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        cli.main(["render", "--help"])
+    text = capsys.readouterr().out
+    assert "(default: 5)" in text and "(default: float64 for --compat ut2026" in text
+
+
+def test_demo_runs_from_a_fresh_wheel(tmp_path):
+    """Build the wheel, install it alone (no source tree on the path) and run `demo` from it."""
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    built = subprocess.run([*pip, "wheel", "--no-deps", str(ROOT), "-w", tmp_path / "dist"])
+    if built.returncode != 0:
+        pytest.skip("cannot build the wheel here (no build backend available)")
+    (wheel,) = (tmp_path / "dist").glob("*.whl")
+    site = tmp_path / "site"
+    subprocess.run([*pip, "install", "--no-deps", "--target", site, wheel], check=True)
+    code = (
+        "import raytrace_jax, sys; from raytrace_jax.cli import main; "
+        "assert raytrace_jax.__file__.startswith(sys.argv[1]), raytrace_jax.__file__; "
+        "sys.exit(main(['demo', '-o', 'demo.png', '--width', '16', '--height', '12', '--depth', '1']))"
+    )
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    result = subprocess.run(
+        [sys.executable, "-c", code, str(site)], cwd=work, env=env, capture_output=True, text=True
+    )
+    assert result.returncode == 0, result.stderr
+    assert rt.read_image(work / "demo.png").shape == (12, 16, 3)
