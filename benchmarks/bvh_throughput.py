@@ -23,15 +23,15 @@ from raytrace_jax._intersect import build_groups, intersect, scene_bvh
 
 def main(subdivisions: int, n: int):
     ball = trimesh.creation.icosphere(subdivisions=subdivisions)
-    mesh = rt.TriangleMesh(ball.vertices, ball.faces)
+    t0 = time.perf_counter()
+    mesh = rt.TriangleMesh(ball.vertices, ball.faces)  # builds the BVH layout
+    build = time.perf_counter() - t0
     rng = np.random.default_rng(0)
     o = rng.normal(size=(n, 3))
     o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
     d = rng.normal(size=(n, 3)) * 0.5 - o
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    t0 = time.perf_counter()
     bvh = scene_bvh((mesh,))
-    build = time.perf_counter() - t0
     groups = build_groups((mesh,), (rt.TriangleMesh,), bvh)
 
     def nearest_t(o, d):

@@ -59,7 +59,7 @@ def forward_and_gradient(scene: rt.Scene, depth: int) -> tuple[float, float, flo
     params, static = eqx.partition(scene, eqx.is_inexact_array)
 
     def forward(p):
-        return render_image(eqx.combine(p, static), None, options, spp=1)[0]
+        return render_image(eqx.combine(p, static), options, spp=1)[0]
 
     def loss(p):
         return jnp.sum((forward(p) - target) ** 2)

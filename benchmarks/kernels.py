@@ -45,14 +45,14 @@ def steady(fn):
 
 def render(scene, depth, features=None, capacity=1.0):
     options = TraceOptions(features or Features.of(scene), depth, capacity, 0.0)
-    return _render(scene, None, options, 1, None)[0]
+    return _render(scene, options, 1, None)[0]
 
 
 def fitting_capacity(scene, depth, features) -> float:
     """The capacity `render`'s retries would settle on (doubling from 1.0)."""
     capacity = 1.0
     options = lambda c: TraceOptions(features, depth, c, 0.0)
-    while int(_render(scene, None, options(capacity), 1, None)[1]) > 0:
+    while int(_render(scene, options(capacity), 1, None)[1]) > 0:
         capacity *= 2
     return capacity
 

@@ -29,7 +29,6 @@ import colour  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
-from raytrace_jax._intersect import scene_bvh  # noqa: E402
 from raytrace_jax._scene import Features  # noqa: E402
 from raytrace_jax._tracer import TraceOptions, _render  # noqa: E402
 
@@ -101,20 +100,21 @@ def run(build, setting):
     """(image, compile s, steady s, compiled MB, dropped rays) of one setting."""
     with jax.enable_x64(setting["precision"] == "float64"):
         scene = build()
-        bvh = scene_bvh(scene.objects) if setting["bvh"] else None
-        options = TraceOptions(Features.of(scene), setting["depth"], setting["capacity"], 0.0)
+        options = TraceOptions(
+            Features.of(scene), setting["depth"], setting["capacity"], 0.0, setting["bvh"]
+        )
         t0 = time.perf_counter()
-        compiled = _render.lower(scene, bvh, options, setting["spp"], None).compile()
+        compiled = _render.lower(scene, options, setting["spp"], None).compile()
         compile_s = time.perf_counter() - t0
         mem = compiled.memory_analysis()
         mb = (
             mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
         ) / 2**20
-        image, dropped = jax.block_until_ready(compiled(scene, bvh))
+        image, dropped = jax.block_until_ready(compiled(scene))
         times = []
         for _ in range(3):
             t0 = time.perf_counter()
-            jax.block_until_ready(compiled(scene, bvh))
+            jax.block_until_ready(compiled(scene))
             times.append(time.perf_counter() - t0)
         return np.asarray(image, np.float64), compile_s, float(np.median(times)), mb, int(dropped)
 

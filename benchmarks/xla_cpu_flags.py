@@ -1,60 +1,85 @@
-"""Steady-state render time with XLA:CPU's default fusion emitters and with the classic ones.
+"""Library, CLI and XLA's default emitters side by side: steady-state render times in one run.
 
     python benchmarks/xla_cpu_flags.py
 
-Each configuration runs in its own process (XLA_FLAGS is read when the backend starts); prints the
-median of 5 renders after a warm-up, for the showcase (512x512, depth 5) and for
-examples/scenes/mesh_and_quadrics.ray (256x256, depth 5). The images are compared too.
+Three configurations, each in its own process (XLA_FLAGS is read when the backend starts):
+- `library`: a script that imports raytrace_jax with no XLA_FLAGS set (the import selects
+  XLA:CPU's classic fusion emitters, as the CLI always did);
+- `CLI`: `raytrace-jax render SCENE --time 5` (its printed median);
+- `XLA default emitters`: the library with XLA_FLAGS=--xla_cpu_use_fusion_emitters=true, what a
+  library user got before the import set the flag.
+Scenes: examples/scenes/showcase.ray at 512x512 and examples/scenes/mesh_and_quadrics.ray at
+256x256, depth 5. Prints the median of 5 renders after a warm-up and the largest difference of
+each image from the library's.
 """
 
 import os
+import re
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
+SCENES = {"showcase.ray": 512, "glass_slab.ray": 512, "mesh_and_quadrics.ray": 256}
 CHILD = r"""
 import sys, time, numpy as np, jax
-sys.path.insert(0, sys.argv[1] + "/examples")
 import raytrace_jax as rt
-from showcase import showcase_scene
-mesh = sys.argv[1] + "/examples/scenes/mesh_and_quadrics.ray"
-scenes = {"showcase 512x512": showcase_scene(512, 512),
-          "mesh_and_quadrics 256x256": rt.load_scene(mesh, width=256)}
-out = {}
-for name, scene in scenes.items():
+path, width, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+scene = rt.load_scene(path, width=width)
+image = jax.block_until_ready(rt.render(scene, depth=5))
+runs = []
+for _ in range(5):
     t0 = time.perf_counter()
-    image = jax.block_until_ready(rt.render(scene, depth=5))
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        jax.block_until_ready(rt.render(scene, depth=5))
-        runs.append(time.perf_counter() - t0)
-    print(f"{name}: first {first:.2f} s, median {np.median(runs):.3f} s")
-    out[name] = np.asarray(image)
-np.savez(sys.argv[2], **out)
+    jax.block_until_ready(rt.render(scene, depth=5))
+    runs.append(time.perf_counter() - t0)
+np.save(out, np.asarray(image))
+print(f"{np.median(runs):.4f}")
 """
 
 
-def run(flags: str, path: str) -> None:
-    env = dict(os.environ, XLA_FLAGS=flags)
-    subprocess.run([sys.executable, "-c", CHILD, str(ROOT), path], env=env, check=True)
+def _env(flags: str | None) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    return env if flags is None else env | {"XLA_FLAGS": flags}
+
+
+def library(path: Path, width: int, out: str, flags: str | None) -> float:
+    result = subprocess.run(
+        [sys.executable, "-c", CHILD, str(path), str(width), out],
+        env=_env(flags),
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return float(result.stdout.split()[-1])
+
+
+def cli(path: Path, width: int, out: str) -> float:
+    script = Path(sys.executable).with_name("raytrace-jax")
+    cmd = [str(script), "render", str(path), "-o", out, "--width", str(width), "--time", "5"]
+    result = subprocess.run(cmd, env=_env(None), capture_output=True, text=True, check=True)
+    return float(re.search(r"median of 5 more ([\d.]+) s", result.stdout).group(1))
 
 
 if __name__ == "__main__":
-    import numpy as np
+    import raytrace_jax as rt
 
+    print("| scene | library s | CLI s | XLA default emitters s | default / library | max diff |")
+    print("|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
-        for label, flags in (
-            ("default emitters", ""),
-            ("classic emitters", "--xla_cpu_use_fusion_emitters=false"),
-        ):
-            print(f"-- {label} (XLA_FLAGS={flags!r})", flush=True)
-            run(flags, f"{tmp}/{label[0]}.npz")
-        a, b = np.load(f"{tmp}/d.npz"), np.load(f"{tmp}/c.npz")
-        for name in a.files:
+        for name, width in SCENES.items():
+            path = ROOT / "examples" / "scenes" / name
+            lib = library(path, width, f"{tmp}/lib.npy", None)
+            slow = library(path, width, f"{tmp}/slow.npy", "--xla_cpu_use_fusion_emitters=true")
+            fast_cli = cli(path, width, f"{tmp}/cli.exr")
+            a = np.load(f"{tmp}/lib.npy")
+            diff = max(
+                np.abs(a - np.load(f"{tmp}/slow.npy")).max(),
+                np.abs(a - rt.read_image(f"{tmp}/cli.exr")).max(),
+            )
             print(
-                f"{name}: max |difference| between the two builds {np.abs(a[name] - b[name]).max():.2e}"
+                f"| {name} {width}x{width} | {lib:.3f} | {fast_cli:.3f} | {slow:.3f} | "
+                f"{slow / lib:.2f} | {diff:.1e} |"
             )

@@ -14,10 +14,9 @@ import numpy as np
 
 from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
-from ._intersect import scene_bvh
 from ._scene import Features, Scene
 from ._tracer import TraceOptions, check_options, render_image, run_with_retry, structure_key
-from .geometry import TriangleMesh
+from ._validate import checked_scene
 
 
 def _same(leaves: list) -> bool:
@@ -75,10 +74,10 @@ def _union(features: list[Features]) -> Features:
     )
 
 
-def _render_stacked(batched, shared, stacked, treedef, size, bvh, options, spp, mesh):
+def _render_stacked(batched, shared, stacked, treedef, size, options, spp, mesh):
     def one(batched, shared):
         scene = _merge(batched, shared, stacked, treedef)
-        return render_image(scene, bvh, options, spp)
+        return render_image(scene, options, spp)
 
     images, dropped = map_batch(one, batched, shared, size, mesh)
     return images, jnp.max(dropped)
@@ -114,16 +113,14 @@ def render_batch(
         raise ValueError("render_batch: give a non-empty sequence of Scene, or a stacked Scene")
     check_options(depth, capacity, threshold)
     scenes[0].camera.sample_offsets(spp)
+    scenes = [checked_scene(s) for s in scenes]
     batched, shared, stacked, treedef = _split(scenes)
     features = _union([Features.of(s) for s in scenes])
-    meshes = [[o for o in s.objects if isinstance(o, TriangleMesh)] for s in scenes]
-    same_meshes = all(_same(list(c)) for c in zip(*(jax.tree.leaves(m) for m in meshes)))
-    bvh = scene_bvh(scenes[0].objects) if accelerate and same_meshes else None
     mesh = device_mesh(devices)
 
     def call(options):
-        return _compiled(batched, shared, stacked, treedef, len(scenes), bvh, options, spp, mesh)
+        return _compiled(batched, shared, stacked, treedef, len(scenes), options, spp, mesh)
 
-    options = TraceOptions(features, depth, capacity, threshold)
-    key = structure_key((batched, shared), options, "batch", stacked, spp, bvh is not None, mesh)
+    options = TraceOptions(features, depth, capacity, threshold, accelerate)
+    key = structure_key((batched, shared), options, "batch", stacked, spp, accelerate, mesh)
     return run_with_retry(call, options, key)

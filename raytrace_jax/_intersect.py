@@ -8,19 +8,17 @@ differentiable in the object's parameters (pbrt-v4's split of `Intersect`; Diffe
 """
 
 import functools
-import hashlib
 from collections.abc import Callable
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.ad_checkpoint import checkpoint_name
 
 from ._custom_types import Array, Float, Int
 from ._math import safe_normalize, safe_pow, transform_normal, transform_point, transform_vector
 from .geometry import TriangleMesh
-from .geometry._bvh import BVH, build_bvh, bvh_closest
+from .geometry._bvh import BVH, BVH_MIN_TRIANGLES, bvh_closest, combine_layouts, refit
 from .geometry._mesh import barycentric_hit, blend_corners
 
 INF = float("inf")
@@ -97,26 +95,18 @@ def build_groups(
     return tuple(groups)
 
 
-BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than traversal
-_bvh_cache: dict[tuple, BVH] = {}
-
-
 def scene_bvh(objects: tuple, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
-    """A BVH over the world-space triangles of all meshes (in `build_groups` order), built on the
-    host; None when there are few triangles or the meshes are traced (then all are tested)."""
+    """A BVH over the world-space triangles of all meshes (in `build_groups` order): their
+    layouts, built when the meshes were, joined and refitted to the triangles as they are now
+    (traceable: vertices and transforms may be traced). None below `min_triangles` triangles, or
+    when a mesh was built from traced vertices and so has no layout (every triangle is tested)."""
     meshes = [o for o in objects if isinstance(o, TriangleMesh)]
-    leaves = jax.tree.leaves([(m.vertices, m.transform) for m in meshes])
-    if not meshes or any(isinstance(x, jax.core.Tracer) for x in leaves):
+    if sum(m.faces.shape[0] for m in meshes) < min_triangles:
         return None
-    tris = np.concatenate([np.asarray(m.triangles()[0], np.float64) for m in meshes])
-    if len(tris) < min_triangles:
+    if any(m.bvh_layout is None for m in meshes):
         return None
-    key = (tris.shape, hashlib.sha1(tris.tobytes()).hexdigest())
-    if key not in _bvh_cache:
-        if len(_bvh_cache) > 8:
-            _bvh_cache.clear()
-        _bvh_cache[key] = build_bvh(tris)
-    return _bvh_cache[key]
+    layout = combine_layouts([m.bvh_layout for m in meshes])
+    return refit(layout, jnp.concatenate([m.triangles()[0] for m in meshes]))
 
 
 def _local(group: Group, params, w2o, o, d):

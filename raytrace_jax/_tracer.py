@@ -24,6 +24,7 @@ from ._intersect import build_groups, intersect, scene_bvh
 from ._math import dot, face_forward, reflect, refract, safe_normalize, safe_pow
 from ._scene import Features, Scene
 from ._shading import Lights, Materials, shade
+from ._validate import checked_scene
 from .geometry import Cone, TriangleMesh
 
 
@@ -109,12 +110,12 @@ def trace(
     depth: int,
     capacity: float,
     threshold: float,
-    bvh=None,
+    accelerate: bool = True,
 ) -> tuple[Float[Array, "n_pixels 3"], Array]:
     """Sum of the colours of all ray paths into their pixels, (n_pixels, 3), and the number of
     rays dropped because a level's buffer was full. Rays (n,) start at `origins` along unit
-    `directions` towards `pixel`; `active` marks those to trace (None: all). `bvh` accelerates the
-    mesh group.
+    `directions` towards `pixel`; `active` marks those to trace (None: all). `accelerate` traverses
+    the meshes' BVH (refitted here to their triangles) instead of testing every triangle.
 
     With a finite `capacity` every level runs on a buffer of the same shape (the primary rays are
     padded to it, or compacted into it after level 0 when `capacity < 1`), so the levels are one
@@ -125,6 +126,7 @@ def trace(
     dtype = origins.dtype
     conv = scene.conventions
     absorb = conv.transmission == "absorb"
+    bvh = scene_bvh(scene.objects) if accelerate else None
     groups = build_groups(scene.objects, features.kinds, bvh)
     n = origins.shape[0]
     active = jnp.ones(n, bool) if active is None else active
@@ -265,6 +267,7 @@ class TraceOptions(NamedTuple):
     depth: int
     capacity: float | None
     threshold: float
+    accelerate: bool = True
 
 
 def _row_blocks(cam, spp: int, blocks: int):
@@ -284,21 +287,20 @@ def _row_blocks(cam, spp: int, blocks: int):
     return tuple(deal(x) for x in (origins, directions, pixel, active))
 
 
-def render_image(scene: Scene, bvh, options: TraceOptions, spp: int, mesh=None):
+def render_image(scene: Scene, options: TraceOptions, spp: int, mesh=None):
     """The traced body of `render`: the image (height, width, 3) and the rays dropped; with a
     device `mesh`, the image rows are spread over its devices."""
     cam = scene.camera
     n_pixels = cam.width * cam.height
 
-    def run(rays, shared):
-        scene, bvh = shared
-        return trace(scene, *rays, n_pixels, bvh=bvh, **options._asdict())
+    def run(rays, scene):
+        return trace(scene, *rays, n_pixels, **options._asdict())
 
     if mesh is None:
-        total, dropped = run((*cam.primary_rays(spp), None), (scene, bvh))
+        total, dropped = run((*cam.primary_rays(spp), None), scene)
     else:
         blocks = mesh.devices.size
-        totals, dropped = map_batch(run, _row_blocks(cam, spp, blocks), (scene, bvh), blocks, mesh)
+        totals, dropped = map_batch(run, _row_blocks(cam, spp, blocks), scene, blocks, mesh)
         total, dropped = jnp.sum(totals, axis=0), jnp.max(dropped)
     return (total / spp).reshape(cam.height, cam.width, 3), dropped
 
@@ -307,9 +309,9 @@ _render = jax.jit(render_image, static_argnames=("options", "spp", "mesh"))
 
 
 @functools.partial(jax.jit, static_argnames=("options",))
-def _trace_rays(scene: Scene, bvh, origins, directions, options: TraceOptions):
+def _trace_rays(scene: Scene, origins, directions, options: TraceOptions):
     n = origins.shape[0]
-    return trace(scene, origins, directions, jnp.arange(n), None, n, bvh=bvh, **options._asdict())
+    return trace(scene, origins, directions, jnp.arange(n), None, n, **options._asdict())
 
 
 # The capacity that the last concrete run of each scene structure needed, by `structure_key`.
@@ -385,13 +387,13 @@ def render(
     """
     check_options(depth, capacity, threshold)
     scene.camera.sample_offsets(spp)  # validates spp before tracing
+    scene = checked_scene(scene)
     features = Features.of(scene)
-    bvh = scene_bvh(scene.objects) if accelerate else None
     mesh = device_mesh(devices)
 
-    options = TraceOptions(features, depth, capacity, threshold)
-    key = structure_key(scene, options, "render", spp, bvh is not None, mesh)
-    return run_with_retry(lambda options: _render(scene, bvh, options, spp, mesh), options, key)
+    options = TraceOptions(features, depth, capacity, threshold, accelerate)
+    key = structure_key(scene, options, "render", spp, accelerate, mesh)
+    return run_with_retry(lambda options: _render(scene, options, spp, mesh), options, key)
 
 
 def trace_rays(
@@ -413,13 +415,13 @@ def trace_rays(
         raise ValueError(
             f"trace_rays: origins {origins.shape} and directions {directions.shape} differ in shape"
         )
+    scene = checked_scene(scene)
     features = Features.of(scene)
-    bvh = scene_bvh(scene.objects) if accelerate else None
     directions = safe_normalize(directions)
 
-    options = TraceOptions(features, depth, capacity, threshold)
-    key = structure_key((scene, origins), options, "trace_rays", bvh is not None)
-    call = lambda o: _trace_rays(scene, bvh, origins, directions, o)
+    options = TraceOptions(features, depth, capacity, threshold, accelerate)
+    key = structure_key((scene, origins), options, "trace_rays", accelerate)
+    call = lambda o: _trace_rays(scene, origins, directions, o)
     return run_with_retry(call, options, key)
 
 

@@ -3,6 +3,11 @@
 Values that are JAX tracers (inside `jit`, `grad`, `vmap`) cannot be inspected and are let through.
 """
 
+import dataclasses
+import functools
+import typing
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,3 +46,78 @@ def check_positive(owner: str, field: str, x) -> None:
     a = concrete(x)
     if a is not None and not np.all(a > 0):
         raise ValueError(f"{owner}.{field} must be > 0, got {a.tolist()}")
+
+
+# Fields whose values must be > 0 (beyond being finite), by field name.
+POSITIVE = {"index"}
+# Fields whose values must be >= 0.
+NON_NEGATIVE = {"constant", "linear", "quadratic"}
+
+
+def _expected_shape(annotation) -> tuple[int, ...] | None:
+    """The fixed shape a jaxtyping annotation (or a union with one) names, e.g. (3,) for RGB."""
+    for option in (annotation, *typing.get_args(annotation)):
+        dims = getattr(option, "dim_str", None)
+        if dims is not None:
+            words = dims.split()
+            return tuple(int(w) for w in words) if all(w.isdigit() for w in words) else None
+    return None
+
+
+@functools.cache
+def _field_shapes(cls: type) -> dict:
+    return {k: _expected_shape(v) for k, v in typing.get_type_hints(cls).items()}
+
+
+def _shapes(module: eqx.Module, path: str, batch: int, out: list) -> None:
+    """(path, name, leaf, expected shape, leading axes) of every array field below `module`;
+    under a `vertex_materials` field each has one leading axis more (one row per vertex)."""
+    shapes = _field_shapes(type(module))
+    for field in dataclasses.fields(module):
+        if field.metadata.get("static", False):
+            continue
+        value = getattr(module, field.name)
+        where = f"{path}.{field.name}"
+        extra = batch + (field.name == "vertex_materials")
+        if isinstance(value, eqx.Module):
+            _shapes(value, where, extra, out)
+        elif isinstance(value, tuple):
+            for i, item in enumerate(value):
+                if isinstance(item, eqx.Module):
+                    _shapes(item, f"{where}[{i}]", extra, out)
+        elif value is not None and hasattr(value, "shape"):
+            shape = shapes.get(field.name)
+            out.append((where, field.name, value, shape, extra))
+
+
+def checked_scene(scene):
+    """The scene, checked before tracing: every leaf that has a fixed shape has it (else
+    ValueError naming the leaf's path); concrete float leaves are finite, `index` > 0 and the
+    attenuation coefficients >= 0 (ValueError); traced ones get the same checks in the program
+    (`eqx.error_if`). Catches values set around the constructors, e.g. by `eqx.tree_at`."""
+    leaves: list = []
+    _shapes(scene, "Scene", 0, leaves)
+    replaced = {}
+    for where, name, value, shape, batch in leaves:
+        if shape is not None and jnp.shape(value)[batch:] != shape:
+            raise ValueError(
+                f"{where} must have shape {shape}, got {tuple(jnp.shape(value)[batch:])}"
+                + (f" (after {batch} leading axis)" if batch else "")
+            )
+        if not jnp.issubdtype(jnp.result_type(value), jnp.floating):
+            continue
+        bad = lambda a: ~jnp.isfinite(a)
+        rule = "be finite"
+        if name in POSITIVE:
+            bad, rule = (lambda a: ~(a > 0)), "be finite and > 0"
+        elif name in NON_NEGATIVE:
+            bad, rule = (lambda a: ~(a >= 0) | ~jnp.isfinite(a)), "be finite and >= 0"
+        a = concrete(value)
+        if a is not None:
+            if np.any(np.asarray(bad(a))):
+                raise ValueError(f"{where} must {rule}, got {a.tolist()}")
+        else:
+            replaced[id(value)] = eqx.error_if(value, jnp.any(bad(value)), f"{where} must {rule}")
+    if not replaced:
+        return scene
+    return jax.tree.map(lambda x: replaced.get(id(x), x), scene)

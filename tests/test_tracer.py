@@ -303,8 +303,8 @@ def test_program_models_only_what_the_scene_needs():
     o, d, pix = cam.primary_rays()
     with_mesh = rt.Scene(cam, (mesh, floor), light)
     options = dict(features=Features.of(with_mesh), depth=1, capacity=1.0, threshold=0.0)
-    bvh = scene_bvh(with_mesh.objects)
-    fn = lambda s: trace(s, o, d, pix, None, 16, bvh=bvh, **options)
+    assert scene_bvh(with_mesh.objects) is not None
+    fn = lambda s: trace(s, o, d, pix, None, 16, **options)
     names = _scopes(jax.make_jaxpr(fn)(with_mesh).jaxpr)
     assert {"TriangleMesh", "bvh", "Square"} <= names and "Sphere" not in names
 
@@ -317,7 +317,7 @@ def test_buffer_overflow_is_counted_retried_and_raised_under_jit(x64):
     scene = showcase_scene(24, 24)
     features = Features.of(scene)
     dropped = lambda capacity: int(
-        _render(scene, None, TraceOptions(features, 4, capacity, 0.0), 1, None)[1]
+        _render(scene, TraceOptions(features, 4, capacity, 0.0), 1, None)[1]
     )
     assert dropped(1.0) == 0  # the default buffer holds the showcase's rays
     assert dropped(0.1) > 0  # the count is reported, not hidden

@@ -2,6 +2,9 @@
 
 import math
 
+import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -66,3 +69,54 @@ def test_bad_render_options(kwargs, message):
     )
     with pytest.raises(ValueError, match=message):
         rt.render(scene, **kwargs)
+
+
+def _glass():
+    glass = rt.Sphere(rt.Material(transmissive=0.9, index=1.5), radius=1.0)
+    floor = rt.Box(rt.Material(diffuse=0.7), center=(0, -1.5, 0), size=(8, 0.2, 8))
+    cam = rt.Camera((0, 0, 5), width=4, height=4)
+    return rt.Scene(cam, (floor, glass), (rt.PointLight((0, 3, 3), 1.0),))
+
+
+@pytest.mark.parametrize(
+    "where, value, message",
+    [
+        (
+            lambda s: s.objects[1].material.index,
+            -1.0,
+            r"Scene\.objects\[1\]\.material\.index must be finite and > 0",
+        ),
+        (lambda s: s.objects[1].material.index, float("nan"), r"objects\[1\]\.material\.index"),
+        (
+            lambda s: s.objects[0].material.diffuse,
+            jnp.full(3, jnp.inf),
+            r"objects\[0\]\.material\.diffuse must be finite",
+        ),
+        (lambda s: s.lights[0].quadratic, -0.5, r"lights\[0\]\.quadratic must be finite and >= 0"),
+        (
+            lambda s: s.objects[0].material.diffuse,
+            0.5,
+            r"objects\[0\]\.material\.diffuse must have shape \(3,\), got \(\)",
+        ),
+        (
+            lambda s: s.camera.position,
+            jnp.zeros(2),
+            r"Scene\.camera\.position must have shape \(3,\)",
+        ),
+    ],
+)
+def test_values_set_around_the_constructors_are_refused_by_path(where, value, message):
+    scene = eqx.tree_at(where, _glass(), jnp.asarray(value, jnp.result_type(float)))
+    with pytest.raises(ValueError, match=message):
+        rt.render(scene, depth=1)
+    with pytest.raises(ValueError, match=message):
+        rt.trace_rays(scene, [[0, 0, 5]], [[0, 0, -1]], depth=1)
+
+
+def test_traced_bad_values_raise_in_the_program():
+    scene = _glass()
+    index = lambda s: s.objects[1].material.index
+    render = jax.jit(lambda k: rt.render(eqx.tree_at(index, scene, k), depth=1))
+    assert np.all(np.isfinite(np.asarray(render(jnp.asarray(1.3)))))
+    with pytest.raises(Exception, match=r"objects\[1\]\.material\.index must be finite and > 0"):
+        jax.block_until_ready(render(jnp.asarray(-1.0)))

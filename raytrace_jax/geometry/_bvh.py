@@ -1,9 +1,13 @@
-"""A bounding volume hierarchy over triangles: built on the host with NumPy (binned SAH), flattened
-into a depth-first array, and traversed in JAX as a wavefront of (ray, node) pairs.
+"""A bounding volume hierarchy over triangles: its layout built on the host with NumPy (binned SAH)
+from a mesh's concrete vertices, its boxes refitted in JAX from the triangles as they are (traced
+too: fitted vertices, a transform under jit), and traversed in JAX as a wavefront of (ray, node)
+pairs.
 
-Layout: node i's first child is node i + 1, and `skip[i]` is the node after node i's subtree
-(-1 at the end), so an inner node's second child is `skip[i + 1]`.
+Layout: a depth-first array in which node i's first child is node i + 1 and `skip[i]` is the node
+after node i's subtree (-1 at the end), so an inner node's second child is `skip[i + 1]`.
 """
+
+import hashlib
 
 import equinox as eqx
 import jax
@@ -15,12 +19,26 @@ from .._math import safe_div
 
 INF = float("inf")
 BINS = 16
+LEAF_SIZE = 4
+BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than traversal
+
+
+class BVHLayout(eqx.Module):
+    """The topology of a BVH, without its boxes: `skip` (nodes,), leaf triangle ranges `start`,
+    `count` (nodes,; count 0 for inner nodes) and `order`, the triangle permutation (triangles,)
+    that makes every leaf a contiguous range. Valid for any positions of the same triangles (a
+    poor fit only costs traversal time), so it is built once from concrete vertices and kept."""
+
+    skip: Int[Array, " nodes"]
+    start: Int[Array, " nodes"]
+    count: Int[Array, " nodes"]
+    order: Int[Array, " triangles"]
+    leaf_size: int = eqx.field(static=True)
+    depth: int = eqx.field(static=True)  # levels below the root
 
 
 class BVH(eqx.Module):
-    """Flattened BVH: node boxes `lo`, `hi` (nodes, 3), `skip` (nodes,), leaf triangle ranges
-    `start`, `count` (nodes,; count 0 for inner nodes), and `order`, the triangle permutation
-    (triangles,) that makes every leaf a contiguous range."""
+    """A `BVHLayout` with node boxes `lo`, `hi` (nodes, 3)."""
 
     lo: Float[Array, "nodes 3"]
     hi: Float[Array, "nodes 3"]
@@ -29,7 +47,7 @@ class BVH(eqx.Module):
     count: Int[Array, " nodes"]
     order: Int[Array, " triangles"]
     leaf_size: int = eqx.field(static=True)
-    depth: int = eqx.field(static=True)  # levels below the root
+    depth: int = eqx.field(static=True)
 
 
 def _sah_split(cmin, cmax, centroids, tri_lo, tri_hi):
@@ -65,22 +83,19 @@ def _sah_split(cmin, cmax, centroids, tri_lo, tri_hi):
     return best[1], best[2]
 
 
-def build_bvh(triangles: np.ndarray, leaf_size: int = 4) -> BVH:
-    """Build a BVH over triangles (T, 3, 3) on the host: binned SAH splits, falling back to a
-    median split along the widest axis when SAH finds none (or the tree gets deep)."""
-    tris = np.asarray(triangles, dtype=np.float64)
+def _build(tris: np.ndarray, leaf_size: int) -> BVHLayout:
+    """Binned SAH splits, falling back to a median split along the widest axis when SAH finds
+    none (or the tree gets deep)."""
     tri_lo, tri_hi = tris.min(axis=1), tris.max(axis=1)
     centroids = tris.mean(axis=1)
     order = np.arange(len(tris))
-    lo, hi, start, count, skip = [], [], [], [], []
+    start, count, skip = [], [], []
     deepest = [0]
 
     def build(b: int, e: int, depth: int) -> None:
         deepest[0] = max(deepest[0], depth)
-        node = len(lo)
+        node = len(start)
         idx = order[b:e]
-        lo.append(tri_lo[idx].min(0))
-        hi.append(tri_hi[idx].max(0))
         start.append(b)
         count.append(0)
         skip.append(-1)
@@ -101,13 +116,11 @@ def build_bvh(triangles: np.ndarray, leaf_size: int = 4) -> BVH:
                 mid = b + int(left.sum())
             build(b, mid, depth + 1)
             build(mid, e, depth + 1)
-        skip[node] = len(lo)  # the first node after this subtree
+        skip[node] = len(start)  # the first node after this subtree
 
     build(0, len(tris), 0)
-    n = len(lo)
-    return BVH(
-        lo=jnp.asarray(np.array(lo)),
-        hi=jnp.asarray(np.array(hi)),
+    n = len(start)
+    return BVHLayout(
         skip=jnp.asarray(np.where(np.array(skip) >= n, -1, skip).astype(np.int32)),
         start=jnp.asarray(np.array(start, dtype=np.int32)),
         count=jnp.asarray(np.array(count, dtype=np.int32)),
@@ -115,6 +128,89 @@ def build_bvh(triangles: np.ndarray, leaf_size: int = 4) -> BVH:
         leaf_size=leaf_size,
         depth=deepest[0],
     )
+
+
+_layouts: dict[tuple, BVHLayout] = {}
+
+
+def build_layout(triangles: np.ndarray, leaf_size: int = LEAF_SIZE) -> BVHLayout:
+    """The BVH layout of concrete triangles (T, 3, 3), built on the host (memoised by content:
+    a mesh loaded, then placed, is built once)."""
+    tris = np.asarray(triangles, dtype=np.float64)
+    key = (tris.shape, leaf_size, hashlib.sha1(tris.tobytes()).hexdigest())
+    if key not in _layouts:
+        if len(_layouts) > 16:
+            _layouts.clear()
+        _layouts[key] = _build(tris, leaf_size)
+    return _layouts[key]
+
+
+def combine_layouts(layouts: list[BVHLayout]) -> BVHLayout:
+    """One layout over several meshes' triangles, stacked in the given order: a chain of joint
+    nodes whose first child is one mesh's root and whose second child is the next joint (the
+    last mesh's root ends the chain). Traceable: offsets come from the static shapes."""
+    if len(layouts) == 1:
+        return layouts[0]
+    skips, starts, counts, orders, depth = [], [], [], [], 0
+    node_base, tri_base, k = 0, 0, len(layouts)
+    for j, lay in enumerate(layouts):
+        last = j == k - 1
+        base = node_base + (0 if last else 1)  # the mesh's nodes follow its joint
+        size = lay.skip.shape[0]
+        if not last:  # the joint: its subtree runs to the end
+            skips.append(jnp.array([-1], jnp.int32))
+            starts.append(jnp.zeros(1, jnp.int32))
+            counts.append(jnp.zeros(1, jnp.int32))
+        skip = jnp.where(lay.skip >= 0, lay.skip + base, -1)
+        if not last:  # the mesh's root is followed by the next joint (its parent's second child)
+            skip = skip.at[0].set(base + size)
+        skips.append(skip.astype(jnp.int32))
+        starts.append(lay.start + tri_base)
+        counts.append(lay.count)
+        orders.append(lay.order + tri_base)
+        depth = max(depth, lay.depth + min(j + 1, k - 1))
+        node_base = base + size
+        tri_base += lay.order.shape[0]
+    cat = lambda xs: jnp.concatenate(xs).astype(jnp.int32)
+    return BVHLayout(cat(skips), cat(starts), cat(counts), cat(orders), layouts[0].leaf_size, depth)
+
+
+def refit(layout: BVHLayout, triangles: Float[Array, "T 3 3"]) -> BVH:
+    """The boxes of `layout` around `triangles` (T, 3, 3): each leaf's from its triangles, each
+    inner node's from its children, one level per pass (`depth` passes). No gradient."""
+    tris = jax.lax.stop_gradient(triangles)
+    t_lo, t_hi = jnp.min(tris, axis=1), jnp.max(tris, axis=1)
+    lanes = jnp.arange(layout.leaf_size)
+    pos = jnp.clip(layout.start[:, None] + lanes, 0, tris.shape[0] - 1)
+    in_leaf = (lanes < layout.count[:, None])[..., None]
+    idx = layout.order[pos]
+    leaf_lo = jnp.min(jnp.where(in_leaf, t_lo[idx], INF), axis=1)
+    leaf_hi = jnp.max(jnp.where(in_leaf, t_hi[idx], -INF), axis=1)
+    n = layout.skip.shape[0]
+    left = jnp.minimum(jnp.arange(n, dtype=jnp.int32) + 1, n - 1)
+    right = jnp.maximum(layout.skip[left], 0)
+    leaf = (layout.count > 0)[:, None]
+
+    def up(_, boxes):
+        lo, hi = boxes
+        return (
+            jnp.where(leaf, leaf_lo, jnp.minimum(lo[left], lo[right])),
+            jnp.where(leaf, leaf_hi, jnp.maximum(hi[left], hi[right])),
+        )
+
+    lo, hi = jax.lax.fori_loop(0, layout.depth, up, (leaf_lo, leaf_hi))
+    return BVH(
+        lo,
+        hi,
+        *(getattr(layout, f) for f in ("skip", "start", "count", "order")),
+        leaf_size=layout.leaf_size,
+        depth=layout.depth,
+    )
+
+
+def build_bvh(triangles: np.ndarray, leaf_size: int = LEAF_SIZE) -> BVH:
+    """Build a BVH over concrete triangles (T, 3, 3): the host layout, refitted."""
+    return refit(build_layout(triangles, leaf_size), jnp.asarray(triangles))
 
 
 def _box_entry(lo, hi, o, inv_d):

@@ -1,6 +1,8 @@
 """Triangle meshes. Intersection is Moller-Trumbore in world space, per triangle; the scene stacks
 the triangles of every mesh into one group (a BVH over them comes with scene files)."""
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -10,6 +12,7 @@ from .._custom_types import ArrayLike, Float, Int, Matrix4
 from .._materials import Material
 from .._math import cross, dot, safe_div, safe_normalize, transform_normal, transform_point
 from .._validate import check_finite, float_array
+from ._bvh import BVH_MIN_TRIANGLES, BVHLayout, build_layout
 from ._shape import INF, first_valid, init_shape
 
 
@@ -19,7 +22,12 @@ class TriangleMesh(eqx.Module):
 
     `vertex_materials`, optional, is a `Material` whose fields carry a leading axis V (one per
     vertex, `Material.stack`): a hit takes the barycentric blend of its triangle's corners
-    (the SBT `materials` list); `material` then stands for the mesh as a whole."""
+    (the SBT `materials` list); `material` then stands for the mesh as a whole.
+
+    `bvh_layout`, the topology of a BVH over the faces, is built here from the concrete vertices
+    and kept when the vertices or the transform change later (fitting, `eqx.tree_at`, jit): each
+    render refits its boxes to the triangles as they are then. None when the mesh is built from
+    traced vertices (then every triangle is tested)."""
 
     material: Material
     transform: Matrix4
@@ -27,6 +35,7 @@ class TriangleMesh(eqx.Module):
     faces: Int[ArrayLike, "F 3"]
     normals: Float[ArrayLike, "V 3"] | None
     vertex_materials: Material | None
+    bvh_layout: BVHLayout | None
 
     def __init__(
         self,
@@ -68,6 +77,15 @@ class TriangleMesh(eqx.Module):
                         f"TriangleMesh.vertex_materials.{name} must have {v.shape[0]} rows (one "
                         f"per vertex), got shape {jnp.shape(x)}"
                     )
+        traced = isinstance(self.vertices, jax.core.Tracer)
+        self.bvh_layout = None if traced else build_layout(np.asarray(v)[f])
+        if traced and f.shape[0] >= BVH_MIN_TRIANGLES:
+            warnings.warn(
+                f"TriangleMesh of {f.shape[0]} triangles built from traced vertices: no BVH can "
+                "be built, so every ray tests every triangle. Build the mesh outside jit and set "
+                "traced vertices with eqx.tree_at: its BVH is then refitted to them.",
+                stacklevel=2,
+            )
 
     def triangles(self):
         """World-space corners (F, 3, 3) and corner normals (F, 3, 3) (geometric if none given)."""

@@ -2,6 +2,9 @@
 extension files are refused by name, and the UT 2026 reference images are reproduced."""
 
 import re
+import subprocess
+import sys
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -123,3 +126,43 @@ def test_reference_images_fast(name):
 @pytest.mark.parametrize("name", sorted(REFERENCE))
 def test_reference_images(name):
     assert psnr_against_reference(name) >= max(REFERENCE[name], 40)
+
+
+def _cli_psnr(name: str, tmp_path, *options) -> float:
+    """`raytrace-jax render NAME.ray --compat ut2026 -o out.png [options]` as a user runs it,
+    against the reference image (raw 8-bit both)."""
+    ref_path = shared_path("scenes/sbt/reference_ut2026", f"{name}.std.png")
+    ref = rt.read_image(ref_path, encoding="raw")[..., :3]
+    out = tmp_path / f"{name}.png"
+    script = Path(sys.executable).with_name("raytrace-jax")
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "raytrace_jax.cli"]
+    args = ["render", str(SBT / f"{name}.ray"), "--compat", "ut2026", "-o", str(out)]
+    args += ["--width", str(ref.shape[1]), "--height", str(ref.shape[0]), *options]
+    subprocess.run([*command, *args], check=True, capture_output=True, timeout=600)
+    ours = np.round(255 * rt.read_image(out, encoding="raw")[..., :3])
+    mse = np.mean((ours - np.round(255 * ref)) ** 2)
+    return float("inf") if mse == 0 else float(10 * np.log10(255**2 / mse))
+
+
+CLI_FAST = ["aashish-sheshadri_cone", "spheres1"]
+
+
+def _cli_floor(name: str, precision: str | None) -> float:
+    """float64 (the CLI's default for ut2026) keeps the pinned figures; float32 reaches 40 dB on
+    every pinned scene (its RAY_EPSILON floor keeps the preset's 1e-8 from causing acne)."""
+    return max(REFERENCE[name], 40) if precision is None else 40
+
+
+@pytest.mark.parametrize("precision", [None, "float32"])
+@pytest.mark.parametrize("name", CLI_FAST)
+def test_cli_reproduces_reference_images(name, precision, tmp_path):
+    options = () if precision is None else ("--precision", precision)
+    assert _cli_psnr(name, tmp_path, *options) >= _cli_floor(name, precision)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("precision", [None, "float32"])
+@pytest.mark.parametrize("name", sorted(REFERENCE))
+def test_cli_reproduces_every_reference_image(name, precision, tmp_path):
+    options = () if precision is None else ("--precision", precision)
+    assert _cli_psnr(name, tmp_path, *options) >= _cli_floor(name, precision)

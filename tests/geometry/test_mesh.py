@@ -1,5 +1,6 @@
 """Triangle meshes: file loading through trimesh, the BVH against brute force and trimesh."""
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -138,3 +139,57 @@ def test_every_mesh_crossed_attenuates_the_shadow(x64, accelerate):
     assert (scene_bvh(scene.objects) is not None) == accelerate
     colour = one_ray(scene, (0.3, 0.2, 0.5), (0.0, 0.0, -1.0), depth=0)
     np.testing.assert_allclose(colour, 0.5 * 0.25, rtol=1e-12)
+
+
+def _ball_scene(subdivisions=3, size=24):
+    ball = trimesh.creation.icosphere(subdivisions=subdivisions)
+    mesh = rt.TriangleMesh(ball.vertices, ball.faces, material=rt.Material(diffuse=0.6))
+    floor = rt.Box(rt.Material(diffuse=0.7), center=(0, -1.5, 0), size=(8, 0.2, 8))
+    light = rt.PointLight((2, 3, 3), 1.0, constant=1.0, quadratic=0.0)
+    cam = rt.Camera((0, 0.5, 4), look_at=(0, 0, 0), width=size, height=size)
+    return rt.Scene(cam, (mesh, floor), (light,))
+
+
+def test_jitted_mesh_render_keeps_the_bvh(x64):
+    """With the scene as a jit argument the BVH is refitted inside the program (its layout was
+    built with the mesh), not dropped: the program traverses it, the image equals the eager one,
+    and the steady jitted render is not slower than the eager one by more than noise (dropping
+    the BVH made it 20x slower at 20,480 triangles)."""
+    import time
+
+    from test_tracer import _scopes
+
+    scene = _ball_scene(subdivisions=4)  # 5,120 triangles
+    render = jax.jit(lambda s: rt.render(s, depth=1))
+    assert "bvh" in _scopes(jax.make_jaxpr(render)(scene).jaxpr)
+    eager = jax.block_until_ready(rt.render(scene, depth=1))
+    jitted = jax.block_until_ready(render(scene))
+    np.testing.assert_allclose(jitted, eager, rtol=0, atol=1e-12)
+
+    def steady(f):
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f())
+            times.append(time.perf_counter() - t0)
+        return sorted(times)[1]
+
+    ratio = steady(lambda: render(scene)) / steady(lambda: rt.render(scene, depth=1))
+    assert ratio < 3.0, ratio
+
+
+def test_gradient_through_a_refitted_bvh_equals_brute_force(x64):
+    """Fitting geometry: moved vertices are traced, the BVH layout is kept and refitted; the
+    gradient with respect to the vertices equals the one that tests every triangle."""
+    scene = _ball_scene(subdivisions=2, size=12)  # 320 triangles: above the BVH threshold
+    verts = lambda s: s.objects[0].vertices
+
+    def loss(v, accelerate):
+        moved = eqx.tree_at(verts, scene, v * 1.05)
+        return jnp.sum(rt.render(moved, depth=0, accelerate=accelerate) ** 2)
+
+    v = verts(scene)
+    fast = jax.jit(jax.grad(loss), static_argnums=1)(v, True)
+    slow = jax.grad(loss)(v, False)
+    np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-12)
+    assert np.abs(np.asarray(fast)).max() > 0
