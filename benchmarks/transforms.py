@@ -12,6 +12,7 @@ Error: the largest difference from the eager image (0 means the same image).
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 import equinox as eqx
@@ -34,12 +35,14 @@ def megabytes(fn, *args) -> float:
 
 def measure(name, scene):
     _tracer._needed.clear()
+    warnings.simplefilter("ignore", rt.DenseTreeWarning)
     render = lambda s: rt.render(s)
     cold_mb = megabytes(render, scene)
     cold = jax.jit(render)
     cold_img, cold_first, cold_s = first_and_median(lambda: cold(scene))
     eager_img, eager_first, eager_s = first_and_median(lambda: rt.render(scene))
     capacity = next(iter(_tracer._needed.values()))
+    render = lambda s: rt.render(s)  # a new function: jit would reuse the trace of the old one
     warm_mb = megabytes(render, scene)
     warm = jax.jit(render)
     warm_img, warm_first, warm_s = first_and_median(lambda: warm(scene))

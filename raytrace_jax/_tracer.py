@@ -10,6 +10,7 @@ work grows with the rays that matter, not with 2^depth.
 
 import functools
 import math
+import warnings
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -314,6 +315,18 @@ def _trace_rays(scene: Scene, origins, directions, options: TraceOptions):
     return trace(scene, origins, directions, jnp.arange(n), None, n, **options._asdict())
 
 
+class DenseTreeWarning(UserWarning):
+    """A render under jit or vmap fell back to the dense tree (see `run_with_retry`)."""
+
+
+DENSE_WARNING = (
+    "render under jit/vmap before any render of this scene structure outside them: the ray "
+    "buffer cannot be sized, so the dense tree is traced (it never overflows, but ran ~12x "
+    "slower with ~6x the memory on the showcase). Render the scene once outside jit first (the "
+    "buffer it needs is remembered; re-jit afterwards, as a jitted function keeps what it "
+    "traced), or pass `capacity=`."
+)
+
 # The capacity that the last concrete run of each scene structure needed, by `structure_key`.
 _needed: dict[tuple, float] = {}
 
@@ -345,6 +358,7 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
         result, dropped = call(options)
         if isinstance(dropped, jax.core.Tracer):
             if auto and key not in _needed:
+                warnings.warn(DENSE_WARNING, DenseTreeWarning, stacklevel=4)
                 return call(options._replace(capacity=math.inf))[0]
             return eqx.error_if(
                 result,

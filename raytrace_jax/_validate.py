@@ -106,18 +106,20 @@ def checked_scene(scene):
             )
         if not jnp.issubdtype(jnp.result_type(value), jnp.floating):
             continue
-        bad = lambda a: ~jnp.isfinite(a)
+        bad = lambda a, xp: ~xp.isfinite(a)
         rule = "be finite"
         if name in POSITIVE:
-            bad, rule = (lambda a: ~(a > 0)), "be finite and > 0"
+            bad, rule = (lambda a, xp: ~(a > 0) | ~xp.isfinite(a)), "be finite and > 0"
         elif name in NON_NEGATIVE:
-            bad, rule = (lambda a: ~(a >= 0) | ~jnp.isfinite(a)), "be finite and >= 0"
+            bad, rule = (lambda a, xp: ~(a >= 0) | ~xp.isfinite(a)), "be finite and >= 0"
         a = concrete(value)
-        if a is not None:
-            if np.any(np.asarray(bad(a))):
+        if a is not None:  # NumPy on the host: under an outer jit, jnp would stage the check
+            if np.any(bad(a, np)):
                 raise ValueError(f"{where} must {rule}, got {a.tolist()}")
         else:
-            replaced[id(value)] = eqx.error_if(value, jnp.any(bad(value)), f"{where} must {rule}")
+            replaced[id(value)] = eqx.error_if(
+                value, jnp.any(bad(value, jnp)), f"{where} must {rule}"
+            )
     if not replaced:
         return scene
     return jax.tree.map(lambda x: replaced.get(id(x), x), scene)

@@ -42,16 +42,26 @@ def fresh_capacity_memory():
     _tracer._needed.update(saved)
 
 
+def _compiled(scene):
+    """`jax.jit(lambda s: rt.render(s))` compiled for `scene`: (program, its temporary bytes)."""
+    program = jax.jit(lambda s: rt.render(s)).lower(scene).compile()
+    return program, program.memory_analysis().temp_size_in_bytes
+
+
 @pytest.mark.parametrize("make", [lambda: showcase_scene(*SIZE), _glass_scene])
 def test_jit_at_default_options_before_and_after_an_eager_render(x64, make):
-    """Under jit with no concrete render of the structure yet: the dense tree (never overflows).
-    After one: the capacity that render needed. Both equal the eager image."""
+    """Under jit with no concrete render of the structure yet: the dense tree (never overflows;
+    a warning says how to get the compacted one). After one: the compacted program, with the
+    capacity that render needed, in less than half the memory. All equal the eager image."""
     scene = make()
-    first = jax.jit(lambda s: rt.render(s))(scene)
+    with pytest.warns(rt.DenseTreeWarning, match="Render the scene once outside jit"):
+        dense, dense_bytes = _compiled(scene)
     eager = rt.render(scene)
-    again = eqx.filter_jit(lambda s: rt.render(s))(scene)
-    np.testing.assert_allclose(first, eager, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(again, eager, rtol=0, atol=1e-12)
+    compacted, compacted_bytes = _compiled(scene)
+    assert compacted_bytes < dense_bytes / 2
+    np.testing.assert_allclose(dense(scene), eager, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(compacted(scene), eager, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(eqx.filter_jit(lambda s: rt.render(s))(scene), eager, atol=1e-12)
 
 
 def test_glass_needs_a_retry_and_jit_remembers_it(x64):
@@ -86,10 +96,11 @@ def test_vmap_over_a_stacked_scene_and_render_batch(x64):
         for k in (jnp.full(3, 0.2), jnp.full(3, 0.9))
     ]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *scenes)
-    mapped = jax.vmap(lambda s: rt.render(s))(stacked)
-    batch = rt.render_batch(stacked)
-    for image, scene in zip(mapped, scenes):
-        np.testing.assert_allclose(image, rt.render(scene), rtol=0, atol=1e-12)
+    one_by_one = [rt.render(scene, depth=2) for scene in scenes]  # sizes the buffer
+    mapped = jax.vmap(lambda s: rt.render(s, depth=2))(stacked)
+    batch = rt.render_batch(stacked, depth=2)
+    for image, expected in zip(mapped, one_by_one):
+        np.testing.assert_allclose(image, expected, rtol=0, atol=1e-12)
     np.testing.assert_allclose(batch, mapped, rtol=0, atol=1e-12)
 
 
@@ -98,7 +109,7 @@ def test_grad_compositions_agree(x64):
     where = lambda s: (s.objects[0].material.transmissive, s.objects[0].material.index)
 
     def loss(params):
-        return jnp.sum(rt.render(eqx.tree_at(where, scene, params)) ** 2)
+        return jnp.sum(rt.render(eqx.tree_at(where, scene, params), depth=2) ** 2)
 
     params = where(scene)
     eager = jax.grad(loss)(params)
@@ -115,29 +126,31 @@ def test_vmap_of_grad_and_trace_rays_under_jit(x64):
     kt = lambda s: s.objects[0].material.transmissive
 
     def loss(k):
-        return jnp.sum(rt.render(eqx.tree_at(kt, scene, jnp.full(3, k))))
+        return jnp.sum(rt.render(eqx.tree_at(kt, scene, jnp.full(3, k)), depth=2))
 
     ks = jnp.array([0.5, 0.9])
+    one_by_one = jnp.stack([jax.grad(loss)(k) for k in ks])  # eager: sizes the buffer
     mapped = jax.vmap(jax.grad(loss))(ks)
-    one_by_one = jnp.stack([jax.grad(loss)(k) for k in ks])
     np.testing.assert_allclose(mapped, one_by_one, rtol=1e-10)
     o = np.array([[0.0, 0.3, 2.2], [0.5, 0.3, 2.2]])
     d = np.array([[0.0, -0.1, -1.0], [0.0, 0.0, -1.0]])
-    np.testing.assert_allclose(
-        jax.jit(lambda s: rt.trace_rays(s, o, d))(scene), rt.trace_rays(scene, o, d), atol=1e-12
-    )
+    eager = rt.trace_rays(scene, o, d, depth=2)
+    np.testing.assert_allclose(jax.jit(lambda s: rt.trace_rays(s, o, d, depth=2))(scene), eager)
 
 
 def test_gradient_of_a_zero_coefficient_sees_its_children(x64):
     """d(colour)/d(k_r) at k_r = 0 is the colour the mirror would reflect: the spare children of
-    weight 0 are traced where the buffer has room, so the derivative is not lost."""
+    weight 0 are traced where the compacted buffer (here one slot) has room, so the derivative
+    is not lost."""
     wall = rt.Square(rt.Material(emissive=(0.2, 0.5, 0.7)), rt.translate(0, 0, 3) @ rt.scale(50))
     mirror = rt.Square(rt.Material(diffuse=0.3), rt.scale(50))  # k_r = 0
     scene = rt.Scene(look_down_z(2, 2), (mirror, wall), (rt.DirectionalLight((0, 0, -1), 1.0),))
     kr = lambda s: s.objects[0].material.reflective
     grad = jax.jit(
         jax.grad(
-            lambda k: jnp.sum(rt.trace_rays(eqx.tree_at(kr, scene, k), [[0, 0, 1]], [[0, 0, -1]]))
+            lambda k: jnp.sum(
+                rt.trace_rays(eqx.tree_at(kr, scene, k), [[0, 0, 1]], [[0, 0, -1]], capacity=1.0)
+            )
         )
     )(jnp.zeros(3))
     np.testing.assert_allclose(grad, [0.2, 0.5, 0.7], rtol=1e-12)

@@ -115,6 +115,7 @@ def test_values_set_around_the_constructors_are_refused_by_path(where, value, me
 
 def test_traced_bad_values_raise_in_the_program():
     scene = _glass()
+    rt.render(scene, depth=1)  # sizes the ray buffer
     index = lambda s: s.objects[1].material.index
     render = jax.jit(lambda k: rt.render(eqx.tree_at(index, scene, k), depth=1))
     assert np.all(np.isfinite(np.asarray(render(jnp.asarray(1.3)))))

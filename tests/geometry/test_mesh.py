@@ -160,9 +160,9 @@ def test_jitted_mesh_render_keeps_the_bvh(x64):
     from test_tracer import _scopes
 
     scene = _ball_scene(subdivisions=4)  # 5,120 triangles
+    eager = jax.block_until_ready(rt.render(scene, depth=1))  # sizes the ray buffer
     render = jax.jit(lambda s: rt.render(s, depth=1))
     assert "bvh" in _scopes(jax.make_jaxpr(render)(scene).jaxpr)
-    eager = jax.block_until_ready(rt.render(scene, depth=1))
     jitted = jax.block_until_ready(render(scene))
     np.testing.assert_allclose(jitted, eager, rtol=0, atol=1e-12)
 
@@ -189,7 +189,9 @@ def test_gradient_through_a_refitted_bvh_equals_brute_force(x64):
         return jnp.sum(rt.render(moved, depth=0, accelerate=accelerate) ** 2)
 
     v = verts(scene)
-    fast = jax.jit(jax.grad(loss), static_argnums=1)(v, True)
     slow = jax.grad(loss)(v, False)
+    eager = jax.grad(loss)(v, True)  # also sizes the ray buffer for the jitted call
+    fast = jax.jit(jax.grad(loss), static_argnums=1)(v, True)
+    np.testing.assert_allclose(eager, fast, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-12)
     assert np.abs(np.asarray(fast)).max() > 0
