@@ -368,6 +368,8 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
             )
         if int(dropped) == 0:
             if auto:
+                if len(_needed) > 256:  # many structures (a sweep over sizes): start afresh
+                    _needed.clear()
                 _needed[key] = options.capacity
             return result
         options = options._replace(capacity=2.0 * options.capacity)
