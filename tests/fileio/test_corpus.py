@@ -58,10 +58,10 @@ def test_extension_files_are_refused_by_name(name):
     assert keyword in message or any(word in message for word in named), message
 
 
-def _render_small(name):
-    scene = rt.load_scene(shared_path("scenes/sbt", name), width=128)
+def _render_small(name, compat="default", width=128):
+    scene = rt.load_scene(shared_path("scenes/sbt", name), compat=compat, width=width)
     image = np.asarray(rt.render(scene, depth=5))
-    assert image.shape[1] == 128 and np.all(np.isfinite(image))
+    assert image.shape[1] == width and np.all(np.isfinite(image))
 
 
 @pytest.mark.parametrize("name", SMALL[:6] or ["-"])
@@ -73,6 +73,18 @@ def test_some_standard_files_render_finite(name):
 @pytest.mark.parametrize("name", [n for n in STANDARD if n not in TEXTURED] or ["-"])
 def test_every_standard_file_renders_finite(name):
     _render_small(name)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("compat", sorted(rt.io.PRESETS))
+@pytest.mark.parametrize("name", [n for n in STANDARD if n not in TEXTURED] or ["-"])
+def test_every_standard_file_renders_under_every_preset(name, compat):
+    """Every file that loads under a preset renders (finite) under it."""
+    try:
+        rt.load_scene(shared_path("scenes/sbt", name), compat=compat, width=16)
+    except rt.SceneError as e:
+        pytest.skip(f"does not load under {compat}: {e}")
+    _render_small(name, compat, width=16)
 
 
 # PSNR (dB) of our UT 2026 preset against the reference binary's images, 512x512, depth 5,
