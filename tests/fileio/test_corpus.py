@@ -178,3 +178,13 @@ def test_cli_reproduces_reference_images(name, precision, tmp_path):
 def test_cli_reproduces_every_reference_image(name, precision, tmp_path):
     options = () if precision is None else ("--precision", precision)
     assert _cli_psnr(name, tmp_path, *options) >= _cli_floor(name, precision)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n in STANDARD if n not in TEXTURED] or ["-"])
+def test_every_standard_file_renders_under_jit(name):
+    """`jax.jit(rt.render)` at default options after an eager render: the same image."""
+    scene = rt.load_scene(shared_path("scenes/sbt", name), width=16)
+    eager = np.asarray(rt.render(scene))
+    jitted = np.asarray(jax.jit(lambda s: rt.render(s))(scene))
+    assert np.mean(np.abs(jitted - eager) > 1e-3) <= 0.01  # float32 rounding at a few edges
