@@ -97,3 +97,10 @@ def test_symlink_is_written_through(tmp_path):
 def test_missing_folder_is_refused_before_writing(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         rt.write_image(tmp_path / "no" / "a.png", _gradient_image())
+
+
+def test_raw_encoding_of_float64_truncates_in_float64(tmp_path):
+    """floor(255 c) of a float64 just below a level stays below it (float32 would round up)."""
+    c = np.nextafter(128 / 255, 0.0)  # 127.99999... in float64; float32(c) * 255 is 128
+    rt.write_image(tmp_path / "a.png", np.full((1, 1, 3), c), encoding="raw")
+    assert np.round(255 * rt.read_image(tmp_path / "a.png", encoding="raw")).max() == 127

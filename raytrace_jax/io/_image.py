@@ -78,7 +78,8 @@ def write_image(path: str | os.PathLike, image, *, encoding: Encoding = "srgb") 
     file gets the mode the umask allows, a replaced one keeps its mode; a symlink is written
     through (its target is replaced)."""
     path = Path(path)
-    data = np.asarray(image, dtype=np.float32)
+    data = np.asarray(image)  # float64 stays float64 until encoded: floor(255 c) of float32(c) can differ
+    data = data.astype(np.float64 if data.dtype == np.float64 else np.float32)
     if data.ndim == 2:
         data = data[..., None]
     if data.ndim != 3 or data.shape[2] not in (1, 3, 4):
@@ -90,7 +91,7 @@ def write_image(path: str | os.PathLike, image, *, encoding: Encoding = "srgb") 
     except ValueError as e:
         raise ValueError(f"write_image: {e}") from None
     if path.suffix.lower() in FLOAT_FORMATS:
-        pixels, fmt = data, oiio.FLOAT
+        pixels, fmt = data.astype(np.float32), oiio.FLOAT
     else:
         pixels, fmt = _encode(data, encoding), oiio.UINT8
     out = oiio.ImageOutput.create(str(path))
