@@ -18,7 +18,7 @@ import trimesh
 from _timing import first_and_median
 
 import raytrace_jax as rt
-from raytrace_jax._intersect import build_groups, intersect, scene_bvh
+from raytrace_jax._intersect import build_groups, intersect
 
 
 def main(subdivisions: int, n: int):
@@ -31,8 +31,7 @@ def main(subdivisions: int, n: int):
     o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
     d = rng.normal(size=(n, 3)) * 0.5 - o
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    bvh = scene_bvh((mesh,))
-    groups = build_groups((mesh,), (rt.TriangleMesh,), bvh)
+    groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
 
     def nearest_t(o, d):
         hit = intersect(groups, o, d, 0.0)

@@ -159,7 +159,7 @@ def convergence(size: int):
 def ray_casts(n: int, n_ours: int):
     import trimesh
 
-    from raytrace_jax._intersect import build_groups, intersect, scene_bvh
+    from raytrace_jax._intersect import build_groups, intersect
 
     mi = mitsuba()
     ball = trimesh.creation.uv_sphere(radius=1.0, count=[160, 160])
@@ -175,7 +175,7 @@ def ray_casts(n: int, n_ours: int):
     print("| caster | Mrays/s | hits agree with Embree |\n|---|---|---|")
 
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)
-    groups = build_groups((mesh,), (rt.TriangleMesh,), scene_bvh((mesh,)))
+    groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
     ours = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)
     oj, dj = jnp.asarray(o[:n_ours], jnp.float32), jnp.asarray(d[:n_ours], jnp.float32)
     seconds = median(lambda: jax.block_until_ready(ours(oj, dj))) * n / n_ours

@@ -122,5 +122,5 @@ def render_batch(
         return _compiled(batched, shared, stacked, treedef, len(scenes), options, spp, mesh)
 
     options = TraceOptions(features, depth, capacity, threshold, accelerate)
-    key = structure_key((batched, shared), options, "batch", stacked, spp, accelerate, mesh)
+    key = structure_key((batched, shared), options, "batch", stacked, spp, mesh)
     return run_with_retry(call, options, key)

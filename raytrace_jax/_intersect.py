@@ -59,10 +59,10 @@ class Hit(eqx.Module):
 
 
 def build_groups(
-    objects: tuple, kinds: tuple[type, ...], bvh: BVH | None = None
+    objects: tuple, kinds: tuple[type, ...], accelerate: bool = True
 ) -> tuple[Group, ...]:
     """One `Group` per kind present, in the static order of `kinds` (traced: differentiable).
-    `bvh`, if given, indexes the triangles of all meshes in their stacked order."""
+    With `accelerate`, the mesh group carries a BVH over its stacked triangles (`mesh_bvh`)."""
     groups = []
     for kind in kinds:
         members = [(i, o) for i, o in enumerate(objects) if type(o) is kind]
@@ -73,6 +73,7 @@ def build_groups(
             ids = jnp.concatenate(
                 [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
             )
+            bvh = mesh_bvh([o for _, o in members], v) if accelerate else None
             groups.append(
                 Group(
                     kind.__name__,
@@ -95,18 +96,22 @@ def build_groups(
     return tuple(groups)
 
 
+def mesh_bvh(meshes: list, triangles: Array, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
+    """A BVH over `triangles` (T, 3, 3), the world-space triangles of `meshes` stacked in order:
+    their layouts, built when the meshes were, joined and refitted to the triangles as they are
+    now (traceable: vertices and transforms may be traced). None below `min_triangles`
+    triangles, or when a mesh was built from traced vertices and so has no layout."""
+    if triangles.shape[0] < min_triangles or any(m.bvh_layout is None for m in meshes):
+        return None
+    return refit(combine_layouts([m.bvh_layout for m in meshes]), triangles)
+
+
 def scene_bvh(objects: tuple, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
-    """A BVH over the world-space triangles of all meshes (in `build_groups` order): their
-    layouts, built when the meshes were, joined and refitted to the triangles as they are now
-    (traceable: vertices and transforms may be traced). None below `min_triangles` triangles, or
-    when a mesh was built from traced vertices and so has no layout (every triangle is tested)."""
+    """`mesh_bvh` over all meshes of a scene (in `build_groups` order); for tests and benchmarks."""
     meshes = [o for o in objects if isinstance(o, TriangleMesh)]
-    if sum(m.faces.shape[0] for m in meshes) < min_triangles:
+    if not meshes:
         return None
-    if any(m.bvh_layout is None for m in meshes):
-        return None
-    layout = combine_layouts([m.bvh_layout for m in meshes])
-    return refit(layout, jnp.concatenate([m.triangles()[0] for m in meshes]))
+    return mesh_bvh(meshes, jnp.concatenate([m.triangles()[0] for m in meshes]), min_triangles)
 
 
 def _local(group: Group, params, w2o, o, d):

@@ -21,7 +21,7 @@ import numpy as np
 
 from ._custom_types import Array, Float, Image
 from ._devices import device_mesh, map_batch
-from ._intersect import build_groups, intersect, scene_bvh
+from ._intersect import build_groups, intersect
 from ._math import dot, face_forward, reflect, refract, safe_normalize, safe_pow
 from ._scene import Features, Scene
 from ._shading import Lights, Materials, shade
@@ -127,8 +127,7 @@ def trace(
     dtype = origins.dtype
     conv = scene.conventions
     absorb = conv.transmission == "absorb"
-    bvh = scene_bvh(scene.objects) if accelerate else None
-    groups = build_groups(scene.objects, features.kinds, bvh)
+    groups = build_groups(scene.objects, features.kinds, accelerate)
     n = origins.shape[0]
     active = jnp.ones(n, bool) if active is None else active
     image = jnp.zeros((n_pixels, 3), dtype)
@@ -321,8 +320,8 @@ class DenseTreeWarning(UserWarning):
 
 DENSE_WARNING = (
     "render under jit/vmap before any render of this scene structure outside them: the ray "
-    "buffer cannot be sized, so the dense tree is traced (it never overflows, but ran ~12x "
-    "slower with ~6x the memory on the showcase). Render the scene once outside jit first (the "
+    "buffer cannot be sized, so the dense tree is traced (it never overflows, but ran 15x "
+    "slower in 23x the memory on the showcase at 512x512). Render the scene once outside jit first (the "
     "buffer it needs is remembered; re-jit afterwards, as a jitted function keeps what it "
     "traced), or pass `capacity=`."
 )
@@ -333,12 +332,12 @@ _needed: dict[tuple, float] = {}
 
 def structure_key(tree, options: TraceOptions, *static) -> tuple:
     """What decides the rays a render spawns, apart from values: the pytree structure (kinds,
-    camera size, conventions), leaf shapes, depth, threshold and any further static settings.
+    camera size, conventions), leaf shapes, depth, threshold, BVH use and further `static`.
     Features are left out: a traced scene's differ from a concrete one's only in branches whose
     children have weight 0, which never take a slot from a child that counts (`_compact`)."""
     leaves, treedef = jax.tree.flatten(tree)
     shapes = tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves)
-    return (treedef, shapes, options.depth, options.threshold, *static)
+    return (treedef, shapes, options.depth, options.threshold, options.accelerate, *static)
 
 
 def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
@@ -408,7 +407,7 @@ def render(
     mesh = device_mesh(devices)
 
     options = TraceOptions(features, depth, capacity, threshold, accelerate)
-    key = structure_key(scene, options, "render", spp, accelerate, mesh)
+    key = structure_key(scene, options, "render", spp, mesh)
     return run_with_retry(lambda options: _render(scene, options, spp, mesh), options, key)
 
 
@@ -436,7 +435,7 @@ def trace_rays(
     directions = safe_normalize(directions)
 
     options = TraceOptions(features, depth, capacity, threshold, accelerate)
-    key = structure_key((scene, origins), options, "trace_rays", accelerate)
+    key = structure_key((scene, origins), options, "trace_rays")
     call = lambda o: _trace_rays(scene, origins, directions, o)
     return run_with_retry(call, options, key)
 

@@ -94,10 +94,11 @@ def checked_scene(scene):
     """The scene, checked before tracing: every leaf that has a fixed shape has it (else
     ValueError naming the leaf's path); concrete float leaves are finite, `index` > 0 and the
     attenuation coefficients >= 0 (ValueError); traced ones get the same checks in the program
-    (`eqx.error_if`). Catches values set around the constructors, e.g. by `eqx.tree_at`."""
+    (one `eqx.branched_error_if` over all of them, naming the first bad one). Catches values set
+    around the constructors, e.g. by `eqx.tree_at`."""
     leaves: list = []
     _shapes(scene, "Scene", 0, leaves)
-    replaced = {}
+    traced, flags, messages = [], [], []
     for where, name, value, shape, batch in leaves:
         if shape is not None and jnp.shape(value)[batch:] != shape:
             raise ValueError(
@@ -117,9 +118,12 @@ def checked_scene(scene):
             if np.any(bad(a, np)):
                 raise ValueError(f"{where} must {rule}, got {a.tolist()}")
         else:
-            replaced[id(value)] = eqx.error_if(
-                value, jnp.any(bad(value, jnp)), f"{where} must {rule}"
-            )
-    if not replaced:
+            traced.append(value)
+            flags.append(jnp.any(bad(value, jnp)))
+            messages.append(f"{where} must {rule}")
+    if not traced:
         return scene
+    flags = jnp.stack(flags)
+    checked = eqx.branched_error_if(traced, jnp.any(flags), jnp.argmax(flags), messages)
+    replaced = {id(old): new for old, new in zip(traced, checked)}
     return jax.tree.map(lambda x: replaced.get(id(x), x), scene)

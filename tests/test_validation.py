@@ -106,7 +106,9 @@ def _glass():
     ],
 )
 def test_values_set_around_the_constructors_are_refused_by_path(where, value, message):
-    scene = eqx.tree_at(where, _glass(), jnp.asarray(value, jnp.result_type(float)))
+    scene = eqx.tree_at(
+        where, _glass(), np.asarray(value, jnp.result_type(float))
+    )  # NumPy: jax_debug_nans
     with pytest.raises(ValueError, match=message):
         rt.render(scene, depth=1)
     with pytest.raises(ValueError, match=message):

@@ -78,7 +78,9 @@ def write_image(path: str | os.PathLike, image, *, encoding: Encoding = "srgb") 
     file gets the mode the umask allows, a replaced one keeps its mode; a symlink is written
     through (its target is replaced)."""
     path = Path(path)
-    data = np.asarray(image)  # float64 stays float64 until encoded: floor(255 c) of float32(c) can differ
+    data = np.asarray(
+        image
+    )  # float64 stays float64 until encoded: floor(255 c) of float32(c) can differ
     data = data.astype(np.float64 if data.dtype == np.float64 else np.float32)
     if data.ndim == 2:
         data = data[..., None]

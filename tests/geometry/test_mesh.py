@@ -73,12 +73,12 @@ def test_bvh_hits_match_brute_force_and_trimesh(x64):
     ball = trimesh.creation.icosphere(subdivisions=3)
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)
     o, d = _random_rays(300)
-    bvh = scene_bvh((mesh,))
-    assert bvh is not None
-    fast = intersect(
-        build_groups((mesh,), (rt.TriangleMesh,), bvh), jnp.asarray(o), jnp.asarray(d), 0.0
-    )
-    slow = intersect(build_groups((mesh,), (rt.TriangleMesh,)), jnp.asarray(o), jnp.asarray(d), 0.0)
+    assert scene_bvh((mesh,)) is not None
+    fast_groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
+    assert fast_groups[0].bvh is not None
+    fast = intersect(fast_groups, jnp.asarray(o), jnp.asarray(d), 0.0)
+    slow_groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=False)
+    slow = intersect(slow_groups, jnp.asarray(o), jnp.asarray(d), 0.0)
     np.testing.assert_array_equal(fast.mask, slow.mask)
     np.testing.assert_array_equal(fast.t, slow.t)
     np.testing.assert_array_equal(fast.normal, slow.normal)
@@ -113,7 +113,7 @@ def test_degenerate_and_sliver_triangles_never_hit_wrongly():
     mesh = rt.TriangleMesh(v, [[0, 1, 2], [0, 3, 4]])  # collinear; a sliver of width 1e-7
     o = jnp.array([[0.5, 0.0, 1.0], [0.5e-7, 0.5, 1.0], [0.5, 0.5, 1.0]])
     d = jnp.array([[0.0, 0.0, -1.0]] * 3)
-    hit = intersect(build_groups((mesh,), (rt.TriangleMesh,)), o, d, 0.0)
+    hit = intersect(build_groups((mesh,), (rt.TriangleMesh,), accelerate=False), o, d, 0.0)
     np.testing.assert_array_equal(np.asarray(hit.mask), [False, True, False])
     assert jax.numpy.all(jnp.isfinite(hit.normal))
 
