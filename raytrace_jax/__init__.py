@@ -15,7 +15,10 @@ from ._scene import Features as Features
 from ._scene import Scene as Scene
 from ._showcase import showcase_scene as showcase_scene
 from ._tracer import DenseTreeWarning as DenseTreeWarning
+from ._tracer import Paths as Paths
 from ._tracer import render as render
+from ._tracer import replay as replay
+from ._tracer import search as search
 from ._tracer import trace_rays as trace_rays
 from .geometry import Box as Box
 from .geometry import Cone as Cone

@@ -15,7 +15,7 @@ import numpy as np
 from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
 from ._scene import Features, Scene
-from ._tracer import TraceOptions, check_options, render_image, run_with_retry, structure_key
+from ._tracer import check_options, render_image, run_with_retry, structure_key, trace_options
 from ._validate import checked_scene
 
 
@@ -79,8 +79,7 @@ def _render_stacked(batched, shared, stacked, treedef, size, options, spp, mesh)
         scene = _merge(batched, shared, stacked, treedef)
         return render_image(scene, options, spp)
 
-    images, dropped = map_batch(one, batched, shared, size, mesh)
-    return images, jnp.max(dropped)
+    return map_batch(one, batched, shared, size, mesh)
 
 
 _compiled = jax.jit(
@@ -121,6 +120,6 @@ def render_batch(
     def call(options):
         return _compiled(batched, shared, stacked, treedef, len(scenes), options, spp, mesh)
 
-    options = TraceOptions(features, depth, capacity, threshold, accelerate)
+    options = trace_options(features, depth, capacity, threshold, accelerate)
     key = structure_key((batched, shared), options, "batch", stacked, spp, mesh)
     return run_with_retry(call, options, key)

@@ -13,10 +13,15 @@ from collections.abc import Callable
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-from jax.ad_checkpoint import checkpoint_name
 
 from ._custom_types import Array, Float, Int
-from ._math import safe_normalize, safe_pow, transform_normal, transform_point, transform_vector
+from ._math import (
+    safe_normalize,
+    safe_pow,
+    transform_normal,
+    transform_point,
+    transform_vector,
+)
 from .geometry import TriangleMesh
 from .geometry._bvh import BVH, BVH_MIN_TRIANGLES, bvh_closest, combine_layouts, refit
 from .geometry._mesh import barycentric_hit, blend_corners
@@ -37,7 +42,7 @@ class Group(eqx.Module):
     object_id: Int[Array, " k"]
     bvh: BVH | None = None
     open_surface: Callable | None = eqx.field(static=True, default=None)  # params -> bool
-    members: tuple[int, ...] = eqx.field(static=True, default=())  # scene indices, meshes
+    members: tuple[int, ...] = eqx.field(static=True, default=())  # the objects' scene indices
 
     @property
     def size(self) -> int:
@@ -91,7 +96,15 @@ def build_groups(
             ids = jnp.array([i for i, _ in members], jnp.int32)
             opened = getattr(kind, "open_surface", None)
             groups.append(
-                Group(kind.__name__, kind.candidates, params, w2o, ids, open_surface=opened)
+                Group(
+                    kind.__name__,
+                    kind.candidates,
+                    params,
+                    w2o,
+                    ids,
+                    open_surface=opened,
+                    members=tuple(i for i, _ in members),
+                )
             )
     return tuple(groups)
 
@@ -225,34 +238,54 @@ def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
     return t, safe_normalize(n)
 
 
-def intersect(
-    groups: tuple[Group, ...], o: Array, d: Array, tmin, barycentrics: bool = False
-) -> Hit:
-    """The closest hit beyond `tmin` of each ray (origins o and unit directions d, (n, 3));
-    `barycentrics` adds where on its triangle a ray hits a mesh."""
-    n = o.shape[0]
+def closest(groups: tuple[Group, ...], o: Array, d: Array, tmin) -> tuple[Array, Array, Array]:
+    """The search: which item each ray (o, d: (n, 3)) meets first beyond `tmin`, as integers (no
+    gradient): `mask` (n,) whether it meets one, the `group` (n,) and the `item` (n,) within it."""
     best = []
     for g in groups:
         with jax.named_scope(g.kind):
-            best.append(checkpoint_name(_closest_item(g, o, d, tmin), "closest"))
+            best.append(_closest_item(g, o, d, tmin))
     t_all = jnp.stack([b[0] for b in best])
-    winner = jnp.argmin(t_all, axis=0)
-    mask = jnp.isfinite(jnp.min(t_all, axis=0))
+    group = jnp.argmin(t_all, axis=0).astype(jnp.int32)
+    item = functools.reduce(
+        lambda acc, gi: jnp.where(group == gi, best[gi][1], acc), range(len(groups)), 0
+    )
+    return jnp.isfinite(jnp.min(t_all, axis=0)), group, jnp.asarray(item, jnp.int32)
+
+
+def hit_on(
+    groups: tuple[Group, ...], found, o: Array, d: Array, tmin, barycentrics: bool = False
+) -> Hit:
+    """The recompute: t and the normal of each ray on the item the search `found` (a `closest`
+    triple), differentiable in the items' parameters and the rays; no search."""
+    mask, group, item = found
+    n = o.shape[0]
     t = jnp.zeros(n, o.dtype)
     normal = jnp.zeros((n, 3), o.dtype)
     object_id = jnp.zeros(n, jnp.int32)
     corners = (None, None)
-    for gi, (g, (_, item)) in enumerate(zip(groups, best)):
-        chosen = mask & (winner == gi)
+    for gi, g in enumerate(groups):
+        chosen = mask & (group == gi)
+        item_g = jnp.where(chosen, item, 0)
         if barycentrics and g.world_to_object is None:  # the one group of all mesh triangles
-            t_g, n_g, bary = _hit_on_triangle(g, item, o, d, tmin)
-            corners = (jnp.where(chosen, item, 0), jnp.where(chosen[:, None], bary, 0.0))
+            t_g, n_g, bary = _hit_on_triangle(g, item_g, o, d, tmin)
+            corners = (item_g, jnp.where(chosen[:, None], bary, 0.0))
         else:
-            t_g, n_g = _hit_on_item(g, item, o, d, tmin)
+            t_g, n_g = _hit_on_item(g, item_g, o, d, tmin)
         t = jnp.where(chosen, jnp.where(jnp.isfinite(t_g), t_g, 0.0), t)
         normal = jnp.where(chosen[:, None], n_g, normal)
-        object_id = jnp.where(chosen, g.object_id[item], object_id)
+        object_id = jnp.where(chosen, g.object_id[item_g], object_id)
     return Hit(mask, t, normal, object_id, *corners)
+
+
+def intersect(
+    groups: tuple[Group, ...], o: Array, d: Array, tmin, barycentrics: bool = False
+) -> Hit:
+    """The closest hit beyond `tmin` of each ray (origins o and unit directions d, (n, 3)):
+    `hit_on` the item that `closest` finds; `barycentrics` adds where on its triangle a ray hits
+    a mesh."""
+    found = closest(jax.lax.stop_gradient(groups), *jax.lax.stop_gradient((o, d)), tmin)
+    return hit_on(groups, found, o, d, tmin, barycentrics)
 
 
 def _hit_on_triangle(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array, Array]:
@@ -260,6 +293,57 @@ def _hit_on_triangle(group: Group, item: Array, o, d, tmin) -> tuple[Array, Arra
     v, nrm = group.params
     t, bary = jax.vmap(barycentric_hit)(v[item], o, d)
     return jnp.where(t > tmin, t, INF), safe_normalize(blend_corners(bary, nrm[item])), bary
+
+
+def occluders(
+    groups: tuple[Group, ...], slots: tuple[int, ...], o: Array, d: Array, tmax: Array, tmin
+) -> tuple[Array, Array | None]:
+    """The shadow search: what the shadow rays o + t d, tmin < t < tmax, cross (no gradient).
+
+    `slots[i]` is object i's column among the objects whose k_t lets light through (-1: it
+    blocks). Returns `blocked` (n,), whether a ray crosses an object that blocks, and `crossed`
+    (n, T) (None when T = 0): for each object that lets light through, -1 where the ray misses
+    it, else the item crossed (a mesh's nearest triangle, for blending its corners' k_t; 0 for
+    other kinds). Meshes are surfaces: each counts once, however often it is crossed.
+    """
+    groups, o, d, tmax = jax.lax.stop_gradient((groups, o, d, tmax))
+    n_slots = sum(s >= 0 for s in slots)
+    n = o.shape[0]
+    blocked = jnp.zeros(n, bool)
+    crossed = jnp.full((n, n_slots), -1, jnp.int32)
+    for g in groups:
+        if g.world_to_object is None:  # triangles
+            see_through = [m for m in g.members if slots[m] >= 0]
+            # one search over every triangle unless some mesh lets light through
+            for m in g.members if see_through else (None,):
+                t, item = _closest_item(g, o, d, tmin, tmax, only=m)
+                found = jnp.isfinite(t)
+                if m is not None and slots[m] >= 0:
+                    crossed = crossed.at[:, slots[m]].set(jnp.where(found, item, -1))
+                else:
+                    blocked = blocked | found
+            continue
+        slot_of = jnp.array([slots[i] for i in g.members] + [-1], jnp.int32)
+
+        def per_item(params, w2o, _, o, d, tmax, g=g):
+            t = _local(g, params, w2o, o, d)[0]
+            return functools.reduce(
+                jnp.logical_or, [(t[j] > tmin) & (t[j] < tmax) for j in range(t.shape[0])]
+            )
+
+        def combine(carry, hits, ids, slot_of=slot_of, k=g.size):
+            blocked, crossed = carry
+            slot = slot_of[jnp.minimum(ids, k)]  # padding items: slot -1, and never hit
+            hits = hits & (ids < k)[None]
+            blocked = blocked | jnp.any(hits & (slot < 0)[None], axis=1)
+            if n_slots:
+                columns = jnp.arange(n_slots)
+                into = jnp.any(hits[:, :, None] & (slot[:, None] == columns)[None], axis=1)
+                crossed = jnp.where(into, 0, crossed)
+            return blocked, crossed
+
+        blocked, crossed = _fold(g, per_item, combine, (blocked, crossed), (o, d, tmax))
+    return blocked, crossed if n_slots else None
 
 
 def transmittance(

@@ -6,24 +6,19 @@ with f the point-light distance attenuation min(1, 1 / (a + b d + c d^2)) and S 
 transmittance along the ray to the light.
 """
 
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.ad_checkpoint import checkpoint_name
 
 from ._conventions import Conventions
 from ._custom_types import Array
-from ._intersect import Group, transmittance
 from ._lights import PointLight
 from ._math import dot, norm, safe_normalize, safe_pow
 from .geometry import TriangleMesh
 from .geometry._mesh import blend_corners
 
 INF = float("inf")
-# a light's shading is recomputed in the backward pass, but not its shadow ray's search
-KEEP_SHADOWS = jax.checkpoint_policies.save_only_these_names("shadow")
 
 
 class Materials(NamedTuple):
@@ -93,61 +88,50 @@ class Lights(NamedTuple):
         return cls(*(jnp.stack(col) for col in zip(*rows)))
 
 
+def light_direction(light: Lights, p: Array) -> tuple[Array, Array]:
+    """Unit directions (n, 3) from points p (n, 3) towards one light, and the distances (n,) to
+    it (inf for a directional light)."""
+    to_light = light.position - p
+    l_dir = jnp.where(light.is_point, safe_normalize(to_light), safe_normalize(-light.direction))
+    return l_dir, jnp.where(light.is_point, norm(to_light), INF)
+
+
+def shadow_ray(light: Lights, p: Array, n: Array, eps) -> tuple[Array, Array, Array]:
+    """The shadow rays towards one light from points p (n, 3) with unit normals n: origins offset
+    by `eps` to the light's side of the surface, unit directions, and their lengths (n,)."""
+    l_dir, tmax = light_direction(light, p)
+    side = jnp.where((dot(n, l_dir) >= 0)[:, None], n, -n)
+    return p + eps * side, l_dir, tmax
+
+
 def shade(
+    mat: Materials,
     p: Array,
     n: Array,
     d: Array,
-    object_id: Array,
-    mat: Materials,
     ambient: Array,
     lights: Lights | None,
-    groups: tuple[Group, ...],
-    transmissive: Array,
-    eps,
+    visibility: Array | None,
     conventions: Conventions,
-    transmissive_shadows: bool,
-    corner_transmissive: Array | None = None,
 ) -> Array:
-    """Phong colour (n, 3) at hit points p (n, 3) on objects `object_id` (n,) with unit normals n
-    facing the incoming unit directions d (n, 3), for per-ray materials `mat`.
-    `corner_transmissive` (triangles, 3, 3), if given, is each mesh triangle's corner k_t."""
+    """Phong colour (n, 3) at hit points p (n, 3) with unit normals n facing the incoming unit
+    directions d (n, 3), for per-ray materials `mat`; `visibility` (lights, n, 3) is the light
+    let through along each shadow ray (computed by the tracer)."""
     colour = mat.emissive + mat.ambient * ambient
     if lights is None:
         return colour
     view = -d
-    shadows = conventions.shadows if transmissive_shadows else "opaque"
-    absorb = transmissive_shadows and conventions.transmission == "absorb"
-    follow_open = conventions.transmission == "absorb"  # open surfaces as the UT 2026 reference
 
-    @functools.partial(jax.checkpoint, policy=KEEP_SHADOWS)
-    def one_light(total, light: Lights):
-        to_light = light.position - p
-        dist = norm(to_light)
-        l_dir = jnp.where(
-            light.is_point, safe_normalize(to_light), safe_normalize(-light.direction)
-        )
+    def one_light(total, xs):
+        light, shadow = xs
+        l_dir, dist = light_direction(light, p)
         a, b, c = light.attenuation[0], light.attenuation[1], light.attenuation[2]
         # min(1, 1/x) written as 1/max(1, x): the same value for x >= 0 (coefficients are >= 0),
         # without the 1/x branch whose derivative overflows near x = 0 (0 * inf in the backward)
-        falloff = 1.0 / jnp.maximum(1.0, a + b * dist + c * dist**2)
+        near = jnp.where(light.is_point, dist, 0.0)
+        falloff = 1.0 / jnp.maximum(1.0, a + b * near + c * near**2)
         falloff = jnp.where(light.is_point, falloff, 1.0)
         n_dot_l = dot(n, l_dir)
-        side = jnp.where((n_dot_l >= 0)[:, None], n, -n)  # shadow rays leave on the light's side
-        tmax = jnp.where(light.is_point, dist, INF)
-        with jax.named_scope("shadow_rays"):
-            shadow = transmittance(
-                groups,
-                transmissive,
-                p + eps * side,
-                l_dir,
-                tmax,
-                eps,
-                shadows=shadows,
-                absorb=absorb,
-                inside_of=jnp.where(n_dot_l < 0, object_id, -1) if follow_open else None,
-                corner_transmissive=corner_transmissive,
-            )
-        shadow = checkpoint_name(shadow, "shadow")
         if conventions.diffuse == "two_sided":
             lambert = jnp.abs(n_dot_l)
         else:
@@ -161,4 +145,4 @@ def shade(
         direct = mat.diffuse * lambert[:, None] + specular
         return total + (falloff[:, None] * shadow) * light.color * direct, None
 
-    return colour + jax.lax.scan(one_light, jnp.zeros_like(colour), lights)[0]
+    return colour + jax.lax.scan(one_light, jnp.zeros_like(colour), (lights, visibility))[0]

@@ -317,7 +317,7 @@ def test_buffer_overflow_is_counted_retried_and_raised_under_jit(x64):
     scene = showcase_scene(24, 24)
     features = Features.of(scene)
     dropped = lambda capacity: int(
-        _render(scene, TraceOptions(features, 4, capacity, 0.0), 1, None)[1]
+        _render(scene, TraceOptions(features, 4, capacity, 0.0), 1, None)[1].dropped
     )
     assert dropped(1.0) == 0  # the default buffer holds the showcase's rays
     assert dropped(0.1) > 0  # the count is reported, not hidden

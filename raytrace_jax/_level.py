@@ -1,0 +1,207 @@
+"""One level of the recursion, as both the search and the replay see it: the scene as tables the
+tracer reads (`World`), what a ray batch's hits are (`surface`) and which rays they spawn (`spawn`).
+
+The search (`_search.py`) runs these on `stop_gradient(scene)` to decide which rays exist; the
+replay (`_replay.py`) runs the same functions on the live scene to compute their values, so the
+two agree on every ray by construction.
+"""
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._conventions import Conventions
+from ._custom_types import Array
+from ._intersect import Group, Hit, build_groups
+from ._math import dot, face_forward, reflect, refract, safe_pow
+from ._scene import Features, Scene
+from ._shading import Lights, Materials
+from .geometry import Cone, TriangleMesh
+
+
+class Rays(NamedTuple):
+    """A level's ray batch: origins and unit directions (n, 3), path weights (n, 3), the k_t of the
+    medium each ray travels in (n, 3; 1 in air), target pixels (n,) and the active mask (n,)."""
+
+    origin: Array
+    direction: Array
+    weight: Array
+    medium: Array
+    pixel: Array
+    active: Array
+
+
+def primary(origins: Array, directions: Array, pixel: Array, active: Array | None) -> Rays:
+    """The level-0 batch: weight 1, in air; `active` None traces every ray."""
+    n = origins.shape[0]
+    ones = jnp.ones((n, 3), origins.dtype)
+    active = jnp.ones(n, bool) if active is None else active
+    return Rays(origins, directions, ones, ones, pixel, active)
+
+
+def pad(rays: Rays, size: int) -> Rays:
+    """Extend a batch with inactive rays to `size`."""
+    extra = size - rays.active.shape[0]
+    return Rays(*(jnp.concatenate([x, jnp.zeros((extra, *x.shape[1:]), x.dtype)]) for x in rays))
+
+
+def scene_extent(scene: Scene) -> Array:
+    """A length bounding the scene's coordinates (objects and camera), for scaling RAY_EPSILON."""
+    sizes = [jnp.max(jnp.abs(scene.camera.position))]
+    for obj in scene.objects:
+        if isinstance(obj, TriangleMesh):
+            sizes.append(jnp.max(jnp.abs(obj.triangles()[0])))
+        else:
+            reach = 1.0
+            if isinstance(obj, Cone):
+                reach = jnp.maximum(obj.height, jnp.maximum(obj.bottom_radius, obj.top_radius))
+            linear = jnp.sqrt(jnp.sum(obj.transform[:3, :3] ** 2))
+            sizes.append(jnp.max(jnp.abs(obj.transform[:3, 3])) + linear * reach)
+    return jax.lax.stop_gradient(jnp.max(jnp.stack(sizes)))
+
+
+# The default offset as a fraction of the scene's extent: ~90 float32 ulps of the largest coordinate,
+# the same in float64 so that both precisions trace the same geometry.
+RELATIVE_EPSILON = 1e-5
+# No offset below this many machine epsilons of the extent: a hit point is rounded by a few ulps of
+# its coordinates, so a smaller offset (the UT 2026 preset's 1e-8 in float32) starts secondary rays
+# behind their surface (shadow acne). In float64 the floor is 1.4e-14 x the extent, far below 1e-8.
+FLOOR_EPSILONS = 64
+
+
+def ray_epsilon(scene: Scene, dtype) -> Array:
+    """The self-intersection offset: the conventions' absolute value, or scaled with the scene;
+    never below FLOOR_EPSILONS machine epsilons of the scene's extent in `dtype`."""
+    extent = jnp.maximum(scene_extent(scene), jnp.finfo(dtype).tiny)
+    floor = FLOOR_EPSILONS * jnp.finfo(dtype).eps * extent
+    if scene.conventions.ray_epsilon is not None:
+        return jnp.maximum(jnp.asarray(scene.conventions.ray_epsilon, dtype), floor)
+    return jnp.maximum(RELATIVE_EPSILON * extent, floor)
+
+
+class World(eqx.Module):
+    """The scene as the tracer reads it: one primitive `Group` per kind, the material table (and
+    the mesh corners' one, for per-vertex materials), the light table, the ray offset `eps`, and
+    the static switches that shape the program."""
+
+    groups: tuple[Group, ...]
+    materials: Materials
+    corners: Materials | None
+    lights: Lights | None
+    eps: Array
+    background: Array
+    ambient: Array
+    conventions: Conventions = eqx.field(static=True)
+    features: Features = eqx.field(static=True)
+    threshold: float = eqx.field(static=True)
+    # per object: its column among the objects whose k_t lets shadow rays through, or -1
+    slots: tuple[int, ...] = eqx.field(static=True)
+
+    @property
+    def absorb(self) -> bool:
+        """k_t^length along rays and shadow rays inside objects (the UT 2026 convention)."""
+        return self.conventions.transmission == "absorb"
+
+    @property
+    def shadows_searched_in_replay(self) -> bool:
+        """The UT 2026 shadows walk the ray from hit to hit, with gradients in the lengths: they
+        are not recorded but computed whole (search included) where the replay needs them."""
+        return self.absorb
+
+
+def world_of(scene: Scene, features: Features, threshold: float, accelerate: bool) -> World:
+    """The `World` of a scene whose static structure is `features`."""
+    dtype = jnp.result_type(float)
+    groups = build_groups(scene.objects, features.kinds, accelerate)
+    see_through = features.refraction and scene.conventions.shadows == "transmissive"
+    columns = iter(range(len(features.may_transmit)))
+    slots = tuple(next(columns) if see_through and may else -1 for may in features.may_transmit)
+    return World(
+        groups,
+        Materials.of(scene.objects) if groups else None,
+        Materials.of_corners(scene.objects) if features.vertex_materials else None,
+        Lights.of(scene.lights, dtype) if features.n_lights else None,
+        ray_epsilon(scene, dtype),
+        scene.background,
+        scene.ambient,
+        scene.conventions,
+        features,
+        threshold,
+        slots,
+    )
+
+
+class Surface(NamedTuple):
+    """A batch's hits as shading sees them: `live` (n,) rays that hit, their `weight` (n, 3) on
+    arrival (after absorption in the medium travelled), points `p` (n, 3), unit normals facing
+    the ray (n, 3), and per-ray materials."""
+
+    live: Array
+    weight: Array
+    p: Array
+    normal: Array
+    material: Materials
+
+
+def surface(world: World, rays: Rays, hit: Hit) -> Surface:
+    """Where and on what material each ray of the batch lands."""
+    weight = rays.weight
+    if world.absorb:  # Beer-style k_t^length for the segment just travelled inside a medium
+        weight = weight * safe_pow(rays.medium, hit.t[:, None])
+    mat = world.materials.at(hit.object_id)
+    if world.corners is not None:  # per-vertex materials, blended at mesh hits (bary 0 elsewhere)
+        on_mesh = jnp.sum(hit.bary, axis=-1) > 0
+        mat = mat.where(on_mesh, world.corners.blend(hit.triangle, hit.bary))
+    p = rays.origin + hit.t[:, None] * rays.direction
+    normal = face_forward(hit.normal, rays.direction)
+    return Surface(rays.active & hit.mask, weight, p, normal, mat)
+
+
+def spawn(world: World, rays: Rays, hit: Hit, s: Surface) -> tuple[Rays | None, Array | None]:
+    """The reflected and refracted children of a batch (concatenated in that order: 2n or n rays)
+    and which of them are *spare*: of weight 0 (a traced coefficient that is 0, e.g. being
+    fitted), traced only where a buffer has room, so they never overflow it. None, None where the
+    scene compiles no branch."""
+    f = world.features
+    d, eps = rays.direction, world.eps
+    children = []
+
+    def child(origin, direction, weight, medium, mask):
+        strength = jnp.max(jnp.abs(weight), axis=-1)
+        active = mask & (strength > 0) & (strength >= world.threshold)
+        spare = mask & (strength == 0) if world.threshold == 0 else jnp.zeros_like(mask)
+        children.append((Rays(origin, direction, weight, medium, rays.pixel, active), spare))
+
+    if f.reflection:
+        with jax.named_scope("reflection"):
+            child(
+                s.p + eps * s.normal,
+                reflect(d, s.normal),
+                s.weight * s.material.reflective,
+                rays.medium,
+                s.live & jnp.asarray(f.may_reflect)[hit.object_id],
+            )
+    if f.refraction:
+        with jax.named_scope("refraction"):
+            entering = dot(d, hit.normal) < 0
+            eta = jnp.where(entering, 1.0 / s.material.index, s.material.index)
+            direction, ok = refract(d, s.normal, eta)
+            child(
+                s.p - eps * s.normal,
+                direction,
+                s.weight if world.absorb else s.weight * s.material.transmissive,
+                jnp.where(entering[:, None], s.material.transmissive, 1.0),
+                s.live & ok & jnp.asarray(f.may_transmit)[hit.object_id],
+            )
+    if not children:
+        return None, None
+    rays_, spare = zip(*children)
+    return Rays(*(jnp.concatenate(x) for x in zip(*rays_))), jnp.concatenate(spare)
+
+
+def buffer_size(capacity: float, n: int) -> int:
+    """Slots per level for a capacity given as a fraction of the n primary rays."""
+    return max(1, math.ceil(capacity * n))

@@ -1,0 +1,126 @@
+"""The replay: the image along a search's `Record`, as straight-line differentiable code.
+
+Level by level it gathers each ray from its parent's children, recomputes t and the normal on the
+item the search recorded (`hit_on`), shades with the recorded visibility, weights, reflects or
+refracts, and scatters the colour into the image. No search, no compaction, no checkpoint policy:
+what differentiation stores is this level's values, and the record's integers are constants.
+"""
+
+import jax
+import jax.numpy as jnp
+
+from ._custom_types import Array, Float
+from ._intersect import hit_on, transmittance
+from ._level import Rays, Surface, World, pad, spawn, surface
+from ._search import Level, Record
+from ._shading import Lights, shade, shadow_ray
+from .geometry._mesh import barycentric_hit, blend_corners
+
+
+def _gather(rays: Rays, index: Array) -> Rays:
+    return jax.tree.map(lambda x: x[index], rays)
+
+
+def _see_through(world: World, light: Lights, s: Surface, blocked, crossed) -> Array:
+    """Light (m, 3) let through along one light's shadow rays, from what the search recorded:
+    0 where blocked, else the product of the k_t of every see-through object crossed (a mesh's
+    blended at the triangle crossed, for per-vertex materials)."""
+    through = jnp.where(blocked, 0.0, 1.0)[:, None] * jnp.ones_like(s.p)
+    if crossed is None:
+        return through
+    mesh = next((g for g in world.groups if g.world_to_object is None), None)
+    for i, column in enumerate(world.slots):
+        if column < 0:
+            continue
+        item = crossed[:, column]
+        kt = world.materials.transmissive[i]
+        if world.corners is not None and mesh is not None and i in mesh.members:
+            o, d, _ = jax.lax.stop_gradient(shadow_ray(light, s.p, s.normal, world.eps))
+            tri = jax.lax.stop_gradient(mesh.params[0])[jnp.maximum(item, 0)]
+            bary = jax.vmap(barycentric_hit)(tri, o, d)[1]
+            kt = blend_corners(bary, world.corners.transmissive[jnp.maximum(item, 0)])
+        through = through * jnp.where((item >= 0)[:, None], kt, 1.0)
+    return through
+
+
+def _walked(world: World, light: Lights, s: Surface, object_id: Array) -> Array:
+    """The UT 2026 shadows (`transmittance` with `inside_of`), searched here: their k_t^length
+    has gradients in the lengths, so the replay computes them whole."""
+    o, d, tmax = shadow_ray(light, s.p, s.normal, world.eps)
+    refraction = world.features.refraction
+    return transmittance(
+        world.groups,
+        world.materials.transmissive,
+        o,
+        d,
+        tmax,
+        world.eps,
+        shadows=world.conventions.shadows if refraction else "opaque",
+        absorb=refraction,
+        inside_of=jnp.where(jnp.sum(s.normal * d, axis=-1) < 0, object_id, -1),
+        corner_transmissive=None if world.corners is None else world.corners.transmissive,
+    )
+
+
+def _visibility(world: World, level: Level, s: Surface, object_id: Array) -> Array | None:
+    """Light let through along every shadow ray (lights, m, 3); None without lights."""
+    if world.lights is None:
+        return None
+    with jax.named_scope("shadow_rays"):
+        if world.shadows_searched_in_replay:
+            return jax.lax.map(lambda light: _walked(world, light, s, object_id), world.lights)
+        through = lambda light, b, c: _see_through(world, light, s, b, c)
+        return jax.vmap(through)(world.lights, level.blocked, level.crossed)
+
+
+def _level(world: World, rays: Rays, level: Level, tmin) -> tuple[Array, Rays | None]:
+    """Replay one level: the colour (m, 3) each ray brings to its pixel, and its children."""
+    rays = rays._replace(active=level.active)
+    found = (level.hit, level.group, level.item)
+    barycentrics = world.corners is not None
+    hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, barycentrics)
+    s = surface(world, rays, hit)
+    visibility = _visibility(world, level, s, hit.object_id)
+    local = shade(
+        s.material,
+        s.p,
+        s.normal,
+        rays.direction,
+        world.ambient,
+        world.lights,
+        visibility,
+        world.conventions,
+    )
+    missed = jnp.where(rays.active[:, None], rays.weight * world.background, 0.0)
+    colour = jnp.where(s.live[:, None], s.weight * local, missed)
+    return colour, spawn(world, rays, hit, s)[0]
+
+
+def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Array, "n_pixels 3"]:
+    """Sum of the colours of all ray paths into their pixels (n_pixels, 3), from the primary
+    `rays` along the `record` that `search` returned for them."""
+    image = jnp.zeros((n_pixels, 3), rays.origin.dtype)
+    if not world.groups:  # an empty scene: every ray sees the background
+        return image.at[rays.pixel].add(jnp.where(rays.active[:, None], world.background, 0.0))
+    for l, level in enumerate(record.head):
+        colour, children = _level(world, rays, level, world.eps if l else 0.0)
+        image = image.at[rays.pixel].add(colour)
+        if children is not None:
+            rays = children if level.next is None else _gather(children, level.next)
+    if record.body is None:
+        return image
+    size = record.body.active.shape[1]
+    if not record.head:
+        rays = pad(rays, size)
+    tmins = jnp.full(record.body.active.shape[0], world.eps)
+    if not record.head:
+        tmins = tmins.at[0].set(0.0)  # primary rays start at the eye
+
+    def step(carry, xs):
+        image, rays = carry
+        level, tmin = xs
+        colour, children = _level(world, rays, level, tmin)
+        image = image.at[rays.pixel].add(colour)
+        return (image, _gather(children, level.next)), None
+
+    return jax.lax.scan(step, (image, rays), (record.body, tmins))[0][0]
