@@ -3,9 +3,11 @@
     python benchmarks/gradients.py [--sizes 256 512] [--depth 5] [--out benchmarks/out]
 
 For the showcase scene: the gradient of a squared-error image loss with respect to every material
-and light parameter. Memory is XLA's compiled-buffer analysis of each program (arguments, outputs
-and temporaries: the peak the program needs), time the median of 3 runs after compilation. Prints
-a table and writes the ratios as a bar plot (gradients.png).
+and light parameter (the search, then the backward pass of the replay), and the same gradient
+along a kept search (`rt.replay`). Memory is XLA's compiled-buffer analysis of each program
+(arguments, outputs and temporaries: the peak the program needs), time the median of 3 runs
+after compilation, compile the first call's time minus a run. Prints a table and writes the
+ratios as a bar plot (gradients.png).
 """
 
 import argparse
@@ -23,8 +25,6 @@ from _timing import compiled_mb, first_and_median  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
-from raytrace_jax._scene import Features  # noqa: E402
-from raytrace_jax._tracer import TraceOptions, render_image  # noqa: E402
 
 
 def plot(rows, path: Path):
@@ -50,38 +50,55 @@ def plot(rows, path: Path):
     print(f"wrote {path}")
 
 
-def forward_and_gradient(scene: rt.Scene, depth: int) -> tuple[float, float, float, float]:
-    """Median seconds and compiled MB of the forward render and of the gradient of a squared-error
-    loss with respect to every float leaf: (t_forward, t_gradient, mb_forward, mb_gradient). The
-    program is pruned for the scene's concrete structure (as `render` compiles it)."""
+def forward_and_gradient(scene: rt.Scene, depth: int) -> dict:
+    """Median seconds, first-call seconds and compiled MB of the forward render, of the gradient
+    of a squared-error loss with respect to every float leaf, and of that gradient along a kept
+    search (`rt.replay` of `rt.search`'s paths: what a fit of shading coefficients pays per
+    step). Default options, after one eager render has sized the ray buffer (as a user's first
+    call does)."""
     target = rt.render(scene, depth=depth) * 0.9
-    options = TraceOptions(Features.of(scene), depth, capacity=1.0, threshold=0.0)
     params, static = eqx.partition(scene, eqx.is_inexact_array)
+    paths = rt.search(scene, depth=depth)
 
     def forward(p):
-        return render_image(eqx.combine(p, static), options, spp=1)[0]
+        return rt.render(eqx.combine(p, static), depth=depth)
 
     def loss(p):
         return jnp.sum((forward(p) - target) ** 2)
 
-    f, g = jax.jit(forward), jax.jit(jax.grad(loss))
-    t_f, t_g = (first_and_median(lambda h=h: h(params))[2] for h in (f, g))
-    m_f, m_g = (compiled_mb(h.lower(params).compile()) for h in (f, g))
-    return t_f, t_g, m_f, m_g
+    def replay_loss(p):
+        return jnp.sum((rt.replay(eqx.combine(p, static), paths) - target) ** 2)
+
+    out = {}
+    for name, fn in [
+        ("forward", forward),
+        ("gradient", jax.grad(loss)),
+        ("replay gradient", jax.grad(replay_loss)),
+    ]:
+        h = jax.jit(fn)
+        _, first, median = first_and_median(lambda h=h: h(params))
+        out[name] = (median, first, compiled_mb(h.lower(params).compile()))
+    return out
 
 
 def main(sizes, depth, out: Path):
     rows = []
+    print(f"{jax.devices()[0].device_kind}, {jax.device_count()} device(s); showcase, depth {depth}")
     print(
-        "| size | forward s | gradient s | time ratio | forward MB | gradient MB | memory ratio |"
+        "| size | forward s | gradient s (ratio) | gradient on a kept search s (ratio) | "
+        "compile s: forward / gradient | MB: forward / gradient (ratio) |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
     for size in sizes:
-        scene = showcase_scene(size, size)
-        t_f, t_g, m_f, m_g = forward_and_gradient(scene, depth)
+        r = forward_and_gradient(showcase_scene(size, size), depth)
+        (t_f, c_f, m_f), (t_g, c_g, m_g), (t_r, _, _) = (
+            r["forward"],
+            r["gradient"],
+            r["replay gradient"],
+        )
         print(
-            f"| {size} | {t_f:.3f} | {t_g:.3f} | {t_g / t_f:.2f} | {m_f:.0f} | {m_g:.0f} | "
-            f"{m_g / m_f:.2f} |",
+            f"| {size} | {t_f:.3f} | {t_g:.3f} ({t_g / t_f:.2f}x) | {t_r:.3f} ({t_r / t_f:.2f}x) | "
+            f"{c_f:.1f} / {c_g:.1f} | {m_f:.0f} / {m_g:.0f} ({m_g / m_f:.2f}x) |",
             flush=True,
         )
         rows.append((size, t_g / t_f, m_g / m_f))

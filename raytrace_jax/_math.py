@@ -8,14 +8,61 @@ Guards follow the double-`where` rule: the risky operation only ever sees a harm
 that are not used, so the unused branch has a finite gradient (equinox `docs/api/debug.md`).
 """
 
+import jax
 import jax.numpy as jnp
 
 from ._custom_types import Array
 
 
+def _broadcast_tangents(along_a, along_b):
+    """A function of (a, b), written with component slices, given a JVP written with broadcasting
+    and sums over small axes instead: `along_a(da, b)` and `along_b(a, db)`, its derivatives along
+    each argument. The same derivative, but its transpose (the backward pass) broadcasts and
+    multiplies, where a slice's transpose is a pad, which XLA:CPU runs unfused."""
+
+    def wrap(f):
+        f = jax.custom_jvp(f)
+
+        def jvp(primals, tangents):
+            (a, b), (da, db) = primals, tangents
+            out = f(a, b)
+            zero = jax.custom_derivatives.SymbolicZero
+            parts = [along_a(da, b)] if not isinstance(da, zero) else []
+            parts += [along_b(a, db)] if not isinstance(db, zero) else []
+            return out, sum(parts[1:], parts[0]) if parts else jnp.zeros_like(out)
+
+        f.defjvp(jvp, symbolic_zeros=True)
+        return f
+
+    return wrap
+
+
+def _dot_sum(a, b):
+    return jnp.sum(a * b, axis=-1)
+
+
+@_broadcast_tangents(_dot_sum, _dot_sum)
 def dot(a: Array, b: Array) -> Array:
     """Dot product over the last axis: (..., 3), (..., 3) -> (...)."""
     return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def _homogeneous(v, w: float):
+    return jnp.concatenate([v, jnp.full((*v.shape[:-1], 1), w, v.dtype)], axis=-1)
+
+
+# m (..., 4, 4) applied to a point or a vector as a broadcast product and a sum over a whole row
+# of m: the transpose along m is an outer product (no pad of a 3x3 block into the 4x4 matrix)
+def _affine_sum(m, p):
+    return jnp.sum(m * _homogeneous(p, 1.0)[..., None, :], axis=-1)[..., :3]
+
+
+def _linear_sum(m, v):
+    return jnp.sum(m * _homogeneous(v, 0.0)[..., None, :], axis=-1)[..., :3]
+
+
+def _transposed_sum(m, v):  # the transpose of m's linear part applied to v
+    return jnp.sum(m * _homogeneous(v, 0.0)[..., :, None], axis=-2)[..., :3]
 
 
 def cross(a: Array, b: Array) -> Array:
@@ -87,6 +134,7 @@ def refract(d: Array, n: Array, eta: Array) -> tuple[Array, Array]:
     return jnp.where(ok[..., None], t, d), ok
 
 
+@_broadcast_tangents(_affine_sum, _linear_sum)
 def transform_point(m: Array, p: Array) -> Array:
     """Affine 4x4 matrix m (..., 4, 4) applied to points p (..., 3), written out component-wise."""
     return jnp.stack(
@@ -101,6 +149,7 @@ def transform_point(m: Array, p: Array) -> Array:
     )
 
 
+@_broadcast_tangents(_linear_sum, _linear_sum)
 def transform_vector(m: Array, v: Array) -> Array:
     """The linear part of m (..., 4, 4) applied to vectors v (..., 3)."""
     return jnp.stack(
@@ -112,6 +161,7 @@ def transform_vector(m: Array, v: Array) -> Array:
     )
 
 
+@_broadcast_tangents(_transposed_sum, _transposed_sum)
 def transform_normal(m_inv: Array, n: Array) -> Array:
     """Normal n (..., 3) mapped by the inverse transpose of m, given m's inverse (..., 4, 4)."""
     return jnp.stack(

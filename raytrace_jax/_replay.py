@@ -116,6 +116,7 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
     if not record.head:
         tmins = tmins.at[0].set(0.0)  # primary rays start at the eye
 
+    @jax.checkpoint  # the backward recomputes a level from its rays (cheap: no search in it)
     def step(carry, xs):
         image, rays = carry
         level, tmin = xs

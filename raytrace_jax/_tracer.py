@@ -194,9 +194,10 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
     """`call(options) -> (result, record)` with the buffer rule of `render`'s `capacity`.
 
     `options.capacity` None is automatic: the first concrete run of a structure (`key`) searches
-    with capacity 1.0, then again with `HEADROOM` times what its largest level needed, which is
-    remembered, so every later run of the structure is the same program (and the same image to
-    the last bit). Where the count of dropped rays can be read (concrete values) an overflow is
+    with capacity 1.0 and remembers `HEADROOM` times what its largest level needed; later runs
+    use that (a second compile, not a second search in the first call: the first render is what
+    a command-line user waits for). Different buffer sizes compile to different programs, whose
+    images may differ in the last bit. Where the count of dropped rays can be read (concrete values) an overflow is
     retried with a buffer that holds what the failed run asked for, at least twice as large, and
     remembered. Under jit or vmap it cannot be read:
     the remembered capacity is used when there is one, else the dense tree (`capacity=inf`),
@@ -228,9 +229,6 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
                 if len(_needed) > 256:  # many structures (a sweep over sizes): start afresh
                     _needed.clear()
                 _needed[key] = _sufficient(record)
-                if _needed[key] != options.capacity:  # rerun at that size, as later calls will
-                    options = options._replace(capacity=_needed[key])
-                    continue
             elif grown:
                 _needed[key] = options.capacity
         return result

@@ -236,6 +236,7 @@ def test_dense_and_compacted_trees_agree(x64):
 
 def test_spp_is_deterministic_and_box_filtered(x64):
     scene = _small_world()
+    rt.render(scene, depth=1, spp=4)  # sizes the ray buffer: later renders are one program
     four = np.asarray(rt.render(scene, depth=1, spp=4))
     np.testing.assert_array_equal(four, np.asarray(rt.render(scene, depth=1, spp=4)))
     # spp = 4 is the mean of the 2x2 stratified sub-images: render at twice the resolution
