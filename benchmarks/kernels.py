@@ -52,7 +52,7 @@ def fitting_capacity(scene, depth, features) -> float:
     """The capacity `render`'s retries would settle on (doubling from 1.0)."""
     capacity = 1.0
     options = lambda c: TraceOptions(features, depth, c, 0.0)
-    while int(_render(scene, options(capacity), 1, None)[1]) > 0:
+    while int(_render(scene, options(capacity), 1, None)[1].dropped) > 0:
         capacity *= 2
     return capacity
 

@@ -110,7 +110,8 @@ def run(build, setting):
         mb = (
             mem.argument_size_in_bytes + mem.output_size_in_bytes + mem.temp_size_in_bytes
         ) / 2**20
-        image, dropped = jax.block_until_ready(compiled(scene))
+        image, record = jax.block_until_ready(compiled(scene))
+        dropped = record.dropped
         times = []
         for _ in range(3):
             t0 = time.perf_counter()

@@ -15,7 +15,14 @@ import numpy as np
 from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
 from ._scene import Features, Scene
-from ._tracer import check_options, render_image, run_with_retry, structure_key, trace_options
+from ._tracer import (
+    _one_level,
+    check_options,
+    render_image,
+    run_with_retry,
+    structure_key,
+    trace_options,
+)
 from ._validate import checked_scene
 
 
@@ -118,8 +125,11 @@ def render_batch(
     mesh = device_mesh(devices)
 
     def call(options):
-        return _compiled(batched, shared, stacked, treedef, len(scenes), options, spp, mesh)
+        size = len(scenes)
+        return _compiled(batched, shared, stacked, treedef, size, _one_level(options), spp, mesh)
 
     options = trace_options(features, depth, capacity, threshold, accelerate)
-    key = structure_key((batched, shared), options, "batch", stacked, spp, mesh)
+    key = structure_key(
+        (batched, shared), options._replace(depth=depth), "batch", stacked, spp, mesh
+    )
     return run_with_retry(call, options, key)

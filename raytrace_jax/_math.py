@@ -29,7 +29,8 @@ def _broadcast_tangents(along_a, along_b):
             zero = jax.custom_derivatives.SymbolicZero
             parts = [along_a(da, b)] if not isinstance(da, zero) else []
             parts += [along_b(a, db)] if not isinstance(db, zero) else []
-            return out, sum(parts[1:], parts[0]) if parts else jnp.zeros_like(out)
+            tangent = sum(parts[1:], parts[0]).astype(out.dtype) if parts else jnp.zeros_like(out)
+            return out, tangent
 
         f.defjvp(jvp, symbolic_zeros=True)
         return f

@@ -94,25 +94,25 @@ def _row_blocks(cam, spp: int, blocks: int):
     return tuple(deal(x) for x in (origins, directions, pixel, active))
 
 
-def _primary(cam, spp: int, mesh) -> Rays:
-    """The primary rays; with a device `mesh`, dealt to its devices (a leading block axis)."""
+def _primary(cam, spp: int, mesh) -> tuple:
+    """The primary rays (origins, directions, pixels, active); with a device `mesh`, dealt to
+    its devices (a leading block axis)."""
     if mesh is None:
-        return primary(*cam.primary_rays(spp), None)
-    return primary(*_row_blocks(cam, spp, mesh.devices.size))
+        return (*cam.primary_rays(spp), None)
+    return _row_blocks(cam, spp, mesh.devices.size)
 
 
 def _per_block(fn, mesh, batched, scene):
     """`fn(batched, scene)`, mapped over the device blocks of `batched` with a `mesh`."""
     if mesh is None:
         return fn(batched, scene)
-    blocks = mesh.devices.size
-    return map_batch(lambda b, s: fn(b, s), batched, scene, blocks, mesh)
+    return map_batch(fn, batched, scene, mesh.devices.size, mesh)
 
 
 def search_image(scene: Scene, options: TraceOptions, spp: int, mesh=None) -> Record:
     """The search of `render` (integers only; a leading block axis with a device `mesh`)."""
     rays = _primary(scene.camera, spp, mesh)
-    return _per_block(lambda r, s: search_rays(s, r, options), mesh, rays, scene)
+    return _per_block(lambda r, s: search_rays(s, primary(*r), options), mesh, rays, scene)
 
 
 def replay_image(scene: Scene, record: Record, options: TraceOptions, spp: int, mesh=None):
@@ -120,7 +120,7 @@ def replay_image(scene: Scene, record: Record, options: TraceOptions, spp: int, 
     cam = scene.camera
     n_pixels = cam.width * cam.height
     rays = _primary(cam, spp, mesh)
-    run = lambda b, s: replay_rays(s, b[0], b[1], n_pixels, options)
+    run = lambda b, s: replay_rays(s, primary(*b[0]), b[1], n_pixels, options)
     total = _per_block(run, mesh, (rays, record), scene)
     if mesh is not None:
         total = jnp.sum(total, axis=0)
@@ -197,9 +197,9 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
     with capacity 1.0 and remembers `HEADROOM` times what its largest level needed; later runs
     use that (a second compile, not a second search in the first call: the first render is what
     a command-line user waits for). Different buffer sizes compile to different programs, whose
-    images may differ in the last bit. Where the count of dropped rays can be read (concrete values) an overflow is
-    retried with a buffer that holds what the failed run asked for, at least twice as large, and
-    remembered. Under jit or vmap it cannot be read:
+    images may differ in the last bit. Where the count of dropped rays can be read (concrete
+    values) an overflow is retried with a buffer that holds what the failed run asked for, at
+    least twice as large, and remembered. Under jit or vmap it cannot be read:
     the remembered capacity is used when there is one, else the dense tree (`capacity=inf`),
     which holds every ray of any scene; a capacity that overflows there raises (`eqx.error_if`).
     """
@@ -211,7 +211,7 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
         result, record = call(options)
         dropped = jnp.max(record.dropped)
         if isinstance(dropped, jax.core.Tracer):
-            if auto and key not in _needed and not math.isinf(options.capacity):
+            if auto and key not in _needed and options.depth > 0:
                 warnings.warn(DENSE_WARNING, DenseTreeWarning, stacklevel=4)
                 return call(options._replace(capacity=math.inf))[0]
             return eqx.error_if(
@@ -224,7 +224,7 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
             grown = True
             options = options._replace(capacity=max(2.0 * options.capacity, _sufficient(record)))
             continue
-        if auto and not math.isinf(options.capacity):
+        if auto:
             if key not in _needed:  # the first run of this structure sizes its buffer
                 if len(_needed) > 256:  # many structures (a sweep over sizes): start afresh
                     _needed.clear()
@@ -235,12 +235,16 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
 
 
 def trace_options(features, depth, capacity, threshold, accelerate) -> TraceOptions:
-    """Checked `TraceOptions`; a scene that spawns no ray (depth 0, no branch) takes the one-level
-    program whatever the capacity (so no capacity ever recompiles it)."""
+    """Checked `TraceOptions`; depth 0 for a scene that spawns no ray (no branch)."""
     check_options(depth, capacity, threshold)
-    if depth == 0 or not (features.reflection or features.refraction):
-        depth, capacity = 0, math.inf
+    if not (features.reflection or features.refraction):
+        depth = 0
     return TraceOptions(features, depth, capacity, threshold, accelerate)
+
+
+def _one_level(options: TraceOptions) -> TraceOptions:
+    """At depth 0 the capacity changes nothing: one value, so that no capacity recompiles it."""
+    return options if options.depth else options._replace(capacity=1.0)
 
 
 def render(
@@ -303,11 +307,11 @@ def search(
     scene = checked_scene(scene)
     options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
     mesh = device_mesh(devices)
-    key = structure_key(scene, options, "render", spp, mesh)
+    key = structure_key(scene, options._replace(depth=depth), "render", spp, mesh)
     fixed = jax.lax.stop_gradient(scene)  # integers out: concrete even under eager grad
 
     def call(options):
-        record = _search_image(fixed, options, spp, mesh)
+        record = _search_image(fixed, _one_level(options), spp, mesh)
         return record, record
 
     record = run_with_retry(call, options, key)
@@ -351,11 +355,11 @@ def trace_rays(
     scene = checked_scene(scene)
     options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
     directions = safe_normalize(directions)
-    key = structure_key((scene, origins), options, "trace_rays")
+    key = structure_key((scene, origins), options._replace(depth=depth), "trace_rays")
     fixed = jax.lax.stop_gradient((scene, origins, directions))
 
     def call(options):
-        record = _search_rays(*fixed, options)
+        record = _search_rays(*fixed, _one_level(options))
         return record, record
 
     record = run_with_retry(call, options, key)

@@ -1,9 +1,10 @@
 """The SBT `.ray` tokenizer (`sbt-ray-format.md` section 1), with line and column on every token."""
 
 import dataclasses
-import math
 import re
 from pathlib import Path
+
+import jax.numpy as jnp
 
 
 class SceneError(ValueError):
@@ -86,8 +87,9 @@ def tokenize(text: str, source: str | Path) -> list[Token]:
             if not _FLOAT.match(raw):
                 raise error(f"malformed number '{raw}'", pos)
             value = float(raw)
-            if not math.isfinite(value):
-                raise error(f"number '{raw}' is out of range", pos)
+            dtype = jnp.result_type(float)  # the precision the scene is built in
+            if not abs(value) <= float(jnp.finfo(dtype).max):
+                raise error(f"number '{raw}' is out of range for {jnp.dtype(dtype).name}", pos)
             tokens.append(Token("number", value, line, col))
             pos = m.end()
         elif ch == "/":
