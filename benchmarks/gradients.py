@@ -77,7 +77,7 @@ def forward_and_gradient(scene: rt.Scene, depth: int) -> dict:
     ]:
         h = jax.jit(fn)
         _, first, median = first_and_median(lambda h=h: h(params))
-        out[name] = (median, first, compiled_mb(h.lower(params).compile()))
+        out[name] = (median, first - median, compiled_mb(h.lower(params).compile()))
     return out
 
 

@@ -257,7 +257,8 @@ def render(
     accelerate: bool = True,
     devices: Sequence[jax.Device] | None = None,
 ) -> Image:
-    """Render `scene`: the search, then the differentiable replay along its record.
+    """Render `scene` as one XLA program: the search, then the differentiable replay along its
+    record (`search` and `replay` run the two halves apart).
 
     **Arguments:**
     - `depth`: reflection/refraction levels after the primary hit (0: local shading only).
@@ -273,8 +274,14 @@ def render(
 
     **Returns:** linear RGB, shape (height, width, 3), row 0 at the top.
     """
-    options = dict(depth=depth, spp=spp, capacity=capacity, threshold=threshold)
-    return replay(scene, search(scene, **options, accelerate=accelerate, devices=devices))
+    scene.camera.sample_offsets(spp)  # validates spp before tracing
+    scene = checked_scene(scene)
+    options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
+    mesh = device_mesh(devices)
+    key = structure_key(scene, options._replace(depth=depth), "render", spp, mesh)
+    # one program: the search and the replay of its record (an overflow reruns it)
+    call = lambda options: _render(scene, _one_level(options), spp, mesh)
+    return run_with_retry(call, options, key)
 
 
 class Paths(eqx.Module):
