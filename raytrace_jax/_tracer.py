@@ -51,7 +51,11 @@ def search_rays(scene: Scene, rays: Rays, options: TraceOptions) -> Record:
 
 def replay_rays(scene: Scene, rays: Rays, record: Record, n_pixels: int, options) -> Array:
     """The image (n_pixels, 3) along a `record` of `search_rays` for the same rays."""
-    return replay_levels(world_of(scene, *_static(options)), rays, record, n_pixels)
+    features, threshold, accelerate = _static(options)
+    # no BVH to refit: the replay searches nothing (but the UT 2026 shadows, see `_replay._walked`)
+    accelerate = accelerate and scene.conventions.transmission == "absorb"
+    world = world_of(scene, features, threshold, accelerate)
+    return replay_levels(world, rays, record, n_pixels)
 
 
 def _static(options: TraceOptions) -> tuple:

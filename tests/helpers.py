@@ -1,5 +1,6 @@
 """Small scenes and checks shared by the tests."""
 
+import jax
 import numpy as np
 
 import raytrace_jax as rt
@@ -20,3 +21,15 @@ def one_ray(scene, origin, direction, depth=5):
     return np.asarray(
         rt.trace_rays(scene, np.asarray([origin]), np.asarray([direction]), depth=depth)
     )[0]
+
+
+def equations(jaxpr: jax.extend.core.Jaxpr):
+    """Every equation of a jaxpr and of its sub-jaxprs (scan, cond, checkpoint, pjit), depth first."""
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (list, tuple)) else (value,):
+                if isinstance(sub, jax.extend.core.ClosedJaxpr):
+                    sub = sub.jaxpr
+                if isinstance(sub, jax.extend.core.Jaxpr):
+                    yield from equations(sub)

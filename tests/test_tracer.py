@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import look_down_z, one_ray, rmse
+from helpers import equations, look_down_z, one_ray, rmse
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import scene_bvh
@@ -191,16 +191,7 @@ def test_showcase_float32_matches_float64():
 
 def _equation_count(jaxpr: jax.extend.core.Jaxpr) -> int:
     """Equations in a jaxpr, counting those of sub-jaxprs (scan, cond, checkpoint, pjit)."""
-    total = 0
-    for eqn in jaxpr.eqns:
-        total += 1
-        for value in eqn.params.values():
-            for sub in value if isinstance(value, (list, tuple)) else (value,):
-                if isinstance(sub, jax.extend.core.ClosedJaxpr):
-                    sub = sub.jaxpr
-                if isinstance(sub, jax.extend.core.Jaxpr):
-                    total += _equation_count(sub)
-    return total
+    return sum(1 for _ in equations(jaxpr))
 
 
 def test_program_size_does_not_grow_with_depth():
@@ -248,16 +239,7 @@ def test_spp_is_deterministic_and_box_filtered(x64):
 
 def _scopes(jaxpr: jax.extend.core.Jaxpr) -> set[str]:
     """Every named scope the equations of a jaxpr (and its sub-jaxprs) were traced in."""
-    names = set()
-    for eqn in jaxpr.eqns:
-        names.update(str(eqn.source_info.name_stack).split("/"))
-        for value in eqn.params.values():
-            for sub in value if isinstance(value, (list, tuple)) else (value,):
-                if isinstance(sub, jax.extend.core.ClosedJaxpr):
-                    sub = sub.jaxpr
-                if isinstance(sub, jax.extend.core.Jaxpr):
-                    names |= _scopes(sub)
-    return names
+    return {name for eqn in equations(jaxpr) for name in str(eqn.source_info.name_stack).split("/")}
 
 
 def test_program_models_only_what_the_scene_needs():
