@@ -94,7 +94,6 @@ def build_groups(
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
             w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
             ids = jnp.array([i for i, _ in members], jnp.int32)
-            opened = getattr(kind, "open_surface", None)
             groups.append(
                 Group(
                     kind.__name__,
@@ -102,7 +101,7 @@ def build_groups(
                     params,
                     w2o,
                     ids,
-                    open_surface=opened,
+                    open_surface=kind.open_surface,
                     members=tuple(i for i, _ in members),
                 )
             )

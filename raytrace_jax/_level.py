@@ -19,7 +19,6 @@ from ._intersect import Group, Hit, build_groups
 from ._math import dot, face_forward, reflect, refract, safe_pow
 from ._scene import Features, Scene
 from ._shading import Lights, Materials
-from .geometry import Cone, TriangleMesh
 
 
 class Rays(NamedTuple):
@@ -50,16 +49,7 @@ def pad(rays: Rays, size: int) -> Rays:
 
 def scene_extent(scene: Scene) -> Array:
     """A length bounding the scene's coordinates (objects and camera), for scaling RAY_EPSILON."""
-    sizes = [jnp.max(jnp.abs(scene.camera.position))]
-    for obj in scene.objects:
-        if isinstance(obj, TriangleMesh):
-            sizes.append(jnp.max(jnp.abs(obj.triangles()[0])))
-        else:
-            reach = 1.0
-            if isinstance(obj, Cone):
-                reach = jnp.maximum(obj.height, jnp.maximum(obj.bottom_radius, obj.top_radius))
-            linear = jnp.sqrt(jnp.sum(obj.transform[:3, :3] ** 2))
-            sizes.append(jnp.max(jnp.abs(obj.transform[:3, 3])) + linear * reach)
+    sizes = [jnp.max(jnp.abs(scene.camera.position))] + [o.extent() for o in scene.objects]
     return jax.lax.stop_gradient(jnp.max(jnp.stack(sizes)))
 
 

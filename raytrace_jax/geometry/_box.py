@@ -1,17 +1,16 @@
 """The axis-aligned cube [-0.5, 0.5]^3 (`sbt-ray-format.md` 2.2), placed by its transform."""
 
-import equinox as eqx
 import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
 from .._math import safe_div
 from .._validate import check_positive, concrete, float_array
-from ._shape import INF, first_valid, init_shape
+from ._shape import INF, AbstractShape, first_valid, init_shape
 from ._transform import scale, translate
 
 
-class Box(eqx.Module):
+class Box(AbstractShape):
     """A box: the unit cube mapped by `transform`, or given by `center` and `size` (3 edge lengths)."""
 
     material: Material

@@ -14,7 +14,7 @@ from .._custom_types import ArrayLike, Matrix4, Scalar
 from .._materials import Material
 from .._math import safe_div, safe_sqrt
 from .._validate import check_positive, concrete, float_array
-from ._shape import INF, first_valid, init_shape
+from ._shape import INF, AbstractShape, first_valid, init_shape
 
 
 def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
@@ -49,7 +49,12 @@ def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
     return t, jnp.concatenate([side_n, jnp.stack(cap_n)])
 
 
-class Cylinder(eqx.Module):
+def _uncapped(params: tuple):
+    """Whether an object encloses no volume: no caps (`capped` is its last parameter)."""
+    return ~params[-1]
+
+
+class Cylinder(AbstractShape):
     """Radius 1 about the z axis, z in [0, 1], with or without the end caps; placed by `transform`."""
 
     material: Material
@@ -68,10 +73,7 @@ class Cylinder(eqx.Module):
     def params(self) -> tuple:
         return (jnp.asarray(self.capped),)
 
-    @staticmethod
-    def open_surface(params: tuple):
-        """Whether the item encloses no volume (no caps)."""
-        return ~params[-1]
+    open_surface = staticmethod(_uncapped)
 
     @staticmethod
     def candidates(params: tuple, o, d):
@@ -80,7 +82,7 @@ class Cylinder(eqx.Module):
         return _frustum_candidates(o, d, one, one, one, capped)
 
 
-class Cone(eqx.Module):
+class Cone(AbstractShape):
     """A truncated cone about the z axis: radius `bottom_radius` at z = 0, `top_radius` at
     z = `height`; placed by `transform`.
 
@@ -137,5 +139,8 @@ class Cone(eqx.Module):
     def candidates(params: tuple, o, d):
         height, r0, r1, normal_z, capped = params
         return _frustum_candidates(o, d, height, r0, r1, capped, normal_z)
+
+    def reach(self):
+        return jnp.maximum(self.height, jnp.maximum(self.bottom_radius, self.top_radius))
 
     open_surface = Cylinder.open_surface

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._custom_types import ArrayLike, Float, Int, Matrix4
+from .._custom_types import Array, ArrayLike, Float, Int, Matrix4
 from .._materials import Material
 from .._math import cross, dot, safe_div, safe_normalize, transform_normal, transform_point
 from .._validate import check_finite, float_array
@@ -97,6 +97,10 @@ class TriangleMesh(eqx.Module):
             inv = jnp.linalg.inv(self.transform)
             n = safe_normalize(transform_normal(inv, self.normals))[self.faces]
         return v, n
+
+    def extent(self) -> Array:
+        """A bound on the absolute world coordinates of the triangles (scales RAY_EPSILON)."""
+        return jnp.max(jnp.abs(self.triangles()[0]))
 
     def corner_materials(self) -> Material:
         """The material at each corner of each triangle: fields with leading axes (F, 3)."""

@@ -1,5 +1,5 @@
-"""What every analytic primitive shares: a material, an object-to-world transform, and a per-ray
-kernel in object space that lists the ray's intersections with the surface.
+"""What every primitive shares (`AbstractShape`): a material, an object-to-world transform, and a
+per-ray kernel in object space that lists the ray's intersections with the surface.
 
 A kernel takes the kind's per-object parameters and one ray (o, d) in object space (d not normalised,
 so the object-space t is the world-space t) and returns `(t, n)`: shape (m,) distances along the ray
@@ -7,13 +7,50 @@ line, +inf where a candidate does not exist (negative t are kept: the interval i
 is [min t, max t]), and (m, 3) object-space normals pointing out of the shape.
 """
 
+import abc
+from collections.abc import Callable
+from typing import ClassVar
+
+import equinox as eqx
 import jax.numpy as jnp
 
+from .._custom_types import Array, Matrix4
 from .._materials import Material
 from .._validate import float_array
 from ._transform import check_transform
 
 INF = float("inf")
+
+
+class AbstractShape(eqx.Module):
+    """The interface of a primitive kind (each kind is a final subclass; equinox's abstract/final
+    pattern). The tracer stacks the `params()` of a kind's objects into one group and vmaps the
+    kind's `candidates` kernel over rays and objects; a new analytic kind is one file that
+    implements these, listed in `geometry.ANALYTIC_KINDS`."""
+
+    material: eqx.AbstractVar[Material]
+    transform: eqx.AbstractVar[Matrix4]
+    # `open_surface(params) -> bool`: whether an object encloses no volume (shadow rays that
+    # start inside it, in the UT 2026 convention); None for kinds that are always closed
+    open_surface: ClassVar[Callable | None] = None
+
+    @abc.abstractmethod
+    def params(self) -> tuple:
+        """The per-object arrays the kernel takes (stacked over a kind's objects)."""
+
+    @staticmethod
+    @abc.abstractmethod
+    def candidates(params: tuple, o, d) -> tuple[Array, Array]:
+        """The kernel: see the module docstring for its contract."""
+
+    def reach(self) -> Array | float:
+        """The radius of a ball about the object-space origin that holds the shape."""
+        return 1.0
+
+    def extent(self) -> Array:
+        """A bound on the absolute world coordinates of the shape (scales RAY_EPSILON)."""
+        linear = jnp.sqrt(jnp.sum(self.transform[:3, :3] ** 2))
+        return jnp.max(jnp.abs(self.transform[:3, 3])) + linear * self.reach()
 
 
 def init_shape(shape, material: Material | None, transform) -> None:

@@ -1,17 +1,16 @@
 """The unit sphere at the origin (`sbt-ray-format.md` 2.2), placed by its transform."""
 
-import equinox as eqx
 import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
 from .._math import dot, safe_div, safe_sqrt
 from .._validate import check_positive, concrete, float_array
-from ._shape import INF, first_valid, init_shape
+from ._shape import INF, AbstractShape, first_valid, init_shape
 from ._transform import scale, translate
 
 
-class Sphere(eqx.Module):
+class Sphere(AbstractShape):
     """A sphere: the unit sphere mapped by `transform`, or given by `center` and `radius`."""
 
     material: Material

@@ -1,15 +1,14 @@
 """The square x, y in [-0.5, 0.5] in the plane z = 0 (`sbt-ray-format.md` 2.2); two-sided."""
 
-import equinox as eqx
 import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
 from .._math import safe_div
-from ._shape import INF, first_valid, init_shape
+from ._shape import INF, AbstractShape, first_valid, init_shape
 
 
-class Square(eqx.Module):
+class Square(AbstractShape):
     """A unit square in the object's z = 0 plane, normal +z, placed by `transform`."""
 
     material: Material
