@@ -63,6 +63,14 @@ def _compact(rays: Rays, spare: Array, capacity: int) -> tuple[Array, Array, Arr
     return index.astype(jnp.int32), slot < n_active + jnp.sum(spare), n_active
 
 
+def _next_level(record: Level, children: Rays, spare: Array, cap: int):
+    """Compact a level's children into the next level's buffer: the level's record with its
+    `next` index, the next level's rays, and how many counted children asked for a slot."""
+    index, active, asked = _compact(children, spare, cap)
+    record = eqx.tree_at(lambda r: r.next, record, index, is_leaf=lambda x: x is None)
+    return record, jax.tree.map(lambda x: x[index], children)._replace(active=active), asked
+
+
 def _level(world: World, rays: Rays, tmin) -> tuple[Level, Rays | None, Array | None]:
     """Search one level: its record (with `next` unset), its children and which are spare."""
     found = closest(world.groups, rays.origin, rays.direction, tmin)
@@ -108,20 +116,15 @@ def search(world: World, rays: Rays, depth: int, capacity: float) -> Record:
     if cap >= n:  # the primary rays fit the buffer: every level is the same program
         rays = pad(rays, cap)
     else:
-        record, children, spare = _level(world, rays, 0.0)
-        index, active, needed = _compact(children, spare, cap)
-        head = (eqx.tree_at(lambda r: r.next, record, index, is_leaf=lambda x: x is None),)
-        rays = jax.tree.map(lambda x: x[index], children)._replace(active=active)
-        dropped, tmins = jnp.maximum(needed - cap, 0), tmins[1:]
+        record, rays, needed = _next_level(*_level(world, rays, 0.0), cap)
+        head, dropped, tmins = (record,), jnp.maximum(needed - cap, 0), tmins[1:]
 
     def body(carry, xs):
         rays, dropped, needed = carry
         tmin, last = xs
         record, children, spare = _level(world, rays, tmin)
         children = children._replace(active=children.active & ~last)  # the deepest: not traced
-        index, active, asked = _compact(children, spare & ~last, cap)
-        record = eqx.tree_at(lambda r: r.next, record, index, is_leaf=lambda x: x is None)
-        rays = jax.tree.map(lambda x: x[index], children)._replace(active=active)
+        record, rays, asked = _next_level(record, children, spare & ~last, cap)
         carry = (rays, dropped + jnp.maximum(asked - cap, 0), jnp.maximum(needed, asked))
         return carry, record
 
