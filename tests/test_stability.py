@@ -26,8 +26,10 @@ def _finite_everything(scene, rays=None, depth=3):
     return np.asarray(out), grads
 
 
-def _assert_matches_fd(scene, where, rays, depth=3, tol=1e-5):
-    for check in rt.check_gradients(scene, where, rays=rays, depth=depth, rtol=tol):
+def _assert_matches_fd(scene, where, rays, depth=3, tol=1e-5, steps=(1e-4, 1e-5, 1e-6)):
+    # every step must agree; h = 1e-3 is left out: its central difference is off by the O(h^2)
+    # truncation (5e-5 relative on the index of a glass sphere, falling 100x per 10x step)
+    for check in rt.check_gradients(scene, where, rays=rays, depth=depth, rtol=tol, steps=steps):
         assert check.passed or abs(check.ad - check.fd) < 1e-9, str(check)
 
 
