@@ -12,6 +12,7 @@ import jax.numpy as jnp
 from ._custom_types import Array, Float
 from ._intersect import hit_on, transmittance
 from ._level import Rays, Surface, World, pad, spawn, surface
+from ._math import dot
 from ._search import Level, Record
 from ._shading import Lights, shade, shadow_ray
 from .geometry._mesh import barycentric_hit, blend_corners
@@ -57,7 +58,7 @@ def _walked(world: World, light: Lights, s: Surface, object_id: Array) -> Array:
         world.eps,
         shadows=world.conventions.shadows if refraction else "opaque",
         absorb=refraction,
-        inside_of=jnp.where(jnp.sum(s.normal * d, axis=-1) < 0, object_id, -1),
+        inside_of=jnp.where(dot(s.normal, d) < 0, object_id, -1),
         corner_transmissive=None if world.corners is None else world.corners.transmissive,
     )
 

@@ -144,16 +144,9 @@ _replay_image = jax.jit(replay_image, static_argnames=("options", "spp", "mesh")
 
 
 @functools.partial(jax.jit, static_argnames=("options",))
-def _search_rays(scene: Scene, origins, directions, options: TraceOptions) -> Record:
-    return search_rays(
-        scene, primary(origins, directions, jnp.arange(origins.shape[0]), None), options
-    )
-
-
-@functools.partial(jax.jit, static_argnames=("options",))
-def _replay_rays(scene: Scene, origins, directions, record: Record, options: TraceOptions):
+def _trace_rays(scene: Scene, origins, directions, options: TraceOptions):
     n = origins.shape[0]
-    return replay_rays(scene, primary(origins, directions, jnp.arange(n), None), record, n, options)
+    return trace(scene, origins, directions, jnp.arange(n), None, n, **options._asdict())
 
 
 class DenseTreeWarning(UserWarning):
@@ -278,14 +271,23 @@ def render(
 
     **Returns:** linear RGB, shape (height, width, 3), row 0 at the top.
     """
+    scene, options, mesh, key = _prepared(
+        scene, depth, spp, capacity, threshold, accelerate, devices
+    )
+    # one program: the search and the replay of its record (an overflow reruns it)
+    call = lambda options: _render(scene, _one_level(options), spp, mesh)
+    return run_with_retry(call, options, key)
+
+
+def _prepared(scene, depth, spp, capacity, threshold, accelerate, devices):
+    """What `render` and `search` check and derive before tracing: the checked scene, the
+    options, the device mesh and the structure key of the remembered capacity."""
     scene.camera.sample_offsets(spp)  # validates spp before tracing
     scene = checked_scene(scene)
     options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
     mesh = device_mesh(devices)
     key = structure_key(scene, options._replace(depth=depth), "render", spp, mesh)
-    # one program: the search and the replay of its record (an overflow reruns it)
-    call = lambda options: _render(scene, _one_level(options), spp, mesh)
-    return run_with_retry(call, options, key)
+    return scene, options, mesh, key
 
 
 class Paths(eqx.Module):
@@ -314,11 +316,9 @@ def search(
     scenes whose values differ (e.g. the shading coefficients of a fit's later steps): the rays
     are those this scene spawned, and a branch whose coefficient is concretely 0 here is not
     replayed (search with the coefficients being fitted nonzero, or traced)."""
-    scene.camera.sample_offsets(spp)  # validates spp before tracing
-    scene = checked_scene(scene)
-    options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
-    mesh = device_mesh(devices)
-    key = structure_key(scene, options._replace(depth=depth), "render", spp, mesh)
+    scene, options, mesh, key = _prepared(
+        scene, depth, spp, capacity, threshold, accelerate, devices
+    )
     fixed = jax.lax.stop_gradient(scene)  # integers out: concrete even under eager grad
 
     def call(options):
@@ -367,14 +367,8 @@ def trace_rays(
     options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
     directions = safe_normalize(directions)
     key = structure_key((scene, origins), options._replace(depth=depth), "trace_rays")
-    fixed = jax.lax.stop_gradient((scene, origins, directions))
-
-    def call(options):
-        record = _search_rays(*fixed, _one_level(options))
-        return record, record
-
-    record = run_with_retry(call, options, key)
-    return _replay_rays(scene, origins, directions, record, options)
+    call = lambda options: _trace_rays(scene, origins, directions, _one_level(options))
+    return run_with_retry(call, options, key)
 
 
 def check_options(depth, capacity, threshold):
