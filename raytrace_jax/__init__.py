@@ -6,6 +6,7 @@ from ._camera import Camera as Camera
 from ._conventions import LECTURE as LECTURE
 from ._conventions import UT2026 as UT2026
 from ._conventions import Conventions as Conventions
+from ._edges import EdgeGradients as EdgeGradients
 from ._gradcheck import GradientCheck as GradientCheck
 from ._gradcheck import check_gradients as check_gradients
 from ._lights import DirectionalLight as DirectionalLight

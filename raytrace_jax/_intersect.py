@@ -43,6 +43,7 @@ class Group(eqx.Module):
     bvh: BVH | None = None
     open_surface: Callable | None = eqx.field(static=True, default=None)  # params -> bool
     members: tuple[int, ...] = eqx.field(static=True, default=())  # the objects' scene indices
+    shape: type | None = eqx.field(static=True, default=None)  # the kind (its edge functions)
 
     @property
     def size(self) -> int:
@@ -88,6 +89,7 @@ def build_groups(
                     ids,
                     bvh,
                     members=tuple(i for i, _ in members),
+                    shape=kind,
                 )
             )
         else:
@@ -103,6 +105,7 @@ def build_groups(
                     ids,
                     open_surface=kind.open_surface,
                     members=tuple(i for i, _ in members),
+                    shape=kind,
                 )
             )
     return tuple(groups)

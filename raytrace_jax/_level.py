@@ -176,8 +176,7 @@ def spawn(world: World, rays: Rays, hit: Hit, s: Surface) -> tuple[Rays | None, 
             )
     if f.refraction:
         with jax.named_scope("refraction"):
-            entering = dot(d, hit.normal) < 0
-            eta = jnp.where(entering, 1.0 / s.material.index, s.material.index)
+            entering, eta = relative_index(d, hit.normal, s.material.index)
             direction, ok = refract(d, s.normal, eta)
             child(
                 s.p - eps * s.normal,
@@ -190,6 +189,13 @@ def spawn(world: World, rays: Rays, hit: Hit, s: Surface) -> tuple[Rays | None, 
         return None, None
     rays_, spare = zip(*children)
     return Rays(*(jnp.concatenate(x) for x in zip(*rays_))), jnp.concatenate(spare)
+
+
+def relative_index(d: Array, outward: Array, index: Array) -> tuple[Array, Array]:
+    """Whether rays of direction d enter the surface of outward normal `outward`, and eta =
+    n_incident / n_transmitted for a medium of `index` in air."""
+    entering = dot(d, outward) < 0
+    return entering, jnp.where(entering, 1.0 / index, index)
 
 
 def buffer_size(capacity: float, n: int) -> int:

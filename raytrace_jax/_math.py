@@ -120,6 +120,13 @@ def reflect(d: Array, n: Array) -> Array:
     return d - 2.0 * dot(d, n)[..., None] * n
 
 
+def snell_discriminant(d: Array, n: Array, eta: Array) -> Array:
+    """cos_t^2 = 1 - eta^2 (1 - cos_i^2) for a unit direction d at the unit normal n facing the
+    ray: <= 0 at total internal reflection (the TIR boundary is its zero set)."""
+    cos_i = -dot(d, n)
+    return 1.0 - eta**2 * (1.0 - cos_i**2)
+
+
 def refract(d: Array, n: Array, eta: Array) -> tuple[Array, Array]:
     """Snell refraction of the unit direction d at the unit normal n facing the ray (d.n <= 0).
 
@@ -128,7 +135,7 @@ def refract(d: Array, n: Array, eta: Array) -> tuple[Array, Array]:
     Formula: t = eta d + (eta cos_i - cos_t) n, cos_t = sqrt(1 - eta^2 (1 - cos_i^2)) (pbrt-v4 10.1.3).
     """
     cos_i = -dot(d, n)
-    k = 1.0 - eta**2 * (1.0 - cos_i**2)
+    k = snell_discriminant(d, n, eta)
     ok = k > 0
     cos_t = safe_sqrt(k)
     t = eta[..., None] * d + (eta * cos_i - cos_t)[..., None] * n

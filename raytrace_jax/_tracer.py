@@ -24,6 +24,7 @@ from jax.sharding import Mesh
 
 from ._custom_types import Array, Float, Image
 from ._devices import device_mesh, map_batch
+from ._edges import EdgeGradients, edge_term
 from ._level import Rays, primary, world_of
 from ._math import safe_normalize
 from ._replay import replay as replay_levels
@@ -253,6 +254,7 @@ def render(
     threshold: float = 0.0,
     accelerate: bool = True,
     devices: Sequence[jax.Device] | None = None,
+    gradients: str | EdgeGradients = "plain",
 ) -> Image:
     """Render `scene` as one XLA program: the search, then the differentiable replay along its
     record (`search` and `replay` run the two halves apart).
@@ -268,15 +270,54 @@ def render(
     - `threshold`: rays whose path weight falls below it (all channels) are not traced.
     - `accelerate`: use a BVH for meshes with many triangles (else every triangle is tested).
     - `devices`: spread the image rows over these devices (e.g. `jax.devices()`); None: one device.
+    - `gradients`: `"plain"`, AD of the samples (the image's derivative misses what edges that
+      move contribute to the pixel integrals); `"edges"`, or an `EdgeGradients` with its
+      settings, adds the boundary term of edges seen directly or through mirrors and glass
+      (the image is the same; docs/edges.md).
 
     **Returns:** linear RGB, shape (height, width, 3), row 0 at the top.
     """
+    edges = _edge_settings(gradients)
     scene, options, mesh, key = _prepared(
         scene, depth, spp, capacity, threshold, accelerate, devices
     )
     # one program: the search and the replay of its record (an overflow reruns it)
     call = lambda options: _render(scene, _one_level(options), spp, mesh)
-    return run_with_retry(call, options, key)
+    image = run_with_retry(call, options, key)
+    if edges is None:
+        return image
+    while True:  # a crossing buffer that overflowed is retried, as the ray buffer is
+        term, count = _edge_term(scene, options, edges)
+        if isinstance(count, jax.core.Tracer):
+            term = eqx.error_if(
+                term,
+                count > edges.capacity * _lattice_size(scene, edges),
+                "edge crossing buffer overflow under a transformation: pass "
+                "gradients=EdgeGradients(capacity=...) larger",
+            )
+            break
+        if int(count) <= math.ceil(edges.capacity * _lattice_size(scene, edges)):
+            break
+        edges = edges._replace(capacity=2.0 * int(count) / _lattice_size(scene, edges))
+    return image + term
+
+
+def _edge_settings(gradients) -> EdgeGradients | None:
+    if isinstance(gradients, EdgeGradients):
+        return gradients
+    if gradients == "plain":
+        return None
+    if gradients == "edges":
+        return EdgeGradients()
+    raise ValueError(f"gradients must be 'plain', 'edges' or an EdgeGradients, got {gradients!r}")
+
+
+def _lattice_size(scene: Scene, edges: EdgeGradients) -> int:
+    k = math.isqrt(edges.spp)
+    return (scene.camera.width * k + 2) * (scene.camera.height * k + 2)
+
+
+_edge_term = jax.jit(edge_term, static_argnames=("options", "edges"))
 
 
 def _prepared(scene, depth, spp, capacity, threshold, accelerate, devices):

@@ -64,3 +64,34 @@ class Box(AbstractShape):
         n_out = sign * axis_out
         t = jnp.stack([first_valid(hit, t_in), first_valid(hit, t_out)])
         return t, jnp.stack([n_in, n_out])
+
+    @staticmethod
+    def margin(params: tuple, o, d):
+        """The length of the line's interval inside the cube: min of the far planes' t - max of
+        the near planes' (Kay and Kajiya), with the planes of the slabs the line is parallel to
+        left out (they do not bound it)."""
+        near, far = [], []
+        for i in range(3):
+            t_a, t_b = safe_div(-0.5 - o[i], d[i]), safe_div(0.5 - o[i], d[i])
+            parallel = d[i] == 0
+            near.append(jnp.where(parallel, -INF, jnp.minimum(t_a, t_b)))
+            far.append(jnp.where(parallel, INF, jnp.maximum(t_a, t_b)))
+        length = jnp.min(jnp.stack(far)) - jnp.max(jnp.stack(near))
+        return jnp.where(jnp.isfinite(length), length, -1.0)
+
+    @staticmethod
+    def face(n):
+        """Faces 0-2: the -x, -y, -z sides; 3-5: +x, +y, +z."""
+        axis = jnp.argmax(jnp.abs(n))
+        return (axis + 3 * (n[axis] > 0)).astype(jnp.int32)
+
+    @staticmethod
+    def face_edge(params: tuple, o, d, fa, fb):
+        """t of the line on face fa's plane - t on fb's: 0 on the edge the two faces share."""
+
+        def plane_t(f):
+            axis = f % 3
+            side = jnp.where(f >= 3, 0.5, -0.5)
+            return safe_div(side - jnp.take(o, axis), jnp.take(d, axis))
+
+        return plane_t(fa) - plane_t(fb)

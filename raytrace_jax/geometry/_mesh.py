@@ -116,6 +116,15 @@ class TriangleMesh(eqx.Module):
         t, b = barycentric_hit(v, o, d)
         return t[None], blend_corners(b, n)[None]
 
+    # the edge functions of `AbstractShape`: a triangle's outline; no faces within a triangle
+    face = None
+    face_edge = None
+
+    @staticmethod
+    def margin(params: tuple, o, d):
+        """The smallest barycentric coordinate of the line's crossing of the triangle's plane."""
+        return jnp.min(barycentric_hit(params[0], o, d)[1])
+
 
 def blend_corners(b, x):
     """The barycentric blend sum_c b_c x_c of corner values: weights b (..., 3), values x

@@ -33,6 +33,15 @@ class AbstractShape(eqx.Module):
     # `open_surface(params) -> bool`: whether an object encloses no volume (shadow rays that
     # start inside it, in the UT 2026 convention); None for kinds that are always closed
     open_surface: ClassVar[Callable | None] = None
+    # The edge functions of edge-aware gradients (`_edges.py`); None where a kind has none (its
+    # outlines then get no boundary term):
+    # `margin(params, o, d) -> ()`: smooth in the object-space ray line, > 0 where the line meets
+    #   the shape, 0 on its outline;
+    # `face(n) -> int`: the face an object-space normal belongs to (colour edges within a shape);
+    # `face_edge(params, o, d, fa, fb) -> ()`: 0 where the line meets faces fa and fb at once.
+    margin: ClassVar[Callable | None] = None
+    face: ClassVar[Callable | None] = None
+    face_edge: ClassVar[Callable | None] = None
 
     @abc.abstractmethod
     def params(self) -> tuple:

@@ -51,3 +51,8 @@ class Sphere(AbstractShape):
         )
         n = o[None, :] + jnp.where(jnp.isfinite(t), t, 0.0)[:, None] * d[None, :]
         return t, n
+
+    @staticmethod
+    def margin(params: tuple, o, d):
+        """1 - the squared distance of the line from the centre: |o|^2 - (o.d)^2 / |d|^2."""
+        return 1.0 - dot(o, o) + safe_div(dot(o, d) ** 2, dot(d, d))

@@ -29,3 +29,9 @@ class Square(AbstractShape):
         hit = jnp.isfinite(t) & (jnp.abs(px) <= 0.5) & (jnp.abs(py) <= 0.5)
         n = jnp.zeros((1, 3), o.dtype).at[0, 2].set(1.0)
         return first_valid(hit, t)[None], n
+
+    @staticmethod
+    def margin(params: tuple, o, d):
+        """0.5 - max(|x|, |y|) where the line meets the plane z = 0."""
+        t = safe_div(-o[2], d[2])
+        return 0.5 - jnp.maximum(jnp.abs(o[0] + t * d[0]), jnp.abs(o[1] + t * d[1]))

@@ -1,0 +1,492 @@
+"""Edge-aware gradients: the boundary term that plain AD of a sampled image misses.
+
+A pixel is the integral of the radiance f over its area. Its derivative in a parameter theta is the
+integral of df/dtheta, which plain AD of the stratified samples estimates, plus, along every curve
+where f jumps, the integral of (f+ - f-) v dl with v the curve's normal speed (the Reynolds
+transport theorem; Li et al. 2018). In a Whitted tracer each sample's ray tree is a fixed function
+of its image point, so every edge, seen directly or through any chain of mirrors and glass, is a
+curve in the image plane where the *signature* of a sample changes: what each node of its ray tree
+meets (object and face) and whether each of its shadow rays is blocked. Here (docs/edges.md):
+
+1. the signature of every point of a lattice over the image, with a border of one point (`_nodes`);
+2. neighbours whose signatures first differ at one node, its ancestors alike, are a crossing of
+   one edge with that lattice segment (`_crossings`);
+3. an edge function h(x, theta), smooth across the edge, 0 on it and > 0 on the first point's
+   side: the margin of an object whose outline it is, a depth difference, a face edge, Snell's
+   discriminant (total internal reflection), or a blocker's margin along the shadow ray; all on
+   the node's ray *rebuilt differentiably* from the image point through the recorded chain of
+   reflections and refractions (`_edge_values`);
+4. its root on the segment (`_root`), the colours just either side of it, and per crossing
+   dI/dtheta += s (f+ - f-) (dh/dtheta) / (|dh/dx| + |dh/dy|): the curve's length per lattice
+   crossing is s / (|n_x| + |n_y|) for spacing s and unit normal n = grad h / |grad h|, and its
+   normal speed is (dh/dtheta) / |grad h| (`edge_term`).
+"""
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._custom_types import Array
+from ._intersect import _local, _nearest, closest, hit_on
+from ._level import Rays, World, primary, relative_index, spawn, surface, world_of
+from ._math import safe_div, safe_normalize, snell_discriminant, transform_point, transform_vector
+from ._replay import replay
+from ._search import Level, search
+from ._search import _level as search_level
+from ._shading import shadow_ray
+
+# What an edge function measures (the columns of `_edge_values`)
+OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
+KINDS = 6
+# Where the colours either side of an edge are taken: this fraction of a segment from its root
+SIDE = 0.02
+
+
+class EdgeGradients(NamedTuple):
+    """The settings of `render(..., gradients=EdgeGradients(...))` (`gradients="edges"` takes
+    these defaults).
+
+    - `spp`: lattice points per pixel that look for edges (a perfect square; the spacing is
+      1 / sqrt(spp) pixels): edges closer than that to each other may be missed.
+    - `capacity`: crossings held, as a fraction of the lattice points (more are retried).
+    - `iterations`: root-finding steps per crossing (each halves the bracket at least).
+    """
+
+    spp: int = 16
+    capacity: float = 0.5
+    iterations: int = 12
+
+
+def lattice(camera, spp: int) -> tuple[Array, tuple[int, int], float]:
+    """The image points (n, 2) of the stratified samples of every pixel and a border of one
+    point, in pixel units (x right, y up from the image's bottom edge), row by row; the
+    lattice's (rows, columns) and its spacing."""
+    k = math.isqrt(spp)
+    camera.sample_offsets(spp)  # validates spp
+    shift = 0.5 if camera.sampling == "center" else 0.0
+    cols, rows = camera.width * k + 2, camera.height * k + 2
+    x = (np.arange(cols) - 1 + shift) / k
+    y = (np.arange(rows) - 1 + shift) / k
+    gx, gy = np.meshgrid(x, y, indexing="xy")
+    xy = np.stack([gx.ravel(), gy.ravel()], axis=-1)
+    return jnp.asarray(xy, camera.position.dtype), (rows, cols), 1.0 / k
+
+
+def camera_rays(camera, xy: Array) -> tuple[Array, Array]:
+    """The primary rays (origins, unit directions; (n, 3)) through image points xy (n, 2)."""
+    look, u, v = camera.frame()
+    x = xy[:, :1] / camera.width - 0.5
+    y = xy[:, 1:] / camera.height - 0.5
+    d = safe_normalize(look + x * u + y * v)
+    return jnp.broadcast_to(camera.position, d.shape), d
+
+
+def _segments(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
+    """The lattice's horizontal then vertical neighbour pairs (first point, second point)."""
+    idx = np.arange(rows * cols).reshape(rows, cols)
+    a = np.concatenate([idx[:, :-1].ravel(), idx[:-1, :].ravel()])
+    b = np.concatenate([idx[:, 1:].ravel(), idx[1:, :].ravel()])
+    return a, b
+
+
+def _face_on(world: World, found, o, d, tmin) -> Array:
+    """The face (n,) of its item each ray meets, for kinds that have faces; 0 elsewhere."""
+    mask, group, item = found
+    face = jnp.zeros(o.shape[0], jnp.int32)
+    for gi, g in enumerate(world.groups):
+        if g.shape.face is None:
+            continue
+        chosen = mask & (group == gi)
+        it = jnp.where(chosen, item, 0)
+        params = jax.tree.map(lambda x: x[it], g.params)
+        t, n = jax.vmap(lambda p, m, o, d: _local(g, p, m, o, d))(
+            params, g.world_to_object[it], o, d
+        )
+        j = _nearest(t, tmin)[1]
+        n = jnp.take_along_axis(n, j[:, None, None], axis=1)[:, 0]
+        face = jnp.where(chosen, jax.vmap(g.shape.face)(n), face)
+    return face
+
+
+def _object_of(world: World, group: Array, item: Array) -> Array:
+    """Scene index (n,) of the objects of (group, item) pairs."""
+    obj = jnp.zeros(group.shape, jnp.int32)
+    for gi, g in enumerate(world.groups):
+        obj = jnp.where(group == gi, g.object_id[jnp.clip(item, 0, g.size - 1)], obj)
+    return obj
+
+
+class Node(NamedTuple):
+    """A level of the lattice's dense ray tree as signatures see it: the search's `level`
+    (branches^l x n slots), and per slot the scene `object` met (-1: none) and its `face`."""
+
+    level: Level
+    object: Array
+    face: Array
+
+
+def _nodes(world: World, rays: Rays, depth: int) -> list[Node]:
+    """The signature of every ray of the batch: its dense ray tree, level by level (no gradient)."""
+    nodes = []
+    for l in range(depth + 1):
+        tmin = world.eps if l else 0.0
+        level, children, _ = search_level(world, rays, tmin)
+        found = (level.hit, level.group, level.item)
+        face = _face_on(world, found, rays.origin, rays.direction, tmin)
+        obj = jnp.where(level.hit, _object_of(world, level.group, level.item), -1)
+        nodes.append(Node(level, obj, face))
+        if children is None:
+            break
+        rays = children
+    return nodes
+
+
+class Crossings(eqx.Module):
+    """Lattice segments (a, b) whose signatures first differ at one node (C,) each: at which
+    `level` and `node` of the tree (node q of level l: branch q // B^(l-1) of node q mod B^(l-1)),
+    for the node's own hit (`light` -1) or one light's shadow ray; and per level of a's tree
+    (C, levels) the `group`, `item`, `hit`, `face` its chain of ancestors met, with b's at the
+    crossing's node (`*_b`, (C,)). No gradient."""
+
+    valid: Array
+    a: Array
+    b: Array
+    level: Array
+    node: Array
+    light: Array
+    group: Array
+    item: Array
+    hit: Array
+    face: Array
+    group_b: Array
+    item_b: Array
+    hit_b: Array
+    face_b: Array
+    active_differs: Array
+    blocked_a: Array
+    count: Array
+
+
+def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int) -> Crossings:
+    """The first differing nodes of every lattice segment, compacted into `capacity` slots."""
+    n = nodes[0].level.active.shape[0]
+    S = seg_a.shape[0]
+    masks, meta = [], []  # meta: (level, light) of each block of candidates
+    alike = jnp.ones((1, S), bool)  # the ancestors of each node agree
+    for l, node in enumerate(nodes):
+        m = node.level.active.shape[0] // n
+
+        def pair(x):
+            x = x.reshape(m, n, *x.shape[1:])
+            return x[:, seg_a], x[:, seg_b]
+
+        act_a, act_b = pair(node.level.active)
+        obj_a, obj_b = pair(node.object)
+        face_a, face_b = pair(node.face)
+        same = (act_a == act_b) & (obj_a == obj_b) & ((face_a == face_b) | (obj_a < 0))
+        masks.append(alike & ~same)
+        meta.append((l, -1))
+        if node.level.blocked is not None:
+            for j in range(node.level.blocked.shape[0]):
+                bl_a, bl_b = pair(node.level.blocked[j])
+                differs = bl_a != bl_b
+                if node.level.crossed is not None:
+                    cr_a, cr_b = pair(node.level.crossed[j])
+                    differs = differs | jnp.any(cr_a != cr_b, axis=-1)
+                masks.append(alike & same & (obj_a >= 0) & differs)
+                meta.append((l, j))
+        alike = jnp.tile(alike & same, (branches, 1))
+    sizes = np.array([x.size for x in masks])
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    flat = jnp.concatenate([x.ravel() for x in masks])
+    (index,) = jnp.nonzero(flat, size=capacity, fill_value=0)
+    count = jnp.sum(flat, dtype=jnp.int32)
+    block = jnp.searchsorted(jnp.asarray(offsets[1:]), index, side="right")
+    rest = index - jnp.asarray(offsets)[block]
+    level = jnp.asarray([l for l, _ in meta], jnp.int32)[block]
+    light = jnp.asarray([j for _, j in meta], jnp.int32)[block]
+    node, seg = rest // S, rest % S
+    a, b = jnp.asarray(seg_a)[seg], jnp.asarray(seg_b)[seg]
+
+    columns = {k: [] for k in ("group", "item", "hit", "face")}
+    at_b = {k: [] for k in ("group", "item", "hit", "face", "active", "blocked")}
+    active_a, blocked_a = [], []
+    for l, nd in enumerate(nodes):
+        slot_a = (node % branches**l) * n + a  # a's ancestor at level l (deeper: unused)
+        slot_b = (node % branches**l) * n + b
+        lev = nd.level
+        for key, x in (("group", lev.group), ("item", lev.item), ("hit", lev.hit)):
+            columns[key].append(x[slot_a])
+            at_b[key].append(x[slot_b])
+        columns["face"].append(nd.face[slot_a])
+        at_b["face"].append(nd.face[slot_b])
+        active_a.append(lev.active[slot_a])
+        at_b["active"].append(lev.active[slot_b])
+        if lev.blocked is not None:
+            blocked_a.append(lev.blocked[jnp.maximum(light, 0), slot_a])
+    pick = lambda xs: jnp.take_along_axis(jnp.stack(xs, 1), level[:, None], axis=1)[:, 0]
+    stack = lambda xs: jnp.stack(xs, axis=1)
+    return Crossings(
+        valid=jnp.arange(capacity) < count,
+        a=a,
+        b=b,
+        level=level,
+        node=node,
+        light=light,
+        **{k: stack(v) for k, v in columns.items()},
+        group_b=pick(at_b["group"]),
+        item_b=pick(at_b["item"]),
+        hit_b=pick(at_b["hit"]),
+        face_b=pick(at_b["face"]),
+        active_differs=pick(active_a) != pick(at_b["active"]),
+        blocked_a=pick(blocked_a) if blocked_a else jnp.zeros(capacity, bool),
+        count=count,
+    )
+
+
+def _chain(world: World, camera, xy: Array, cr: Crossings, levels: int):
+    """The rays, hits and surfaces (per level, each (C, ...)) of the chain of a's ancestors,
+    rebuilt from the image points xy (C, 2): differentiable in the scene and the camera."""
+    o, d = camera_rays(camera, xy)
+    C = o.shape[0]
+    ones = jnp.ones_like(o)
+    rays = Rays(o, d, ones, ones, jnp.zeros(C, jnp.int32), jnp.ones(C, bool))
+    chain = []
+    for l in range(levels):
+        found = (cr.hit[:, l], cr.group[:, l], cr.item[:, l])
+        hit = hit_on(world.groups, found, rays.origin, rays.direction, world.eps if l else 0.0)
+        s = surface(world, rays, hit)
+        chain.append((rays, hit, s))
+        if l + 1 < levels:
+            children, _ = spawn(world, rays, hit, s)
+            branch = (cr.node % (children.active.shape[0] // C) ** (l + 1)) // (
+                (children.active.shape[0] // C) ** l
+            )
+            rays = jax.tree.map(lambda x: x[branch * C + jnp.arange(C)], children)
+    return chain
+
+
+def _margin_on(world: World, group, item, o, d) -> tuple[Array, Array]:
+    """The outline margin (C,) of item `item` of group `group` along the lines (o, d), and
+    whether its kind has one."""
+    value = jnp.zeros(o.shape[0], o.dtype)
+    known = jnp.zeros(o.shape[0], bool)
+    for gi, g in enumerate(world.groups):
+        if g.shape.margin is None:
+            continue
+        chosen = group == gi
+        it = jnp.where(chosen, item, 0)
+        params = jax.tree.map(lambda x: x[it], g.params)
+        if g.world_to_object is None:
+            m = jax.vmap(g.shape.margin)(params, o, d)
+        else:
+            m = jax.vmap(lambda p, w, o, d: _local_margin(g, p, w, o, d))(
+                params, g.world_to_object[it], o, d
+            )
+        value = jnp.where(chosen, m, value)
+        known = known | chosen
+    return value, known
+
+
+def _local_margin(g, params, w2o, o, d):
+    return g.shape.margin(params, transform_point(w2o, o), transform_vector(w2o, d))
+
+
+def _face_edge_on(world: World, group, item, o, d, fa, fb) -> tuple[Array, Array]:
+    """`face_edge` (C,) between faces fa and fb of the items, and whether the kind has one."""
+    value = jnp.zeros(o.shape[0], o.dtype)
+    known = jnp.zeros(o.shape[0], bool)
+    for gi, g in enumerate(world.groups):
+        if g.shape.face_edge is None:
+            continue
+        chosen = group == gi
+        it = jnp.where(chosen, item, 0)
+        w2o = g.world_to_object[it]
+        lo, ld = jax.vmap(transform_point)(w2o, o), jax.vmap(transform_vector)(w2o, d)
+        params = jax.tree.map(lambda x: x[it], g.params)
+        value = jnp.where(chosen, jax.vmap(g.shape.face_edge)(params, lo, ld, fa, fb), value)
+        known = known | chosen
+    return value, known
+
+
+def _edge_values(world: World, camera, xy: Array, cr: Crossings, blocker, levels: int):
+    """Every candidate edge function (C, KINDS) at image points xy (C, 2) along a's chain, and
+    where each is defined (C, KINDS); `blocker` from `_blockers` (None without lights)."""
+    chain = _chain(world, camera, xy, cr, levels)
+    rays, hit, s = _node_of(chain, cr.level)
+    up_rays, up_hit, up_s = _node_of(chain, jnp.maximum(cr.level - 1, 0))
+    at = lambda x: jnp.take_along_axis(x, cr.level[:, None], axis=1)[:, 0]
+    group_a, item_a, hit_a = at(cr.group), at(cr.item), at(cr.hit)
+    o, d = rays.origin, rays.direction
+    outline_a, known_a = _margin_on(world, group_a, item_a, o, d)
+    outline_b, known_b = _margin_on(world, cr.group_b, cr.item_b, o, d)
+    tmin = jnp.where(cr.level > 0, world.eps, 0.0)
+    t_b = hit_on(world.groups, (cr.hit_b, cr.group_b, cr.item_b), o, d, tmin).t
+    both = hit_a & cr.hit_b & (outline_a > 0) & (outline_b > 0)  # both items lie on the line
+    face, known_face = _face_edge_on(world, group_a, item_a, o, d, at(cr.face), cr.face_b)
+    # total internal reflection: Snell's discriminant at the parent of the refracted node
+    eta = relative_index(up_rays.direction, up_hit.normal, up_s.material.index)[1]
+    tir = snell_discriminant(up_rays.direction, up_s.normal, eta)
+    values = [outline_a, outline_b, t_b - hit.t, face, tir]
+    known = [known_a & hit_a, known_b & cr.hit_b, both, known_face & hit_a, cr.level > 0]
+    if blocker is None:
+        values.append(jnp.zeros_like(tir))
+        known.append(jnp.zeros_like(hit_a))
+    else:
+        light = jax.tree.map(lambda x: x[jnp.maximum(cr.light, 0)], world.lights)
+        so, sd, _ = jax.vmap(lambda lt, p, n: _shadow(lt, p, n, world.eps))(light, s.p, s.normal)
+        shadow, known_s = _margin_on(world, blocker[0], blocker[1], so, sd)
+        values.append(shadow)
+        known.append(known_s & blocker[2])
+    return jnp.stack(values, 1), jnp.stack(known, 1)
+
+
+def _shadow(light, p, n, eps):
+    return jax.tree.map(lambda x: x[0], shadow_ray(light, p[None], n[None], eps))
+
+
+def _node_of(chain, level):
+    """The rays, hits and surfaces of a chain at each crossing's `level` (C,)."""
+    pick = lambda *xs: jnp.take_along_axis(
+        jnp.stack(xs, 1), level.reshape(-1, *[1] * xs[0].ndim), axis=1
+    )[:, 0]
+    return jax.tree.map(pick, *chain)
+
+
+def _blockers(world: World, camera, xy: Array, cr: Crossings, levels: int):
+    """For shadow crossings: the item (group, item) that blocks the shadow ray at the blocked
+    end of each segment (xy: that end's image point), and whether there is one other than the
+    node's own object (an object's shadow on itself ends at its terminator, where Phong shading
+    is continuous: no term). No gradient."""
+    world, camera, xy = jax.lax.stop_gradient((world, camera, xy))
+    rays, hit, s = _node_of(_chain(world, camera, xy, cr, levels), cr.level)
+    light = jax.tree.map(lambda x: x[jnp.maximum(cr.light, 0)], world.lights)
+    o, d, tmax = jax.vmap(lambda lt, p, n: _shadow(lt, p, n, world.eps))(light, s.p, s.normal)
+    found = closest(world.groups, o, d, world.eps)
+    t = hit_on(world.groups, found, o, d, world.eps).t
+    other = _object_of(world, found[1], found[2]) != hit.object_id
+    return found[1], found[2], found[0] & (t < tmax) & other & (cr.light >= 0)
+
+
+def _choose(world: World, cr: Crossings, at_a, at_b) -> tuple[Array, Array, Array]:
+    """Which edge function each crossing follows (C,), the sign that makes it > 0 on a's side,
+    and whether it is a crossing: the function must change sign along the segment. For the
+    node's own hit: Snell's where a refracted ray appears, a face edge within one object, else
+    the outline of a's object, of b's, or their depth order, the first that changes sign."""
+    (va, ka), (vb, kb) = at_a, at_b
+    flips = ka & kb & (jnp.sign(va) * jnp.sign(vb) < 0)
+    at = lambda x: jnp.take_along_axis(x, cr.level[:, None], axis=1)[:, 0]
+    same = at(cr.hit) & cr.hit_b
+    same = same & (
+        _object_of(world, at(cr.group), at(cr.item)) == _object_of(world, cr.group_b, cr.item_b)
+    )
+    first = jnp.where(
+        flips[:, OUTLINE_A], OUTLINE_A, jnp.where(flips[:, OUTLINE_B], OUTLINE_B, DEPTH)
+    )
+    kind = jnp.where(same & (at(cr.face) != cr.face_b), FACE, first)
+    kind = jnp.where(cr.active_differs, TIR, kind)
+    kind = jnp.where(cr.light >= 0, SHADOW, kind)
+    take = lambda x: jnp.take_along_axis(x, kind[:, None], axis=1)[:, 0]
+    return kind, jnp.sign(take(va)), cr.valid & take(flips)
+
+
+def _twice(blocker):
+    return None if blocker is None else tuple(jnp.concatenate([x, x]) for x in blocker)
+
+
+def _root(h, h_lo, h_hi, iterations: int) -> Array:
+    """The root (C,) of h on [0, 1], h(0) > 0 > h(1): secant steps alternating with bisections
+    (each pair at least halves the bracket), then the secant root of the final bracket."""
+    zero = jnp.zeros_like(h_lo)
+
+    def step(i, state):
+        lo, hi, f_lo, f_hi = state
+        secant = lo + (hi - lo) * safe_div(f_lo, f_lo - f_hi, 0.5)
+        u = jnp.where((i % 2 == 0) & jnp.isfinite(secant), secant, 0.5 * (lo + hi))
+        u = jnp.clip(u, lo, hi)
+        f = h(u)
+        pos = f > 0
+        return (
+            jnp.where(pos, u, lo),
+            jnp.where(pos, hi, u),
+            jnp.where(pos, f, f_lo),
+            jnp.where(pos, f_hi, f),
+        )
+
+    lo, hi, f_lo, f_hi = jax.lax.fori_loop(0, iterations, step, (zero, zero + 1, h_lo, h_hi))
+    root = lo + (hi - lo) * safe_div(f_lo, f_lo - f_hi, 0.5)
+    return jnp.where(jnp.isfinite(root), jnp.clip(root, lo, hi), 0.5 * (lo + hi))
+
+
+def _colours(world: World, camera, xy: Array, depth: int) -> Array:
+    """The colours (n, 3) of the samples at image points xy (n, 2), no gradient."""
+    o, d = camera_rays(camera, xy)
+    rays = primary(o, d, jnp.arange(xy.shape[0]), None)
+    return replay(world, rays, search(world, rays, depth, math.inf), xy.shape[0])
+
+
+def edge_term(scene, options, edges: EdgeGradients) -> tuple[Array, Array]:
+    """The boundary term (height, width, 3): value 0, derivative the boundary part of the
+    pixel integrals' (see the module docstring); and how many crossings the lattice had (if
+    more than the buffer held, `render` retries with a larger one)."""
+    cam = scene.camera
+    fixed = jax.lax.stop_gradient(scene)
+    world = world_of(fixed, options.features, options.threshold, options.accelerate)
+    xy, (rows, cols), spacing = lattice(fixed.camera, edges.spp)
+    o, d = camera_rays(fixed.camera, xy)
+    nodes = _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
+    levels = len(nodes)
+    branches = max(1, int(options.features.reflection) + int(options.features.refraction))
+    capacity = max(1, math.ceil(edges.capacity * xy.shape[0]))
+    cr = _crossings(nodes, *_segments(rows, cols), branches, capacity)
+    xa, xb = xy[cr.a], xy[cr.b]
+    blocker = None
+    if world.lights is not None and nodes[0].level.blocked is not None:
+        blocker = _blockers(
+            world, fixed.camera, jnp.where(cr.blocked_a[:, None], xa, xb), cr, levels
+        )
+    values = lambda w, c, x: _edge_values(w, c, x, cr, blocker, levels)
+    twice = jax.tree.map(lambda x: jnp.concatenate([x, x]) if x.ndim else x, cr)  # a, b at once
+    both = _edge_values(
+        world, fixed.camera, jnp.concatenate([xa, xb]), twice, _twice(blocker), levels
+    )
+    at_a, at_b = (
+        jax.tree.map(lambda x: x[:capacity], both),
+        jax.tree.map(lambda x: x[capacity:], both),
+    )
+    kind, sign, valid = _choose(world, cr, at_a, at_b)
+    h = lambda w, c, x: sign * jnp.take_along_axis(values(w, c, x)[0], kind[:, None], 1)[:, 0]
+    along = lambda u: xa + u[:, None] * (xb - xa)
+    h_a = sign * jnp.take_along_axis(at_a[0], kind[:, None], 1)[:, 0]
+    h_b = sign * jnp.take_along_axis(at_b[0], kind[:, None], 1)[:, 0]
+    root = _root(lambda u: h(world, fixed.camera, along(u)), h_a, h_b, edges.iterations)
+    # the colours either side, SIDE of the segment away: the bracket's ends are as close to the
+    # edge as rounding allows, where the renderer's own tests may fall either way
+    sides = jnp.concatenate(
+        [along(jnp.maximum(root - SIDE, 0.0)), along(jnp.minimum(root + SIDE, 1.0))]
+    )
+    colours = _colours(world, fixed.camera, sides, options.depth)
+    jump = colours[:capacity] - colours[capacity:]  # f+ - f-: a's side is h > 0
+    x = along(root)
+    slope = lambda e: jax.jvp(
+        lambda x: h(world, fixed.camera, x), (x,), (jnp.broadcast_to(e, x.shape),)
+    )[1]
+    length = jnp.sum(jnp.abs(jax.vmap(slope)(jnp.eye(2, dtype=x.dtype))), axis=0)  # |h_x| + |h_y|
+    live = world_of(scene, options.features, options.threshold, False)
+    h_live = h(live, cam, x)
+    inside = (
+        valid & (x[:, 0] >= 0) & (x[:, 0] < cam.width) & (x[:, 1] >= 0) & (x[:, 1] < cam.height)
+    )
+    inside = inside & (length > 0) & jnp.isfinite(length)
+    weight = jnp.where(
+        inside[:, None], spacing * jump / jnp.where(inside, length, 1.0)[:, None], 0.0
+    )
+    term = jax.lax.stop_gradient(weight) * (h_live - jax.lax.stop_gradient(h_live))[:, None]
+    col = jnp.clip(jnp.floor(x[:, 0]), 0, cam.width - 1).astype(jnp.int32)
+    row = jnp.clip(cam.height - 1 - jnp.floor(x[:, 1]), 0, cam.height - 1).astype(jnp.int32)
+    image = jnp.zeros((cam.height * cam.width, 3), term.dtype).at[row * cam.width + col].add(term)
+    return image.reshape(cam.height, cam.width, 3), cr.count

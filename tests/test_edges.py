@@ -1,0 +1,120 @@
+"""Edge-aware gradients (`render(..., gradients="edges")`): the boundary term of the pixel
+integral's derivative, checked against analytic derivatives of moving edges."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import raytrace_jax as rt
+
+N, DIST, FOV, WIDTH, GLOW = 12, 3.0, 40.0, 0.7, 0.8
+# pixels per world unit in a plane at distance `d` from the camera
+per_unit = lambda d: N / (d * 2 * math.tan(math.radians(FOV / 2)))
+# a loss that weighs each pixel by its column: moving an edge right changes it
+RAMP = np.broadcast_to((np.arange(N) / N)[None, :, None], (N, N, 3))
+
+
+def _moving_square(x, z=0.0, others=()):
+    square = rt.Square(
+        rt.Material(emissive=GLOW), rt.translate(x, 0.05, z) @ rt.scale(WIDTH, WIDTH, 1.0)
+    )
+    camera = rt.Camera((0, 0, DIST), look_at=(0, 0, 0), width=N, height=N, fov=FOV)
+    return rt.Scene(camera, (square, *others), ())
+
+
+def _ramp_derivative(x, distance):
+    """d/dx of sum(RAMP * image) for an emissive square of side WIDTH at `distance`, centred at
+    x: its left and right edges sweep columns c_L and c_R at k pixels per unit, over a height
+    of WIDTH * k pixels: 3 GLOW (WIDTH k) k (c_R - c_L) / N."""
+    k = per_unit(distance)
+    c_left = math.floor(N / 2 + (x - WIDTH / 2) * k)
+    c_right = math.floor(N / 2 + (x + WIDTH / 2) * k)
+    return 3 * GLOW * WIDTH * k * k * (c_right - c_left) / N
+
+
+def _loss(scene_of, gradients, depth=0):
+    return lambda x: jnp.sum(rt.render(scene_of(x), depth=depth, gradients=gradients) * RAMP)
+
+
+EDGES = rt.EdgeGradients(spp=64)
+
+
+def test_a_moving_square_has_the_analytic_derivative(x64):
+    """Plain AD sees no change (every sample keeps its colour); the boundary term gives the
+    derivative of the pixel integrals, to the lattice's quadrature error (~1/8 px here)."""
+    x = jnp.asarray(0.13)
+    plain = jax.grad(_loss(_moving_square, "plain"))(x)
+    edges = jax.grad(_loss(_moving_square, EDGES))(x)
+    truth = _ramp_derivative(0.13, DIST)
+    assert float(plain) == 0.0
+    assert abs(float(edges) / truth - 1) < 0.02, (float(edges), truth)
+
+
+def test_an_edge_seen_in_a_mirror_moves_as_its_mirror_image(x64):
+    """An emissive square out of the camera's view, seen in a plane mirror: its image is the
+    square mirrored behind the mirror, so d/dx is that of a square at DIST + 1.5."""
+    mirror = rt.Square(rt.Material(reflective=1.0), rt.scale(6.0))
+    scene_of = lambda x: _moving_square(x, z=1.5, others=(mirror,))
+    x = jnp.asarray(1.0)
+    image = rt.render(scene_of(x), depth=1)
+    assert float(jnp.max(image)) == pytest.approx(GLOW)  # seen, in the mirror only
+    edges = jax.grad(_loss(scene_of, EDGES, depth=1))(x)
+    assert abs(float(edges) / _ramp_derivative(1.0, DIST + 1.5) - 1) < 0.03
+
+
+def _glass_scene(index, x=0.0, kt=0.9, diffuse=0.3):
+    glass = rt.Sphere(
+        rt.Material(diffuse=0.05, transmissive=kt, index=index),
+        center=jnp.stack([jnp.asarray(x), 0.0, 0.5]),
+        radius=0.5,
+    )
+    tiles = tuple(
+        rt.Square(
+            rt.Material(diffuse=diffuse, ambient=0.2 + 0.6 * ((i + j) % 2)),
+            rt.translate(-1.5 + i, -1.5 + j, -1.0),
+        )
+        for i in range(4)
+        for j in range(4)
+    )
+    camera = rt.Camera((0, 0, 3), look_at=(0, 0, 0), width=8, height=8, fov=40.0)
+    light = rt.PointLight((2.0, 3.0, 4.0), 1.0)
+    return rt.Scene(camera, (glass, *tiles), (light,), ambient=1.0)
+
+
+def test_the_image_is_the_plain_image_and_shading_gradients_are_plain_ad():
+    """The term's value is 0, and a parameter that moves no edge (k_t, diffuse) gets plain AD's
+    gradient: its edge functions do not depend on it."""
+    index, kt, diffuse = jnp.asarray(1.5), jnp.asarray(0.9), jnp.asarray(0.3)
+    render = lambda g, *p: rt.render(_glass_scene(*p), depth=2, gradients=g)
+    np.testing.assert_array_equal(render("edges", index), render("plain", index))
+    loss = lambda g: lambda kt, d: jnp.sum(render(g, index, 0.0, kt, d) * RAMP[:8, :8])
+    plain = jax.grad(loss("plain"), argnums=(0, 1))(kt, diffuse)
+    edges = jax.grad(loss("edges"), argnums=(0, 1))(kt, diffuse)
+    np.testing.assert_allclose(edges, plain, rtol=1e-6)
+
+
+def test_edge_gradients_are_finite_in_hard_cases():
+    """Grazing silhouettes, total internal reflection inside a glass box and edges seen
+    through it: every gradient finite (float32)."""
+    box = rt.Box(rt.Material(transmissive=0.9, index=2.4), rt.rotate((1, 1, 0), 0.7))
+    ball = rt.Sphere(rt.Material(diffuse=0.7), center=(0.0, 0.0, -2.0), radius=1.0)
+    camera = rt.Camera((0, 0, 3), width=10, height=10)
+    light = rt.PointLight((1.0, 2.0, 3.0), 1.0)
+
+    def loss(index, x):
+        moved = rt.Sphere(rt.Material(diffuse=0.7), center=jnp.stack([x, 0.0, -2.0]), radius=1.0)
+        box_ = rt.Box(rt.Material(transmissive=0.9, index=index), box.transform)
+        scene = rt.Scene(camera, (box_, moved), (light,))
+        return jnp.sum(rt.render(scene, depth=4, gradients="edges") ** 2)
+
+    del ball
+    grads = jax.grad(loss, argnums=(0, 1))(jnp.asarray(2.4), jnp.asarray(0.3))
+    assert all(np.isfinite(float(g)) for g in grads)
+
+
+def test_bad_gradients_option_is_refused():
+    with pytest.raises(ValueError, match="gradients must be"):
+        rt.render(_moving_square(0.0), gradients="exact")
