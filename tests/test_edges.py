@@ -84,6 +84,7 @@ def _glass_scene(index, x=0.0, kt=0.9, diffuse=0.3):
     return rt.Scene(camera, (glass, *tiles), (light,), ambient=1.0)
 
 
+@pytest.mark.slow  # ~130 s, most of it compiling (the signature tree of 17 objects)
 def test_the_image_is_the_plain_image_and_shading_gradients_are_plain_ad():
     """The term's value is 0, and a parameter that moves no edge (k_t, diffuse) gets plain AD's
     gradient: its edge functions do not depend on it."""
@@ -96,6 +97,7 @@ def test_the_image_is_the_plain_image_and_shading_gradients_are_plain_ad():
     np.testing.assert_allclose(edges, plain, rtol=1e-6)
 
 
+@pytest.mark.slow  # ~150 s, most of it compiling (depth 4)
 def test_edge_gradients_are_finite_in_hard_cases():
     """Grazing silhouettes, total internal reflection inside a glass box and edges seen
     through it: every gradient finite (float32)."""
@@ -113,6 +115,15 @@ def test_edge_gradients_are_finite_in_hard_cases():
     del ball
     grads = jax.grad(loss, argnums=(0, 1))(jnp.asarray(2.4), jnp.asarray(0.3))
     assert all(np.isfinite(float(g)) for g in grads)
+
+
+def test_the_image_is_the_plain_image():
+    scene = _moving_square(
+        0.1, z=1.5, others=(rt.Square(rt.Material(reflective=1.0), rt.scale(6.0)),)
+    )
+    np.testing.assert_array_equal(
+        rt.render(scene, depth=1, gradients="edges"), rt.render(scene, depth=1)
+    )
 
 
 def test_bad_gradients_option_is_refused():
