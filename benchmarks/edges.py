@@ -1,0 +1,124 @@
+"""Edge-aware gradients: speed against error, and the picture of docs/edges.md.
+
+For each problem, the derivative of a loss (the image weighed by a column ramp) by plain AD and by
+`gradients=EdgeGradients(spp=...)` for a few lattice densities, against the truth: analytic for an
+emissive square (seen directly, and in a mirror), central finite differences of a 1,024-spp render
+for a glass sphere before a checkered wall (the index, and the sphere's x). Times are medians of
+one run (float64, this machine): forward, plain gradient, edge gradient; compile = first - median.
+
+    python benchmarks/edges.py [--size 16] [--lattice 4 16 64] [--out docs]
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from _timing import first_and_median  # noqa: E402
+
+import raytrace_jax as rt  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+import test_edges as T  # noqa: E402
+
+
+def glass(p, size):
+    """A glass sphere (x = p[0], index = p[1]) before a checkered wall, `size` pixels."""
+    scene = T._glass_scene(p[1], p[0])
+    camera = rt.Camera((0, 0, 3), look_at=(0, 0, 0), width=size, height=size, fov=40.0)
+    return rt.Scene(camera, scene.objects, scene.lights, ambient=scene.ambient)
+
+
+def problems(size):
+    ramp = jnp.asarray(np.broadcast_to((np.arange(size) / size)[None, :, None], (size, size, 3)))
+    square = lambda x: T._moving_square(x)
+    mirror = lambda x: T._moving_square(
+        x, z=1.5, others=(rt.Square(rt.Material(reflective=1.0), rt.scale(6.0)),)
+    )
+    yield "square x (analytic)", square, 0, 0.13, T._ramp_derivative(0.13, T.DIST), T.RAMP
+    yield "mirror x (analytic)", mirror, 1, 1.0, T._ramp_derivative(1.0, T.DIST + 1.5), T.RAMP
+    for k, name in ((1, "glass index"), (0, "glass sphere x")):
+        p0 = jnp.asarray([0.1, 1.5])
+        at = lambda v, k=k, p0=p0: glass(p0.at[k].set(v), size)
+        loss = lambda v, at=at: jnp.sum(rt.render(at(v), depth=2, spp=1024) * ramp)
+        h = 0.01
+        truth = float((loss(p0[k] + h) - loss(p0[k] - h)) / (2 * h))
+        yield f"glass {name.split()[-1]} (FD, spp 1024, h {h})", at, 2, float(p0[k]), truth, ramp
+
+
+def main(size, lattices, out):
+    rows = []
+    for name, scene_of, depth, x, truth, weight in problems(size):
+        x = jnp.asarray(x)
+        _, _, forward = first_and_median(lambda: rt.render(scene_of(x), depth=depth))
+        g, _, plain = first_and_median(
+            lambda: jax.grad(lambda v: jnp.sum(rt.render(scene_of(v), depth=depth) * weight))(x)
+        )
+        rows.append((name, "plain", float(g), truth, plain, forward, 0.0))
+        for k in lattices:
+            fn = lambda: jax.grad(
+                lambda v: jnp.sum(
+                    rt.render(scene_of(v), depth=depth, gradients=rt.EdgeGradients(spp=k)) * weight
+                )
+            )(x)
+            g, first, median = first_and_median(fn)
+            rows.append((name, f"edges {k}", float(g), truth, median, forward, first - median))
+    print("| problem | gradients | value | truth | error | gradient s | / forward | compile s |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, mode, g, truth, t, fwd, comp in rows:
+        print(
+            f"| {name} | {mode} | {g:.4g} | {truth:.4g} | {100 * (g / truth - 1):+.1f}% "
+            f"| {t:.3f} | {t / fwd:.1f}x | {comp:.1f} |"
+        )
+    if out:
+        picture(size, Path(out))
+
+
+def picture(size, out):
+    """Per-pixel d(image)/d(index) of the glass problem: finite differences of a 256-spp render,
+    edge-aware gradients, plain AD."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p0 = jnp.asarray([0.1, 1.5])
+    at = lambda v: glass(p0.at[1].set(v), size)
+    h = 0.01
+    fd = (rt.render(at(1.5 + h), depth=2, spp=256) - rt.render(at(1.5 - h), depth=2, spp=256)) / (
+        2 * h
+    )
+    jvp = lambda g: jax.jvp(
+        lambda v: rt.render(at(v), depth=2, spp=16, gradients=g), (1.5,), (1.0,)
+    )[1]
+    images = [
+        ("finite differences (spp 256)", fd),
+        ("edges (spp 16, lattice 64)", jvp(rt.EdgeGradients(spp=64))),
+        ("plain AD (spp 16)", jvp("plain")),
+    ]
+    scale = float(jnp.max(jnp.abs(fd.mean(-1))))
+    fig, axes = plt.subplots(1, 3, figsize=(9, 3.3))
+    for ax, (title, img) in zip(axes, images):
+        ax.imshow(np.asarray(img.mean(-1)), cmap="RdBu", vmin=-scale, vmax=scale)
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.suptitle("d(image)/d(index), glass sphere before a checkered wall", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "edges.png", dpi=110)
+    cos = lambda a, b: float(jnp.sum(a * b) / jnp.sqrt(jnp.sum(a * a) * jnp.sum(b * b)))
+    edges, plain = cos(images[1][1], fd), cos(images[2][1], fd)
+    print(f"per-pixel cosine similarity with FD: edges {edges:.3f}, plain {plain:.3f}")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--size", type=int, default=16)
+    ap.add_argument("--lattice", type=int, nargs="+", default=[4, 16, 64])
+    ap.add_argument("--out", default="")
+    a = ap.parse_args()
+    main(a.size, a.lattice, a.out)
