@@ -248,26 +248,38 @@ def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int) ->
     )
 
 
+def _branches(world: World) -> int:
+    """Children per ray in the dense tree: one per branch the scene compiles (at least 1)."""
+    return max(1, int(world.features.reflection) + int(world.features.refraction))
+
+
 def _chain(world: World, camera, xy: Array, cr: Crossings, levels: int):
-    """The rays, hits and surfaces (per level, each (C, ...)) of the chain of a's ancestors,
-    rebuilt from the image points xy (C, 2): differentiable in the scene and the camera."""
+    """The rays, hits and surfaces (stacked: (levels, C, ...)) of the chain of a's ancestors,
+    rebuilt from the image points xy (C, 2): differentiable in the scene and the camera. One
+    `lax.scan` body for every level, as in the replay."""
     o, d = camera_rays(camera, xy)
     C = o.shape[0]
     ones = jnp.ones_like(o)
     rays = Rays(o, d, ones, ones, jnp.zeros(C, jnp.int32), jnp.ones(C, bool))
-    chain = []
-    for l in range(levels):
-        found = (cr.hit[:, l], cr.group[:, l], cr.item[:, l])
-        hit = hit_on(world.groups, found, rays.origin, rays.direction, world.eps if l else 0.0)
+    B = _branches(world)
+    power = B ** jnp.arange(levels)
+    branch = (cr.node[None] % (power * B)[:, None]) // power[:, None]  # (levels, C)
+
+    def step(rays, xs):
+        l, found, branch = xs
+        hit = hit_on(
+            world.groups, found, rays.origin, rays.direction, jnp.where(l > 0, world.eps, 0.0)
+        )
         s = surface(world, rays, hit)
-        chain.append((rays, hit, s))
-        if l + 1 < levels:
-            children, _ = spawn(world, rays, hit, s)
-            branch = (cr.node % (children.active.shape[0] // C) ** (l + 1)) // (
-                (children.active.shape[0] // C) ** l
-            )
-            rays = jax.tree.map(lambda x: x[branch * C + jnp.arange(C)], children)
-    return chain
+        children, _ = spawn(world, rays, hit, s)
+        if children is not None:
+            rays_next = jax.tree.map(lambda x: x[branch * C + jnp.arange(C)], children)
+        else:
+            rays_next = rays
+        return rays_next, (rays, hit, s)
+
+    found = (cr.hit.T, cr.group.T, cr.item.T)
+    return jax.lax.scan(step, rays, (jnp.arange(levels), found, branch))[1]
 
 
 def _margin_on(world: World, group, item, o, d) -> tuple[Array, Array]:
@@ -350,11 +362,8 @@ def _shadow(light, p, n, eps):
 
 
 def _node_of(chain, level):
-    """The rays, hits and surfaces of a chain at each crossing's `level` (C,)."""
-    pick = lambda *xs: jnp.take_along_axis(
-        jnp.stack(xs, 1), level.reshape(-1, *[1] * xs[0].ndim), axis=1
-    )[:, 0]
-    return jax.tree.map(pick, *chain)
+    """The rays, hits and surfaces of a stacked chain at each crossing's `level` (C,)."""
+    return jax.tree.map(lambda x: x[level, jnp.arange(level.shape[0])], chain)
 
 
 def _blockers(world: World, camera, xy: Array, cr: Crossings, levels: int):
@@ -426,7 +435,10 @@ def _colours(world: World, camera, xy: Array, depth: int) -> Array:
     """The colours (n, 3) of the samples at image points xy (n, 2), no gradient."""
     o, d = camera_rays(camera, xy)
     rays = primary(o, d, jnp.arange(xy.shape[0]), None)
-    return replay(world, rays, search(world, rays, depth, math.inf), xy.shape[0])
+    # a buffer of B^depth rays per primary one holds the dense tree's deepest level: none is
+    # dropped, and the levels are one scan body (the dense tree unrolls them)
+    capacity = float(_branches(world) ** depth)
+    return replay(world, rays, search(world, rays, depth, capacity), xy.shape[0])
 
 
 def edge_term(scene, options, edges: EdgeGradients) -> tuple[Array, Array]:
@@ -440,7 +452,7 @@ def edge_term(scene, options, edges: EdgeGradients) -> tuple[Array, Array]:
     o, d = camera_rays(fixed.camera, xy)
     nodes = _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
     levels = len(nodes)
-    branches = max(1, int(options.features.reflection) + int(options.features.refraction))
+    branches = _branches(world)
     capacity = max(1, math.ceil(edges.capacity * xy.shape[0]))
     cr = _crossings(nodes, *_segments(rows, cols), branches, capacity)
     xa, xb = xy[cr.a], xy[cr.b]

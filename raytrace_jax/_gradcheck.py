@@ -76,8 +76,9 @@ def check_gradients(
     *,
     loss: Callable[[jax.Array], jax.Array] | None = None,
     rays: tuple | None = None,
-    steps: Sequence[float] = (1e-3, 1e-4, 1e-5, 1e-6),
-    rtol: float = 1e-4,
+    steps: Sequence[float] | None = None,
+    rtol: float | None = None,
+    fd_spp: int = 1024,
     **render_options,
 ) -> list[GradientCheck]:
     """Compare AD with central finite differences for every scalar in the leaves `where(scene)`.
@@ -87,9 +88,15 @@ def check_gradients(
       `lambda s: (s.objects[0].material.index, s.lights[0].color)`.
     - `loss`: image -> scalar (default: the sum of the image).
     - `rays`: `(origins, directions)` to check `trace_rays` along these rays instead of `render`.
-    - `steps`: finite-difference steps, relative to max(1, |x|); each one is reported.
-    - `rtol`: the relative error each step must meet for `passed`.
-    - `render_options`: passed to `render` (depth, spp, ...).
+    - `steps`: finite-difference steps, relative to max(1, |x|); each one is reported
+      (default 1e-3 to 1e-6; with `gradients="edges"`, 2e-2 to 5e-3).
+    - `rtol`: the relative error each step must meet for `passed` (default 1e-4; 5e-2 with
+      edges).
+    - `fd_spp`: with `gradients="edges"` (or an `EdgeGradients`), the finite differences are of
+      the pixel integral, rendered at this many samples per pixel with steps large enough to
+      move edges past many samples: what the boundary term estimates (finite differences of
+      the sampled image at a small step reproduce plain AD, no sample crossing an edge).
+    - `render_options`: passed to `render` (depth, spp, gradients, ...).
 
     **Returns:** one `GradientCheck` per scalar parameter, in the order of `where`'s leaves.
     """
@@ -99,15 +106,22 @@ def check_gradients(
             "and build the scene inside"
         )
     loss = (lambda image: jnp.sum(image)) if loss is None else loss
+    edges = render_options.get("gradients", "plain") != "plain"
+    if steps is None:
+        steps = (2e-2, 1e-2, 5e-3) if edges else (1e-3, 1e-4, 1e-5, 1e-6)
+    rtol = (5e-2 if edges else 1e-4) if rtol is None else rtol
+    if edges and rays is not None:
+        raise ValueError("check_gradients: gradients='edges' is for images, not `rays`")
+    integral = {**render_options, "gradients": "plain", "spp": fd_spp} if edges else render_options
     selected = list(where(scene))
     names = _leaf_names(scene, selected)
     leaves = [jnp.asarray(x) for x in selected]
 
-    def objective(values):
+    def objective(values, options=render_options):
         s = eqx.tree_at(where, scene, values)
         if rays is None:
-            return loss(render(s, **render_options))
-        return loss(trace_rays(s, *rays, **render_options))
+            return loss(render(s, **options))
+        return loss(trace_rays(s, *rays, **options))
 
     grads = jax.grad(objective)(leaves)
     results = []
@@ -119,7 +133,7 @@ def check_gradients(
             def at(value):
                 values = list(leaves)
                 values[i] = leaf.at[index].set(value)
-                return float(objective(values))
+                return float(objective(values, integral))
 
             hs = tuple(rel * max(1.0, abs(x)) for rel in steps)
             fds = tuple((at(x + h) - at(x - h)) / (2 * h) for h in hs)

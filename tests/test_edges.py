@@ -17,10 +17,9 @@ per_unit = lambda d: N / (d * 2 * math.tan(math.radians(FOV / 2)))
 RAMP = np.broadcast_to((np.arange(N) / N)[None, :, None], (N, N, 3))
 
 
-def _moving_square(x, z=0.0, others=()):
-    square = rt.Square(
-        rt.Material(emissive=GLOW), rt.translate(x, 0.05, z) @ rt.scale(WIDTH, WIDTH, 1.0)
-    )
+def _moving_square(x, z=0.0, others=(), turn=0.0):
+    place = rt.translate(x, 0.05, z) @ rt.rotate((0, 0, 1), turn)
+    square = rt.Square(rt.Material(emissive=GLOW), place @ rt.scale(WIDTH, WIDTH, 1.0))
     camera = rt.Camera((0, 0, DIST), look_at=(0, 0, 0), width=N, height=N, fov=FOV)
     return rt.Scene(camera, (square, *others), ())
 
@@ -74,7 +73,9 @@ def _glass_scene(index, x=0.0, kt=0.9, diffuse=0.3):
     tiles = tuple(
         rt.Square(
             rt.Material(diffuse=diffuse, ambient=0.2 + 0.6 * ((i + j) % 2)),
-            rt.translate(-1.5 + i, -1.5 + j, -1.0),
+            # turned off the lattice's axes: an edge along them moves past a whole column of
+            # samples at once, and finite differences of the samples become a staircase
+            rt.rotate((0, 0, 1), 0.3) @ rt.translate(-1.5 + i, -1.5 + j, -1.0),
         )
         for i in range(4)
         for j in range(4)
@@ -129,3 +130,25 @@ def test_the_image_is_the_plain_image():
 def test_bad_gradients_option_is_refused():
     with pytest.raises(ValueError, match="gradients must be"):
         rt.render(_moving_square(0.0), gradients="exact")
+
+
+def test_check_gradients_compares_edges_with_the_pixel_integral(x64):
+    """With gradients="edges", `check_gradients` differences the pixel integral (a 1,024-spp
+    render, steps that move the edges past many samples): the field of view, which moves every
+    edge of the square, passes; plain AD (0 here) against the same differences fails. The square
+    is turned off the sampling lattice's axes, along which the differences are a staircase."""
+    scene = _moving_square(0.13, turn=0.4)
+    loss = lambda image: jnp.sum(image * RAMP)
+    (edges,) = rt.check_gradients(scene, lambda s: (s.camera.fov,), loss=loss, gradients=EDGES)
+    assert edges.passed and not edges.step_dependent, str(edges)
+    assert edges.parameter == ".camera.fov"
+    (plain,) = rt.check_gradients(
+        scene,
+        lambda s: (s.camera.fov,),
+        loss=loss,
+        steps=edges.steps,
+        rtol=edges.rtol,
+        fd_spp=1024,
+        gradients="plain",
+    )
+    assert plain.ad == 0.0 and not plain.passed
