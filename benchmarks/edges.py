@@ -3,7 +3,7 @@
 For each problem, the derivative of a loss (the image weighed by a column ramp) by plain AD and by
 `gradients=EdgeGradients(spp=...)` for a few lattice densities, against the truth: analytic for an
 emissive square (seen directly, and in a mirror), central finite differences of a 1,024-spp render
-for a glass sphere before a checkered wall (the index, and the sphere's x). Times are medians of
+for a glass sphere before a checkered wall (the index, and the sphere's x), at 4,096 spp. Times are medians of
 one run (float64, this machine): forward, plain gradient, edge gradient; compile = first - median.
 
     python benchmarks/edges.py [--size 16] [--lattice 4 16 64] [--out docs]
@@ -45,10 +45,10 @@ def problems(size):
     for k, name in ((1, "glass index"), (0, "glass sphere x")):
         p0 = jnp.asarray([0.1, 1.5])
         at = lambda v, k=k, p0=p0: glass(p0.at[k].set(v), size)
-        loss = lambda v, at=at: jnp.sum(rt.render(at(v), depth=2, spp=1024) * ramp)
-        h = 0.01
-        truth = float((loss(p0[k] + h) - loss(p0[k] - h)) / (2 * h))
-        yield f"glass {name.split()[-1]} (FD, spp 1024, h {h})", at, 2, float(p0[k]), truth, ramp
+        loss = lambda v, at=at: jnp.sum(rt.render(at(v), depth=2, spp=4096) * ramp)
+        fd = {h: float((loss(p0[k] + h) - loss(p0[k] - h)) / (2 * h)) for h in (0.01, 0.005)}
+        label = f"{name} (FD, spp 4096: h 0.01 {fd[0.01]:.4g}, h 0.005)"
+        yield label, at, 2, float(p0[k]), fd[0.005], ramp
 
 
 def main(size, lattices, out):
@@ -90,14 +90,14 @@ def picture(size, out):
     p0 = jnp.asarray([0.1, 1.5])
     at = lambda v: glass(p0.at[1].set(v), size)
     h = 0.01
-    fd = (rt.render(at(1.5 + h), depth=2, spp=256) - rt.render(at(1.5 - h), depth=2, spp=256)) / (
+    fd = (rt.render(at(1.5 + h), depth=2, spp=1024) - rt.render(at(1.5 - h), depth=2, spp=1024)) / (
         2 * h
     )
     jvp = lambda g: jax.jvp(
         lambda v: rt.render(at(v), depth=2, spp=16, gradients=g), (1.5,), (1.0,)
     )[1]
     images = [
-        ("finite differences (spp 256)", fd),
+        ("finite differences (spp 1024)", fd),
         ("edges (spp 16, lattice 64)", jvp(rt.EdgeGradients(spp=64))),
         ("plain AD (spp 16)", jvp("plain")),
     ]

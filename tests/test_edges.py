@@ -152,3 +152,16 @@ def test_check_gradients_compares_edges_with_the_pixel_integral(x64):
         gradients="plain",
     )
     assert plain.ad == 0.0 and not plain.passed
+
+
+def test_grad_jvp_vmap_and_jit_agree(x64):
+    """The term composes: reverse and forward mode, under vmap over parameters and under jit."""
+    loss = _loss(_moving_square, EDGES)
+    xs = jnp.asarray([0.1, 0.13])
+    rt.render(_moving_square(xs[0]))  # sizes the ray buffer outside the transformations
+    batched = jax.vmap(jax.grad(loss))(xs)
+    forward = jax.jvp(loss, (xs[1],), (jnp.asarray(1.0),))[1]
+    jitted = jax.jit(jax.grad(loss))(xs[1])
+    np.testing.assert_allclose(
+        [batched[1], forward, jitted], float(jax.grad(loss)(xs[1])), rtol=1e-12
+    )

@@ -12,11 +12,14 @@ import pytest
 import raytrace_jax as rt
 
 
-def _finite_everything(scene, rays=None, depth=3):
+def _finite_everything(scene, rays=None, depth=3, gradients="plain"):
     """Image and the gradient of its sum with respect to every float leaf: all finite."""
 
     def loss(s):
-        out = rt.render(s, depth=depth) if rays is None else rt.trace_rays(s, *rays, depth=depth)
+        if rays is None:
+            out = rt.render(s, depth=depth, gradients=gradients)
+        else:
+            out = rt.trace_rays(s, *rays, depth=depth)
         return jnp.sum(out), out
 
     (value, out), grads = eqx.filter_value_and_grad(loss, has_aux=True)(scene)
@@ -228,3 +231,38 @@ def test_point_light_at_zero_distance_has_finite_attenuation_gradients():
     for name in ("constant", "linear", "quadratic", "position"):
         assert np.all(np.isfinite(np.asarray(getattr(grads, name)))), name
     assert float(grads.quadratic) < 0  # the floor is lit through the attenuation
+
+
+def _hard_images():
+    """Scenes whose images (not single rays) hold the hard cases: nested glass with an air
+    bubble, the camera inside glass, coincident squares, a degenerate triangle, an all-zero
+    material, and glass of index 10 (total internal reflection everywhere near its rim)."""
+    outer, inner = _glass(1.5, radius=1.2), _glass(1.33, radius=0.5)
+    bubble = _glass(1.0 / 1.5, center=(0.0, 0.6, 0.0), radius=0.2)
+    nested = _lit_floor(outer, inner, bubble)
+    inside = rt.Scene(
+        rt.Camera((0.0, 0.0, 0.0), viewdir=(0, -0.3, -1), width=6, height=6),
+        nested.objects,
+        nested.lights,
+        nested.ambient,
+    )
+    a = rt.Square(rt.Material(diffuse=0.5), rt.scale(3.0))
+    b = rt.Square(rt.Material(diffuse=0.2, reflective=0.5), rt.scale(3.0))
+    sliver = rt.TriangleMesh(
+        [[0, 0, 1], [1, 0, 1], [2, 0, 1], [0, 1, 1], [1e-9, 1, 1]], [[0, 1, 2], [0, 3, 4]]
+    )
+    zero = rt.Sphere(rt.Material(), center=(0.5, 0.5, 0.5), radius=0.3)
+    return {
+        "nested": nested,
+        "inside": inside,
+        "coincident": _lit_floor(a, b, sliver, zero),
+        "index10": _lit_floor(_glass(10.0)),
+    }
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["nested", "inside", "coincident", "index10"])
+def test_hard_images_have_finite_edge_gradients(x64, name):
+    """The NaN contract with the boundary term (`gradients="edges"`): image and gradients of
+    every float leaf finite."""
+    _finite_everything(_hard_images()[name], depth=4, gradients="edges")
