@@ -303,13 +303,23 @@ def render(
 
 
 def _edge_settings(gradients) -> EdgeGradients | None:
-    if isinstance(gradients, EdgeGradients):
-        return gradients
-    if gradients == "plain":
+    """The checked settings of `render`'s `gradients` (None: plain AD)."""
+    if isinstance(gradients, str) and gradients == "plain":
         return None
-    if gradients == "edges":
+    if isinstance(gradients, str) and gradients == "edges":
         return EdgeGradients()
-    raise ValueError(f"gradients must be 'plain', 'edges' or an EdgeGradients, got {gradients!r}")
+    if not isinstance(gradients, EdgeGradients):
+        raise ValueError(
+            f"gradients must be 'plain', 'edges' or an EdgeGradients, got {gradients!r}"
+        )
+    k = math.isqrt(gradients.spp) if isinstance(gradients.spp, int) and gradients.spp > 0 else 0
+    if k * k != gradients.spp:
+        raise ValueError(f"EdgeGradients.spp must be a perfect square, got {gradients.spp!r}")
+    if not gradients.capacity > 0:
+        raise ValueError(f"EdgeGradients.capacity must be > 0, got {gradients.capacity!r}")
+    if not (isinstance(gradients.iterations, int) and gradients.iterations >= 1):
+        raise ValueError(f"EdgeGradients.iterations must be >= 1, got {gradients.iterations!r}")
+    return gradients
 
 
 def _lattice_size(scene: Scene, edges: EdgeGradients) -> int:

@@ -127,9 +127,18 @@ def test_the_image_is_the_plain_image():
     )
 
 
-def test_bad_gradients_option_is_refused():
-    with pytest.raises(ValueError, match="gradients must be"):
-        rt.render(_moving_square(0.0), gradients="exact")
+@pytest.mark.parametrize(
+    "gradients, message",
+    [
+        ("exact", "gradients must be"),
+        (rt.EdgeGradients(spp=8), "spp must be a perfect square"),
+        (rt.EdgeGradients(capacity=0.0), "capacity must be > 0"),
+        (rt.EdgeGradients(iterations=0), "iterations must be >= 1"),
+    ],
+)
+def test_bad_gradients_options_are_refused(gradients, message):
+    with pytest.raises(ValueError, match=message):
+        rt.render(_moving_square(0.0), gradients=gradients)
 
 
 def test_check_gradients_compares_edges_with_the_pixel_integral(x64):
