@@ -171,12 +171,13 @@ class Crossings(eqx.Module):
     count: Array
 
 
-def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int) -> Crossings:
-    """The first differing nodes of every lattice segment, compacted into `capacity` slots."""
+def _first_differences(nodes: list[Node], seg_a, seg_b, branches: int):
+    """Candidate crossings: per level, a mask (nodes, segments) of the nodes whose signatures
+    first differ along each segment (ancestors alike) for the node's own hit, then one per
+    light for its shadow ray (the node's hit alike); and each mask's (level, light)."""
     n = nodes[0].level.active.shape[0]
-    S = seg_a.shape[0]
-    masks, meta = [], []  # meta: (level, light) of each block of candidates
-    alike = jnp.ones((1, S), bool)  # the ancestors of each node agree
+    masks, meta = [], []
+    alike = jnp.ones((1, seg_a.shape[0]), bool)  # the ancestors of each node agree
     for l, node in enumerate(nodes):
         m = node.level.active.shape[0] // n
 
@@ -200,6 +201,14 @@ def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int) ->
                 masks.append(alike & same & (obj_a >= 0) & differs)
                 meta.append((l, j))
         alike = jnp.tile(alike & same, (branches, 1))
+    return masks, meta
+
+
+def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int) -> Crossings:
+    """The first differing nodes of every lattice segment, compacted into `capacity` slots."""
+    n = nodes[0].level.active.shape[0]
+    S = seg_a.shape[0]
+    masks, meta = _first_differences(nodes, seg_a, seg_b, branches)
     sizes = np.array([x.size for x in masks])
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     flat = jnp.concatenate([x.ravel() for x in masks])
@@ -441,64 +450,86 @@ def _colours(world: World, camera, xy: Array, depth: int) -> Array:
     return replay(world, rays, search(world, rays, depth, capacity), xy.shape[0])
 
 
-def edge_term(scene, options, edges: EdgeGradients) -> tuple[Array, Array]:
-    """The boundary term (height, width, 3): value 0, derivative the boundary part of the
-    pixel integrals' (see the module docstring); and how many crossings the lattice had (if
-    more than the buffer held, `render` retries with a larger one)."""
+class EdgeFunction(eqx.Module):
+    """The edge function h of each crossing (no gradient in its fields): which candidate of
+    `_edge_values` it is (`kind`, (C,)) and the `sign` (C,) that makes it positive on a's side."""
+
+    crossings: Crossings
+    blocker: tuple | None
+    kind: Array
+    sign: Array
+    levels: int = eqx.field(static=True)
+
+    def __call__(self, world: World, camera, x: Array) -> Array:
+        """h (C,) at image points x (C, 2): differentiable in the world and the camera."""
+        values = _edge_values(world, camera, x, self.crossings, self.blocker, self.levels)[0]
+        return self.sign * jnp.take_along_axis(values, self.kind[:, None], axis=1)[:, 0]
+
+
+class Edges(eqx.Module):
+    """The edges a lattice found (no gradient), per crossing (C,): its edge function `h`, the
+    point `x` (C, 2) on the edge, the `weight` (C, 3) of its derivative, s (f+ - f-) /
+    (|h_x| + |h_y|) (0 where it counts for no pixel), its `pixel`, and the `count` of
+    crossings the lattice had."""
+
+    h: EdgeFunction
+    x: Array
+    weight: Array
+    pixel: Array
+    count: Array
+
+
+def find_edges(scene, options, edges: EdgeGradients) -> Edges:
+    """Steps 1-4 of the module docstring on `scene` (taken without gradient): the search side
+    of the term, as `_search.search` is of the image."""
+    scene = jax.lax.stop_gradient(scene)
     cam = scene.camera
-    fixed = jax.lax.stop_gradient(scene)
-    world = world_of(fixed, options.features, options.threshold, options.accelerate)
-    xy, (rows, cols), spacing = lattice(fixed.camera, edges.spp)
-    o, d = camera_rays(fixed.camera, xy)
+    world = world_of(scene, options.features, options.threshold, options.accelerate)
+    xy, (rows, cols), spacing = lattice(cam, edges.spp)
+    o, d = camera_rays(cam, xy)
     nodes = _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
     levels = len(nodes)
-    branches = _branches(world)
     capacity = max(1, math.ceil(edges.capacity * xy.shape[0]))
-    cr = _crossings(nodes, *_segments(rows, cols), branches, capacity)
+    cr = _crossings(nodes, *_segments(rows, cols), _branches(world), capacity)
     xa, xb = xy[cr.a], xy[cr.b]
     blocker = None
     if world.lights is not None and nodes[0].level.blocked is not None:
-        blocker = _blockers(
-            world, fixed.camera, jnp.where(cr.blocked_a[:, None], xa, xb), cr, levels
-        )
-    values = lambda w, c, x: _edge_values(w, c, x, cr, blocker, levels)
+        blocked_end = jnp.where(cr.blocked_a[:, None], xa, xb)
+        blocker = _blockers(world, cam, blocked_end, cr, levels)
     twice = jax.tree.map(lambda x: jnp.concatenate([x, x]) if x.ndim else x, cr)  # a, b at once
-    both = _edge_values(
-        world, fixed.camera, jnp.concatenate([xa, xb]), twice, _twice(blocker), levels
-    )
-    at_a, at_b = (
-        jax.tree.map(lambda x: x[:capacity], both),
-        jax.tree.map(lambda x: x[capacity:], both),
-    )
+    both = _edge_values(world, cam, jnp.concatenate([xa, xb]), twice, _twice(blocker), levels)
+    at_a = jax.tree.map(lambda x: x[:capacity], both)
+    at_b = jax.tree.map(lambda x: x[capacity:], both)
     kind, sign, valid = _choose(world, cr, at_a, at_b)
-    h = lambda w, c, x: sign * jnp.take_along_axis(values(w, c, x)[0], kind[:, None], 1)[:, 0]
+    h = EdgeFunction(cr, blocker, kind, sign, levels)
+    pick = lambda values: sign * jnp.take_along_axis(values[0], kind[:, None], axis=1)[:, 0]
     along = lambda u: xa + u[:, None] * (xb - xa)
-    h_a = sign * jnp.take_along_axis(at_a[0], kind[:, None], 1)[:, 0]
-    h_b = sign * jnp.take_along_axis(at_b[0], kind[:, None], 1)[:, 0]
-    root = _root(lambda u: h(world, fixed.camera, along(u)), h_a, h_b, edges.iterations)
+    root = _root(lambda u: h(world, cam, along(u)), pick(at_a), pick(at_b), edges.iterations)
     # the colours either side, SIDE of the segment away: the bracket's ends are as close to the
     # edge as rounding allows, where the renderer's own tests may fall either way
-    sides = jnp.concatenate(
-        [along(jnp.maximum(root - SIDE, 0.0)), along(jnp.minimum(root + SIDE, 1.0))]
-    )
-    colours = _colours(world, fixed.camera, sides, options.depth)
+    sides = [along(jnp.maximum(root - SIDE, 0.0)), along(jnp.minimum(root + SIDE, 1.0))]
+    colours = _colours(world, cam, jnp.concatenate(sides), options.depth)
     jump = colours[:capacity] - colours[capacity:]  # f+ - f-: a's side is h > 0
     x = along(root)
-    slope = lambda e: jax.jvp(
-        lambda x: h(world, fixed.camera, x), (x,), (jnp.broadcast_to(e, x.shape),)
-    )[1]
+    tangent = lambda e: jnp.broadcast_to(e, x.shape)
+    slope = lambda e: jax.jvp(lambda x: h(world, cam, x), (x,), (tangent(e),))[1]
     length = jnp.sum(jnp.abs(jax.vmap(slope)(jnp.eye(2, dtype=x.dtype))), axis=0)  # |h_x| + |h_y|
-    live = world_of(scene, options.features, options.threshold, False)
-    h_live = h(live, cam, x)
-    inside = (
-        valid & (x[:, 0] >= 0) & (x[:, 0] < cam.width) & (x[:, 1] >= 0) & (x[:, 1] < cam.height)
-    )
-    inside = inside & (length > 0) & jnp.isfinite(length)
-    weight = jnp.where(
-        inside[:, None], spacing * jump / jnp.where(inside, length, 1.0)[:, None], 0.0
-    )
-    term = jax.lax.stop_gradient(weight) * (h_live - jax.lax.stop_gradient(h_live))[:, None]
+    inside = (x[:, 0] >= 0) & (x[:, 0] < cam.width) & (x[:, 1] >= 0) & (x[:, 1] < cam.height)
+    counted = valid & inside & (length > 0) & jnp.isfinite(length)
+    weight = spacing * jump / jnp.where(counted, length, 1.0)[:, None]
     col = jnp.clip(jnp.floor(x[:, 0]), 0, cam.width - 1).astype(jnp.int32)
     row = jnp.clip(cam.height - 1 - jnp.floor(x[:, 1]), 0, cam.height - 1).astype(jnp.int32)
-    image = jnp.zeros((cam.height * cam.width, 3), term.dtype).at[row * cam.width + col].add(term)
-    return image.reshape(cam.height, cam.width, 3), cr.count
+    weight = jnp.where(counted[:, None], weight, 0.0)
+    return Edges(h, x, weight, row * cam.width + col, cr.count)
+
+
+def edge_term(scene, options, edges: EdgeGradients) -> tuple[Array, Array]:
+    """The boundary term (height, width, 3): value 0, derivative the boundary part of the
+    pixel integrals' (the module docstring); and how many crossings the lattice had (if more
+    than the buffer held, `render` retries with a larger one)."""
+    found = find_edges(scene, options, edges)
+    h = found.h(world_of(scene, options.features, options.threshold, False), scene.camera, found.x)
+    term = found.weight * (h - jax.lax.stop_gradient(h))[:, None]
+    cam = scene.camera
+    image = jnp.zeros((cam.height * cam.width, 3), term.dtype).at[found.pixel].add(term)
+    return image.reshape(cam.height, cam.width, 3), found.count
