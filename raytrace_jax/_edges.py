@@ -22,6 +22,7 @@ meets (object and face) and whether each of its shadow rays is blocked. Here (do
    normal speed is (dh/dtheta) / |grad h| (`edge_term`).
 """
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -53,12 +54,16 @@ class EdgeGradients(NamedTuple):
     - `spp`: lattice points per pixel that look for edges (a perfect square; the spacing is
       1 / sqrt(spp) pixels): edges closer than that to each other may be missed.
     - `capacity`: crossings held, as a fraction of the lattice points (more are retried).
-    - `iterations`: root-finding steps per crossing (each halves the bracket at least).
+    - `iterations`: root-finding steps per crossing (each pair halves the bracket at least).
+    - `rounds`: searches per segment: each after the first looks for another edge between
+      the last one found and the segment's far end (edges closer than the lattice spacing,
+      as near a refracting rim).
     """
 
     spp: int = 16
     capacity: float = 0.5
     iterations: int = 12
+    rounds: int = 2
 
 
 def lattice(camera, spp: int) -> tuple[Array, tuple[int, int], float]:
@@ -479,18 +484,38 @@ class Edges(eqx.Module):
     count: Array
 
 
-def find_edges(scene, options, edges: EdgeGradients) -> Edges:
+def find_edges(scene, options, edges: EdgeGradients) -> list[Edges]:
     """Steps 1-4 of the module docstring on `scene` (taken without gradient): the search side
-    of the term, as `_search.search` is of the image."""
+    of the term, as `_search.search` is of the image. Each of `edges.rounds` after the first
+    looks for further edges between each crossing found and its segment's far end."""
     scene = jax.lax.stop_gradient(scene)
     cam = scene.camera
     world = world_of(scene, options.features, options.threshold, options.accelerate)
     xy, (rows, cols), spacing = lattice(cam, edges.spp)
     o, d = camera_rays(cam, xy)
     nodes = _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
-    levels = len(nodes)
     capacity = max(1, math.ceil(edges.capacity * xy.shape[0]))
-    cr = _crossings(nodes, *_segments(rows, cols), _branches(world), capacity)
+    along = functools.partial(_on_segments, world, cam, spacing, edges, options.depth, capacity)
+    found, beyond, b = along(xy, nodes, *map(jnp.asarray, _segments(rows, cols)))
+    rounds = [found]
+    for _ in range(edges.rounds - 1):
+        o, d = camera_rays(cam, beyond)
+        more = _nodes(world, primary(o, d, jnp.arange(capacity), None), options.depth)
+        n = xy.shape[0]
+        seg_a = n + jnp.arange(capacity)
+        found, beyond, b = along(
+            jnp.concatenate([xy, beyond]), _join(nodes, more, n, capacity), seg_a, b
+        )
+        rounds.append(found)
+    return rounds
+
+
+def _on_segments(world, cam, spacing, edges, depth, capacity, xy, nodes, seg_a, seg_b):
+    """The first crossing of each segment (seg_a[i], seg_b[i]) of points xy whose signatures
+    are `nodes`, as `Edges`; and for a further round, the point just beyond each crossing
+    (its segment's far end where there is none) and that far end's index."""
+    levels = len(nodes)
+    cr = _crossings(nodes, seg_a, seg_b, _branches(world), capacity)
     xa, xb = xy[cr.a], xy[cr.b]
     blocker = None
     if world.lights is not None and nodes[0].level.blocked is not None:
@@ -508,7 +533,7 @@ def find_edges(scene, options, edges: EdgeGradients) -> Edges:
     # the colours either side, SIDE of the segment away: the bracket's ends are as close to the
     # edge as rounding allows, where the renderer's own tests may fall either way
     sides = [along(jnp.maximum(root - SIDE, 0.0)), along(jnp.minimum(root + SIDE, 1.0))]
-    colours = _colours(world, cam, jnp.concatenate(sides), options.depth)
+    colours = _colours(world, cam, jnp.concatenate(sides), depth)
     jump = colours[:capacity] - colours[capacity:]  # f+ - f-: a's side is h > 0
     x = along(root)
     tangent = lambda e: jnp.broadcast_to(e, x.shape)
@@ -520,16 +545,48 @@ def find_edges(scene, options, edges: EdgeGradients) -> Edges:
     col = jnp.clip(jnp.floor(x[:, 0]), 0, cam.width - 1).astype(jnp.int32)
     row = jnp.clip(cam.height - 1 - jnp.floor(x[:, 1]), 0, cam.height - 1).astype(jnp.int32)
     weight = jnp.where(counted[:, None], weight, 0.0)
-    return Edges(h, x, weight, row * cam.width + col, cr.count)
+    beyond = jnp.where(valid[:, None], sides[1], xb)  # no crossing: the far end, alike to itself
+    found = Edges(h, x, weight, row * cam.width + col, cr.count)
+    return found, beyond, cr.b
+
+
+def _join(nodes: list[Node], more: list[Node], n: int, c: int) -> list[Node]:
+    """The signatures of n points then c more, level by level, in the layout of `_nodes`."""
+
+    def join(x, y, axis=0):
+        m = x.shape[axis] // n
+        x = x.reshape(*x.shape[:axis], m, n, *x.shape[axis + 1 :])
+        y = y.reshape(*y.shape[:axis], m, c, *y.shape[axis + 1 :])
+        z = jnp.concatenate([x, y], axis=axis + 1)
+        return z.reshape(*z.shape[:axis], m * (n + c), *z.shape[axis + 2 :])
+
+    joined = []
+    for a, b in zip(nodes, more):
+        la, lb = a.level, b.level
+        per_light = lambda x, y: None if x is None else join(x, y, axis=1)
+        level = Level(
+            join(la.active, lb.active),
+            join(la.hit, lb.hit),
+            join(la.group, lb.group),
+            join(la.item, lb.item),
+            per_light(la.blocked, lb.blocked),
+            per_light(la.crossed, lb.crossed),
+            None,
+        )
+        joined.append(Node(level, join(a.object, b.object), join(a.face, b.face)))
+    return joined
 
 
 def edge_term(scene, options, edges: EdgeGradients) -> tuple[Array, Array]:
     """The boundary term (height, width, 3): value 0, derivative the boundary part of the
-    pixel integrals' (the module docstring); and how many crossings the lattice had (if more
-    than the buffer held, `render` retries with a larger one)."""
-    found = find_edges(scene, options, edges)
-    h = found.h(world_of(scene, options.features, options.threshold, False), scene.camera, found.x)
-    term = found.weight * (h - jax.lax.stop_gradient(h))[:, None]
+    pixel integrals' (the module docstring); and the most crossings a round of the search had
+    (if more than the buffer held, `render` retries with a larger one)."""
+    live = world_of(scene, options.features, options.threshold, False)
     cam = scene.camera
-    image = jnp.zeros((cam.height * cam.width, 3), term.dtype).at[found.pixel].add(term)
-    return image.reshape(cam.height, cam.width, 3), found.count
+    image = jnp.zeros((cam.height * cam.width, 3), live.eps.dtype)
+    rounds = find_edges(scene, options, edges)
+    for found in rounds:
+        h = found.h(live, cam, found.x)
+        image = image.at[found.pixel].add(found.weight * (h - jax.lax.stop_gradient(h))[:, None])
+    count = functools.reduce(jnp.maximum, [found.count for found in rounds])
+    return image.reshape(cam.height, cam.width, 3), count

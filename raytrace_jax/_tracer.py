@@ -317,8 +317,10 @@ def _edge_settings(gradients) -> EdgeGradients | None:
         raise ValueError(f"EdgeGradients.spp must be a perfect square, got {gradients.spp!r}")
     if not gradients.capacity > 0:
         raise ValueError(f"EdgeGradients.capacity must be > 0, got {gradients.capacity!r}")
-    if not (isinstance(gradients.iterations, int) and gradients.iterations >= 1):
-        raise ValueError(f"EdgeGradients.iterations must be >= 1, got {gradients.iterations!r}")
+    for name in ("iterations", "rounds"):
+        value = getattr(gradients, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"EdgeGradients.{name} must be an integer >= 1, got {value!r}")
     return gradients
 
 

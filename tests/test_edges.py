@@ -133,7 +133,8 @@ def test_the_image_is_the_plain_image():
         ("exact", "gradients must be"),
         (rt.EdgeGradients(spp=8), "spp must be a perfect square"),
         (rt.EdgeGradients(capacity=0.0), "capacity must be > 0"),
-        (rt.EdgeGradients(iterations=0), "iterations must be >= 1"),
+        (rt.EdgeGradients(iterations=0), "iterations must be an integer >= 1"),
+        (rt.EdgeGradients(rounds=0), "rounds must be an integer >= 1"),
     ],
 )
 def test_bad_gradients_options_are_refused(gradients, message):
