@@ -164,6 +164,7 @@ def test_check_gradients_compares_edges_with_the_pixel_integral(x64):
     assert plain.ad == 0.0 and not plain.passed
 
 
+@pytest.mark.slow  # ~55 s: four compilations of the same term
 def test_grad_jvp_vmap_and_jit_agree(x64):
     """The term composes: reverse and forward mode, under vmap over parameters and under jit."""
     loss = _loss(_moving_square, EDGES)
