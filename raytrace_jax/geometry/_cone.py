@@ -49,6 +49,45 @@ def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
     return t, jnp.concatenate([side_n, jnp.stack(cap_n)])
 
 
+def _frustum_margin(o, d, height, r0, r1, capped):
+    """The edge function of `AbstractShape.margin` for the frustum: the line meets the side
+    within z in [0, height] (discriminant > 0 and a root's z in range), or crosses a cap disc
+    (r^2 - x^2 - y^2 > 0 on the cap's plane); the max of the pieces (a min within the side's)."""
+    k = (r1 - r0) / height
+    r_o = r0 + k * o[2]
+    a = d[0] ** 2 + d[1] ** 2 - (k * d[2]) ** 2
+    b = o[0] * d[0] + o[1] * d[1] - k * r_o * d[2]
+    c = o[0] ** 2 + o[1] ** 2 - r_o**2
+    disc = b * b - a * c
+    q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
+    in_range = []
+    for t in (safe_div(q, a, INF), safe_div(c, q, INF)):
+        z = o[2] + jnp.where(jnp.isfinite(t), t, 0.0) * d[2]
+        in_range.append(jnp.where(jnp.isfinite(t), jnp.minimum(z, height - z), -INF))
+    margin = jnp.minimum(disc, jnp.maximum(*in_range))
+    for z, r in ((0.0, r0), (height, r1)):
+        t = safe_div(z - o[2], d[2])
+        x, y = o[0] + t * d[0], o[1] + t * d[1]
+        cap = jnp.where(d[2] != 0, r * r - x * x - y * y, -INF)
+        margin = jnp.where(capped, jnp.maximum(margin, cap), margin)
+    return jnp.where(jnp.isfinite(margin), margin, -1.0)
+
+
+def _frustum_face(n):
+    """0: the side; 1, 2: the caps at z = 0 and z = height (normals (0, 0, -1) and (0, 0, 1))."""
+    on_cap = (n[0] == 0) & (n[1] == 0) & (n[2] != 0)
+    return jnp.where(on_cap, jnp.where(n[2] > 0, 2, 1), 0).astype(jnp.int32)
+
+
+def _frustum_face_edge(o, d, height, r0, r1, fa, fb):
+    """r^2 - x^2 - y^2 on the plane of the cap among faces fa, fb: 0 on its rim."""
+    top = jnp.maximum(fa, fb) == 2
+    z, r = jnp.where(top, height, 0.0), jnp.where(top, r1, r0)
+    t = safe_div(z - o[2], d[2])
+    x, y = o[0] + t * d[0], o[1] + t * d[1]
+    return r * r - x * x - y * y
+
+
 def _uncapped(params: tuple):
     """Whether an object encloses no volume: no caps (`capped` is its last parameter)."""
     return ~params[-1]
@@ -80,6 +119,19 @@ class Cylinder(AbstractShape):
         (capped,) = params
         one = jnp.ones((), o.dtype)
         return _frustum_candidates(o, d, one, one, one, capped)
+
+    @staticmethod
+    def margin(params: tuple, o, d):
+        (capped,) = params
+        one = jnp.ones((), o.dtype)
+        return _frustum_margin(o, d, one, one, one, capped)
+
+    face = staticmethod(_frustum_face)
+
+    @staticmethod
+    def face_edge(params: tuple, o, d, fa, fb):
+        one = jnp.ones((), o.dtype)
+        return _frustum_face_edge(o, d, one, one, one, fa, fb)
 
 
 class Cone(AbstractShape):
@@ -139,6 +191,18 @@ class Cone(AbstractShape):
     def candidates(params: tuple, o, d):
         height, r0, r1, normal_z, capped = params
         return _frustum_candidates(o, d, height, r0, r1, capped, normal_z)
+
+    @staticmethod
+    def margin(params: tuple, o, d):
+        height, r0, r1, _, capped = params
+        return _frustum_margin(o, d, height, r0, r1, capped)
+
+    face = staticmethod(_frustum_face)
+
+    @staticmethod
+    def face_edge(params: tuple, o, d, fa, fb):
+        height, r0, r1 = params[:3]
+        return _frustum_face_edge(o, d, height, r0, r1, fa, fb)
 
     def reach(self):
         return jnp.maximum(self.height, jnp.maximum(self.bottom_radius, self.top_radius))
