@@ -3,6 +3,7 @@ integral's derivative, checked against analytic derivatives of moving edges."""
 
 import math
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -176,3 +177,30 @@ def test_grad_jvp_vmap_and_jit_agree(x64):
     np.testing.assert_allclose(
         [batched[1], forward, jitted], float(jax.grad(loss)(xs[1])), rtol=1e-12
     )
+
+
+def _lit_frustum(kind):
+    place = rt.translate(0.1, -0.3, 0.0) @ rt.rotate((1, 0, 0), -1.0) @ rt.rotate((0, 0, 1), 0.3)
+    place = place @ rt.scale(0.5, 0.5, 0.6)
+    material = rt.Material(diffuse=0.7, ambient=0.2)
+    if kind == "cylinder":
+        shape = rt.Cylinder(material, place)
+    else:
+        shape = rt.Cone(material, place, bottom_radius=1.0, top_radius=0.3)
+    camera = rt.Camera((0, 0, DIST), look_at=(0, 0, 0), width=N, height=N, fov=FOV)
+    return rt.Scene(camera, (shape,), (rt.PointLight((1.0, 3.0, 3.0), 1.0),), ambient=1.0)
+
+
+@pytest.mark.parametrize("kind", ["cylinder", pytest.param("cone", marks=pytest.mark.slow)])
+def test_frustum_outlines_and_rims_have_boundary_terms(x64, kind):
+    """A lit capped cylinder (cone) seen at an angle: its outline (side lines, cap ellipses) and
+    the rim between side and cap (a colour edge within the shape) move with the field of view;
+    the edge-aware derivative agrees with differences of the pixel integral, plain AD does not."""
+    loss = lambda image: jnp.sum(image * RAMP)
+    where = lambda s: (s.camera.fov,)
+    scene = _lit_frustum(kind)
+    (edges,) = rt.check_gradients(scene, where, loss=loss, gradients=EDGES, spp=16)
+    assert edges.passed and not edges.step_dependent, str(edges)
+    at = lambda fov: eqx.tree_at(where, scene, (fov,))
+    plain = jax.grad(lambda fov: loss(rt.render(at(fov), spp=16)))(scene.camera.fov)
+    assert abs(float(plain) - edges.fd) > 0.2 * abs(edges.fd)
