@@ -191,7 +191,8 @@ def _lit_frustum(kind):
     return rt.Scene(camera, (shape,), (rt.PointLight((1.0, 3.0, 3.0), 1.0),), ambient=1.0)
 
 
-@pytest.mark.parametrize("kind", ["cylinder", pytest.param("cone", marks=pytest.mark.slow)])
+@pytest.mark.slow  # ~80 s each, most of it compiling
+@pytest.mark.parametrize("kind", ["cylinder", "cone"])
 def test_frustum_outlines_and_rims_have_boundary_terms(x64, kind):
     """A lit capped cylinder (cone) seen at an angle: its outline (side lines, cap ellipses) and
     the rim between side and cap (a colour edge within the shape) move with the field of view;
