@@ -296,47 +296,35 @@ def _chain(world: World, camera, xy: Array, cr: Crossings, levels: int):
     return jax.lax.scan(step, rays, (jnp.arange(levels), found, branch))[1]
 
 
-def _margin_on(world: World, group, item, o, d) -> tuple[Array, Array]:
-    """The outline margin (C,) of item `item` of group `group` along the lines (o, d), and
-    whether its kind has one."""
+def _on_items(world: World, edge_function, group, item, o, d, *extra):
+    """`edge_function(kind)(params, o, d, *extra)` (C,) on each line's item (`group`, `item`),
+    in the item's object space (world space for triangles), and where the kind has it."""
     value = jnp.zeros(o.shape[0], o.dtype)
     known = jnp.zeros(o.shape[0], bool)
     for gi, g in enumerate(world.groups):
-        if g.shape.margin is None:
+        function = edge_function(g.shape)
+        if function is None:
             continue
         chosen = group == gi
         it = jnp.where(chosen, item, 0)
         params = jax.tree.map(lambda x: x[it], g.params)
-        if g.world_to_object is None:
-            m = jax.vmap(g.shape.margin)(params, o, d)
-        else:
-            m = jax.vmap(lambda p, w, o, d: _local_margin(g, p, w, o, d))(
-                params, g.world_to_object[it], o, d
-            )
-        value = jnp.where(chosen, m, value)
+        local_o, local_d = o, d
+        if g.world_to_object is not None:
+            w2o = g.world_to_object[it]
+            local_o, local_d = transform_point(w2o, o), transform_vector(w2o, d)
+        value = jnp.where(chosen, jax.vmap(function)(params, local_o, local_d, *extra), value)
         known = known | chosen
     return value, known
 
 
-def _local_margin(g, params, w2o, o, d):
-    return g.shape.margin(params, transform_point(w2o, o), transform_vector(w2o, d))
+def _margin_on(world: World, group, item, o, d) -> tuple[Array, Array]:
+    """The outline margin (C,) of each line's item, and whether its kind has one."""
+    return _on_items(world, lambda kind: kind.margin, group, item, o, d)
 
 
 def _face_edge_on(world: World, group, item, o, d, fa, fb) -> tuple[Array, Array]:
-    """`face_edge` (C,) between faces fa and fb of the items, and whether the kind has one."""
-    value = jnp.zeros(o.shape[0], o.dtype)
-    known = jnp.zeros(o.shape[0], bool)
-    for gi, g in enumerate(world.groups):
-        if g.shape.face_edge is None:
-            continue
-        chosen = group == gi
-        it = jnp.where(chosen, item, 0)
-        w2o = g.world_to_object[it]
-        lo, ld = jax.vmap(transform_point)(w2o, o), jax.vmap(transform_vector)(w2o, d)
-        params = jax.tree.map(lambda x: x[it], g.params)
-        value = jnp.where(chosen, jax.vmap(g.shape.face_edge)(params, lo, ld, fa, fb), value)
-        known = known | chosen
-    return value, known
+    """`face_edge` (C,) between faces fa and fb of each line's item, and whether it has one."""
+    return _on_items(world, lambda kind: kind.face_edge, group, item, o, d, fa, fb)
 
 
 def _edge_values(world: World, camera, xy: Array, cr: Crossings, blocker, levels: int):
