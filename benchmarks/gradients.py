@@ -83,7 +83,9 @@ def forward_and_gradient(scene: rt.Scene, depth: int) -> dict:
 
 def main(sizes, depth, out: Path):
     rows = []
-    print(f"{jax.devices()[0].device_kind}, {jax.device_count()} device(s); showcase, depth {depth}")
+    print(
+        f"{jax.devices()[0].device_kind}, {jax.device_count()} device(s); showcase, depth {depth}"
+    )
     print(
         "| size | forward s | gradient s (ratio) | gradient on a kept search s (ratio) | "
         "compile s: forward / gradient | MB: forward / gradient (ratio) |"
