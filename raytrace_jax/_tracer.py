@@ -284,7 +284,7 @@ def render(
     # one program: the search and the replay of its record (an overflow reruns it)
     call = lambda options: _render(scene, _one_level(options), spp, mesh)
     image = run_with_retry(call, options, key)
-    if edges is None:
+    if edges is None or not scene.objects:  # no object: no edge
         return image
     while True:  # a crossing buffer that overflowed is retried, as the ray buffer is
         term, count = _edge_term(scene, options, edges)

@@ -119,6 +119,11 @@ def test_edge_gradients_are_finite_in_hard_cases():
     assert all(np.isfinite(float(g)) for g in grads)
 
 
+def test_an_empty_scene_has_no_edges():
+    scene = rt.Scene(rt.Camera((0, 0, 3), width=4, height=4), (), (), background=0.5)
+    np.testing.assert_array_equal(rt.render(scene, gradients="edges"), 0.5)
+
+
 def test_the_image_is_the_plain_image():
     scene = _moving_square(
         0.1, z=1.5, others=(rt.Square(rt.Material(reflective=1.0), rt.scale(6.0)),)
