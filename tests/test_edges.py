@@ -210,3 +210,30 @@ def test_frustum_outlines_and_rims_have_boundary_terms(x64, kind):
     at = lambda fov: eqx.tree_at(where, scene, (fov,))
     plain = jax.grad(lambda fov: loss(rt.render(at(fov), spp=16)))(scene.camera.fov)
     assert abs(float(plain) - edges.fd) > 0.2 * abs(edges.fd)
+
+
+@pytest.mark.slow  # ~60 s
+def test_a_mesh_outline_through_its_bvh(x64):
+    """An emissive icosphere (320 triangles: searched through the BVH) moved sideways: the
+    outline's term, from the triangles' smallest barycentric coordinate, agrees with
+    differences of the pixel integral (measured -3.6%); plain AD is 0."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(2)
+
+    def scene(x):
+        place = rt.translate(x, 0.0, 0.0) @ rt.scale(0.6)
+        mesh = rt.TriangleMesh(
+            np.asarray(sphere.vertices),
+            np.asarray(sphere.faces),
+            material=rt.Material(emissive=GLOW),
+            transform=place,
+        )
+        camera = rt.Camera((0, 0, DIST), look_at=(0, 0, 0), width=N, height=N, fov=FOV)
+        return rt.Scene(camera, (mesh,), ())
+
+    loss = lambda x, g="plain", spp=1: jnp.sum(rt.render(scene(x), gradients=g, spp=spp) * RAMP)
+    x = jnp.asarray(0.1)
+    fd = (loss(x + 0.01, spp=1024) - loss(x - 0.01, spp=1024)) / 0.02
+    assert float(jax.grad(loss)(x)) == 0.0
+    assert abs(float(jax.grad(loss)(x, EDGES)) / float(fd) - 1) < 0.05
