@@ -17,19 +17,40 @@ from .._validate import check_positive, concrete, float_array
 from ._shape import INF, AbstractShape, first_valid, init_shape
 
 
-def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
-    """Side roots of A t^2 + 2 B t + C = 0 in the cancellation-free form (t = q / A, C / q, which
-    also gives the single root -C / 2B when A = 0), then the two cap discs. The side normal is the
-    gradient (x, y, -k r(z)), its z term scaled by `normal_z`."""
+def _side_roots(o, d, height, r0, r1):
+    """The side x^2 + y^2 = r(z)^2 against the line: k = dr/dz, the discriminant of
+    A t^2 + 2 B t + C = 0 and its roots (2,) in the cancellation-free form (t = q / A, C / q,
+    which also gives the single root -C / 2B when A = 0; inf where one does not exist)."""
     k = (r1 - r0) / height
     r_o = r0 + k * o[2]
     a = d[0] ** 2 + d[1] ** 2 - (k * d[2]) ** 2
     b = o[0] * d[0] + o[1] * d[1] - k * r_o * d[2]
     c = o[0] ** 2 + o[1] ** 2 - r_o**2
     disc = b * b - a * c
-    side_hit = disc > 0
     q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
-    side_t = jnp.stack([safe_div(q, a, INF), safe_div(c, q, INF)])
+    return k, disc, jnp.stack([safe_div(q, a, INF), safe_div(c, q, INF)])
+
+
+def _cap_plane(o, d, z):
+    """Where the line meets the plane z (t, inf if parallel to it), and x, y there."""
+    t = safe_div(z - o[2], d[2], INF)
+    finite = jnp.where(jnp.isfinite(t), t, 0.0)
+    return t, o[0] + finite * d[0], o[1] + finite * d[1]
+
+
+def _rim(o, d, z, r):
+    """r^2 - x^2 - y^2 where the line meets the plane z: > 0 inside the disc of radius r, 0 on
+    its rim; -inf for a line parallel to the plane."""
+    t, x, y = _cap_plane(o, d, z)
+    return jnp.where(jnp.isfinite(t), r * r - x * x - y * y, -INF)
+
+
+def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
+    """Side roots of A t^2 + 2 B t + C = 0 in the cancellation-free form (t = q / A, C / q, which
+    also gives the single root -C / 2B when A = 0), then the two cap discs. The side normal is the
+    gradient (x, y, -k r(z)), its z term scaled by `normal_z`."""
+    k, disc, side_t = _side_roots(o, d, height, r0, r1)
+    side_hit = disc > 0
     side_z = o[2] + jnp.where(jnp.isfinite(side_t), side_t, 0.0) * d[2]
     side_ok = side_hit & jnp.isfinite(side_t) & (side_z >= 0) & (side_z <= height)
     side_t = first_valid(side_ok, side_t)
@@ -39,9 +60,7 @@ def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
 
     cap_t, cap_n = [], []
     for z, r, sign in ((0.0, r0, -1.0), (height, r1, 1.0)):
-        t = safe_div(z - o[2], d[2], INF)
-        tt = jnp.where(jnp.isfinite(t), t, 0.0)
-        x, y = o[0] + tt * d[0], o[1] + tt * d[1]
+        t, x, y = _cap_plane(o, d, z)
         ok = capped & jnp.isfinite(t) & (x * x + y * y <= r * r)
         cap_t.append(first_valid(ok, t))
         cap_n.append(jnp.stack([0.0 * x, 0.0 * x, sign + 0.0 * x]))
@@ -53,23 +72,12 @@ def _frustum_margin(o, d, height, r0, r1, capped):
     """The edge function of `AbstractShape.margin` for the frustum: the line meets the side
     within z in [0, height] (discriminant > 0 and a root's z in range), or crosses a cap disc
     (r^2 - x^2 - y^2 > 0 on the cap's plane); the max of the pieces (a min within the side's)."""
-    k = (r1 - r0) / height
-    r_o = r0 + k * o[2]
-    a = d[0] ** 2 + d[1] ** 2 - (k * d[2]) ** 2
-    b = o[0] * d[0] + o[1] * d[1] - k * r_o * d[2]
-    c = o[0] ** 2 + o[1] ** 2 - r_o**2
-    disc = b * b - a * c
-    q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
-    in_range = []
-    for t in (safe_div(q, a, INF), safe_div(c, q, INF)):
-        z = o[2] + jnp.where(jnp.isfinite(t), t, 0.0) * d[2]
-        in_range.append(jnp.where(jnp.isfinite(t), jnp.minimum(z, height - z), -INF))
-    margin = jnp.minimum(disc, jnp.maximum(*in_range))
+    _, disc, roots = _side_roots(o, d, height, r0, r1)
+    z = o[2] + jnp.where(jnp.isfinite(roots), roots, 0.0) * d[2]
+    in_range = jnp.where(jnp.isfinite(roots), jnp.minimum(z, height - z), -INF)
+    margin = jnp.minimum(disc, jnp.maximum(in_range[0], in_range[1]))
     for z, r in ((0.0, r0), (height, r1)):
-        t = safe_div(z - o[2], d[2])
-        x, y = o[0] + t * d[0], o[1] + t * d[1]
-        cap = jnp.where(d[2] != 0, r * r - x * x - y * y, -INF)
-        margin = jnp.where(capped, jnp.maximum(margin, cap), margin)
+        margin = jnp.where(capped, jnp.maximum(margin, _rim(o, d, z, r)), margin)
     return jnp.where(jnp.isfinite(margin), margin, -1.0)
 
 
@@ -82,10 +90,7 @@ def _frustum_face(n):
 def _frustum_face_edge(o, d, height, r0, r1, fa, fb):
     """r^2 - x^2 - y^2 on the plane of the cap among faces fa, fb: 0 on its rim."""
     top = jnp.maximum(fa, fb) == 2
-    z, r = jnp.where(top, height, 0.0), jnp.where(top, r1, r0)
-    t = safe_div(z - o[2], d[2])
-    x, y = o[0] + t * d[0], o[1] + t * d[1]
-    return r * r - x * x - y * y
+    return _rim(o, d, jnp.where(top, height, 0.0), jnp.where(top, r1, r0))
 
 
 def _uncapped(params: tuple):
