@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array
-from ._intersect import _local, _nearest, closest, hit_on
+from ._intersect import closest, hit_on, object_space_hit
 from ._level import Rays, World, primary, relative_index, spawn, surface, world_of
 from ._math import safe_div, safe_normalize, snell_discriminant, transform_point, transform_vector
 from ._replay import replay
@@ -81,6 +81,12 @@ def lattice(camera, spp: int) -> tuple[Array, tuple[int, int], float]:
     return jnp.asarray(xy, camera.position.dtype), (rows, cols), 1.0 / k
 
 
+def crossing_slots(camera, edges: EdgeGradients) -> int:
+    """Crossings a round holds: `edges.capacity` times the lattice's points."""
+    k = math.isqrt(edges.spp)
+    return max(1, math.ceil(edges.capacity * (camera.width * k + 2) * (camera.height * k + 2)))
+
+
 def camera_rays(camera, xy: Array) -> tuple[Array, Array]:
     """The primary rays (origins, unit directions; (n, 3)) through image points xy (n, 2)."""
     look, u, v = camera.frame()
@@ -106,13 +112,7 @@ def _face_on(world: World, found, o, d, tmin) -> Array:
         if g.shape.face is None:
             continue
         chosen = mask & (group == gi)
-        it = jnp.where(chosen, item, 0)
-        params = jax.tree.map(lambda x: x[it], g.params)
-        t, n = jax.vmap(lambda p, m, o, d: _local(g, p, m, o, d))(
-            params, g.world_to_object[it], o, d
-        )
-        j = _nearest(t, tmin)[1]
-        n = jnp.take_along_axis(n, j[:, None, None], axis=1)[:, 0]
+        n = object_space_hit(g, jnp.where(chosen, item, 0), o, d, tmin)[1]
         face = jnp.where(chosen, jax.vmap(g.shape.face)(n), face)
     return face
 
@@ -482,7 +482,7 @@ def find_edges(scene, options, edges: EdgeGradients) -> list[Edges]:
     xy, (rows, cols), spacing = lattice(cam, edges.spp)
     o, d = camera_rays(cam, xy)
     nodes = _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
-    capacity = max(1, math.ceil(edges.capacity * xy.shape[0]))
+    capacity = crossing_slots(cam, edges)
     along = functools.partial(_on_segments, world, cam, spacing, edges, options.depth, capacity)
     found, beyond, b = along(xy, nodes, *map(jnp.asarray, _segments(rows, cols)))
     rounds = [found]
@@ -565,16 +565,28 @@ def _join(nodes: list[Node], more: list[Node], n: int, c: int) -> list[Node]:
     return joined
 
 
-def edge_term(scene, options, edges: EdgeGradients) -> tuple[Array, Array]:
+OVERFLOW = (
+    "edge crossing buffer overflow under a transformation: pass "
+    "gradients=EdgeGradients(capacity=...) larger"
+)
+
+
+def edge_term(scene, options, edges: EdgeGradients, strict: bool = False):
     """The boundary term (height, width, 3): value 0, derivative the boundary part of the
     pixel integrals' (the module docstring); and the most crossings a round of the search had
-    (if more than the buffer held, `render` retries with a larger one)."""
+    (if more than the buffer held, `render` retries with a larger one). `strict` (under a
+    transformation, where nothing can be retried) raises on an overflow instead, through the
+    weights, which the derivative reads (a check on the term's value, 0, is pruned from a
+    gradient)."""
     live = world_of(scene, options.features, options.threshold, False)
     cam = scene.camera
     image = jnp.zeros((cam.height * cam.width, 3), live.eps.dtype)
     rounds = find_edges(scene, options, edges)
-    for found in rounds:
-        h = found.h(live, cam, found.x)
-        image = image.at[found.pixel].add(found.weight * (h - jax.lax.stop_gradient(h))[:, None])
     count = functools.reduce(jnp.maximum, [found.count for found in rounds])
+    for found in rounds:
+        weight = found.weight
+        if strict:
+            weight = eqx.error_if(weight, count > crossing_slots(cam, edges), OVERFLOW)
+        h = found.h(live, cam, found.x)
+        image = image.at[found.pixel].add(weight * (h - jax.lax.stop_gradient(h))[:, None])
     return image.reshape(cam.height, cam.width, 3), count

@@ -228,15 +228,21 @@ def _closest_item(group: Group, o, d, tmin, tmax=None, only=None) -> tuple[Array
     return jnp.where(t < far, t, INF), item
 
 
-def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
-    """Recompute t (n,) and the unit world normal (n, 3) on the chosen item of each ray."""
+def object_space_hit(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
+    """t (n,) and the normal (n, 3) in the item's own space (not normalised) of each ray on
+    its chosen item."""
     params = jax.tree.map(lambda x: x[item], group.params)
     w2o = None if group.world_to_object is None else group.world_to_object[item]
     t, n = jax.vmap(lambda p, m, o, d: _local(group, p, m, o, d))(params, w2o, o, d)
     t, j = _nearest(t, tmin)
-    n = sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
-    if w2o is not None:
-        n = transform_normal(w2o, n)
+    return t, sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
+
+
+def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
+    """Recompute t (n,) and the unit world normal (n, 3) on the chosen item of each ray."""
+    t, n = object_space_hit(group, item, o, d, tmin)
+    if group.world_to_object is not None:
+        n = transform_normal(group.world_to_object[item], n)
     return t, safe_normalize(n)
 
 

@@ -24,7 +24,7 @@ from jax.sharding import Mesh
 
 from ._custom_types import Array, Float, Image
 from ._devices import device_mesh, map_batch
-from ._edges import EdgeGradients, edge_term
+from ._edges import EdgeGradients, crossing_slots, edge_term
 from ._level import Rays, primary, world_of
 from ._math import safe_normalize
 from ._replay import replay as replay_levels
@@ -288,17 +288,13 @@ def render(
         return image
     while True:  # a crossing buffer that overflowed is retried, as the ray buffer is
         term, count = _edge_term(scene, options, edges)
-        if isinstance(count, jax.core.Tracer):
-            term = eqx.error_if(
-                term,
-                count > edges.capacity * _lattice_size(scene, edges),
-                "edge crossing buffer overflow under a transformation: pass "
-                "gradients=EdgeGradients(capacity=...) larger",
-            )
+        if isinstance(count, jax.core.Tracer):  # under jit/vmap: no retry, an overflow raises
+            term = _edge_term(scene, options, edges, strict=True)[0]
             break
-        if int(count) <= math.ceil(edges.capacity * _lattice_size(scene, edges)):
+        slots = crossing_slots(scene.camera, edges)
+        if int(count) <= slots:
             break
-        edges = edges._replace(capacity=2.0 * int(count) / _lattice_size(scene, edges))
+        edges = edges._replace(capacity=2.0 * edges.capacity * int(count) / slots)
     return image + term
 
 
@@ -324,12 +320,7 @@ def _edge_settings(gradients) -> EdgeGradients | None:
     return gradients
 
 
-def _lattice_size(scene: Scene, edges: EdgeGradients) -> int:
-    k = math.isqrt(edges.spp)
-    return (scene.camera.width * k + 2) * (scene.camera.height * k + 2)
-
-
-_edge_term = jax.jit(edge_term, static_argnames=("options", "edges"))
+_edge_term = jax.jit(edge_term, static_argnames=("options", "edges", "strict"))
 
 
 def _prepared(scene, depth, spp, capacity, threshold, accelerate, devices):

@@ -104,7 +104,6 @@ def test_edge_gradients_are_finite_in_hard_cases():
     """Grazing silhouettes, total internal reflection inside a glass box and edges seen
     through it: every gradient finite (float32)."""
     box = rt.Box(rt.Material(transmissive=0.9, index=2.4), rt.rotate((1, 1, 0), 0.7))
-    ball = rt.Sphere(rt.Material(diffuse=0.7), center=(0.0, 0.0, -2.0), radius=1.0)
     camera = rt.Camera((0, 0, 3), width=10, height=10)
     light = rt.PointLight((1.0, 2.0, 3.0), 1.0)
 
@@ -114,9 +113,20 @@ def test_edge_gradients_are_finite_in_hard_cases():
         scene = rt.Scene(camera, (box_, moved), (light,))
         return jnp.sum(rt.render(scene, depth=4, gradients="edges") ** 2)
 
-    del ball
     grads = jax.grad(loss, argnums=(0, 1))(jnp.asarray(2.4), jnp.asarray(0.3))
     assert all(np.isfinite(float(g)) for g in grads)
+
+
+def test_a_crossing_buffer_too_small_is_retried_outside_jit_and_refused_inside(x64):
+    """Two crossing slots cannot hold the square's ~60: eagerly the search is rerun with a
+    larger buffer (the same gradient as the default); under jit it cannot be, and raises."""
+    tiny = EDGES._replace(capacity=1e-6)
+    x = jnp.asarray(0.13)
+    np.testing.assert_allclose(
+        jax.grad(_loss(_moving_square, tiny))(x), jax.grad(_loss(_moving_square, EDGES))(x)
+    )
+    with pytest.raises(Exception, match="edge crossing buffer overflow"):
+        jax.jit(jax.grad(_loss(_moving_square, tiny)))(x)
 
 
 def test_an_empty_scene_has_no_edges():
