@@ -286,10 +286,16 @@ def render(
     image = run_with_retry(call, options, key)
     if edges is None or not scene.objects:  # no object: no edge
         return image
+    # under jit/vmap (leaves traced even without gradient) nothing can be retried: an overflow
+    # raises; stop_gradient makes eager jax.grad's leaves concrete, where retries work
+    traced = any(
+        isinstance(jax.lax.stop_gradient(x), jax.core.Tracer) for x in jax.tree.leaves(scene)
+    )
     while True:  # a crossing buffer that overflowed is retried, as the ray buffer is
-        term, count = _edge_term(scene, options, edges)
-        if isinstance(count, jax.core.Tracer):  # under jit/vmap: no retry, an overflow raises
-            term = _edge_term(scene, options, edges, strict=True)[0]
+        term, count = _edge_term(scene, options, edges, strict=traced)
+        if isinstance(count, jax.core.Tracer):
+            if not traced:  # a concrete scene closed over by jit: trace it again with the check
+                term = _edge_term(scene, options, edges, strict=True)[0]
             break
         slots = crossing_slots(scene.camera, edges)
         if int(count) <= slots:
