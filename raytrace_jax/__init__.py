@@ -7,6 +7,9 @@ from ._conventions import LECTURE as LECTURE
 from ._conventions import UT2026 as UT2026
 from ._conventions import Conventions as Conventions
 from ._edges import EdgeGradients as EdgeGradients
+from ._fit import FitResult as FitResult
+from ._fit import FitStep as FitStep
+from ._fit import fit as fit
 from ._gradcheck import GradientCheck as GradientCheck
 from ._gradcheck import check_gradients as check_gradients
 from ._lights import DirectionalLight as DirectionalLight

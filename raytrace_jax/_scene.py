@@ -27,6 +27,8 @@ class Scene(eqx.Module):
     - `ambient`: the ambient light I_a, (3,).
     - `background`: the colour of rays that hit nothing, (3,).
     - `conventions`: a static `Conventions` (lecture semantics by default).
+    - `names`: static `(name, object indices)` pairs: the `name` of each object of a `.ray` file,
+      and of each named material with the objects made of it (`fit` selects parameters by them).
     """
 
     camera: Camera
@@ -35,6 +37,7 @@ class Scene(eqx.Module):
     ambient: RGB = eqx.field(converter=_rgb, default=0.0)
     background: RGB = eqx.field(converter=_rgb, default=0.0)
     conventions: Conventions = eqx.field(static=True, default=LECTURE)
+    names: tuple[tuple[str, tuple[int, ...]], ...] = eqx.field(static=True, default=())
 
     def __check_init__(self):
         if not isinstance(self.camera, Camera):

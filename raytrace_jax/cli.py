@@ -1,26 +1,30 @@
 """Command line: `raytrace-jax render SCENE -o OUT` renders a `.ray` or mesh file;
-`raytrace-jax demo` renders the showcase scene shipped in the package.
+`raytrace-jax demo` renders the showcase scene shipped in the package; `raytrace-jax fit SCENE
+TARGET --param NAME.FIELD` fits parameters of a `.ray` scene to a target image.
 
 Every option and the output path are checked before anything is loaded or rendered; a bad one is
 reported in one line with exit code 2.
 """
 
 import argparse
+import json
 import math
 import sys
 import time
 from pathlib import Path
 
 import jax
+import numpy as np
 
 from . import __version__
 from ._camera import Camera
+from ._fit import SOLVERS, fit
 from ._lights import PointLight
 from ._materials import Material
 from ._scene import Scene
 from ._showcase import showcase_scene
 from ._tracer import render
-from .io import PRESETS, SceneError, load_mesh, load_scene, write_image
+from .io import PRESETS, SceneError, load_mesh, load_scene, read_image, write_image
 from .io._image import check_output_path
 
 MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb"}
@@ -59,8 +63,9 @@ def _timing(first: float, runs: list[float]) -> str:
     return text
 
 
-def _check_common(args) -> None:
-    """Options shared by every command, checked on the host before any work."""
+def _check_common(args, images: tuple = ()) -> None:
+    """Options shared by every command and the image outputs (default: `--output`), checked on
+    the host before any work."""
     for name in ("width", "height"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
@@ -69,12 +74,13 @@ def _check_common(args) -> None:
         raise UsageError(f"--depth must be >= 0, got {args.depth}")
     if args.spp < 1 or math.isqrt(args.spp) ** 2 != args.spp:
         raise UsageError(f"--spp must be a perfect square >= 1 (1, 4, 9, ...), got {args.spp}")
-    if args.time < 0:
+    if getattr(args, "time", 0) < 0:
         raise UsageError(f"--time must be >= 0, got {args.time}")
-    try:
-        check_output_path(args.output)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    for path in images or (args.output,):
+        try:
+            check_output_path(path)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
 
 
 def demo(args) -> int:
@@ -123,6 +129,62 @@ def render_command(args) -> int:
     return 0
 
 
+def fit_command(args) -> int:
+    """Fit `--param`s of a `.ray` scene to a target image; write the values (JSON), the fitted
+    render and target | fit | difference side by side."""
+    _check_common(args, images=(args.render, args.compare))
+    if args.max_steps < 1:
+        raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if not Path(args.output).resolve().parent.is_dir():
+        raise UsageError(f"{args.output}: the folder {Path(args.output).parent} does not exist")
+    scene_path, target_path = Path(args.scene), Path(args.target)
+    for path, what in ((scene_path, "scene"), (target_path, "target image")):
+        if not path.is_file():
+            raise UsageError(f"{path}: no such {what} file")
+    if args.precision == "float64":
+        jax.config.update("jax_enable_x64", True)
+    target = read_image(target_path)
+    if target.ndim != 3 or target.shape[2] not in (3, 4):
+        raise UsageError(f"{target_path}: expected an RGB image, got {target.shape[2:]} channels")
+    target = target[..., :3]
+    height, width = target.shape[:2]
+    scene = load_scene(scene_path, compat=args.compat, width=width, height=height)
+    options = dict(depth=args.depth, spp=args.spp)
+    try:
+        result = fit(
+            scene,
+            target,
+            args.param,
+            solver=args.solver,
+            space=args.space,
+            max_steps=args.max_steps,
+            progress=not args.quiet,
+            **options,
+        )
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    image = np.asarray(render(result.scene, **options))
+    difference = np.abs(image - target)
+    write_image(args.render, image)
+    write_image(args.compare, np.concatenate([target, image, difference], axis=1))
+    values = {k: v.tolist() for k, v in result.values.items()}
+    record = dict(
+        values=values,
+        loss=result.losses[-1] if result.losses else None,
+        steps=result.steps,
+        seconds=result.seconds,
+        converged=result.converged,
+        message=result.message,
+    )
+    Path(args.output).write_text(json.dumps(record, indent=2) + "\n")
+    rmse = float(np.sqrt(np.mean(difference**2)))
+    print(
+        f"{scene_path.name} {width}x{height}: {result.message}; RMSE {rmse:.3g} -> "
+        f"{args.output}, {args.render}, {args.compare}"
+    )
+    return 0 if result.converged else 1
+
+
 def _common_options(p: argparse.ArgumentParser, output: str | None) -> None:
     if output is None:
         p.add_argument("-o", "--output", required=True, help="output image (.png, .exr, .tif, ...)")
@@ -164,6 +226,29 @@ def parser() -> argparse.ArgumentParser:
         help="8-bit encoding (default: raw for --compat ut2026, else srgb)",
     )
     r.set_defaults(run=render_command)
+    f = sub.add_parser("fit", help="fit scene parameters to a target image", formatter_class=fmt)
+    f.add_argument("scene", help="a .ray file (its size is the target's)")
+    f.add_argument("target", help="the target image (.exr linear; 8-bit sRGB decoded)")
+    f.add_argument(
+        "--param",
+        action="append",
+        required=True,
+        metavar="NAME.FIELD",
+        help="a fitted value, repeatable: 'glass.index' (a .ray `name`), 'camera.fov', "
+        "'lights[0].color', 'objects[2].translation'",
+    )
+    f.add_argument("-o", "--output", default="fitted.json", help="the fitted values (JSON)")
+    f.add_argument("--depth", type=int, default=5, help="reflection/refraction levels")
+    f.add_argument("--spp", type=int, default=1, help="samples per pixel (a perfect square)")
+    f.add_argument("--render", default="fitted.png", help="the fitted scene's render")
+    f.add_argument("--compare", default="fitted-compare.png", help="target | fit | difference")
+    f.add_argument("--solver", choices=sorted(SOLVERS), default="levenberg-marquardt")
+    f.add_argument("--space", choices=("linear", "srgb"), default="linear", help="loss space")
+    f.add_argument("--max-steps", type=int, default=256, help="solver steps at most")
+    f.add_argument("--compat", choices=sorted(PRESETS), default="default", help="conventions")
+    f.add_argument("--precision", choices=("float32", "float64"), default="float32")
+    f.add_argument("--quiet", action="store_true", help="no progress line per step")
+    f.set_defaults(run=fit_command)
     return top
 
 

@@ -8,11 +8,21 @@ import numpy as np
 import raytrace_jax as rt
 
 
-def test_fit_example_recovers_kr_and_kt(x64):
-    from fit_materials import main
+def test_fit_examples_recover_what_they_fit():
+    """examples/fit_mirror.py (two k_r and a light colour) and fit_multiview.py (a material
+    from three views), small."""
+    from fit_mirror import TRUE, main
 
-    kr, kt = main(size=24, true=(0.7, 0.8), start=(0.3, 0.45))
-    assert abs(kr - 0.7) < 1e-4 and abs(kt - 0.8) < 1e-4
+    result = main(size=16, depth=1)
+    assert result.converged, result.message
+    for value, true in zip(result.values.values(), (TRUE["kr"][0], TRUE["kr"][1], TRUE["color"])):
+        assert abs(value - true).max() < 1e-3
+    from fit_multiview import TRUE, main
+
+    result = main(size=12)
+    assert result.converged, result.message
+    assert abs(result.values["objects[0].material.diffuse"] - TRUE["diffuse"]).max() < 1e-3
+    assert abs(result.values["objects[0].material.specular"] - TRUE["specular"]) < 1e-3
 
 
 def test_gradient_through_refraction_moves_the_landing_point(x64):

@@ -351,7 +351,7 @@ class _Parser:
     # -- materials ------------------------------------------------------------------------
     def new_material(self, base: dict | None) -> dict:
         if base is not None:
-            return dict(base)
+            return {k: v for k, v in base.items() if k != "_name"}
         zero = np.zeros(3)
         return {f: zero for f in _RGB_FIELDS} | {"shininess": 0.0, "index": 1.0}
 
@@ -370,7 +370,7 @@ class _Parser:
             name = str(self.next().value)
             if name not in self.named:
                 raise self.error(f"unknown material name '{name}'", t)
-            return dict(self.named[name])
+            return dict(self.named[name], _name=name)
         m = self.new_material(base)
 
         def rgb(t):
@@ -403,6 +403,8 @@ class _Parser:
         )
         for ident in names:
             self.named[ident] = m
+        if names:
+            m["_name"] = names[-1]  # the objects made of it answer to the name (`Scene.names`)
         return m
 
     def refuse_map(self, key: Token) -> None:
@@ -501,7 +503,7 @@ class _Parser:
 
         def named(tok):
             self.assign()
-            self.identifier("the object name")
+            attrs["name"] = self.identifier("the object name")
             self.optional(";")
 
         def number(tok):
@@ -579,7 +581,7 @@ class _Parser:
 
         def named(tok):
             self.assign()
-            self.identifier("the object name")
+            attrs["name"] = self.identifier("the object name")
             self.optional(";")
 
         def objfile(tok):
@@ -599,25 +601,30 @@ class _Parser:
     # -- building -------------------------------------------------------------------------
     def material_of(self, m: dict) -> Material:
         fields = dict(m)
+        fields.pop("_name", None)
         fields["shininess"] = fields["shininess"] * self.compat.shininess_scale
         return Material(**fields)
 
     def build(self, width: int, height: int | None) -> Scene:
         camera = self.build_camera(width, height)
-        objects = []
+        objects, names = [], {}
         for p in self.primitives:
             try:
-                objects.extend(self.build_primitive(p))
+                built = self.build_primitive(p)
             except SceneError:
                 raise
             except ValueError as e:
                 raise self.error(f"{p.kind}: {e}", p.token) from None
+            for name in {p.attrs.get("name"), p.material.get("_name")} - {None, ""}:
+                names.setdefault(name, []).extend(range(len(objects), len(objects) + len(built)))
+            objects.extend(built)
         return Scene(
             camera,
             tuple(objects),
             tuple(self.lights),
             ambient=self.ambient,
             conventions=self.compat.conventions,
+            names=tuple((name, tuple(sorted(set(i)))) for name, i in sorted(names.items())),
         )
 
     def build_camera(self, width: int, height: int | None) -> Camera:

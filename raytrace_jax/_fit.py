@@ -1,0 +1,452 @@
+"""Inverse rendering: `fit` scene parameters to target images with optimistix.
+
+The fit is least squares on the residual image r(u) = sqrt(w) (render(scene(u)) - target), with
+u the free values of the selected parameters (`_parameters`). The solver is stepped from Python
+(`init`, then jitted `step` and `terminate`), so that each step can be reported, Ctrl-C returns
+the last accepted point, and a buffer overflow is retried with a larger buffer.
+
+Gradients: a parameter that moves no edge (shading coefficients, light colours) gets plain AD,
+its exact derivative. One that moves edges (index, geometry, camera, light positions) needs the
+derivative of the pixel integrals, which plain AD misses (docs/edges.md). `gradients="auto"`
+gives those central differences of the rendered image (`DIFFERENCE_STEP` of the value, 2 renders
+per parameter in the Jacobian); `"edges"` the edge-sampling term of `render`; `"plain"` AD only.
+"""
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from ._camera import Camera
+from ._colour import srgb_encode
+from ._edges import EdgeGradients
+from ._parameters import Parameter, from_free, inside, select, to_free
+from ._scene import Scene
+from ._tracer import render
+
+# Central differences move a value by this fraction of max(|value|, 1) either way.
+DIFFERENCE_STEP = 1e-2
+# The verdict probes each value this far (same units) either way from where the solver stopped.
+PROBES = (1e-3, 1e-2)
+# A probe lower than the final loss by more than this fraction says the fit stalled.
+PROBE_RTOL = 1e-4
+# The solver is stopped when this many steps in a row lower the loss by less than rtol of it
+# (in float32 a solver's own test on the step can fail to pass at a nonzero residual).
+STATIONARY_STEPS = 10
+
+SOLVERS = {
+    "levenberg-marquardt": optx.LevenbergMarquardt,
+    "gauss-newton": optx.GaussNewton,
+    "dogleg": optx.Dogleg,
+    "bfgs": optx.BFGS,
+}
+
+
+class FitStep(NamedTuple):
+    """What a progress callback receives after each solver step."""
+
+    step: int
+    loss: float
+    values: dict[str, np.ndarray]
+    seconds: float
+
+
+@dataclasses.dataclass(frozen=True)
+class FitResult:
+    """The outcome of `fit`.
+
+    **Attributes:** `scene` (the fitted scene), `values` (fitted values by parameter name),
+    `losses` (the loss of each accepted point, the start first), `steps` (solver steps),
+    `seconds` (wall time of the fit), `result` (the optimistix `RESULTS`), `converged` and
+    `message` (the verdict: a fit that stops at `max_steps`, on a staircase, or is interrupted
+    says so).
+    """
+
+    scene: Scene
+    values: dict[str, np.ndarray]
+    losses: tuple[float, ...]
+    steps: int
+    seconds: float
+    result: Any
+    converged: bool
+    message: str
+
+
+def fit(
+    scene: Scene,
+    targets,
+    where,
+    *,
+    solver=None,
+    loss: str = "l2",
+    space: str = "linear",
+    mask=None,
+    weights=None,
+    cameras: Sequence[Camera] | None = None,
+    bounds: dict | None = None,
+    gradients: str | EdgeGradients = "auto",
+    max_steps: int = 256,
+    rtol: float = 1e-6,
+    atol: float = 1e-8,
+    progress: bool | Callable[[FitStep], None] | None = None,
+    **render_options,
+) -> FitResult:
+    """Fit the parameters `where` selects so that `scene` renders as `targets`.
+
+    **Arguments:**
+    - `targets`: a linear RGB image (height, width, 3), a stack (views, height, width, 3), or an
+      image file (`read_image`: EXR as stored, 8-bit sRGB decoded).
+    - `where`: a function of the scene returning the fitted leaves (as `eqx.tree_at` takes it),
+      or names: `"glass.index"` (a `.ray` object or material `name`), `"objects[2].translation"`,
+      `"camera.fov"`, `"lights[0].position"`, `"ambient"`; see `_parameters.select`.
+    - `solver`: an optimistix least-squares solver (default `LevenbergMarquardt(rtol, atol)`),
+      minimiser (on the loss), or one of the names in `SOLVERS`.
+    - `loss`: `"l2"`, the mean of the squared (weighted) residuals.
+    - `space`: `"linear"` or `"srgb"` (residuals of sRGB-encoded values).
+    - `mask`, `weights`: per-pixel (height, width) or per-value, broadcast to the targets; a
+      residual is weighted by sqrt(weight), masked-out pixels not at all.
+    - `cameras`: one camera per target view (same size); None: every target shows `scene.camera`.
+    - `bounds`: `{name: (lo, hi)}` replacing the defaults (coefficients [0, 1], index > 1, ...).
+    - `gradients`: `"auto"`, `"plain"`, `"edges"`, `"differences"` or an `EdgeGradients`
+      (see the module docstring).
+    - `max_steps`, `rtol`, `atol`: the solver's budget and tolerances.
+    - `progress`: True prints each step; a function is called with a `FitStep`.
+    - `render_options`: passed to `render` (`depth`, `spp`, ...).
+    """
+    start = time.perf_counter()
+    params = select(scene, where, bounds)
+    problem = _Problem.build(scene, targets, params, cameras, mask, weights, space, loss)
+    problem = dataclasses.replace(
+        problem, gradients=_gradient_mode(gradients, params), options=render_options
+    )
+    solver = _solver(solver, rtol, atol)
+    u, losses, steps, result, stop = _solve(problem, solver, max_steps, progress, rtol)
+    values = problem.values(u)
+    converged, message = _verdict(problem, values, losses, steps, result, stop, max_steps)
+    fitted = problem.scene_at(values, base=scene)
+    named = {p.name: np.asarray(v) for p, v in zip(params, values)}
+    seconds = time.perf_counter() - start
+    return FitResult(fitted, named, tuple(losses), steps, seconds, result, converged, message)
+
+
+def _gradient_mode(gradients, params: tuple[Parameter, ...]):
+    if isinstance(gradients, EdgeGradients):
+        return gradients
+    modes = ("auto", "plain", "edges", "differences")
+    if not isinstance(gradients, str) or gradients not in modes:
+        raise ValueError(f"gradients must be one of {modes} or an EdgeGradients, got {gradients!r}")
+    if gradients == "auto":
+        return "differences" if any(p.moves_edges for p in params) else "plain"
+    return gradients
+
+
+def _solver(solver, rtol: float, atol: float):
+    if solver is None:
+        return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
+    if isinstance(solver, str):
+        if solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {sorted(SOLVERS)} or a solver, got {solver!r}")
+        return SOLVERS[solver](rtol=rtol, atol=atol)
+    if not isinstance(solver, optx.AbstractLeastSquaresSolver | optx.AbstractMinimiser):
+        raise ValueError(
+            f"solver must be an optimistix least-squares solver or minimiser, got {solver!r}"
+        )
+    return solver
+
+
+@dataclasses.dataclass(frozen=True)
+class _Problem:
+    """The residual of a fit: the scene with the start values, the views, encoded targets and
+    the square roots of the weights (views, height, width, 3)."""
+
+    start: Scene
+    params: tuple[Parameter, ...]
+    views: Camera | None  # cameras stacked along a leading axis, or None: the scene's own
+    targets: jax.Array
+    sqrt_weights: jax.Array
+    count: float  # the number of weighted values (the loss is their mean)
+    space: str
+    gradients: Any = "plain"
+    options: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def build(cls, scene, targets, params, cameras, mask, weights, space, loss) -> "_Problem":
+        if loss != "l2":
+            raise ValueError(f"loss must be 'l2', got {loss!r}")
+        if space not in ("linear", "srgb"):
+            raise ValueError(f"space must be 'linear' or 'srgb', got {space!r}")
+        targets = _targets(targets)
+        views = _views(scene, cameras, targets.shape)
+        w = _weights(targets.shape, mask, weights)
+        start = scene
+        for p in params:
+            x = inside(p, p.get(scene))
+            start = p.set(start, jnp.asarray(x, jnp.result_type(p.get(scene))))
+        encoded = srgb_encode(targets) if space == "srgb" else targets
+        count = float(np.count_nonzero(np.broadcast_to(w, targets.shape)))
+        if count == 0:
+            raise ValueError("mask/weights leave no pixel to fit")
+        dtype = jnp.result_type(float)
+        return cls(
+            start,
+            params,
+            views,
+            jnp.asarray(encoded, dtype),
+            jnp.sqrt(w).astype(dtype),
+            count,
+            space,
+        )
+
+    def free(self) -> tuple:
+        return tuple(to_free(p.get(self.start), p.bounds) for p in self.params)
+
+    def values(self, u: tuple) -> tuple:
+        return tuple(from_free(ui, p.bounds) for ui, p in zip(u, self.params))
+
+    def named(self, u: tuple) -> dict[str, np.ndarray]:
+        return {p.name: np.asarray(v) for p, v in zip(self.params, self.values(u))}
+
+    def scene_at(self, values: tuple, base: Scene | None = None) -> Scene:
+        scene = self.start if base is None else base
+        for p, v in zip(self.params, values):
+            scene = p.set(scene, jnp.asarray(v, jnp.result_type(p.get(scene))))
+        return scene
+
+    def render(self, scene: Scene, gradients="plain") -> jax.Array:
+        """The images of every view, (views, height, width, 3)."""
+        one = lambda s: render(s, gradients=gradients, **self.options)
+        if self.views is None:
+            return one(scene)[None]
+        at = lambda camera: one(eqx.tree_at(lambda s: s.camera, scene, camera))
+        return jax.vmap(at)(self.views)
+
+    def images(self, values: tuple) -> jax.Array:
+        """The images at `values` with the gradient mode of the fit."""
+        if self.gradients == "differences":
+            edges = tuple(p.moves_edges for p in self.params)
+            return _with_differences(lambda v: self.render(self.scene_at(v)), edges)(values)
+        return self.render(self.scene_at(values), self.gradients)
+
+    def residual(self, images: jax.Array) -> jax.Array:
+        """sqrt(w) (images - targets), in the fit's colour space."""
+        encoded = srgb_encode(images) if self.space == "srgb" else images
+        return self.sqrt_weights * (encoded - self.targets)
+
+    def loss(self, r) -> jax.Array:
+        return jnp.sum(r**2) / self.count
+
+    def each(self, values: tuple) -> np.ndarray:
+        """The images at concrete `values`, rendered view by view outside jit: the first call
+        sizes the ray buffer for the jitted steps, later ones reuse `render`'s compiled program."""
+        scene = self.scene_at(values)
+        if self.views is None:
+            return np.asarray(render(scene, **self.options))[None]
+        cameras = [jax.tree.map(lambda x: x[i], self.views) for i in range(len(self.targets))]
+        at = lambda c: np.asarray(render(eqx.tree_at(lambda s: s.camera, scene, c), **self.options))
+        return np.stack([at(c) for c in cameras])
+
+
+def _with_differences(image_of: Callable, moves_edges: tuple[bool, ...]) -> Callable:
+    """`image_of(values)` whose JVP is AD for the values that move no edge and, for each
+    component x_j of those that do, the central difference (f(x + h e_j) - f(x - h e_j)) / 2h
+    with h = `DIFFERENCE_STEP` max(|x_j|, 1): a Jacobian column of the primal alone, so the
+    JVP stays linear in the tangent (transposable, as a least-squares solver needs)."""
+
+    @jax.custom_jvp
+    def images(values):
+        return image_of(values)
+
+    @images.defjvp
+    def images_jvp(primals, tangents):
+        (values,), (dvalues,) = primals, tangents
+        shading = tuple(jnp.zeros_like(t) if e else t for t, e in zip(dvalues, moves_edges))
+        out, d_out = jax.jvp(image_of, (values,), (shading,))
+        for i, (x, t) in enumerate(zip(values, dvalues)):
+            if not moves_edges[i]:
+                continue
+            h = DIFFERENCE_STEP * jnp.maximum(jnp.abs(x), 1.0)
+            steps = (jnp.eye(x.size, dtype=x.dtype) * jnp.ravel(h)).reshape(x.size, *x.shape)
+            at = lambda v: image_of((*values[:i], v, *values[i + 1 :]))
+            columns = jax.vmap(lambda step: at(x + step) - at(x - step))(steps)
+            d_out = d_out + jnp.tensordot(jnp.ravel(t / (2 * h)), columns, axes=1)
+        return out, d_out
+
+    return images
+
+
+def _targets(targets) -> np.ndarray:
+    from .io import read_image
+
+    if isinstance(targets, str) or hasattr(targets, "__fspath__"):
+        targets = read_image(targets)
+    elif isinstance(targets, (list, tuple)):
+        targets = np.stack([np.asarray(t) for t in targets])
+    targets = np.asarray(targets, dtype=np.float64)
+    if targets.ndim == 3:
+        targets = targets[None]
+    if targets.ndim != 4 or targets.shape[-1] != 3:
+        raise ValueError(
+            f"targets must be RGB images (height, width, 3) or (views, height, width, 3), got "
+            f"shape {targets.shape}"
+        )
+    if not np.all(np.isfinite(targets)):
+        bad = np.argwhere(~np.isfinite(targets))[0]
+        raise ValueError(f"targets hold NaN or Inf (first at view, row, column {tuple(bad[:3])})")
+    return targets
+
+
+def _views(scene: Scene, cameras, shape) -> Camera | None:
+    k, h, w = shape[:3]
+    cams = [scene.camera] if cameras is None else list(cameras)
+    if cameras is not None and len(cams) != k:
+        raise ValueError(f"{len(cams)} cameras for {k} target images")
+    for i, c in enumerate(cams):
+        if not isinstance(c, Camera):
+            raise ValueError(f"cameras[{i}] is a {type(c).__name__}, not a Camera")
+        if (c.height, c.width) != (h, w):
+            which = "scene.camera" if cameras is None else f"cameras[{i}]"
+            raise ValueError(f"the targets are {w}x{h} but {which} renders {c.width}x{c.height}")
+    return None if cameras is None else jax.tree.map(lambda *x: jnp.stack(x), *cams)
+
+
+def _weights(shape, mask, weights) -> np.ndarray:
+    w = np.ones(shape)
+    for what, value in (("mask", mask), ("weights", weights)):
+        if value is None:
+            continue
+        value = np.asarray(value, dtype=np.float64)
+        if value.ndim in (2, 3) and value.shape[-2:] == shape[1:3]:
+            value = value[..., None]  # per pixel
+        try:
+            value = np.broadcast_to(value, shape)
+        except ValueError:
+            raise ValueError(
+                f"{what} of shape {np.shape(value)} does not fit targets {shape}"
+            ) from None
+        if not np.all(np.isfinite(value)) or np.any(value < 0):
+            raise ValueError(f"{what} must be finite and >= 0")
+        w = w * (value != 0 if what == "mask" else value)
+    return w
+
+
+def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
+    """Step `solver` from the start until it terminates, `max_steps`, or Ctrl-C: the last
+    accepted free values, the loss of each accepted point, steps, the result and why it stopped."""
+    minimiser = isinstance(solver, optx.AbstractMinimiser)
+    # forward mode: few parameters, many residuals (and the differences have no transpose)
+    options = {"autodiff_mode": "fwd"} if minimiser else {"jac": "fwd"}
+    tags = frozenset()
+
+    def fn(u, args):
+        r = problem.residual(problem.images(problem.values(u)))
+        return (0.5 * jnp.sum(r**2) if minimiser else r), problem.loss(r)
+
+    def compiled():
+        @eqx.filter_jit
+        def advance(u, state):
+            u, state, loss = solver.step(fn, u, None, options, state, tags)
+            done, result = solver.terminate(fn, u, None, options, state, tags)
+            return u, state, loss, done, result
+
+        return advance
+
+    u = problem.free()
+    problem.each(problem.values(u))
+    f_struct, aux_struct = jax.eval_shape(fn, u, None)
+    state = solver.init(fn, u, None, options, f_struct, aux_struct, tags)
+    advance, grown = compiled(), 0
+    losses, steps, result, stop = [], 0, optx.RESULTS.successful, "terminated"
+    best, since = math.inf, 0
+    try:
+        while steps < max_steps:
+            t0 = time.perf_counter()
+            try:
+                u, state, loss, done, result = advance(u, state)
+            except Exception as e:  # the values moved past the remembered ray buffer: grow it
+                if "ray buffer overflow" not in str(e) or grown == 3:
+                    raise
+                problem.each(problem.values(u))
+                advance, grown = compiled(), grown + 1
+                continue
+            steps += 1
+            if not losses or float(loss) != losses[-1]:  # a rejected step repeats the loss
+                losses.append(float(loss))
+            _report(
+                progress, FitStep(steps, float(loss), problem.named(u), time.perf_counter() - t0)
+            )
+            best, since = (float(loss), 0) if loss < best * (1 - rtol) else (best, since + 1)
+            if bool(done) or result != optx.RESULTS.successful or since == STATIONARY_STEPS:
+                break
+        else:
+            stop = "max_steps"
+    except KeyboardInterrupt:
+        stop = "interrupted"
+    return u, losses, steps, result, stop
+
+
+def _report(progress, step: FitStep) -> None:
+    if callable(progress):
+        progress(step)
+    elif progress:
+        values = "  ".join(f"{k}={_short(v)}" for k, v in step.values.items())
+        print(
+            f"step {step.step:4d}  loss {step.loss:.6e}  {values}  {step.seconds:.2f} s", flush=True
+        )
+
+
+def _short(v: np.ndarray) -> str:
+    return (
+        f"{float(v):.6g}"
+        if np.ndim(v) == 0
+        else "(" + ", ".join(f"{x:.6g}" for x in np.ravel(v)) + ")"
+    )
+
+
+def _verdict(problem: _Problem, values, losses, steps, result, stop, max_steps):
+    """(converged, message): the solver's word, checked by probing the loss around the end."""
+    final = losses[-1] if losses else float("nan")
+    if stop == "interrupted":
+        return False, f"interrupted after {steps} steps (loss {final:.4g}): the last accepted point"
+    if stop == "max_steps":
+        return False, f"not converged: max_steps={max_steps} reached (loss {final:.4g})"
+    if result != optx.RESULTS.successful:
+        return False, f"the solver failed after {steps} steps: {optx.RESULTS[result]}"
+    name, value, lower = _probe(problem, values)
+    if lower < final * (1 - PROBE_RTOL):
+        return False, (
+            f"stalled after {steps} steps: the loss is {100 * (1 - lower / final):.2g}% lower "
+            f"({lower:.4g} against {final:.4g}) at {name} = {_short(value)} (a staircase loss "
+            "or a gradient that misses edges: try gradients='differences' or 'edges', or more spp)"
+        )
+    probes = "/".join(f"{100 * h:g}%" for h in PROBES)
+    return True, f"converged after {steps} steps (loss {final:.4g}; no move of {probes} lowers it)"
+
+
+def _probe(problem: _Problem, values):
+    """The lowest loss with one value moved by each of `PROBES` (of max(|x|, 1)) either way,
+    within its bounds: (which parameter, its value there, that loss)."""
+    best = (None, None, math.inf)
+    for i, (p, x) in enumerate(zip(problem.params, values)):
+        x = np.asarray(x, dtype=np.float64)
+        for j in range(x.size):
+            for h in PROBES:
+                for sign in (1.0, -1.0):
+                    y = x.copy().reshape(-1)
+                    y[j] = np.clip(y[j] + sign * h * max(abs(y[j]), 1.0), *p.bounds)
+                    y = y.reshape(x.shape)
+                    moved = (
+                        *values[:i],
+                        jnp.asarray(y, jnp.result_type(values[i])),
+                        *values[i + 1 :],
+                    )
+                    loss = float(problem.loss(problem.residual(problem.each(moved))))
+                    if loss < best[2]:
+                        best = (p.name, y, loss)
+    return best

@@ -1,0 +1,306 @@
+"""`rt.fit`: parameters by function and by `.ray` name, bounds, recovery from several starts,
+under noise, with masks, several views and solvers; the honest verdict; clear errors."""
+
+import math
+import warnings
+
+import colour
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+import pytest
+
+import raytrace_jax as rt
+from raytrace_jax import _fit
+from raytrace_jax._colour import srgb_encode
+from raytrace_jax._parameters import from_free, inside, select, to_free
+
+NAMED = """SBT-raytracer 1.0
+camera { position = (0,0,3); viewdir = (0,0,-1); updir = (0,1,0); fov = 40; }
+point_light { position = (2,3,4); color = (1,1,1); }
+material = { name glass; transmissive = (0.8,0.8,0.8); index = 1.5; }
+sphere { name = ball; }
+translate(1,0,0, sphere { material = glass; })
+translate(0,0,-2, square { name = wall; material = { diffuse = (0.5,0.5,0.5); }; })
+"""
+
+
+def mirrors(kr=(0.7, 0.4), color=(1.0, 0.9, 0.8), size=16) -> rt.Scene:
+    """Two mirror spheres over a two-tone floor, one point light: k_r and the light's colour."""
+    floor = rt.Box(
+        rt.Material(diffuse=(0.8, 0.5, 0.3), ambient=0.1), center=(0, -1.2, 0), size=(8, 0.2, 8)
+    )
+    wall = rt.Square(
+        rt.Material(diffuse=0.2, ambient=(0.1, 0.3, 0.6)), rt.translate(0, 0, -3) @ rt.scale(8)
+    )
+    spheres = tuple(
+        rt.Sphere(rt.Material(diffuse=0.1, reflective=k), center=(x, -0.3, 0), radius=0.7)
+        for k, x in zip(kr, (-0.8, 0.8))
+    )
+    camera = rt.Camera((0, 0.5, 4), look_at=(0, -0.3, 0), fov=40, width=size, height=size)
+    light = rt.PointLight((2, 4, 3), color, constant=1.0, quadratic=0.01)
+    return rt.Scene(camera, (floor, wall, *spheres), (light,), ambient=0.3)
+
+
+def fitted(s):
+    return s.objects[2].material.reflective, s.objects[3].material.reflective, s.lights[0].color
+
+
+def test_names_of_a_ray_file_select_what_they_name():
+    scene = rt.parse_scene(NAMED, width=8)
+    assert dict(scene.names) == {"ball": (0,), "glass": (0, 1), "wall": (2,)}
+    (index,) = select(scene, "glass.index")
+    assert index.moves_edges and index.bounds == (1.0, math.inf)
+    moved = index.set(scene, jnp.asarray(1.7))
+    np.testing.assert_allclose(
+        [o.material.index for o in moved.objects], [1.7, 1.7, 1.5], rtol=1e-6
+    )
+    (t,) = select(scene, "wall.translation")
+    np.testing.assert_allclose(t.get(scene), [0, 0, -2])
+    np.testing.assert_allclose(t.get(t.set(scene, jnp.asarray([1.0, 2, 3]))), [1, 2, 3])
+    params = select(scene, ["camera.fov", "lights[0].position", "lights[0].color", "ambient"])
+    assert [p.moves_edges for p in params] == [True, True, False, False]
+    assert params[0].bounds == (0.0, 180.0)
+
+
+def test_a_function_names_its_leaves_by_path():
+    params = select(mirrors(), fitted)
+    assert [p.name for p in params] == [
+        "objects[2].material.reflective",
+        "objects[3].material.reflective",
+        "lights[0].color",
+    ]
+    assert [p.bounds for p in params] == [(0.0, 1.0), (0.0, 1.0), (0.0, math.inf)]
+    assert not any(p.moves_edges for p in params)
+    (center,) = select(mirrors(), lambda s: s.objects[2].transform)
+    assert center.moves_edges
+
+
+@pytest.mark.parametrize(
+    "where, message",
+    [
+        ("glas.index", "no object or material is named 'glas'"),
+        ("glass.colour", "has no field 'colour'"),
+        ("objects[9].index", "index 9 is out of range"),
+        ("camera.width", "expected one of"),
+        ("glass", "name a field after the dot"),
+        (["glass.index", "glass.index"], "twice"),
+        ((), "names"),
+        (lambda s: s.objects[0].material, "must return leaves"),
+        (lambda s: (), "selects no parameter"),
+        (lambda s: s.missing, r"where\(scene\) failed: AttributeError"),
+    ],
+)
+def test_a_bad_selection_is_refused_before_rendering(where, message):
+    with pytest.raises(ValueError, match=message):
+        select(rt.parse_scene(NAMED, width=8), where)
+
+
+def test_bounds_are_kept_by_a_map_that_returns_the_start():
+    for bounds, x in [
+        ((0.0, 1.0), 0.3),
+        ((1.0, math.inf), 1.52),
+        ((-math.inf, 2.0), -5.0),
+        ((-math.inf, math.inf), 0.7),
+    ]:
+        back = from_free(to_free(jnp.float32(x), bounds), bounds)
+        assert abs(float(back) - x) <= 4 * np.finfo(np.float32).eps * max(1, abs(x)), (bounds, x)
+        assert bounds[0] < float(from_free(jnp.float32(-5.0), bounds)) or bounds[0] == -math.inf
+    (kr,) = select(mirrors(kr=(0.0, 1.0)), lambda s: s.objects[2].material.reflective)
+    np.testing.assert_allclose(inside(kr, 0.0), 1e-3)  # a start on a bound moves inside
+    with pytest.raises(ValueError, match="outside its bounds"):
+        inside(kr, 1.5)
+
+
+def test_the_srgb_loss_uses_colour_sciences_transfer():
+    x = np.linspace(0.0, 1.5, 1001)
+    np.testing.assert_allclose(
+        srgb_encode(jnp.asarray(x)), colour.cctf_encoding(x, function="sRGB"), atol=1e-6
+    )
+    assert np.all(np.isfinite(jax.vmap(jax.grad(srgb_encode))(jnp.asarray(x))))
+
+
+@pytest.mark.parametrize("start", [((0.2, 0.9), (0.5, 0.5, 0.5)), ((0.95, 0.05), (2.0, 1.5, 0.3))])
+def test_fit_recovers_reflectivities_and_a_light_colour_from_several_starts(start):
+    target = rt.render(mirrors(), depth=1)
+    with warnings.catch_warnings():  # the fit sizes the ray buffer before its jitted steps
+        warnings.simplefilter("error", rt.DenseTreeWarning)
+        result = rt.fit(mirrors(*start), target, fitted, depth=1)
+    assert result.converged, result.message
+    for value, true in zip(result.values.values(), ((0.7,) * 3, (0.4,) * 3, (1.0, 0.9, 0.8))):
+        np.testing.assert_allclose(value, true, atol=1e-3)
+    assert result.losses[0] > result.losses[-1] and len(result.losses) <= result.steps
+    np.testing.assert_allclose(fitted(result.scene)[2], result.values["lights[0].color"])
+
+
+def test_fit_under_noise_lands_within_the_noise():
+    """k_r of one sphere from a target with Gaussian noise sigma: the least-squares estimate has
+    standard deviation sigma / |d(image)/d(k_r)| (linear in k_r), and lands within 4 of them."""
+    sigma, where = 0.02, lambda s: s.objects[2].material.reflective
+    clean = rt.render(mirrors(), depth=1)
+    noisy = clean + sigma * np.random.default_rng(0).standard_normal(clean.shape)
+    jac = jax.jacfwd(lambda k: rt.render(mirrors(kr=(k, 0.4)), depth=1))(0.7)
+    spread = sigma / float(jnp.sqrt(jnp.sum(jac**2) / 3))  # per channel
+    result = rt.fit(mirrors(kr=(0.2, 0.4)), noisy, where, depth=1)
+    assert result.converged, result.message
+    assert np.all(np.abs(result.values["objects[2].material.reflective"] - 0.7) < 4 * spread)
+    assert spread < 0.05  # the test measures something
+
+
+def test_fit_with_a_mask_weights_srgb_and_bfgs():
+    target = np.array(rt.render(mirrors(), depth=1))
+    mask = np.ones(target.shape[:2], bool)
+    mask[:, 12:] = False  # the right sphere's right edge is corrupted in the target, and masked
+    target[:, 12:] *= 0.5
+    where = lambda s: s.objects[3].material.reflective
+    result = rt.fit(
+        mirrors(kr=(0.7, 0.1)), target, where, mask=mask, space="srgb", solver="bfgs", depth=1
+    )
+    assert result.converged, result.message
+    np.testing.assert_allclose(result.values["objects[3].material.reflective"], 0.4, atol=1e-3)
+    assert isinstance(result.result, type(optx.RESULTS.successful))
+
+
+def test_fit_sees_several_views_at_once():
+    views = [
+        rt.Camera((x, 0.5, 4), look_at=(0, -0.3, 0), fov=40, width=12, height=12)
+        for x in (-2, 0, 2)
+    ]
+    true = mirrors(size=12)
+    targets = np.stack(
+        [rt.render(rt.Scene(v, true.objects, true.lights, true.ambient), depth=1) for v in views]
+    )
+    result = rt.fit(
+        mirrors(kr=(0.3, 0.4), size=12), targets, "objects[2].reflective", cameras=views, depth=1
+    )
+    assert result.converged, result.message
+    np.testing.assert_allclose(result.values["objects[2].reflective"], 0.7, atol=1e-3)
+
+
+def test_the_verdict_says_when_a_fit_did_not_converge(capsys):
+    target = rt.render(mirrors(), depth=1)
+    result = rt.fit(mirrors(kr=(0.1, 0.4)), target, fitted, depth=1, max_steps=2, progress=True)
+    assert not result.converged and "max_steps=2" in result.message and result.steps == 2
+    lines = [x for x in capsys.readouterr().out.splitlines() if x.startswith("step")]
+    assert len(lines) == 2 and "lights[0].color=(" in lines[0] and "loss" in lines[0]
+
+    def interrupt(step):
+        if step.step == 3:
+            raise KeyboardInterrupt
+
+    result = rt.fit(mirrors(kr=(0.1, 0.4)), target, fitted, depth=1, progress=interrupt)
+    assert not result.converged and "interrupted after 3 steps" in result.message
+    assert result.losses[-1] < result.losses[0]
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (dict(targets=np.zeros((8, 8, 3))), "targets are 8x8 but scene.camera renders 16x16"),
+        (dict(targets=np.zeros((16, 16, 4))), "RGB images"),
+        (dict(targets=np.full((16, 16, 3), np.nan)), "NaN or Inf"),
+        (dict(mask=np.ones((4, 4))), "does not fit"),
+        (dict(mask=np.zeros((16, 16))), "no pixel"),
+        (dict(solver="adam"), "solver must be one of"),
+        (dict(space="lab"), "space must be"),
+        (dict(loss="l1"), "loss must be 'l2'"),
+        (dict(gradients="exact"), "gradients must be one of"),
+        (dict(where=lambda s: s.objects[0].material), "must return leaves"),
+        (dict(cameras=[rt.Camera((0, 0, 3), width=16, height=16)] * 2), "2 cameras for 1 target"),
+    ],
+)
+def test_bad_fits_are_refused_before_rendering(change, message):
+    args = dict(targets=np.zeros((16, 16, 3)), where=fitted) | change
+    with pytest.raises(ValueError, match=message):
+        rt.fit(mirrors(), args.pop("targets"), args.pop("where"), **args)
+
+
+def test_differences_are_central_for_edge_values_and_ad_for_the_others(x64):
+    """The JVP of `_with_differences`: exact AD along values that move no edge, the central
+    difference with step DIFFERENCE_STEP max(|x|, 1) along those that do; linear, so
+    transposable (jax.grad works)."""
+    f = lambda v: jnp.stack([jnp.sin(v[0][0]) * v[1], v[0][1] ** 3 + v[1] ** 2])
+    g = _fit._with_differences(f, (True, False))
+    x = (jnp.asarray([0.3, 2.0]), jnp.asarray(1.5))
+    jac = jax.jacfwd(g)(x)
+    h0, h1 = _fit.DIFFERENCE_STEP * 1.0, _fit.DIFFERENCE_STEP * 2.0
+    fd0 = (f(((0.3 + h0, 2.0), 1.5)) - f(((0.3 - h0, 2.0), 1.5))) / (2 * h0)
+    fd1 = (f(((0.3, 2.0 + h1), 1.5)) - f(((0.3, 2.0 - h1), 1.5))) / (2 * h1)
+    np.testing.assert_allclose(jac[0][:, 0], fd0, rtol=1e-6)
+    np.testing.assert_allclose(jac[0][:, 1], fd1, rtol=1e-6)
+    assert abs(float(jac[0][1, 1]) - 12.0) > 1e-5  # a difference, not the derivative 3 x^2
+    np.testing.assert_allclose(jac[1], [np.sin(0.3), 3.0], rtol=1e-6)  # AD
+    grad = jax.grad(lambda v: jnp.sum(g(v)))(x)
+    np.testing.assert_allclose(
+        grad[0], fd0.sum() * np.array([1, 0]) + fd1.sum() * np.array([0, 1]), rtol=1e-6
+    )
+
+
+@pytest.mark.slow  # ~120 s: two fits of a 17-object scene
+def test_fit_recovers_an_index_where_plain_ad_stalls():
+    """The index moves the checker's edges seen through the sphere: plain AD misses that and
+    stalls (the verdict says so); the default gradients (differences there) recover it."""
+    from fit_glass import scene, where
+
+    target = rt.render(scene(1.52, 0.8, 32), depth=2)
+    plain = rt.fit(scene(1.3, 0.5, 32), target, where, depth=2, gradients="plain")
+    auto = rt.fit(scene(1.3, 0.5, 32), target, where, depth=2)
+    assert not plain.converged and "stalled" in plain.message
+    assert abs(float(plain.values["objects[0].material.index"]) - 1.52) > 1e-2
+    assert auto.converged, auto.message
+    assert abs(float(auto.values["objects[0].material.index"]) - 1.52) < 2e-3
+    np.testing.assert_allclose(auto.values["objects[0].material.transmissive"], 0.8, atol=1e-3)
+
+
+def test_the_cli_fits_a_named_material_and_writes_its_outputs(tmp_path):
+    from raytrace_jax import cli
+
+    text = NAMED.replace(
+        "transmissive = (0.8,0.8,0.8)", "transmissive = (0.8,0.8,0.8); diffuse = (0.2,0.1,0.1)"
+    )
+    (tmp_path / "true.ray").write_text(text)
+    (tmp_path / "start.ray").write_text(
+        text.replace("transmissive = (0.8,0.8,0.8)", "transmissive = (0.3,0.3,0.3)")
+    )
+    target = tmp_path / "target.exr"
+    assert (
+        cli.main(
+            [
+                "render",
+                str(tmp_path / "true.ray"),
+                "-o",
+                str(target),
+                "--width",
+                "12",
+                "--depth",
+                "2",
+            ]
+        )
+        == 0
+    )
+    out = tmp_path / "fitted.json"
+    argv = [
+        "fit",
+        str(tmp_path / "start.ray"),
+        str(target),
+        "--param",
+        "glass.transmissive",
+        "--depth",
+        "2",
+    ]
+    argv += [
+        "-o",
+        str(out),
+        "--render",
+        str(tmp_path / "fit.png"),
+        "--compare",
+        str(tmp_path / "cmp.png"),
+    ]
+    assert cli.main(argv) == 0
+    import json
+
+    record = json.loads(out.read_text())
+    np.testing.assert_allclose(record["values"]["glass.transmissive"], 0.8, atol=1e-3)
+    assert record["converged"] and rt.read_image(tmp_path / "cmp.png").shape == (12, 36, 3)
+    assert cli.main([*argv[:3], "--param", "glas.index"]) == 2  # a one-line error
