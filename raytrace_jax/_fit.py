@@ -184,6 +184,10 @@ class _Problem:
             raise ValueError(f"space must be 'linear' or 'srgb', got {space!r}")
         targets = _targets(targets)
         views = _views(scene, cameras, targets.shape)
+        if views is not None and any(p.name.startswith("camera") for p in params):
+            raise ValueError(
+                "a camera parameter cannot be fitted with `cameras=` (they replace it)"
+            )
         w = _weights(targets.shape, mask, weights)
         start = scene
         for p in params:

@@ -22,7 +22,7 @@ def test_fit_examples_recover_what_they_fit():
     result = main(size=12)
     assert result.converged, result.message
     assert abs(result.values["objects[0].material.diffuse"] - TRUE["diffuse"]).max() < 1e-3
-    assert abs(result.values["objects[0].material.specular"] - TRUE["specular"]) < 1e-3
+    assert abs(result.values["objects[0].material.specular"] - TRUE["specular"]).max() < 1e-3
 
 
 def test_gradient_through_refraction_moves_the_landing_point(x64):
