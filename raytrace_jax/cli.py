@@ -226,7 +226,13 @@ def parser() -> argparse.ArgumentParser:
         help="8-bit encoding (default: raw for --compat ut2026, else srgb)",
     )
     r.set_defaults(run=render_command)
-    f = sub.add_parser("fit", help="fit scene parameters to a target image", formatter_class=fmt)
+    f = sub.add_parser(
+        "fit",
+        help="fit scene parameters to a target image",
+        description="Fit --param values of a .ray scene to a target image; exit code 0 when "
+        "the fit converged, 1 when it did not (the message says why), 2 for a bad option.",
+        formatter_class=fmt,
+    )
     f.add_argument("scene", help="a .ray file (its size is the target's)")
     f.add_argument("target", help="the target image (.exr linear; 8-bit sRGB decoded)")
     f.add_argument(
@@ -242,11 +248,15 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--spp", type=int, default=1, help="samples per pixel (a perfect square)")
     f.add_argument("--render", default="fitted.png", help="the fitted scene's render")
     f.add_argument("--compare", default="fitted-compare.png", help="target | fit | difference")
-    f.add_argument("--solver", choices=sorted(SOLVERS), default="levenberg-marquardt")
+    f.add_argument(
+        "--solver", choices=sorted(SOLVERS), default="levenberg-marquardt", help="optimistix solver"
+    )
     f.add_argument("--space", choices=("linear", "srgb"), default="linear", help="loss space")
     f.add_argument("--max-steps", type=int, default=256, help="solver steps at most")
     f.add_argument("--compat", choices=sorted(PRESETS), default="default", help="conventions")
-    f.add_argument("--precision", choices=("float32", "float64"), default="float32")
+    f.add_argument(
+        "--precision", choices=("float32", "float64"), default="float32", help="float precision"
+    )
     f.add_argument("--quiet", action="store_true", help="no progress line per step")
     f.set_defaults(run=fit_command)
     return top

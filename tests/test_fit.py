@@ -304,3 +304,22 @@ def test_the_cli_fits_a_named_material_and_writes_its_outputs(tmp_path):
     np.testing.assert_allclose(record["values"]["glass.transmissive"], 0.8, atol=1e-3)
     assert record["converged"] and rt.read_image(tmp_path / "cmp.png").shape == (12, 36, 3)
     assert cli.main([*argv[:3], "--param", "glas.index"]) == 2  # a one-line error
+
+
+@pytest.mark.slow  # ~3 min: the edge term's compile
+def test_fit_with_the_edge_term_moves_an_edge_that_plain_ad_cannot():
+    """A turned emissive square moved sideways: every sample keeps its colour under a small move,
+    so plain AD's gradient is 0 and the fit cannot leave its start; the edge term's
+    gradient moves it to the target's place, to the width of the 1-spp loss's flat steps."""
+    from test_edges import _moving_square
+
+    scene = lambda x: _moving_square(x, turn=0.3)
+    target = rt.render(scene(0.13), depth=0)
+    where = "objects[0].translation"
+    x_of = lambda result: float(result.values[where][0])
+    plain = rt.fit(scene(0.0), target, where, depth=0, gradients="plain", max_steps=20)
+    edges = rt.fit(
+        scene(0.0), target, where, depth=0, gradients=rt.EdgeGradients(spp=16), max_steps=40
+    )
+    assert abs(x_of(plain)) < 1e-6  # AD's gradient is 0: it cannot move
+    assert abs(x_of(edges) - 0.13) < 0.03, edges.message
