@@ -122,9 +122,17 @@ def fit(
     """
     start = time.perf_counter()
     params = select(scene, where, bounds)
-    problem = _Problem.build(scene, targets, params, cameras, mask, weights, space, loss)
-    problem = dataclasses.replace(
-        problem, gradients=_gradient_mode(gradients, params), options=render_options
+    problem = _Problem.build(
+        scene,
+        targets,
+        params,
+        cameras=cameras,
+        mask=mask,
+        weights=weights,
+        space=space,
+        loss=loss,
+        gradients=_gradient_mode(gradients, params),
+        options=render_options,
     )
     solver = _solver(solver, rtol, atol)
     u, losses, steps, result, stop = _solve(problem, solver, max_steps, progress, rtol)
@@ -173,11 +181,12 @@ class _Problem:
     sqrt_weights: jax.Array
     count: float  # the number of weighted values (the loss is their mean)
     space: str
-    gradients: Any = "plain"
-    options: dict = dataclasses.field(default_factory=dict)
+    gradients: Any  # "plain", "differences" or the settings of render's `gradients`
+    options: dict  # render's keyword arguments
 
     @classmethod
-    def build(cls, scene, targets, params, cameras, mask, weights, space, loss) -> "_Problem":
+    def build(cls, scene, targets, params, *, cameras, mask, weights, space, loss, **modes):
+        """The checked problem; `modes` are the `gradients` and render `options` fields."""
         if loss != "l2":
             raise ValueError(f"loss must be 'l2', got {loss!r}")
         if space not in ("linear", "srgb"):
@@ -189,10 +198,7 @@ class _Problem:
                 "a camera parameter cannot be fitted with `cameras=` (they replace it)"
             )
         w = _weights(targets.shape, mask, weights)
-        start = scene
-        for p in params:
-            x = inside(p, p.get(scene))
-            start = p.set(start, jnp.asarray(x, jnp.result_type(p.get(scene))))
+        start = _with_values(scene, params, [inside(p, p.get(scene)) for p in params])
         encoded = srgb_encode(targets) if space == "srgb" else targets
         count = float(np.count_nonzero(np.broadcast_to(w, targets.shape)))
         if count == 0:
@@ -206,6 +212,7 @@ class _Problem:
             jnp.sqrt(w).astype(dtype),
             count,
             space,
+            **modes,
         )
 
     def free(self) -> tuple:
@@ -218,10 +225,7 @@ class _Problem:
         return {p.name: np.asarray(v) for p, v in zip(self.params, self.values(u))}
 
     def scene_at(self, values: tuple, base: Scene | None = None) -> Scene:
-        scene = self.start if base is None else base
-        for p, v in zip(self.params, values):
-            scene = p.set(scene, jnp.asarray(v, jnp.result_type(p.get(scene))))
-        return scene
+        return _with_values(self.start if base is None else base, self.params, values)
 
     def render(self, scene: Scene, gradients="plain") -> jax.Array:
         """The images of every view, (views, height, width, 3)."""
@@ -255,6 +259,13 @@ class _Problem:
         cameras = [jax.tree.map(lambda x: x[i], self.views) for i in range(len(self.targets))]
         at = lambda c: np.asarray(render(eqx.tree_at(lambda s: s.camera, scene, c), **self.options))
         return np.stack([at(c) for c in cameras])
+
+
+def _with_values(scene: Scene, params, values) -> Scene:
+    """`scene` with each parameter set to its value, in the dtype of the value it replaces."""
+    for p, v in zip(params, values):
+        scene = p.set(scene, jnp.asarray(v, jnp.result_type(p.get(scene))))
+    return scene
 
 
 def _with_differences(image_of: Callable, moves_edges: tuple[bool, ...]) -> Callable:

@@ -5,6 +5,7 @@ import math
 import warnings
 
 import colour
+import fit_mirror
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -27,24 +28,11 @@ translate(0,0,-2, square { name = wall; material = { diffuse = (0.5,0.5,0.5); };
 
 
 def mirrors(kr=(0.7, 0.4), color=(1.0, 0.9, 0.8), size=16) -> rt.Scene:
-    """Two mirror spheres over a two-tone floor, one point light: k_r and the light's colour."""
-    floor = rt.Box(
-        rt.Material(diffuse=(0.8, 0.5, 0.3), ambient=0.1), center=(0, -1.2, 0), size=(8, 0.2, 8)
-    )
-    wall = rt.Square(
-        rt.Material(diffuse=0.2, ambient=(0.1, 0.3, 0.6)), rt.translate(0, 0, -3) @ rt.scale(8)
-    )
-    spheres = tuple(
-        rt.Sphere(rt.Material(diffuse=0.1, reflective=k), center=(x, -0.3, 0), radius=0.7)
-        for k, x in zip(kr, (-0.8, 0.8))
-    )
-    camera = rt.Camera((0, 0.5, 4), look_at=(0, -0.3, 0), fov=40, width=size, height=size)
-    light = rt.PointLight((2, 4, 3), color, constant=1.0, quadratic=0.01)
-    return rt.Scene(camera, (floor, wall, *spheres), (light,), ambient=0.3)
+    """examples/fit_mirror.py's scene (two mirror spheres, one light), small by default."""
+    return fit_mirror.scene(kr, color, size)
 
 
-def fitted(s):
-    return s.objects[2].material.reflective, s.objects[3].material.reflective, s.lights[0].color
+fitted = fit_mirror.where  # both k_r and the light's colour
 
 
 def test_names_of_a_ray_file_select_what_they_name():
