@@ -78,6 +78,8 @@ def _union(features: list[Features]) -> Features:
         may_transmit=tuple(map(any, zip(*(f.may_transmit for f in features)))),
         n_lights=first.n_lights,
         vertex_materials=first.vertex_materials,  # part of the structure: the same in all
+        fresnel=first.fresnel,  # static: part of the structure as well
+        may_absorb=tuple(map(any, zip(*(f.may_absorb for f in features)))),
     )
 
 

@@ -15,6 +15,9 @@ class Conventions:
       `"absorb"` weights what a ray sees inside an object by k_t^length (UT 2026), for rays and
       shadow rays (these walked from hit to hit as the reference does; see `transmittance`).
     - `shadows`: `"transmissive"` multiplies the occluders' k_t; `"opaque"` gives 0 on any hit.
+    - `radiance_scaling`: a `Material(fresnel=True)` scales the radiance a refracted ray brings
+      back by (eta_i / eta_t)^2 (radiance is n^2-compressed across an interface, as pbrt and
+      Mitsuba transport it); False leaves it unscaled. No effect on other materials.
     - `ray_epsilon`: self-intersection offset and minimum hit distance in world units; `None`
       scales it with the scene (1e-5 of the scene's extent).
     """
@@ -23,6 +26,7 @@ class Conventions:
     specular: Literal["phong", "blinn"] = "phong"
     transmission: Literal["surface", "absorb"] = "surface"
     shadows: Literal["transmissive", "opaque"] = "transmissive"
+    radiance_scaling: bool = True
     ray_epsilon: float | None = None
 
     def __post_init__(self):
@@ -37,6 +41,10 @@ class Conventions:
                 raise ValueError(
                     f"Conventions.{name} must be one of {allowed}, got {getattr(self, name)!r}"
                 )
+        if not isinstance(self.radiance_scaling, bool):
+            raise ValueError(
+                f"Conventions.radiance_scaling must be True or False, got {self.radiance_scaling!r}"
+            )
         if self.ray_epsilon is not None and not self.ray_epsilon > 0:
             raise ValueError(f"Conventions.ray_epsilon must be > 0, got {self.ray_epsilon}")
 

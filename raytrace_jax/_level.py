@@ -16,14 +16,15 @@ import jax.numpy as jnp
 from ._conventions import Conventions
 from ._custom_types import Array
 from ._intersect import Group, Hit, build_groups
-from ._math import dot, face_forward, reflect, refract, safe_pow
+from ._math import dot, face_forward, fresnel_dielectric, reflect, refract, safe_pow
 from ._scene import Features, Scene
 from ._shading import Lights, Materials
 
 
 class Rays(NamedTuple):
-    """A level's ray batch: origins and unit directions (n, 3), path weights (n, 3), the k_t of the
-    medium each ray travels in (n, 3; 1 in air), target pixels (n,) and the active mask (n,)."""
+    """A level's ray batch: origins and unit directions (n, 3), path weights (n, 3), the
+    transmittance per unit length of the medium each ray travels in (n, 3; 1 in air, see
+    `medium_inside`), target pixels (n,) and the active mask (n,)."""
 
     origin: Array
     direction: Array
@@ -139,7 +140,7 @@ class Surface(NamedTuple):
 def surface(world: World, rays: Rays, hit: Hit) -> Surface:
     """Where and on what material each ray of the batch lands."""
     weight = rays.weight
-    if world.absorb:  # Beer-style k_t^length for the segment just travelled inside a medium
+    if world.absorb or world.features.absorption:  # the medium's transmittance^length travelled
         weight = weight * safe_pow(rays.medium, hit.t[:, None])
     mat = world.materials.at(hit.object_id)
     if world.corners is not None:  # per-vertex materials, blended at mesh hits (bary 0 elsewhere)
@@ -160,17 +161,23 @@ def spawn(world: World, rays: Rays, hit: Hit, s: Surface) -> tuple[Rays | None, 
     children = []
 
     def child(origin, direction, weight, medium, mask):
+        if world.absorb or f.absorption:  # the length that the offset origin skips, to first
+            # order dot(origin - p, direction), is in the medium too: |p_next - p| is the segment
+            weight = weight * safe_pow(
+                medium, jnp.maximum(dot(origin - s.p, direction), 0.0)[:, None]
+            )
         strength = jnp.max(jnp.abs(weight), axis=-1)
         active = mask & (strength > 0) & (strength >= world.threshold)
         spare = mask & (strength == 0) if world.threshold == 0 else jnp.zeros_like(mask)
         children.append((Rays(origin, direction, weight, medium, rays.pixel, active), spare))
 
+    k_reflect, k_refract = branch_weights(world, d, hit, s)
     if f.reflection:
         with jax.named_scope("reflection"):
             child(
                 s.p + eps * s.normal,
                 reflect(d, s.normal),
-                s.weight * s.material.reflective,
+                s.weight * k_reflect,
                 rays.medium,
                 s.live & jnp.asarray(f.may_reflect)[hit.object_id],
             )
@@ -181,14 +188,45 @@ def spawn(world: World, rays: Rays, hit: Hit, s: Surface) -> tuple[Rays | None, 
             child(
                 s.p - eps * s.normal,
                 direction,
-                s.weight if world.absorb else s.weight * s.material.transmissive,
-                jnp.where(entering[:, None], s.material.transmissive, 1.0),
+                s.weight * k_refract,
+                jnp.where(entering[:, None], medium_inside(world, s.material), 1.0),
                 s.live & ok & jnp.asarray(f.may_transmit)[hit.object_id],
             )
     if not children:
         return None, None
     rays_, spare = zip(*children)
     return Rays(*(jnp.concatenate(x) for x in zip(*rays_))), jnp.concatenate(spare)
+
+
+def branch_weights(world: World, d: Array, hit: Hit, s: Surface) -> tuple[Array, Array]:
+    """The weights (n, 3) of the reflected and the refracted child relative to their parent:
+    k_r and k_t (1 under the UT 2026 rule, where k_t acts along the ray inside), times F and
+    (1 - F) eta^2 on a Fresnel material (F = `fresnel_dielectric`, eta = n_i / n_t; the eta^2
+    radiance scaling unless `Conventions.radiance_scaling` is off)."""
+    mat = s.material
+    k_reflect = mat.reflective
+    k_refract = jnp.ones_like(k_reflect) if world.absorb else mat.transmissive
+    if not world.features.any_fresnel:
+        return k_reflect, k_refract
+    with jax.named_scope("fresnel"):
+        _, eta = relative_index(d, hit.normal, mat.index)
+        f = fresnel_dielectric(jnp.clip(-dot(d, s.normal), 0.0, 1.0), eta)
+        passed = (1.0 - f) * eta**2 if world.conventions.radiance_scaling else 1.0 - f
+        on = jnp.asarray(world.features.fresnel)[hit.object_id]
+        return (
+            k_reflect * jnp.where(on, f, 1.0)[:, None],
+            k_refract * jnp.where(on, passed, 1.0)[:, None],
+        )
+
+
+def medium_inside(world: World, mat: Materials) -> Array:
+    """The transmittance per unit length (n, 3) inside the materials `mat`: k_t under the UT 2026
+    rule, times exp(-sigma) for a Beer-Lambert absorption sigma; 1 where neither applies."""
+    medium = mat.transmissive if world.absorb else jnp.ones_like(mat.transmissive)
+    if world.features.absorption:
+        with jax.named_scope("absorption"):
+            medium = medium * jnp.exp(-mat.absorption)
+    return medium
 
 
 def relative_index(d: Array, outward: Array, index: Array) -> tuple[Array, Array]:

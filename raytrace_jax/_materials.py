@@ -3,7 +3,7 @@
 import equinox as eqx
 
 from ._custom_types import RGB, Scalar
-from ._validate import check_finite, check_positive, float_array
+from ._validate import check_finite, check_non_negative, check_positive, float_array
 
 _rgb = lambda x: float_array(x, (3,))
 
@@ -17,6 +17,12 @@ class Material(eqx.Module):
     - `transmissive` k_t: weight of the refracted ray and of light through shadows, shape (3,).
     - `shininess`: Phong exponent n, shape ().
     - `index`: index of refraction (the outside is air, index 1), shape (); must be > 0.
+    - `absorption`: Beer-Lambert absorption coefficient sigma per unit length inside the object,
+      shape (3,), >= 0: a ray that travels a length l inside keeps exp(-sigma l) of its weight.
+    - `fresnel` (static): weigh the reflected ray by k_r F and the refracted one by
+      k_t (1 - F), F the unpolarised dielectric Fresnel reflectance at the hit (1 at total
+      internal reflection); the refracted radiance is also scaled by (eta_i / eta_t)^2 unless
+      `Conventions.radiance_scaling` is off. Off: the lecture's constant k_r and k_t.
     """
 
     emissive: RGB = eqx.field(converter=_rgb, default=0.0)
@@ -27,6 +33,8 @@ class Material(eqx.Module):
     transmissive: RGB = eqx.field(converter=_rgb, default=0.0)
     shininess: Scalar = eqx.field(converter=float_array, default=0.0)
     index: Scalar = eqx.field(converter=float_array, default=1.0)
+    absorption: RGB = eqx.field(converter=_rgb, default=0.0)
+    fresnel: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         for name in (
@@ -40,6 +48,9 @@ class Material(eqx.Module):
         ):
             check_finite("Material", name, getattr(self, name))
         check_positive("Material", "index", self.index)
+        check_non_negative("Material", "absorption", self.absorption)
+        if not isinstance(self.fresnel, bool):
+            raise ValueError(f"Material.fresnel must be True or False, got {self.fresnel!r}")
 
     @staticmethod
     def stack(materials) -> "Material":

@@ -142,6 +142,20 @@ def refract(d: Array, n: Array, eta: Array) -> tuple[Array, Array]:
     return jnp.where(ok[..., None], t, d), ok
 
 
+def fresnel_dielectric(cos_i: Array, eta: Array) -> Array:
+    """Unpolarised Fresnel reflectance of a dielectric interface: F = (r_s^2 + r_p^2) / 2 with
+    r_s = (eta cos_i - cos_t) / (eta cos_i + cos_t) and r_p = (cos_i - eta cos_t) /
+    (cos_i + eta cos_t), cos_t = sqrt(1 - eta^2 (1 - cos_i^2)) (pbrt-v4 9.5, `FrDielectric`),
+    for the cosine of incidence cos_i in [0, 1] and eta = n_incident / n_transmitted; F = 1 at
+    total internal reflection (and exactly at the critical angle, as `refract` has it)."""
+    sin2_t = eta**2 * (1.0 - cos_i**2)
+    tir = sin2_t >= 1.0
+    cos_t = safe_sqrt(1.0 - sin2_t)  # > 0 wherever F is not 1
+    r_s = safe_div(eta * cos_i - cos_t, eta * cos_i + cos_t)
+    r_p = safe_div(cos_i - eta * cos_t, cos_i + eta * cos_t)
+    return jnp.where(tir, 1.0, 0.5 * (r_s**2 + r_p**2))
+
+
 @_broadcast_tangents(_affine_sum, _linear_sum)
 def transform_point(m: Array, p: Array) -> Array:
     """Affine 4x4 matrix m (..., 4, 4) applied to points p (..., 3), written out component-wise."""

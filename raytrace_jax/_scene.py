@@ -64,7 +64,9 @@ class Features:
 
     `may_reflect[i]` / `may_transmit[i]` say whether object i's material can spawn a reflected /
     refracted ray: False only when its k_r / k_t is concretely zero (not traced, so not being
-    differentiated). No reflection or refraction step is compiled when no object needs one.
+    differentiated). No reflection or refraction step is compiled when no object needs one;
+    likewise the Fresnel weights (`fresnel[i]`: object i's material asks for them) and the
+    Beer-Lambert absorption (`may_absorb[i]`: its absorption is not concretely zero).
     """
 
     kinds: tuple[type, ...]
@@ -72,6 +74,19 @@ class Features:
     may_transmit: tuple[bool, ...]
     n_lights: int
     vertex_materials: bool = False  # some mesh blends per-vertex materials
+    fresnel: tuple[bool, ...] = ()
+    may_absorb: tuple[bool, ...] = ()
+
+    @property
+    def any_fresnel(self) -> bool:
+        """Some object that reflects or refracts weighs its rays by the Fresnel term."""
+        both = zip(self.fresnel, self.may_reflect, self.may_transmit)
+        return any(f and (r or t) for f, r, t in both)
+
+    @property
+    def absorption(self) -> bool:
+        """Some object that refracts absorbs along the rays inside it."""
+        return any(a and t for a, t in zip(self.may_absorb, self.may_transmit))
 
     @property
     def reflection(self) -> bool:
@@ -100,4 +115,6 @@ class Features:
             may_transmit=tuple(may(o, "transmissive") for o in scene.objects),
             n_lights=len(scene.lights),
             vertex_materials=any(len(materials(o)) > 1 for o in scene.objects),
+            fresnel=tuple(o.material.fresnel for o in scene.objects),
+            may_absorb=tuple(may(o, "absorption") for o in scene.objects),
         )

@@ -32,6 +32,7 @@ class Materials(NamedTuple):
     transmissive: Array
     shininess: Array
     index: Array
+    absorption: Array
 
     @classmethod
     def of(cls, objects: tuple) -> "Materials":

@@ -48,10 +48,18 @@ def check_positive(owner: str, field: str, x) -> None:
         raise ValueError(f"{owner}.{field} must be > 0, got {a.tolist()}")
 
 
+def check_non_negative(owner: str, field: str, x) -> None:
+    """Raise ValueError when a concrete `x` is not finite or not >= 0."""
+    check_finite(owner, field, x)
+    a = concrete(x)
+    if a is not None and not np.all(a >= 0):
+        raise ValueError(f"{owner}.{field} must be >= 0, got {a.tolist()}")
+
+
 # Fields whose values must be > 0 (beyond being finite), by field name.
 POSITIVE = {"index"}
 # Fields whose values must be >= 0.
-NON_NEGATIVE = {"constant", "linear", "quadratic"}
+NON_NEGATIVE = {"constant", "linear", "quadratic", "absorption"}
 
 
 def _expected_shape(annotation) -> tuple[int, ...] | None:

@@ -33,3 +33,8 @@ def equations(jaxpr: jax.extend.core.Jaxpr):
                     sub = sub.jaxpr
                 if isinstance(sub, jax.extend.core.Jaxpr):
                     yield from equations(sub)
+
+
+def jaxpr_scopes(jaxpr: jax.extend.core.Jaxpr) -> set[str]:
+    """Every named scope the equations of a jaxpr (and its sub-jaxprs) were traced in."""
+    return {name for eqn in equations(jaxpr) for name in str(eqn.source_info.name_stack).split("/")}

@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import equations, look_down_z, one_ray, rmse
+from helpers import equations, jaxpr_scopes, look_down_z, one_ray, rmse
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import scene_bvh
@@ -237,11 +237,6 @@ def test_spp_is_deterministic_and_box_filtered(x64):
     np.testing.assert_allclose(four, pooled, atol=1e-9)
 
 
-def _scopes(jaxpr: jax.extend.core.Jaxpr) -> set[str]:
-    """Every named scope the equations of a jaxpr (and its sub-jaxprs) were traced in."""
-    return {name for eqn in equations(jaxpr) for name in str(eqn.source_info.name_stack).split("/")}
-
-
 def test_program_models_only_what_the_scene_needs():
     import trimesh
 
@@ -262,14 +257,14 @@ def test_program_models_only_what_the_scene_needs():
             return trace(scene, o, d, pix, None, 16, **options)
 
         if traced is None:
-            return _scopes(jax.make_jaxpr(lambda s: fn(s, Features.of(scene)))(scene).jaxpr)
+            return jaxpr_scopes(jax.make_jaxpr(lambda s: fn(s, Features.of(scene)))(scene).jaxpr)
 
         # a traced leaf (being differentiated) keeps its branch, whatever its value now
         def run(x):
             s = eqx.tree_at(traced, scene, x)
             return fn(s, Features.of(s))
 
-        return _scopes(jax.make_jaxpr(run)(traced(scene)).jaxpr)
+        return jaxpr_scopes(jax.make_jaxpr(run)(traced(scene)).jaxpr)
 
     plain = rt.Scene(cam, (ball, floor), light)
     names = scopes(plain)
@@ -288,7 +283,7 @@ def test_program_models_only_what_the_scene_needs():
     options = dict(features=Features.of(with_mesh), depth=1, capacity=1.0, threshold=0.0)
     assert scene_bvh(with_mesh.objects) is not None
     fn = lambda s: trace(s, o, d, pix, None, 16, **options)
-    names = _scopes(jax.make_jaxpr(fn)(with_mesh).jaxpr)
+    names = jaxpr_scopes(jax.make_jaxpr(fn)(with_mesh).jaxpr)
     assert {"TriangleMesh", "bvh", "Square"} <= names and "Sphere" not in names
 
 
