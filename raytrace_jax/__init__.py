@@ -12,8 +12,13 @@ from ._fit import FitStep as FitStep
 from ._fit import fit as fit
 from ._gradcheck import GradientCheck as GradientCheck
 from ._gradcheck import check_gradients as check_gradients
+from ._lights import AbstractLight as AbstractLight
 from ._lights import DirectionalLight as DirectionalLight
+from ._lights import DiscLight as DiscLight
 from ._lights import PointLight as PointLight
+from ._lights import RectLight as RectLight
+from ._lights import SphereLight as SphereLight
+from ._lights import SpotLight as SpotLight
 from ._materials import Material as Material
 from ._scene import Features as Features
 from ._scene import Scene as Scene

@@ -20,12 +20,13 @@ import numpy as np
 from ._scene import Scene
 
 _COEFFICIENTS = ("emissive", "ambient", "diffuse", "specular", "reflective", "transmissive")
-MATERIAL_FIELDS = (*_COEFFICIENTS, "shininess", "index")
+MATERIAL_FIELDS = (*_COEFFICIENTS, "shininess", "index", "absorption")
 
 # Default bounds by field name: Material coefficients in [0, 1], index above 1.
 _BOUNDS = {f: (0.0, 1.0) for f in _COEFFICIENTS} | {
     "index": (1.0, math.inf),
     "shininess": (0.0, math.inf),
+    "absorption": (0.0, math.inf),
     "color": (0.0, math.inf),
     "constant": (0.0, math.inf),
     "linear": (0.0, math.inf),

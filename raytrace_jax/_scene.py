@@ -9,7 +9,7 @@ import numpy as np
 from ._camera import Camera
 from ._conventions import LECTURE, Conventions
 from ._custom_types import RGB
-from ._lights import DirectionalLight, PointLight
+from ._lights import AbstractLight
 from ._validate import check_finite, float_array
 from .geometry import ANALYTIC_KINDS, TriangleMesh
 
@@ -23,7 +23,8 @@ class Scene(eqx.Module):
     - `camera`: a `Camera`.
     - `objects`: a tuple of primitives (`Sphere`, `Box`, `Square`, `Cylinder`, `Cone`,
       `TriangleMesh`), each with its own `Material`.
-    - `lights`: a tuple of `PointLight` and `DirectionalLight`.
+    - `lights`: a tuple of lights: `PointLight`, `DirectionalLight`, `SpotLight`, `RectLight`,
+      `DiscLight`, `SphereLight`.
     - `ambient`: the ambient light I_a, (3,).
     - `background`: the colour of rays that hit nothing, (3,).
     - `conventions`: a static `Conventions` (lecture semantics by default).
@@ -47,7 +48,7 @@ class Scene(eqx.Module):
             if not isinstance(obj, kinds):
                 raise ValueError(f"Scene.objects[{i}] is a {type(obj).__name__}, not a primitive")
         for i, light in enumerate(self.lights):
-            if not isinstance(light, (PointLight, DirectionalLight)):
+            if not isinstance(light, AbstractLight):
                 raise ValueError(f"Scene.lights[{i}] is a {type(light).__name__}, not a light")
         check_finite("Scene", "ambient", self.ambient)
         check_finite("Scene", "background", self.background)

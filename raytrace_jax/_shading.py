@@ -13,8 +13,7 @@ import jax.numpy as jnp
 
 from ._conventions import Conventions
 from ._custom_types import Array
-from ._lights import PointLight
-from ._math import dot, norm, safe_normalize, safe_pow
+from ._math import dot, norm, safe_div, safe_normalize, safe_pow
 from .geometry import TriangleMesh
 from .geometry._mesh import blend_corners
 
@@ -62,31 +61,69 @@ class Materials(NamedTuple):
         )
 
 
+class Spot(NamedTuple):
+    """The cones of the spot lights among the light table's rows (is_spot False elsewhere)."""
+
+    is_spot: Array
+    axis: Array  # unit, where the light points
+    cos_outer: Array
+    cos_inner: Array
+    exponent: Array
+
+
 class Lights(NamedTuple):
-    """Every light, stacked (lights, ...): point lights and directional lights in one table."""
+    """Every light sample, stacked (rows, ...): what each light's `rows()` gives, point and
+    directional samples in one table; `spot` and `emitter` only where some light has them."""
 
     is_point: Array
-    position: Array  # point lights
+    position: Array  # point samples
     direction: Array  # directional lights: where the light travels
     color: Array
     attenuation: Array  # (constant, linear, quadratic)
+    spot: Spot | None = None
+    emitter: Array | None = None  # outward normals of a sphere light's samples, 0 elsewhere
 
     @classmethod
     def of(cls, lights: tuple, dtype) -> "Lights":
-        rows = []
-        for light in lights:
-            point = isinstance(light, PointLight)
-            zero = jnp.zeros(3, dtype)
-            rows.append(
-                (
-                    jnp.asarray(point),
-                    light.position if point else zero,
-                    zero if point else light.direction,
-                    light.color,
-                    jnp.stack([light.constant, light.linear, light.quadratic]) if point else zero,
-                )
+        rows = [light.rows() for light in lights]
+        cat = lambda xs: jnp.concatenate([jnp.asarray(x, dtype) for x in xs])
+        table = {k: cat([r[k] for r in rows]) for k in cls._fields[:5]}
+        table["is_point"] = table["is_point"].astype(bool)
+        if any("spot" in r for r in rows):
+            table["spot"] = Spot(
+                jnp.concatenate([jnp.full(len(r["is_point"]), "spot" in r) for r in rows]),
+                *(
+                    cat([r.get("spot", _NO_SPOT(len(r["is_point"])))[k] for r in rows])
+                    for k in _CONE
+                ),
             )
-        return cls(*(jnp.stack(col) for col in zip(*rows)))
+        if any("emitter" in r for r in rows):
+            zeros = lambda r: jnp.zeros((len(r["is_point"]), 3))
+            table["emitter"] = cat([r.get("emitter", zeros(r)) for r in rows])
+        return cls(**table)
+
+
+_CONE = ("axis", "cos_outer", "cos_inner", "exponent")
+_NO_SPOT = lambda k: {"axis": jnp.zeros((k, 3)), **{c: jnp.zeros(k) for c in _CONE[1:]}}
+
+
+def spot_factor(spot: Spot, l_dir: Array) -> Array:
+    """A spot light's cone (n,) in the unit directions l_dir (n, 3) to it: cos(a)^exponent for
+    the angle a from its axis, times smoothstep(cos_outer, cos_inner, cos a) (a step at
+    cos_outer where the two are equal); 1 for the rows that are not spots."""
+    cos_a = -dot(l_dir, spot.axis)
+    width = spot.cos_inner - spot.cos_outer
+    x = jnp.clip(safe_div(cos_a - spot.cos_outer, width), 0.0, 1.0)
+    edge = jnp.where(width > 0, x * x * (3.0 - 2.0 * x), (cos_a >= spot.cos_outer).astype(x.dtype))
+    cone = edge * safe_pow(jnp.maximum(cos_a, 0.0), spot.exponent)
+    return jnp.where(spot.is_spot, cone, 1.0)
+
+
+def emitter_factor(normal: Array, l_dir: Array) -> Array:
+    """A sphere light's sample weight (n,): 4 max(0, n . -l) for its outward normal `normal`
+    (3,) (the samples average to an evenly lit disc); 1 for rows with no emitting surface."""
+    surface = jnp.any(normal != 0)
+    return jnp.where(surface, 4.0 * jnp.maximum(-dot(l_dir, normal), 0.0), 1.0)
 
 
 def light_direction(light: Lights, p: Array) -> tuple[Array, Array]:
@@ -132,6 +169,12 @@ def shade(
         near = jnp.where(light.is_point, dist, 0.0)
         falloff = 1.0 / jnp.maximum(1.0, a + b * near + c * near**2)
         falloff = jnp.where(light.is_point, falloff, 1.0)
+        if light.spot is not None:
+            with jax.named_scope("spot"):
+                falloff = falloff * spot_factor(light.spot, l_dir)
+        if light.emitter is not None:
+            with jax.named_scope("emitter"):
+                falloff = falloff * emitter_factor(light.emitter, l_dir)
         n_dot_l = dot(n, l_dir)
         if conventions.diffuse == "two_sided":
             lambert = jnp.abs(n_dot_l)

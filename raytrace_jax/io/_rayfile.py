@@ -13,7 +13,7 @@ import numpy as np
 
 from .._camera import Camera
 from .._conventions import LECTURE, UT2026, Conventions
-from .._lights import DirectionalLight, PointLight
+from .._lights import DirectionalLight, PointLight, RectLight, SphereLight, SpotLight
 from .._materials import Material
 from .._scene import Scene
 from ..geometry import Box, Cone, Cylinder, Sphere, Square, TriangleMesh, rotate, scale, translate
@@ -55,8 +55,6 @@ PRESETS = {
 
 # Keywords of student and course extensions, named in the error so users know why a file fails.
 EXTENSIONS = {
-    "spot_light",
-    "area_light",
     "skybox",
     "bump_mapping",
     "metaball",
@@ -78,6 +76,73 @@ EXTENSIONS = {
     "torus",
 }
 MAX_NESTING = 200
+
+# The light blocks, and the keys each accepts: key -> (field, "vector" | "number").
+LIGHTS = ("point_light", "directional_light", "spot_light", "area_light")
+_COLOUR = {"color": ("color", "vector"), "colour": ("color", "vector")}
+_ATTENUATION = {
+    f"{c}_attenuation_coeff": (c, "number") for c in ("constant", "linear", "quadratic")
+}
+
+
+def light_block_fields(keyword: str) -> dict:
+    """The keys of a light block. `spot_light` comes in two dialects: `size` (the full cone
+    angle, degrees) with `blend` (danvim/COMP4411-Trace), or `coneangle` (the half-angle) with
+    `focus_constraint` (the exponent; JiantengChen/HKUST-COMP4411-Trace). `area_light` gives a
+    rectangle by a corner `position` and edges `u`, `v` (COMP4411-Team/Trace), or a sphere by its
+    centre `position` and `light_radius` (chipbuster/p2-raytracer)."""
+    keys = dict(_COLOUR)
+    if keyword != "directional_light":
+        keys |= {"position": ("position", "vector"), **_ATTENUATION}
+    if keyword in ("directional_light", "spot_light"):
+        keys["direction"] = ("direction", "vector")
+    if keyword == "spot_light":
+        for key in ("size", "blend", "coneangle", "focus_constraint"):
+            keys[key] = (key, "number")
+    if keyword == "area_light":
+        keys |= {"u": ("u", "vector"), "v": ("v", "vector"), "light_radius": ("radius", "number")}
+    return keys
+
+
+def make_light(keyword: str, fields: dict):
+    """The light of a parsed block (ValueError for a missing or contradictory field)."""
+    required = ("direction", "color") if keyword == "directional_light" else ("position", "color")
+    for name in required + (("direction",) if keyword == "spot_light" else ()):
+        if name not in fields:
+            raise ValueError(f"needs a '{name}'")
+    if keyword == "point_light":
+        return PointLight(**fields)
+    if keyword == "directional_light":
+        return DirectionalLight(**fields)
+    if keyword == "spot_light":
+        sizes, cones = (
+            {"size", "blend"} & fields.keys(),
+            {"coneangle", "focus_constraint"} & fields.keys(),
+        )
+        if sizes and cones:
+            raise ValueError("give 'size'/'blend' or 'coneangle'/'focus_constraint', not both")
+        if "size" in fields:
+            angle = fields.pop("size") / 2
+        elif "coneangle" in fields:
+            angle = fields.pop("coneangle")
+        else:
+            raise ValueError(
+                "needs a 'size' (with 'blend') or a 'coneangle' (with 'focus_constraint')"
+            )
+        exponent = fields.pop("focus_constraint", 0.0)
+        return SpotLight(angle=angle, blend=fields.pop("blend", 0.0), exponent=exponent, **fields)
+    position = fields.pop("position")
+    if "radius" in fields:
+        if {"u", "v"} & fields.keys():
+            raise ValueError(
+                "give 'u' and 'v' (a rectangle) or 'light_radius' (a sphere), not both"
+            )
+        return SphereLight(center=position, **fields)
+    if not {"u", "v"} <= fields.keys():
+        raise ValueError("needs 'u' and 'v' (a rectangle) or a 'light_radius' (a sphere)")
+    return RectLight(corner=position, **fields)
+
+
 _RGB_FIELDS = ("emissive", "ambient", "diffuse", "specular", "reflective", "transmissive")
 
 
@@ -239,7 +304,7 @@ class _Parser:
             if t.kind == "word" and t.value == "camera":
                 self.next()
                 self.parse_camera(t)
-            elif t.kind == "word" and t.value in ("point_light", "directional_light"):
+            elif t.kind == "word" and t.value in LIGHTS:
                 self.next()
                 self.parse_light(t)
             elif t.kind == "word" and t.value == "ambient_light":
@@ -304,38 +369,29 @@ class _Parser:
         )
 
     def parse_light(self, token: Token) -> None:
+        """A light block: `point_light`, `directional_light`, and the course extensions
+        `spot_light` and `area_light` in the dialects of the corpus (`light_block_fields`)."""
         fields: dict = {}
-        point = token.value == "point_light"
 
         def once(name, parse):
             def handle(t):
                 if name in fields:
                     raise self.error(f"{token.value}: '{t.value}' given twice", t)
                 self.assign()
-                fields[name] = parse(t)
+                fields[name] = (parse(t), t)
                 self.optional(";")
 
             return handle
 
-        vec = lambda t: self.vector(3, f"{token.value} {t.value}")
-        num = lambda t: self.number(f"{token.value} {t.value}")
-        handlers = {"color": once("color", vec), "colour": once("color", vec)}
-        if point:
-            handlers |= {
-                "position": once("position", vec),
-                "constant_attenuation_coeff": once("constant", num),
-                "linear_attenuation_coeff": once("linear", num),
-                "quadratic_attenuation_coeff": once("quadratic", num),
-            }
-        else:
-            handlers["direction"] = once("direction", vec)
+        parsers = {
+            "vector": lambda t: self.vector(3, f"{token.value} {t.value}"),
+            "number": lambda t: self.number(f"{token.value} {t.value}"),
+        }
+        keys = light_block_fields(token.value)
+        handlers = {key: once(name, parsers[kind]) for key, (name, kind) in keys.items()}
         self.block(token.value, handlers)
-        required = ("position", "color") if point else ("direction", "color")
-        for name in required:
-            if name not in fields:
-                raise self.error(f"{token.value} needs a '{name}'", token)
         try:
-            light = PointLight(**fields) if point else DirectionalLight(**fields)
+            light = make_light(token.value, {k: v for k, (v, _) in fields.items()})
         except ValueError as e:
             raise self.error(f"{token.value}: {e}", token) from None
         self.lights.append(light)

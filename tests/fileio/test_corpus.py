@@ -45,14 +45,27 @@ def test_standard_files_load(name):
         assert isinstance(scene, rt.Scene)
 
 
+# Extensions that raytrace_jax reads (the lights of docs/lights.md).
+SUPPORTED = {"spot_light", "area_light"}
+
+
 @pytest.mark.parametrize("name", EXTENSION or ["-"])
 def test_extension_files_are_refused_by_name(name):
     path = shared_path("scenes/sbt", name)
+    keyword = GRAMMAR[name].removeprefix("ext:")
+    if keyword in SUPPORTED:  # read; a file may still use a further extension, named then
+        try:
+            scene = rt.load_scene(path, width=32)
+        except rt.SceneError as e:
+            assert re.match(r".+:\d+:\d+: ", str(e)) and keyword not in str(e), str(e)
+        else:
+            kinds = {"spot_light": rt.SpotLight, "area_light": (rt.RectLight, rt.SphereLight)}
+            assert any(isinstance(light, kinds[keyword]) for light in scene.lights)
+        return
     with pytest.raises(rt.SceneError) as info:
         rt.load_scene(path, width=32)
     message = str(info.value)
     assert re.match(r".+:\d+:\d+: ", message)
-    keyword = GRAMMAR[name].removeprefix("ext:")
     # the reported word is the first unknown one, or the construct that uses it
     named = ("extension", "expected", "not found", "texture maps", "malformed")
     assert keyword in message or any(word in message for word in named), message

@@ -118,7 +118,7 @@ def test_showcase_ray_matches_the_python_scene(x64):
     "text, where, message",
     [
         ("sphere { materal = { } }", "2:10", "unknown keyword 'materal'"),
-        ("spot_light { position = (0,0,0) }", "2:1", "'spot_light' is an extension"),
+        ("skybox { position = (0,0,0) }", "2:1", "'skybox' is an extension"),
         ("sphere { material = { diffuse = (1, 2) } }", "2:38", "expected ','"),
         ("sphere { material = { index = -1 } }", "2:1", "Material.index"),
         ("scale(-1, 0, 1, sphere {})", "2:1", "singular"),
