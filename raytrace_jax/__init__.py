@@ -23,6 +23,7 @@ from ._materials import Material as Material
 from ._scene import Features as Features
 from ._scene import Scene as Scene
 from ._showcase import showcase_scene as showcase_scene
+from ._textures import Texture as Texture
 from ._tracer import DenseTreeWarning as DenseTreeWarning
 from ._tracer import Paths as Paths
 from ._tracer import render as render

@@ -80,6 +80,7 @@ def _union(features: list[Features]) -> Features:
         vertex_materials=first.vertex_materials,  # part of the structure: the same in all
         fresnel=first.fresnel,  # static: part of the structure as well
         may_absorb=tuple(map(any, zip(*(f.may_absorb for f in features)))),
+        textured=first.textured,
     )
 
 

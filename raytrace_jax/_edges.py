@@ -281,9 +281,8 @@ def _chain(world: World, camera, xy: Array, cr: Crossings, levels: int):
 
     def step(rays, xs):
         l, found, branch = xs
-        hit = hit_on(
-            world.groups, found, rays.origin, rays.direction, jnp.where(l > 0, world.eps, 0.0)
-        )
+        tmin = jnp.where(l > 0, world.eps, 0.0)
+        hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, world.barycentrics)
         s = surface(world, rays, hit)
         children, _ = spawn(world, rays, hit, s)
         if children is not None:

@@ -18,7 +18,8 @@ from ._custom_types import Array
 from ._intersect import Group, Hit, build_groups
 from ._math import dot, face_forward, fresnel_dielectric, reflect, refract, safe_pow
 from ._scene import Features, Scene
-from ._shading import Lights, Materials
+from ._shading import RGB_FIELDS, Lights, Materials
+from ._textures import MappedField, apply_textures, mapped_fields, mesh_corner_uv
 
 
 class Rays(NamedTuple):
@@ -90,6 +91,14 @@ class World(eqx.Module):
     threshold: float = eqx.field(static=True)
     # per object: its column among the objects whose k_t lets shadow rays through, or -1
     slots: tuple[int, ...] = eqx.field(static=True)
+    mapped: tuple[MappedField, ...] = ()  # the material fields given as textures
+    corner_uv: Array | None = None  # uv of the mesh triangles' corners, where a mesh is mapped
+
+    @property
+    def barycentrics(self) -> bool:
+        """Whether hits on meshes need where on their triangle they are (per-vertex materials or
+        uv)."""
+        return self.corners is not None or self.corner_uv is not None
 
     @property
     def absorb(self) -> bool:
@@ -122,6 +131,8 @@ def world_of(scene: Scene, features: Features, threshold: float, accelerate: boo
         features,
         threshold,
         slots,
+        mapped_fields(scene.objects) if features.textured else (),
+        mesh_corner_uv(scene.objects) if features.textured else None,
     )
 
 
@@ -147,6 +158,8 @@ def surface(world: World, rays: Rays, hit: Hit) -> Surface:
         on_mesh = jnp.sum(hit.bary, axis=-1) > 0
         mat = mat.where(on_mesh, world.corners.blend(hit.triangle, hit.bary))
     p = rays.origin + hit.t[:, None] * rays.direction
+    if world.mapped:
+        mat = apply_textures(world.mapped, mat, hit, p, world.corner_uv, RGB_FIELDS)
     normal = face_forward(hit.normal, rays.direction)
     return Surface(rays.active & hit.mask, weight, p, normal, mat)
 

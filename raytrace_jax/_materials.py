@@ -3,13 +3,16 @@
 import equinox as eqx
 
 from ._custom_types import RGB, Scalar
+from ._textures import Texture
 from ._validate import check_finite, check_non_negative, check_positive, float_array
 
-_rgb = lambda x: float_array(x, (3,))
+_rgb = lambda x: x if isinstance(x, Texture) else float_array(x, (3,))
+_scalar = lambda x: x if isinstance(x, Texture) else float_array(x)
 
 
 class Material(eqx.Module):
-    """Surface coefficients. RGB fields accept a scalar, which broadcasts to all three channels.
+    """Surface coefficients. RGB fields accept a scalar, which broadcasts to all three channels;
+    any field but `absorption` accepts a `Texture` (a map over the surface, `_textures.py`).
 
     **Attributes:**
     - `emissive` k_e, `ambient` k_a, `diffuse` k_d, `specular` k_s: Phong terms, shape (3,).
@@ -31,8 +34,8 @@ class Material(eqx.Module):
     specular: RGB = eqx.field(converter=_rgb, default=0.0)
     reflective: RGB = eqx.field(converter=_rgb, default=0.0)
     transmissive: RGB = eqx.field(converter=_rgb, default=0.0)
-    shininess: Scalar = eqx.field(converter=float_array, default=0.0)
-    index: Scalar = eqx.field(converter=float_array, default=1.0)
+    shininess: Scalar = eqx.field(converter=_scalar, default=0.0)
+    index: Scalar = eqx.field(converter=_scalar, default=1.0)
     absorption: RGB = eqx.field(converter=_rgb, default=0.0)
     fresnel: bool = eqx.field(static=True, default=False)
 
@@ -46,8 +49,10 @@ class Material(eqx.Module):
             "transmissive",
             "shininess",
         ):
-            check_finite("Material", name, getattr(self, name))
-        check_positive("Material", "index", self.index)
+            if not isinstance(getattr(self, name), Texture):  # a Texture checks its texels
+                check_finite("Material", name, getattr(self, name))
+        if not isinstance(self.index, Texture):
+            check_positive("Material", "index", self.index)
         check_non_negative("Material", "absorption", self.absorption)
         if not isinstance(self.fresnel, bool):
             raise ValueError(f"Material.fresnel must be True or False, got {self.fresnel!r}")

@@ -103,6 +103,12 @@ def safe_normalize(v: Array) -> Array:
     return v * inv[..., None]
 
 
+def safe_atan2(y: Array, x: Array) -> Array:
+    """atan2(y, x) in (-pi, pi], 0 at the origin with a finite (zero) gradient there."""
+    origin = (x == 0) & (y == 0)
+    return jnp.where(origin, 0.0, jnp.arctan2(jnp.where(origin, 0.0, y), jnp.where(origin, 1.0, x)))
+
+
 def safe_pow(base: Array, exponent: Array) -> Array:
     """base**exponent for base >= 0 with C's pow(0, 0) = 1 and finite gradients in both arguments."""
     positive = base > 0

@@ -78,7 +78,7 @@ def _level(world: World, rays: Rays, level: Level, tmin) -> tuple[Array, Rays | 
     """Replay one level: the colour (m, 3) each ray brings to its pixel, and its children."""
     rays = rays._replace(active=level.active)
     found = (level.hit, level.group, level.item)
-    barycentrics = world.corners is not None
+    barycentrics = world.barycentrics
     hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, barycentrics)
     s = surface(world, rays, hit)
     visibility = _visibility(world, level, s, hit.object_id)

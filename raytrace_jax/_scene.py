@@ -10,6 +10,8 @@ from ._camera import Camera
 from ._conventions import LECTURE, Conventions
 from ._custom_types import RGB
 from ._lights import AbstractLight
+from ._textures import Texture
+from ._textures import mapped_fields as _mapped
 from ._validate import check_finite, float_array
 from .geometry import ANALYTIC_KINDS, TriangleMesh
 
@@ -55,7 +57,10 @@ class Scene(eqx.Module):
 
 
 def _may_be_nonzero(x) -> bool:
-    """False only for a concrete all-zero array: a traced value may become non-zero."""
+    """False only for a concrete all-zero array (or texture): a traced value may become
+    non-zero."""
+    if isinstance(x, Texture):
+        return _may_be_nonzero(x.texels)
     return isinstance(x, jax.core.Tracer) or bool(np.any(np.asarray(x) != 0))
 
 
@@ -77,6 +82,7 @@ class Features:
     vertex_materials: bool = False  # some mesh blends per-vertex materials
     fresnel: tuple[bool, ...] = ()
     may_absorb: tuple[bool, ...] = ()
+    textured: tuple[tuple[int, str], ...] = ()  # (object, field) of the mapped material fields
 
     @property
     def any_fresnel(self) -> bool:
@@ -118,4 +124,5 @@ class Features:
             vertex_materials=any(len(materials(o)) > 1 for o in scene.objects),
             fresnel=tuple(o.material.fresnel for o in scene.objects),
             may_absorb=tuple(may(o, "absorption") for o in scene.objects),
+            textured=tuple((f.object_id, f.field) for f in _mapped(scene.objects)),
         )

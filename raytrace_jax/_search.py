@@ -74,7 +74,7 @@ def _next_level(record: Level, children: Rays, spare: Array, cap: int):
 def _level(world: World, rays: Rays, tmin) -> tuple[Level, Rays | None, Array | None]:
     """Search one level: its record (with `next` unset), its children and which are spare."""
     found = closest(world.groups, rays.origin, rays.direction, tmin)
-    hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, world.corners is not None)
+    hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, world.barycentrics)
     s = surface(world, rays, hit)
     blocked = crossed = None
     if world.lights is not None and not world.shadows_searched_in_replay:

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 from ._conventions import Conventions
 from ._custom_types import Array
 from ._math import dot, norm, safe_div, safe_normalize, safe_pow
+from ._textures import Texture
 from .geometry import TriangleMesh
 from .geometry._mesh import blend_corners
 
@@ -35,8 +36,12 @@ class Materials(NamedTuple):
 
     @classmethod
     def of(cls, objects: tuple) -> "Materials":
+        """The table; a mapped field holds 0 (its texture replaces it at hits)."""
         ms = [o.material for o in objects]
-        return cls(*(jnp.stack([getattr(m, f) for m in ms]) for f in cls._fields))
+        value = lambda m, f: (
+            jnp.zeros(_SHAPES[f]) if isinstance(getattr(m, f), Texture) else getattr(m, f)
+        )
+        return cls(*(jnp.stack([value(m, f) for m in ms]) for f in cls._fields))
 
     def at(self, object_id: Array) -> "Materials":
         """Per-ray materials for the objects hit."""
@@ -69,6 +74,18 @@ class Spot(NamedTuple):
     cos_outer: Array
     cos_inner: Array
     exponent: Array
+
+
+RGB_FIELDS = (
+    "emissive",
+    "ambient",
+    "diffuse",
+    "specular",
+    "reflective",
+    "transmissive",
+    "absorption",
+)
+_SHAPES = {f: (3,) if f in RGB_FIELDS else () for f in Materials._fields}
 
 
 class Lights(NamedTuple):

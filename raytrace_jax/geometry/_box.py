@@ -66,6 +66,16 @@ class Box(AbstractShape):
         return t, jnp.stack([n_in, n_out])
 
     @staticmethod
+    def uv(params: tuple, p):
+        """The SBT skeletons' face charts: on the face of axis a (|p_a| = 0.5), with the other
+        axes i < j, (0.5 + p_i, 0.5 + p_j) on the + face and (0.5 - p_i, 0.5 + p_j) on the - face."""
+        a = jnp.argmax(jnp.abs(p))
+        i = jnp.where(a == 0, 1, 0)
+        j = jnp.where(a == 2, 1, 2)
+        sign = jnp.where(p[a] >= 0, 1.0, -1.0)
+        return jnp.stack([0.5 + sign * p[i], 0.5 + p[j]])
+
+    @staticmethod
     def margin(params: tuple, o, d):
         """The length of the line's interval inside the cube: min of the far planes' t - max of
         the near planes' (Kay and Kajiya), with the planes of the slabs the line is parallel to

@@ -12,9 +12,15 @@ import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4, Scalar
 from .._materials import Material
-from .._math import safe_div, safe_sqrt
+from .._math import safe_atan2, safe_div, safe_sqrt
 from .._validate import check_positive, concrete, float_array
 from ._shape import INF, AbstractShape, first_valid, init_shape
+
+
+def _frustum_uv(p, height):
+    """u = 1/2 + atan2(y, x) / 2 pi around the axis, v = z / height along it (the caps take the
+    u of their angle and v = 0 or 1)."""
+    return jnp.stack([0.5 + safe_atan2(p[1], p[0]) / (2 * jnp.pi), p[2] / height])
 
 
 def _side_roots(o, d, height, r0, r1):
@@ -126,6 +132,10 @@ class Cylinder(AbstractShape):
         return _frustum_candidates(o, d, one, one, one, capped)
 
     @staticmethod
+    def uv(params: tuple, p):
+        return _frustum_uv(p, 1.0)
+
+    @staticmethod
     def margin(params: tuple, o, d):
         (capped,) = params
         one = jnp.ones((), o.dtype)
@@ -203,6 +213,10 @@ class Cone(AbstractShape):
         return _frustum_margin(o, d, height, r0, r1, capped)
 
     face = staticmethod(_frustum_face)
+
+    @staticmethod
+    def uv(params: tuple, p):
+        return _frustum_uv(p, params[0])
 
     @staticmethod
     def face_edge(params: tuple, o, d, fa, fb):

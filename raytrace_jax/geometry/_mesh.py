@@ -20,6 +20,9 @@ class TriangleMesh(eqx.Module):
     """A triangle mesh: `vertices` (V, 3), `faces` (F, 3) vertex indices, optional per-vertex
     `normals` (V, 3) for smooth shading; placed by `transform`.
 
+    `uv`, optional, (V, 2): texture coordinates of the vertices, blended at hits (for mapped
+    materials; a mesh without them reads its map at uv (0, 0)).
+
     `vertex_materials`, optional, is a `Material` whose fields carry a leading axis V (one per
     vertex, `Material.stack`): a hit takes the barycentric blend of its triangle's corners
     (the SBT `materials` list); `material` then stands for the mesh as a whole.
@@ -36,6 +39,7 @@ class TriangleMesh(eqx.Module):
     normals: Float[ArrayLike, "V 3"] | None
     vertex_materials: Material | None
     bvh_layout: BVHLayout | None
+    uv: Float[ArrayLike, "V 2"] | None
 
     def __init__(
         self,
@@ -45,8 +49,10 @@ class TriangleMesh(eqx.Module):
         material: Material | None = None,
         transform: ArrayLike | None = None,
         vertex_materials: Material | None = None,
+        uv: ArrayLike | None = None,
     ):
         init_shape(self, material, transform)
+        self.uv = None if uv is None else float_array(uv)
         self.vertex_materials = vertex_materials
         self.vertices = float_array(vertices)
         self.faces = jnp.asarray(faces, dtype=jnp.int32)
@@ -70,6 +76,12 @@ class TriangleMesh(eqx.Module):
                     f"TriangleMesh.normals must have shape {v.shape}, got {self.normals.shape}"
                 )
             check_finite("TriangleMesh", "normals", self.normals)
+        if self.uv is not None:
+            if self.uv.shape != (v.shape[0], 2):
+                raise ValueError(
+                    f"TriangleMesh.uv must have shape ({v.shape[0]}, 2), got {self.uv.shape}"
+                )
+            check_finite("TriangleMesh", "uv", self.uv)
         if vertex_materials is not None:
             for name, x in zip(Material.__dataclass_fields__, jax.tree.leaves(vertex_materials)):
                 if jnp.shape(x)[:1] != (v.shape[0],):

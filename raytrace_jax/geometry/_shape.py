@@ -40,6 +40,9 @@ class AbstractShape(eqx.Module):
     # `face(n) -> int`: the face an object-space normal belongs to (colour edges within a shape);
     # `face_edge(params, o, d, fa, fb) -> ()`: 0 where the line meets faces fa and fb at once.
     margin: ClassVar[Callable | None] = None
+    # `uv(params, p) -> (2,)`: texture coordinates of the object-space surface point p, for
+    # mapped materials (`_textures.py`); None where a kind has none (a map on it is refused)
+    uv: ClassVar[Callable | None] = None
     face: ClassVar[Callable | None] = None
     face_edge: ClassVar[Callable | None] = None
 

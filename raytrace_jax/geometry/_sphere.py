@@ -4,7 +4,7 @@ import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
-from .._math import dot, safe_div, safe_sqrt
+from .._math import dot, safe_atan2, safe_div, safe_sqrt
 from .._validate import check_positive, concrete, float_array
 from ._shape import INF, AbstractShape, first_valid, init_shape
 from ._transform import scale, translate
@@ -51,6 +51,17 @@ class Sphere(AbstractShape):
         )
         n = o[None, :] + jnp.where(jnp.isfinite(t), t, 0.0)[:, None] * d[None, :]
         return t, n
+
+    @staticmethod
+    def uv(params: tuple, p):
+        """Longitude and latitude about the z axis: u = 1/2 + atan2(y, x) / 2 pi, v = 1/2 +
+        atan2(z, sqrt(x^2 + y^2)) / pi (v = 1 at the +z pole)."""
+        return jnp.stack(
+            [
+                0.5 + safe_atan2(p[1], p[0]) / (2 * jnp.pi),
+                0.5 + safe_atan2(p[2], safe_sqrt(p[0] ** 2 + p[1] ** 2)) / jnp.pi,
+            ]
+        )
 
     @staticmethod
     def margin(params: tuple, o, d):

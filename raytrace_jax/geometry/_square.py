@@ -31,6 +31,11 @@ class Square(AbstractShape):
         return first_valid(hit, t)[None], n
 
     @staticmethod
+    def uv(params: tuple, p):
+        """The format's (x + 0.5, y + 0.5) (`sbt-ray-format.md` 2.2)."""
+        return jnp.stack([p[0] + 0.5, p[1] + 0.5])
+
+    @staticmethod
     def margin(params: tuple, o, d):
         """0.5 - max(|x|, |y|) where the line meets the plane z = 0."""
         t = safe_div(-o[2], d[2])

@@ -16,6 +16,7 @@ from .._conventions import LECTURE, UT2026, Conventions
 from .._lights import DirectionalLight, PointLight, RectLight, SphereLight, SpotLight
 from .._materials import Material
 from .._scene import Scene
+from .._textures import Texture
 from ..geometry import Box, Cone, Cylinder, Sphere, Square, TriangleMesh, rotate, scale, translate
 from ._tokens import SceneError, Token, tokenize
 
@@ -431,8 +432,9 @@ class _Parser:
 
         def rgb(t):
             self.assign()
-            self.refuse_map(t)
-            value = self.scalar_or_vector(3, f"material {t.value}")
+            value = self.texture(t)
+            if value is None:
+                value = self.scalar_or_vector(3, f"material {t.value}")
             m[t.value] = value
             if t.value == "specular" and self.compat.kr_defaults_to_ks:
                 m["reflective"] = value
@@ -440,8 +442,8 @@ class _Parser:
 
         def scalar(t):
             self.assign()
-            self.refuse_map(t)
-            m[t.value] = self.number(f"material {t.value}")
+            value = self.texture(t)
+            m[t.value] = self.number(f"material {t.value}") if value is None else value
             self.optional(";")
 
         def name(t):
@@ -463,15 +465,32 @@ class _Parser:
             m["_name"] = names[-1]  # the objects made of it answer to the name (`Scene.names`)
         return m
 
-    def refuse_map(self, key: Token) -> None:
-        """Texture maps are part of the grammar, but not (yet) of the renderer."""
+    def texture(self, key: Token) -> Texture | None:
+        """`map("file")`, or a bare quoted file name, as a material field's value: the image,
+        read now (relative to the scene file's folder; `sbt-ray-format.md` 2.3). A mapped
+        shininess is scaled by 128. None where the value is not a map."""
+        t = self.peek()
         if self.at("map", "word"):
-            t = self.next()
+            self.next()
             self.expect("(", "after 'map'")
             name = self.identifier("the texture file")
+            self.expect(")", "to close map(...)")
+        elif t.kind == "string":
+            name = str(self.next().value)
+        else:
+            return None
+        path = Path(self.source).parent / name
+        if not path.is_file():
             raise self.error(
-                f'material {key.value} = map("{name}"): texture maps are not supported', t
+                f'material {key.value} = map("{name}"): texture file {path} not found', t
             )
+        try:
+            texture = Texture.read(path)
+        except (OSError, ValueError) as e:
+            raise self.error(f'material {key.value} = map("{name}"): {e}', t) from None
+        if key.value == "shininess":
+            texture = Texture(texture.texels * 128.0)
+        return texture
 
     # -- geometry -------------------------------------------------------------------------
     def element(self, matrix: np.ndarray, material: dict) -> None:
@@ -658,7 +677,11 @@ class _Parser:
     def material_of(self, m: dict) -> Material:
         fields = dict(m)
         fields.pop("_name", None)
-        fields["shininess"] = fields["shininess"] * self.compat.shininess_scale
+        scale, shininess = self.compat.shininess_scale, fields["shininess"]
+        if isinstance(shininess, Texture):
+            fields["shininess"] = Texture(shininess.texels * scale)
+        else:
+            fields["shininess"] = shininess * scale
         return Material(**fields)
 
     def build(self, width: int, height: int | None) -> Scene:

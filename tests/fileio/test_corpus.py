@@ -28,8 +28,8 @@ def _grammar() -> dict[str, str]:
 GRAMMAR = _grammar()
 STANDARD = sorted(n for n, g in GRAMMAR.items() if g == "standard")
 EXTENSION = sorted(n for n, g in GRAMMAR.items() if g != "standard")
-# Texture maps are standard grammar, but the corpus ships no texture images (and the renderer
-# has no textures yet): those files must be refused with a message naming map(...).
+# Texture maps are standard grammar, but the corpus ships no texture images: those files must be
+# refused with a message naming the missing file.
 TEXTURED = {n for n in STANDARD if (SBT / n).exists() and "map(" in (SBT / n).read_text()}
 SMALL = [n for n in STANDARD if n not in TEXTURED and (SBT / n).stat().st_size < 3000]
 
@@ -38,7 +38,7 @@ SMALL = [n for n in STANDARD if n not in TEXTURED and (SBT / n).stat().st_size <
 def test_standard_files_load(name):
     path = shared_path("scenes/sbt", name)
     if name in TEXTURED:
-        with pytest.raises(rt.SceneError, match="texture maps"):
+        with pytest.raises(rt.SceneError, match=r"map\(.*texture file .* not found"):
             rt.load_scene(path, width=32)
     else:
         scene = rt.load_scene(path, width=32)

@@ -1,0 +1,140 @@
+"""Texture maps: a material field given as an image, looked up at each hit's uv.
+
+`Material(diffuse=Texture.read("wood.png"))` makes k_d vary over the surface; any field can be
+mapped (an RGB field takes the texel's colour, a scalar field its luminance 0.299 R + 0.587 G +
+0.114 B, `sbt-ray-format.md` 2.3). The lookup is bilinear between texel centres, differentiable in
+the texels (a texture can be fitted) and in uv. uv conventions, per primitive, are the `uv`
+functions of `geometry` (the square's is the format's: (x + 0.5, y + 0.5)); v = 0 is the image's
+bottom row, so an image shows upright on a square (as the SBT skeletons read BMPs, bottom-up).
+
+The program has texture code only where a scene maps a field (`Features.textured`).
+"""
+
+import os
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._custom_types import Array, Float
+from ._math import transform_point
+from ._validate import check_finite, float_array
+
+LUMINANCE = (0.299, 0.587, 0.114)
+
+
+class Texture(eqx.Module):
+    """An image `texels` (h, w, c), c = 1 or 3, linear values (what the field takes at a texel)."""
+
+    texels: Float[Array, "h w c"]
+
+    def __init__(self, texels):
+        a = float_array(texels)  # on the host first: a NaN reaches the check below
+        if a.ndim == 2:
+            a = a[..., None]
+        if a.ndim != 3 or a.shape[-1] not in (1, 3, 4) or min(a.shape[:2]) < 1:
+            raise ValueError(f"Texture.texels must have shape (h, w, 1 or 3), got {a.shape}")
+        self.texels = a[..., :3]  # an alpha channel is dropped
+        check_finite("Texture", "texels", self.texels)
+
+    @classmethod
+    def read(cls, path: str | os.PathLike, encoding: str = "raw") -> "Texture":
+        """An image file through OpenImageIO. 8-bit values are taken as stored, v / 255
+        (`encoding="raw"`, what the SBT skeletons do), or decoded from sRGB (`"srgb"`)."""
+        from .io import read_image
+
+        return cls(read_image(path, encoding=encoding))
+
+    def lookup(self, uv: Array) -> Array:
+        """Bilinear values (n, c) at uv (n, 2), clamped to [0, 1]^2: uv (0, 0) is the centre of
+        the bottom-left texel, (1, 1) that of the top-right one."""
+        h, w, _ = self.texels.shape
+        x = jnp.clip(uv[:, 0], 0.0, 1.0) * (w - 1)
+        y = (1.0 - jnp.clip(uv[:, 1], 0.0, 1.0)) * (h - 1)  # row 0 is the top
+        x0 = jnp.clip(jnp.floor(x), 0, max(w - 2, 0)).astype(jnp.int32)
+        y0 = jnp.clip(jnp.floor(y), 0, max(h - 2, 0)).astype(jnp.int32)
+        x1, y1 = jnp.minimum(x0 + 1, w - 1), jnp.minimum(y0 + 1, h - 1)
+        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+        t = self.texels
+        top = (1 - fx) * t[y0, x0] + fx * t[y0, x1]
+        bottom = (1 - fx) * t[y1, x0] + fx * t[y1, x1]
+        return (1 - fy) * top + fy * bottom
+
+    def value(self, uv: Array, rgb: bool) -> Array:
+        """The field's value at uv: (n, 3) for an RGB field, (n,) (the luminance) for a scalar."""
+        v = self.lookup(uv)
+        if rgb:
+            return jnp.broadcast_to(v, (v.shape[0], 3))
+        if v.shape[-1] == 1:
+            return v[:, 0]
+        return v[:, 0] * LUMINANCE[0] + v[:, 1] * LUMINANCE[1] + v[:, 2] * LUMINANCE[2]
+
+
+class MappedField(eqx.Module):
+    """One mapped material field of one object, as the tracer applies it: the texture, the
+    object's world-to-object transform (None for a mesh) and kernel parameters."""
+
+    texture: Texture
+    world_to_object: Array | None
+    params: tuple
+    object_id: int = eqx.field(static=True)
+    field: str = eqx.field(static=True)
+    uv: object = eqx.field(static=True)  # the kind's `uv(params, p) -> (2,)`; None for a mesh
+
+
+def mapped_fields(objects: tuple) -> tuple[MappedField, ...]:
+    """Every (object, field) of a scene whose material value is a `Texture`."""
+    from .geometry import TriangleMesh
+
+    out = []
+    for i, o in enumerate(objects):
+        for field in o.material.__dataclass_fields__:
+            texture = getattr(o.material, field)
+            if not isinstance(texture, Texture):
+                continue
+            if isinstance(o, TriangleMesh):
+                out.append(MappedField(texture, None, (), i, field, None))
+            else:
+                w2o = jnp.linalg.inv(o.transform)
+                out.append(MappedField(texture, w2o, o.params(), i, field, type(o).uv))
+    return tuple(out)
+
+
+def mesh_corner_uv(objects: tuple) -> Array | None:
+    """The uv (triangles, 3, 2) of every mesh triangle's corners, in the mesh group's order
+    (0 for meshes without uv); None when no mesh is mapped."""
+    from .geometry import TriangleMesh
+
+    meshes = [o for o in objects if isinstance(o, TriangleMesh)]
+    if not any(is_mapped(m.material) for m in meshes):
+        return None
+    rows = []
+    for m in meshes:
+        uv = jnp.zeros((m.vertices.shape[0], 2)) if m.uv is None else m.uv
+        rows.append(uv[jnp.asarray(m.faces)])
+    return jnp.concatenate(rows)
+
+
+def apply_textures(fields, materials, hit, p: Array, corner_uv: Array | None, rgb: tuple):
+    """`materials` (per ray) with each mapped field's texture value where a ray hit its object;
+    p (n, 3) the world hit points; `rgb` the names of the RGB fields."""
+    from .geometry._mesh import blend_corners
+
+    for f in fields:
+        with jax.named_scope("texture"):
+            if f.uv is None:  # a mesh: the corners' uv, blended at the hit
+                uv = blend_corners(hit.bary, corner_uv[hit.triangle])
+            else:
+                local = transform_point(f.world_to_object, p)
+                uv = jax.vmap(lambda q: f.uv(f.params, q))(local)
+            value = f.texture.value(uv, f.field in rgb)
+            on = hit.object_id == f.object_id
+            old = getattr(materials, f.field)
+            new = jnp.where(on.reshape(-1, *[1] * (old.ndim - 1)), value, old)
+            materials = materials._replace(**{f.field: new})
+    return materials
+
+
+def is_mapped(material) -> bool:
+    """Whether some field of `material` is a `Texture`."""
+    return any(isinstance(getattr(material, f), Texture) for f in material.__dataclass_fields__)
