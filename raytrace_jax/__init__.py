@@ -6,6 +6,7 @@ from ._camera import Camera as Camera
 from ._conventions import LECTURE as LECTURE
 from ._conventions import UT2026 as UT2026
 from ._conventions import Conventions as Conventions
+from ._dispersion import Cauchy as Cauchy
 from ._edges import EdgeGradients as EdgeGradients
 from ._fit import FitResult as FitResult
 from ._fit import FitStep as FitStep

@@ -3,11 +3,13 @@
 import equinox as eqx
 
 from ._custom_types import RGB, Scalar
+from ._dispersion import Cauchy
 from ._textures import Texture
 from ._validate import check_finite, check_non_negative, check_positive, float_array
 
 _rgb = lambda x: x if isinstance(x, Texture) else float_array(x, (3,))
 _scalar = lambda x: x if isinstance(x, Texture) else float_array(x)
+_index = lambda x: x if isinstance(x, (Texture, Cauchy)) else float_array(x)
 
 
 class Material(eqx.Module):
@@ -19,7 +21,8 @@ class Material(eqx.Module):
     - `reflective` k_r: weight of the mirror ray, shape (3,).
     - `transmissive` k_t: weight of the refracted ray and of light through shadows, shape (3,).
     - `shininess`: Phong exponent n, shape ().
-    - `index`: index of refraction (the outside is air, index 1), shape (); must be > 0.
+    - `index`: index of refraction (the outside is air, index 1), shape (); must be > 0; a
+      `Cauchy` makes it depend on the wavelength (dispersion, `_dispersion.py`).
     - `absorption`: Beer-Lambert absorption coefficient sigma per unit length inside the object,
       shape (3,), >= 0: a ray that travels a length l inside keeps exp(-sigma l) of its weight.
     - `fresnel` (static): weigh the reflected ray by k_r F and the refracted one by
@@ -35,7 +38,7 @@ class Material(eqx.Module):
     reflective: RGB = eqx.field(converter=_rgb, default=0.0)
     transmissive: RGB = eqx.field(converter=_rgb, default=0.0)
     shininess: Scalar = eqx.field(converter=_scalar, default=0.0)
-    index: Scalar = eqx.field(converter=_scalar, default=1.0)
+    index: Scalar = eqx.field(converter=_index, default=1.0)
     absorption: RGB = eqx.field(converter=_rgb, default=0.0)
     fresnel: bool = eqx.field(static=True, default=False)
 
@@ -51,7 +54,7 @@ class Material(eqx.Module):
         ):
             if not isinstance(getattr(self, name), Texture):  # a Texture checks its texels
                 check_finite("Material", name, getattr(self, name))
-        if not isinstance(self.index, Texture):
+        if not isinstance(self.index, (Texture, Cauchy)):
             check_positive("Material", "index", self.index)
         check_non_negative("Material", "absorption", self.absorption)
         if not isinstance(self.fresnel, bool):

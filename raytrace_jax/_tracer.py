@@ -24,6 +24,7 @@ from jax.sharding import Mesh
 
 from ._custom_types import Array, Float, Image
 from ._devices import device_mesh, map_batch
+from ._dispersion import is_dispersive, spectral
 from ._edges import EdgeGradients, crossing_slots, edge_term
 from ._level import Rays, primary, world_of
 from ._math import safe_normalize
@@ -42,6 +43,7 @@ class TraceOptions(NamedTuple):
     capacity: float | None
     threshold: float
     accelerate: bool = True
+    wavelengths: int = 8  # spectral samples of a dispersive scene (`_dispersion.py`)
 
 
 def search_rays(scene: Scene, rays: Rays, options: TraceOptions) -> Record:
@@ -134,7 +136,11 @@ def replay_image(scene: Scene, record: Record, options: TraceOptions, spp: int, 
 
 def render_image(scene: Scene, options: TraceOptions, spp: int, mesh=None):
     """The traced body of `render`: the image (height, width, 3) and the search's record; with a
-    device `mesh`, the image rows are spread over its devices."""
+    device `mesh`, the image rows are spread over its devices. A dispersive scene is the
+    spectral mixture of one such image per wavelength sample."""
+    if is_dispersive(scene):
+        one = lambda s: render_image(s, options, spp, mesh)
+        return spectral(one, scene, options.wavelengths)
     record = search_image(scene, options, spp, mesh)
     return replay_image(scene, record, options, spp, mesh), record
 
@@ -232,12 +238,16 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
         return result
 
 
-def trace_options(features, depth, capacity, threshold, accelerate) -> TraceOptions:
+def trace_options(
+    features, depth, capacity, threshold, accelerate, wavelengths: int = 8
+) -> TraceOptions:
     """Checked `TraceOptions`; depth 0 for a scene that spawns no ray (no branch)."""
     check_options(depth, capacity, threshold)
+    if isinstance(wavelengths, bool) or not isinstance(wavelengths, int) or wavelengths < 1:
+        raise ValueError(f"wavelengths must be an integer >= 1, got {wavelengths!r}")
     if not (features.reflection or features.refraction):
         depth = 0
-    return TraceOptions(features, depth, capacity, threshold, accelerate)
+    return TraceOptions(features, depth, capacity, threshold, accelerate, wavelengths)
 
 
 def _one_level(options: TraceOptions) -> TraceOptions:
@@ -255,6 +265,7 @@ def render(
     accelerate: bool = True,
     devices: Sequence[jax.Device] | None = None,
     gradients: str | EdgeGradients = "plain",
+    wavelengths: int = 8,
 ) -> Image:
     """Render `scene` as one XLA program: the search, then the differentiable replay along its
     record (`search` and `replay` run the two halves apart).
@@ -274,13 +285,16 @@ def render(
       move contribute to the pixel integrals); `"edges"`, or an `EdgeGradients` with its
       settings, adds the boundary term of edges seen directly or through mirrors and glass
       (the image is the same; docs/edges.md).
+    - `wavelengths`: spectral samples of a scene with a dispersive (`Cauchy`) index: one image
+      per sample, mixed by the CIE colour matching functions (`_dispersion.py`); else unused.
 
     **Returns:** linear RGB, shape (height, width, 3), row 0 at the top.
     """
     edges = _edge_settings(gradients)
-    scene, options, mesh, key = _prepared(
-        scene, depth, spp, capacity, threshold, accelerate, devices
-    )
+    trace = dict(depth=depth, capacity=capacity, threshold=threshold, accelerate=accelerate)
+    scene, options, mesh, key = _prepared(scene, spp, devices, wavelengths=wavelengths, **trace)
+    if edges is not None and is_dispersive(scene):
+        raise ValueError("gradients='edges' does not handle dispersion (a Cauchy index) yet")
     # one program: the search and the replay of its record (an overflow reruns it)
     call = lambda options: _render(scene, _one_level(options), spp, mesh)
     image = run_with_retry(call, options, key)
@@ -329,14 +343,15 @@ def _edge_settings(gradients) -> EdgeGradients | None:
 _edge_term = jax.jit(edge_term, static_argnames=("options", "edges", "strict"))
 
 
-def _prepared(scene, depth, spp, capacity, threshold, accelerate, devices):
+def _prepared(scene, spp, devices, **trace):
     """What `render` and `search` check and derive before tracing: the checked scene, the
-    options, the device mesh and the structure key of the remembered capacity."""
+    options (from `trace`, the arguments of `trace_options`), the device mesh and the structure
+    key of the remembered capacity."""
     scene.camera.sample_offsets(spp)  # validates spp before tracing
     scene = checked_scene(scene)
-    options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
+    options = trace_options(Features.of(scene), **trace)
     mesh = device_mesh(devices)
-    key = structure_key(scene, options._replace(depth=depth), "render", spp, mesh)
+    key = structure_key(scene, options._replace(depth=trace["depth"]), "render", spp, mesh)
     return scene, options, mesh, key
 
 
@@ -366,9 +381,13 @@ def search(
     scenes whose values differ (e.g. the shading coefficients of a fit's later steps): the rays
     are those this scene spawned, and a branch whose coefficient is concretely 0 here is not
     replayed (search with the coefficients being fitted nonzero, or traced)."""
-    scene, options, mesh, key = _prepared(
-        scene, depth, spp, capacity, threshold, accelerate, devices
-    )
+    if is_dispersive(scene):
+        raise ValueError(
+            "search: a dispersive scene (a Cauchy index) has one set of paths per wavelength; "
+            "render it with `render`"
+        )
+    trace = dict(depth=depth, capacity=capacity, threshold=threshold, accelerate=accelerate)
+    scene, options, mesh, key = _prepared(scene, spp, devices, **trace)
     fixed = jax.lax.stop_gradient(scene)  # integers out: concrete even under eager grad
 
     def call(options):

@@ -135,7 +135,11 @@ def test_showcase_ray_matches_the_python_scene(x64):
             "2:47",
             "required",
         ),
-        ('sphere { material = { diffuse = map("a.bmp"); } }', "2:33", "texture file a.bmp not found"),
+        (
+            'sphere { material = { diffuse = map("a.bmp"); } }',
+            "2:33",
+            "texture file a.bmp not found",
+        ),
         ("sphere { material = nosuch; }", "2:21", "unknown material name"),
         ("point_light { colour = (1,1,1); }", "2:1", "needs a 'position'"),
         (
