@@ -37,10 +37,9 @@ class Cauchy(eqx.Module):
         a, b = concrete(self.a), concrete(self.b)
         if a is not None and b is not None:
             for nm in VISIBLE:
-                if not a + b / (nm / 1000) ** 2 > 0:
-                    raise ValueError(
-                        f"Cauchy index must be > 0 over {VISIBLE} nm, got {a + b / (nm / 1000) ** 2} at {nm} nm"
-                    )
+                n = float(a + b / (nm / 1000) ** 2)
+                if not n > 0:
+                    raise ValueError(f"Cauchy index must be > 0 over {VISIBLE} nm, got {n} at {nm}")
 
     def __call__(self, nanometres) -> Scalar:
         return self.a + self.b / (jnp.asarray(nanometres, self.a.dtype) / 1000.0) ** 2
