@@ -159,6 +159,13 @@ def compare(size: int, spp: int, our_spp: int = 64, depth: int = 8) -> dict:
     return out
 
 
+def picture(result: dict) -> np.ndarray:
+    """Ours with Fresnel | Mitsuba | 10 x |difference| | ours with constant weights."""
+    ours, theirs = result["fresnel_image"], result["reference_image"]
+    difference = np.clip(10 * np.abs(ours - theirs), 0, 1)
+    return np.concatenate([ours, theirs, difference, result["constant_weights_image"]], axis=1)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=64)
@@ -177,6 +184,7 @@ def main():
             f"mean difference {r['mean_difference']:+.2e}, {r['seconds']:.1f} s"
         )
     args.out.mkdir(parents=True, exist_ok=True)
+    rt.write_image(args.out / "fresnel_vs_mitsuba.png", picture(result))
     np.savez(
         args.out / "fresnel_vs_mitsuba.npz",
         **{k: v for k, v in result.items() if k.endswith("image")},

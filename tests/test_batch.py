@@ -36,6 +36,7 @@ def test_four_devices_are_visible():
     assert len(jax.devices()) == 4
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_batch_equals_one_render_per_scene(x64):
     scenes, _ = _variants([0.2, 0.6, 1.0])
     batch = rt.render_batch(scenes, depth=DEPTH)
@@ -62,6 +63,7 @@ def test_sharded_batch_equals_unsharded(x64):
     np.testing.assert_allclose(sharded, rt.render_batch(scenes, depth=DEPTH), atol=1e-12)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_rows_sharded_render_equals_render(x64):
     scene = showcase_scene(22, 13)  # 13 rows on 4 devices: the last round is padded
     for spp in (1, 4):
@@ -69,6 +71,7 @@ def test_rows_sharded_render_equals_render(x64):
         np.testing.assert_allclose(sharded, rt.render(scene, depth=DEPTH, spp=spp), atol=1e-12)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_gradient_through_a_sharded_batch_equals_unsharded(x64):
     _, base = _variants([])
     target = rt.render(base, depth=DEPTH)
@@ -106,6 +109,7 @@ def test_bad_batches_are_refused():
         rt.render(base, depth=1, devices=[jax.devices()[0]] * 2)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_orbit_example_renders_each_view_as_render_does():
     from orbit_views import contact_sheet, main, orbit
 

@@ -63,6 +63,7 @@ def test_missing_and_malformed_scene_files(capsys, tmp_path):
     assert code == 2 and f"{bad}:2:" in err and err.count("\n") == 1
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_render_writes_one_image_with_one_render(capsys, tmp_path, monkeypatch):
     calls = []
     real = cli.render

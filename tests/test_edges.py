@@ -42,6 +42,7 @@ def _loss(scene_of, gradients, depth=0):
 EDGES = rt.EdgeGradients(spp=64)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_a_moving_square_has_the_analytic_derivative(x64):
     """Plain AD sees no change (every sample keeps its colour); the boundary term gives the
     derivative of the pixel integrals, to the lattice's quadrature error (~1/8 px here)."""
@@ -53,6 +54,7 @@ def test_a_moving_square_has_the_analytic_derivative(x64):
     assert abs(float(edges) / truth - 1) < 0.02, (float(edges), truth)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_an_edge_seen_in_a_mirror_moves_as_its_mirror_image(x64):
     """An emissive square out of the camera's view, seen in a plane mirror: its image is the
     square mirrored behind the mirror, so d/dx is that of a square at DIST + 1.5."""
@@ -117,6 +119,7 @@ def test_edge_gradients_are_finite_in_hard_cases():
     assert all(np.isfinite(float(g)) for g in grads)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_a_crossing_buffer_too_small_is_retried_outside_jit_and_refused_inside(x64):
     """Two crossing slots cannot hold the square's ~60: eagerly the search is rerun with a
     larger buffer (the same gradient as the default); under jit it cannot be, and raises."""
@@ -134,6 +137,7 @@ def test_an_empty_scene_has_no_edges():
     np.testing.assert_array_equal(rt.render(scene, gradients="edges"), 0.5)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_the_image_is_the_plain_image():
     scene = _moving_square(
         0.1, z=1.5, others=(rt.Square(rt.Material(reflective=1.0), rt.scale(6.0)),)
@@ -158,6 +162,7 @@ def test_bad_gradients_options_are_refused(gradients, message):
         rt.render(_moving_square(0.0), gradients=gradients)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_check_gradients_compares_edges_with_the_pixel_integral(x64):
     """With gradients="edges", `check_gradients` differences the pixel integral (a 1,024-spp
     render, steps that move the edges past many samples): the field of view, which moves every

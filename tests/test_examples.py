@@ -5,16 +5,19 @@ import absorbing_glass
 import fresnel_glass
 import numpy as np
 import prism
+import pytest
 import soft_shadows
 import textures
 
 
+@pytest.mark.slow  # ~20 s each; the maths is tested in the default run elsewhere
 def test_fresnel_glass_differs_from_constant_weights():
     images = fresnel_glass.main(size=24, out=None, depth=3)
     assert all(np.all(np.isfinite(i)) for i in images.values())
     assert np.abs(images["fresnel"] - images["constant"]).max() > 0.05
 
 
+@pytest.mark.slow  # ~20 s each; the maths is tested in the default run elsewhere
 def test_absorbing_glass_tints_the_thick_spheres():
     image = absorbing_glass.main(size=48, out=None, depth=3)
     third = image.shape[1] // 3
@@ -22,6 +25,7 @@ def test_absorbing_glass_tints_the_thick_spheres():
     assert ratio(image[:, 2 * third :]) < ratio(image[:, :third])  # amber absorbs blue most
 
 
+@pytest.mark.slow  # ~20 s each; the maths is tested in the default run elsewhere
 def test_soft_shadows_panels_are_finite_and_distinct():
     images = list(soft_shadows.main(size=24, out=None).values())
     assert all(np.all(np.isfinite(i)) for i in images)

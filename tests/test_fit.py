@@ -109,6 +109,7 @@ def test_the_srgb_loss_uses_colour_sciences_transfer():
     assert np.all(np.isfinite(jax.vmap(jax.grad(srgb_encode))(jnp.asarray(x))))
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 @pytest.mark.parametrize("start", [((0.2, 0.9), (0.5, 0.5, 0.5)), ((0.95, 0.05), (2.0, 1.5, 0.3))])
 def test_fit_recovers_reflectivities_and_a_light_colour_from_several_starts(start):
     target = rt.render(mirrors(), depth=1)
@@ -122,6 +123,7 @@ def test_fit_recovers_reflectivities_and_a_light_colour_from_several_starts(star
     np.testing.assert_allclose(fitted(result.scene)[2], result.values["lights[0].color"])
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_fit_under_noise_lands_within_the_noise():
     """k_r of one sphere from a target with Gaussian noise sigma: the least-squares estimate has
     standard deviation sigma / |d(image)/d(k_r)| (linear in k_r), and lands within 4 of them."""
@@ -150,6 +152,7 @@ def test_fit_with_a_mask_weights_srgb_and_bfgs():
     assert isinstance(result.result, type(optx.RESULTS.successful))
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_fit_sees_several_views_at_once():
     views = [
         rt.Camera((x, 0.5, 4), look_at=(0, -0.3, 0), fov=40, width=12, height=12)
@@ -166,6 +169,7 @@ def test_fit_sees_several_views_at_once():
     np.testing.assert_allclose(result.values["objects[2].reflective"], 0.7, atol=1e-3)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_the_verdict_says_when_a_fit_did_not_converge(capsys):
     target = rt.render(mirrors(), depth=1)
     result = rt.fit(mirrors(kr=(0.1, 0.4)), target, fitted, depth=1, max_steps=2, progress=True)
@@ -241,6 +245,7 @@ def test_fit_recovers_an_index_where_plain_ad_stalls():
     np.testing.assert_allclose(auto.values["objects[0].material.transmissive"], 0.8, atol=1e-3)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_the_cli_fits_a_named_material_and_writes_its_outputs(tmp_path):
     from raytrace_jax import cli
 

@@ -4,10 +4,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import raytrace_jax as rt
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_fit_examples_recover_what_they_fit():
     """examples/fit_mirror.py (two k_r and a light colour) and fit_multiview.py (a material
     from three views), small."""
@@ -64,6 +66,7 @@ def test_partition_selects_parameters(x64):
     assert grads.objects[1].material.diffuse is None  # not selected, not differentiated
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_gradient_through_overlapping_absorbing_media(x64):
     """UT 2026 semantics (k_t^length along rays, shadow rays walked from hit to hit) through an
     overlapping box and sphere, as in sphere_box.ray: AD of k_t and index matches finite

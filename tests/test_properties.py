@@ -12,6 +12,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -100,6 +101,7 @@ def _value_and_grad(scene):
     return eqx.filter_value_and_grad(loss, has_aux=True)(scene)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 @settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=list(HealthCheck))
 @given(scenes())
 def test_random_scenes_have_finite_images_and_gradients(scene):

@@ -57,6 +57,7 @@ def test_primary_record_equals_brute_force(x64):
     assert 0 < hit.sum() < n  # both cases are tested
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_bvh_record_equals_every_triangle_tested(x64):
     blob = trimesh.creation.icosphere(subdivisions=2)  # 320 triangles: the BVH is used
     mesh = rt.TriangleMesh(blob.vertices, blob.faces, material=rt.Material(diffuse=0.5))
@@ -92,6 +93,7 @@ def test_the_replay_is_straight_line_code():
     assert {"while", "argmin"} <= searched
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_a_kept_search_replays_new_shading_values(x64):
     scene = _spheres()
     paths = rt.search(scene, depth=3)

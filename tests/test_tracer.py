@@ -103,6 +103,7 @@ def _small_world(extra=()):
     return rt.Scene(cam, (red, floor, *extra), lights, ambient=0.1)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_invisible_glass(x64):
     glass = rt.Sphere(rt.Material(transmissive=1.0, index=1.0), center=(-0.2, 0.0, 0.5), radius=0.6)
     with_glass = rt.render(_small_world((glass,)), depth=6)
@@ -216,6 +217,7 @@ def test_program_size_does_not_grow_with_depth():
     assert np.all(np.diff(dense) > 0.8 * dense[0]), dense
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_dense_and_compacted_trees_agree(x64):
     from showcase import showcase_scene
 
@@ -225,6 +227,7 @@ def test_dense_and_compacted_trees_agree(x64):
     np.testing.assert_allclose(rt.render(scene, depth=4, capacity=0.3), compacted, atol=1e-12)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_spp_is_deterministic_and_box_filtered(x64):
     scene = _small_world()
     rt.render(scene, depth=1, spp=4)  # sizes the ray buffer: later renders are one program
@@ -287,6 +290,7 @@ def test_program_models_only_what_the_scene_needs():
     assert {"TriangleMesh", "bvh", "Square"} <= names and "Sphere" not in names
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_buffer_overflow_is_counted_retried_and_raised_under_jit(x64):
     from showcase import showcase_scene
 

@@ -48,6 +48,7 @@ def _compiled(scene):
     return program, program.memory_analysis().temp_size_in_bytes
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 @pytest.mark.parametrize("make", [lambda: showcase_scene(*SIZE), _glass_scene])
 def test_jit_at_default_options_before_and_after_an_eager_render(x64, make):
     """Under jit with no concrete render of the structure yet: the dense tree (never overflows;
@@ -90,6 +91,7 @@ def test_no_recompilation_per_call(x64):
     assert np.abs(np.asarray(b) - np.asarray(a)).max() > 0.01
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_vmap_over_a_stacked_scene_and_render_batch(x64):
     scenes = [
         eqx.tree_at(lambda s: s.objects[2].material.reflective, showcase_scene(*SIZE), k)
@@ -104,6 +106,7 @@ def test_vmap_over_a_stacked_scene_and_render_batch(x64):
     np.testing.assert_allclose(batch, mapped, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_grad_compositions_agree(x64):
     scene = _glass_scene(10, 10)
     where = lambda s: (s.objects[0].material.transmissive, s.objects[0].material.index)
@@ -121,6 +124,7 @@ def test_grad_compositions_agree(x64):
     assert np.all(np.isfinite(eager[0])) and abs(float(eager[1])) > 0
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_vmap_of_grad_and_trace_rays_under_jit(x64):
     scene = _glass_scene(8, 8)
     kt = lambda s: s.objects[0].material.transmissive

@@ -150,6 +150,7 @@ def _ball_scene(subdivisions=3, size=24):
     return rt.Scene(cam, (mesh, floor), (light,))
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_jitted_mesh_render_keeps_the_bvh(x64):
     """With the scene as a jit argument the BVH is refitted inside the program (its layout was
     built with the mesh), not dropped: the program traverses it, the image equals the eager one,
@@ -178,6 +179,7 @@ def test_jitted_mesh_render_keeps_the_bvh(x64):
     assert ratio < 3.0, ratio
 
 
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_gradient_through_a_refitted_bvh_equals_brute_force(x64):
     """Fitting geometry: moved vertices are traced, the BVH layout is kept and refitted; the
     gradient with respect to the vertices equals the one that tests every triangle."""
