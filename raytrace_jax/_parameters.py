@@ -33,6 +33,9 @@ _BOUNDS = {f: (0.0, 1.0) for f in _COEFFICIENTS} | {
     "quadratic": (0.0, math.inf),
     "fov": (0.0, 180.0),
     "radius": (0.0, math.inf),
+    "angle": (0.0, 180.0),  # a spot light's cone
+    "blend": (0.0, 1.0),
+    "exponent": (0.0, math.inf),
 }
 # Fields whose change moves no edge in the image: plain AD is their exact gradient.
 _SHADING = {*MATERIAL_FIELDS} - {"index"} | {"color", "constant", "linear", "quadratic"}

@@ -52,6 +52,7 @@ def test_vmap_of_render_equals_render_batch(x64):
     def one(f):
         return rt.render(eqx.tree_at(mirror_kr, base, mirror_kr(base) * f), depth=DEPTH)
 
+    rt.render(base, depth=DEPTH)  # sizes the ray buffer (under vmap first: the dense tree)
     mapped = jax.vmap(one)(jnp.array([0.3, 0.9]))
     kr_only = [eqx.tree_at(mirror_kr, base, mirror_kr(base) * f) for f in (0.3, 0.9)]
     np.testing.assert_allclose(mapped, rt.render_batch(kr_only, depth=DEPTH), atol=1e-12)

@@ -77,6 +77,12 @@ EXTENSIONS = {
     "torus",
 }
 MAX_NESTING = 200
+# Why some extensions are not read, where the reason is not only "not yet".
+WHY_NOT = {
+    "bump_mapping": "the format does not pin down a bump map's height scale or which "
+    "derivative perturbs the normal",
+    "metaball": "an implicit surface, not one of the format's primitives",
+}
 
 # The light blocks, and the keys each accepts: key -> (field, "vector" | "number").
 LIGHTS = ("point_light", "directional_light", "spot_light", "area_light")
@@ -280,9 +286,10 @@ class _Parser:
 
     def unknown(self, t: Token, where: str) -> SceneError:
         if t.kind == "word" and t.value in EXTENSIONS:
+            why = f": {WHY_NOT[t.value]}" if t.value in WHY_NOT else ""
             return self.error(
                 f"'{t.value}' is an extension of the SBT format that raytrace_jax "
-                f"does not support ({where})",
+                f"does not support ({where}){why}",
                 t,
             )
         return self.error(f"unknown keyword {t.describe()} {where}", t)
