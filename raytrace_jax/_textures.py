@@ -94,6 +94,8 @@ def mapped_fields(objects: tuple) -> tuple[MappedField, ...]:
                 continue
             if isinstance(o, TriangleMesh):
                 out.append(MappedField(texture, None, (), i, field, None))
+            elif type(o).uv is None:
+                raise ValueError(f"Scene.objects[{i}]: a {type(o).__name__} has no uv to map {field}")
             else:
                 w2o = jnp.linalg.inv(o.transform)
                 out.append(MappedField(texture, w2o, o.params(), i, field, type(o).uv))
