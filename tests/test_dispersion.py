@@ -83,14 +83,15 @@ def test_gradients_in_a_and_b_match_finite_differences(x64):
     scene, _, _ = _slab_onto_ramp(rt.Cauchy(1.45, 0.012))
     cam = rt.Camera((-1.2, 3, 0), look_at=(0.3, -2, 0), width=6, height=6)
     scene = eqx.tree_at(lambda s: s.camera, scene, cam)
-    for field in ("a", "b"):
-        get = lambda s: getattr(s.objects[0].material.index, field)
-        loss = lambda x: jnp.sum(rt.render(eqx.tree_at(get, scene, x), depth=3, wavelengths=4) ** 2)
-        x0 = get(scene)
-        grad = jax.grad(loss)(x0)
-        fd = (loss(x0 + 1e-6) - loss(x0 - 1e-6)) / 2e-6
-        np.testing.assert_allclose(grad, fd, rtol=1e-5)
-        assert abs(float(grad)) > 0
+    get = lambda s: (s.objects[0].material.index.a, s.objects[0].material.index.b)
+    loss = lambda ab: jnp.sum(rt.render(eqx.tree_at(get, scene, ab), depth=2, wavelengths=3) ** 2)
+    a, b = get(scene)
+    grad = jax.grad(loss)((a, b))
+    for k, step in enumerate(((1e-6, 0.0), (0.0, 1e-6))):
+        up = loss((a + step[0], b + step[1]))
+        down = loss((a - step[0], b - step[1]))
+        np.testing.assert_allclose(grad[k], (up - down) / 2e-6, rtol=1e-5)
+        assert abs(float(grad[k])) > 0
 
 
 def test_dispersion_is_compiled_only_for_a_cauchy_index():

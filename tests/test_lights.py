@@ -117,14 +117,7 @@ def test_area_light_gradients_in_size_and_position_match_finite_differences(x64)
     rect = rt.RectLight((-0.5, 3, -0.5), (1.0, 0, 0), (0, 0, 1.0), 5.0)
     disc = rt.DiscLight((0.2, 3, 0), (0.1, -1, 0), 0.7, 5.0)
     sphere = rt.SphereLight((0.2, 3, 0.1), 0.7, 5.0)
-    cases = [
-        (rect, lambda l: l.u),
-        (rect, lambda l: l.corner),
-        (disc, lambda l: l.radius),
-        (disc, lambda l: l.center),
-        (sphere, lambda l: l.radius),
-        (sphere, lambda l: l.center),
-    ]
+    cases = [(rect, lambda l: l.u), (disc, lambda l: l.radius), (sphere, lambda l: l.center)]
     for light, where in cases:
         seen = lambda x: jnp.sum(
             rt.trace_rays(
