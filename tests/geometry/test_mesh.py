@@ -158,12 +158,12 @@ def test_jitted_mesh_render_keeps_the_bvh(x64):
     the BVH made it 20x slower at 20,480 triangles)."""
     import time
 
-    from test_tracer import _scopes
+    from helpers import jaxpr_scopes
 
     scene = _ball_scene(subdivisions=4)  # 5,120 triangles
     eager = jax.block_until_ready(rt.render(scene, depth=1))  # sizes the ray buffer
     render = jax.jit(lambda s: rt.render(s, depth=1))
-    assert "bvh" in _scopes(jax.make_jaxpr(render)(scene).jaxpr)
+    assert "bvh" in jaxpr_scopes(jax.make_jaxpr(render)(scene).jaxpr)
     jitted = jax.block_until_ready(render(scene))
     np.testing.assert_allclose(jitted, eager, rtol=0, atol=1e-12)
 
