@@ -15,7 +15,7 @@ our k_d is rho, so our point light's colour is Mitsuba's intensity / pi, with qu
 attenuation 1 / d^2; Mitsuba's rectangles span [-1, 1]^2, ours [-0.5, 0.5]^2.
 
 Needs the `bench` extra (Mitsuba 3); runs Mitsuba's `scalar_rgb` variant, the integrator in
-Python once per sample (about 2 minutes at 64x64, 1024 spp x 2 on 2 cores).
+Python once per sample (182 s for Mitsuba at 64x64, 1024 spp x 2, on 2 cores; ours 20 s).
 """
 
 import argparse

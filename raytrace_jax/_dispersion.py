@@ -23,6 +23,7 @@ from ._custom_types import Scalar
 from ._validate import check_finite, concrete, float_array
 
 VISIBLE = (380.0, 780.0)  # nm
+WAVELENGTHS = 8  # the default number of wavelength samples
 
 
 class Cauchy(eqx.Module):

@@ -16,9 +16,10 @@ import jax.numpy as jnp
 from ._conventions import Conventions
 from ._custom_types import Array
 from ._intersect import Group, Hit, build_groups
+from ._materials import RGB_FIELDS
 from ._math import dot, face_forward, fresnel_dielectric, reflect, refract, safe_pow
 from ._scene import Features, Scene
-from ._shading import RGB_FIELDS, Lights, Materials
+from ._shading import Lights, Materials
 from ._textures import MappedField, apply_textures, mapped_fields, mesh_corner_uv
 
 
@@ -184,7 +185,10 @@ def spawn(world: World, rays: Rays, hit: Hit, s: Surface) -> tuple[Rays | None, 
         spare = mask & (strength == 0) if world.threshold == 0 else jnp.zeros_like(mask)
         children.append((Rays(origin, direction, weight, medium, rays.pixel, active), spare))
 
-    k_reflect, k_refract = branch_weights(world, d, hit, s)
+    entering, eta = (None, None)
+    if f.refraction or f.any_fresnel:  # one eta for Snell's law and the Fresnel weights
+        entering, eta = relative_index(d, hit.normal, s.material.index)
+    k_reflect, k_refract = branch_weights(world, d, eta if f.any_fresnel else None, hit, s)
     if f.reflection:
         with jax.named_scope("reflection"):
             child(
@@ -196,7 +200,6 @@ def spawn(world: World, rays: Rays, hit: Hit, s: Surface) -> tuple[Rays | None, 
             )
     if f.refraction:
         with jax.named_scope("refraction"):
-            entering, eta = relative_index(d, hit.normal, s.material.index)
             direction, ok = refract(d, s.normal, eta)
             child(
                 s.p - eps * s.normal,
@@ -211,18 +214,20 @@ def spawn(world: World, rays: Rays, hit: Hit, s: Surface) -> tuple[Rays | None, 
     return Rays(*(jnp.concatenate(x) for x in zip(*rays_))), jnp.concatenate(spare)
 
 
-def branch_weights(world: World, d: Array, hit: Hit, s: Surface) -> tuple[Array, Array]:
-    """The weights (n, 3) of the reflected and the refracted child relative to their parent:
-    k_r and k_t (1 under the UT 2026 rule, where k_t acts along the ray inside), times F and
-    (1 - F) eta^2 on a Fresnel material (F = `fresnel_dielectric`, eta = n_i / n_t; the eta^2
-    radiance scaling unless `Conventions.radiance_scaling` is off)."""
+def branch_weights(
+    world: World, d: Array, eta: Array | None, hit: Hit, s: Surface
+) -> tuple[Array, Array]:
+    """The weights (n, 3) of the reflected and the refracted child of rays of direction d
+    relative to their parent: k_r and k_t (1 under the UT 2026 rule, where k_t acts along the
+    ray inside), times F and (1 - F) eta^2 on a Fresnel material (F = `fresnel_dielectric`,
+    eta = n_i / n_t (n,), None where no material is Fresnel; the eta^2 radiance scaling unless
+    `Conventions.radiance_scaling` is off)."""
     mat = s.material
     k_reflect = mat.reflective
     k_refract = jnp.ones_like(k_reflect) if world.absorb else mat.transmissive
-    if not world.features.any_fresnel:
+    if eta is None:
         return k_reflect, k_refract
     with jax.named_scope("fresnel"):
-        _, eta = relative_index(d, hit.normal, mat.index)
         f = fresnel_dielectric(jnp.clip(-dot(d, s.normal), 0.0, 1.0), eta)
         passed = (1.0 - f) * eta**2 if world.conventions.radiance_scaling else 1.0 - f
         on = jnp.asarray(world.features.fresnel)[hit.object_id]

@@ -37,8 +37,9 @@ class AbstractLight(eqx.Module):
         raise NotImplementedError
 
 
-def _check_attenuation(owner: str, light) -> None:
-    for name in ("position", "color", "constant", "linear", "quadratic"):
+def _check_attenuation(owner: str, light, *points: str) -> None:
+    """The colour, the attenuation coefficients and the point fields `points` of a light."""
+    for name in (*points, "color", "constant", "linear", "quadratic"):
         check_finite(owner, name, getattr(light, name))
     coeffs = [concrete(getattr(light, n)) for n in ("constant", "linear", "quadratic")]
     if all(c is not None for c in coeffs):
@@ -84,7 +85,7 @@ class PointLight(AbstractLight):
     quadratic: Scalar = eqx.field(converter=float_array, default=1.0)
 
     def __check_init__(self):
-        _check_attenuation("PointLight", self)
+        _check_attenuation("PointLight", self, "position")
 
     def rows(self) -> dict:
         return _points(self, self.position[None])
@@ -132,7 +133,7 @@ class SpotLight(AbstractLight):
     quadratic: Scalar = eqx.field(converter=float_array, default=1.0)
 
     def __check_init__(self):
-        _check_attenuation("SpotLight", self)
+        _check_attenuation("SpotLight", self, "position")
         _check_nonzero("SpotLight", "direction", self.direction)
         for name, lo, hi, low_open in (
             ("angle", 0.0, 180.0, True),
@@ -157,11 +158,14 @@ class SpotLight(AbstractLight):
         return rows
 
 
-def _check_samples(owner: str, samples) -> int:
-    k = math.isqrt(samples) if isinstance(samples, int) and samples > 0 else 0
-    if isinstance(samples, bool) or k * k != samples:
-        raise ValueError(f"{owner}.samples must be a perfect square >= 1, got {samples!r}")
-    return k
+def _check_samples(owner: str, samples, square: bool = True) -> None:
+    """A sample count: an integer >= 1, a perfect square for a stratified grid."""
+    ok = isinstance(samples, int) and not isinstance(samples, bool) and samples >= 1
+    if ok and square and math.isqrt(samples) ** 2 != samples:
+        ok = False
+    if not ok:
+        kind = "a perfect square" if square else "an integer"
+        raise ValueError(f"{owner}.samples must be {kind} >= 1, got {samples!r}")
 
 
 def stratified(samples: int) -> np.ndarray:
@@ -218,15 +222,9 @@ class RectLight(AbstractLight):
     quadratic: Scalar = eqx.field(converter=float_array, default=1.0)
     samples: int = eqx.field(static=True, default=16)
 
-    @property
-    def position(self) -> Array:  # the centre, for the attenuation checks and `names`
-        return self.corner + 0.5 * (self.u + self.v)
-
     def __check_init__(self):
-        _check_attenuation("RectLight", self)
+        _check_attenuation("RectLight", self, "corner", "u", "v")
         _check_samples("RectLight", self.samples)
-        for name in ("corner", "u", "v"):
-            check_finite("RectLight", name, getattr(self, name))
 
     def rows(self) -> dict:
         st = jnp.asarray(stratified(self.samples), self.u.dtype)
@@ -247,12 +245,8 @@ class DiscLight(AbstractLight):
     quadratic: Scalar = eqx.field(converter=float_array, default=1.0)
     samples: int = eqx.field(static=True, default=16)
 
-    @property
-    def position(self) -> Array:
-        return self.center
-
     def __check_init__(self):
-        _check_attenuation("DiscLight", self)
+        _check_attenuation("DiscLight", self, "center")
         _check_samples("DiscLight", self.samples)
         _check_nonzero("DiscLight", "normal", self.normal)
         _check_radius("DiscLight", self.radius)
@@ -280,15 +274,9 @@ class SphereLight(AbstractLight):
     quadratic: Scalar = eqx.field(converter=float_array, default=1.0)
     samples: int = eqx.field(static=True, default=32)
 
-    @property
-    def position(self) -> Array:
-        return self.center
-
     def __check_init__(self):
-        _check_attenuation("SphereLight", self)
-        n = self.samples
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ValueError(f"SphereLight.samples must be an integer >= 1, got {n!r}")
+        _check_attenuation("SphereLight", self, "center")
+        _check_samples("SphereLight", self.samples, square=False)
         _check_radius("SphereLight", self.radius)
 
     def rows(self) -> dict:

@@ -1,5 +1,7 @@
 """Phong/Whitted materials with the fields of the SBT format (`sbt-ray-format.md` 2.3)."""
 
+import dataclasses
+
 import equinox as eqx
 
 from ._custom_types import RGB, Scalar
@@ -43,17 +45,11 @@ class Material(eqx.Module):
     fresnel: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
-        for name in (
-            "emissive",
-            "ambient",
-            "diffuse",
-            "specular",
-            "reflective",
-            "transmissive",
-            "shininess",
-        ):
+        for name in ("emissive", "ambient", "diffuse", "specular", "reflective", "transmissive"):
             if not isinstance(getattr(self, name), Texture):  # a Texture checks its texels
                 check_finite("Material", name, getattr(self, name))
+        if not isinstance(self.shininess, Texture):
+            check_finite("Material", "shininess", self.shininess)
         if not isinstance(self.index, (Texture, Cauchy)):
             check_positive("Material", "index", self.index)
         check_non_negative("Material", "absorption", self.absorption)
@@ -68,3 +64,8 @@ class Material(eqx.Module):
         import jax.numpy as jnp
 
         return jax.tree.map(lambda *x: jnp.stack(x), *materials)
+
+
+# The fields of shape (3,) (the others are scalars), and the float fields in table order.
+RGB_FIELDS = tuple(f.name for f in dataclasses.fields(Material) if f.type is RGB)
+FLOAT_FIELDS = tuple(f.name for f in dataclasses.fields(Material) if f.type in (RGB, Scalar))

@@ -17,7 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._dispersion import Cauchy
 from ._scene import Scene
+from ._textures import Texture
 
 _COEFFICIENTS = ("emissive", "ambient", "diffuse", "specular", "reflective", "transmissive")
 MATERIAL_FIELDS = (*_COEFFICIENTS, "shininess", "index", "absorption")
@@ -208,10 +210,18 @@ def _object_field(scene: Scene, name: str, indices: tuple[int, ...], field: str)
     first = scene.objects[indices[0]]
     geometry = [f.name for f in _float_fields(first) if f.name != "material"]
     if field in MATERIAL_FIELDS:
+        value = getattr(first.material, field)
+        if isinstance(value, Cauchy):
+            raise ValueError(
+                f"{name!r} is a Cauchy index: select its coefficients with a function, e.g. "
+                f"where=lambda s: s.objects[{indices[0]}].material.index.b"
+            )
+        texels = isinstance(value, Texture)  # a mapped field: its texels are the parameter
+        leaf = lambda m: getattr(m, field).texels if texels else getattr(m, field)
         of = lambda s, i: s.objects[i].material
-        get = lambda s: getattr(of(s, indices[0]), field)
+        get = lambda s: leaf(of(s, indices[0]))
         put = lambda s, v: eqx.tree_at(
-            lambda t: [getattr(of(t, i), field) for i in indices], s, [v] * len(indices)
+            lambda t: [leaf(of(t, i)) for i in indices], s, [v] * len(indices)
         )
         return Parameter(
             name, get, put, _BOUNDS.get(field, (-math.inf, math.inf)), field == "index"

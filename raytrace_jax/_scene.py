@@ -10,8 +10,7 @@ from ._camera import Camera
 from ._conventions import LECTURE, Conventions
 from ._custom_types import RGB
 from ._lights import AbstractLight
-from ._textures import Texture
-from ._textures import mapped_fields as _mapped
+from ._textures import Texture, textured_fields
 from ._validate import check_finite, float_array
 from .geometry import ANALYTIC_KINDS, TriangleMesh
 
@@ -57,10 +56,10 @@ class Scene(eqx.Module):
 
 
 def _may_be_nonzero(x) -> bool:
-    """False only for a concrete all-zero array (or texture): a traced value may become
-    non-zero."""
+    """False only for a concrete all-zero array: a traced value may become non-zero, and a
+    texture is taken as non-zero (not read back from the device at every render)."""
     if isinstance(x, Texture):
-        return _may_be_nonzero(x.texels)
+        return True
     return isinstance(x, jax.core.Tracer) or bool(np.any(np.asarray(x) != 0))
 
 
@@ -124,5 +123,5 @@ class Features:
             vertex_materials=any(len(materials(o)) > 1 for o in scene.objects),
             fresnel=tuple(o.material.fresnel for o in scene.objects),
             may_absorb=tuple(may(o, "absorption") for o in scene.objects),
-            textured=tuple((f.object_id, f.field) for f in _mapped(scene.objects)),
+            textured=textured_fields(scene.objects),
         )

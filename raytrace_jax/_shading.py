@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from ._conventions import Conventions
 from ._custom_types import Array
+from ._materials import RGB_FIELDS
 from ._math import dot, norm, safe_div, safe_normalize, safe_pow
 from ._textures import Texture
 from .geometry import TriangleMesh
@@ -76,15 +77,6 @@ class Spot(NamedTuple):
     exponent: Array
 
 
-RGB_FIELDS = (
-    "emissive",
-    "ambient",
-    "diffuse",
-    "specular",
-    "reflective",
-    "transmissive",
-    "absorption",
-)
 _SHAPES = {f: (3,) if f in RGB_FIELDS else () for f in Materials._fields}
 
 

@@ -15,6 +15,7 @@ import os
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax.scipy.ndimage import map_coordinates
 
 from ._custom_types import Array, Float
 from ._math import transform_point
@@ -33,7 +34,9 @@ class Texture(eqx.Module):
         if a.ndim == 2:
             a = a[..., None]
         if a.ndim != 3 or a.shape[-1] not in (1, 3, 4) or min(a.shape[:2]) < 1:
-            raise ValueError(f"Texture.texels must have shape (h, w, 1 or 3), got {a.shape}")
+            raise ValueError(
+                f"Texture.texels must have shape (h, w, 1 or 3; 4 drops alpha), got {a.shape}"
+            )
         self.texels = a[..., :3]  # an alpha channel is dropped
         check_finite("Texture", "texels", self.texels)
 
@@ -47,18 +50,12 @@ class Texture(eqx.Module):
 
     def lookup(self, uv: Array) -> Array:
         """Bilinear values (n, c) at uv (n, 2), clamped to [0, 1]^2: uv (0, 0) is the centre of
-        the bottom-left texel, (1, 1) that of the top-right one."""
+        the bottom-left texel, (1, 1) that of the top-right one (`map_coordinates`, order 1)."""
         h, w, _ = self.texels.shape
-        x = jnp.clip(uv[:, 0], 0.0, 1.0) * (w - 1)
-        y = (1.0 - jnp.clip(uv[:, 1], 0.0, 1.0)) * (h - 1)  # row 0 is the top
-        x0 = jnp.clip(jnp.floor(x), 0, max(w - 2, 0)).astype(jnp.int32)
-        y0 = jnp.clip(jnp.floor(y), 0, max(h - 2, 0)).astype(jnp.int32)
-        x1, y1 = jnp.minimum(x0 + 1, w - 1), jnp.minimum(y0 + 1, h - 1)
-        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-        t = self.texels
-        top = (1 - fx) * t[y0, x0] + fx * t[y0, x1]
-        bottom = (1 - fx) * t[y1, x0] + fx * t[y1, x1]
-        return (1 - fy) * top + fy * bottom
+        col = jnp.clip(uv[:, 0], 0.0, 1.0) * (w - 1)
+        row = (1.0 - jnp.clip(uv[:, 1], 0.0, 1.0)) * (h - 1)  # row 0 is the top
+        sample = lambda channel: map_coordinates(channel, [row, col], order=1, mode="nearest")
+        return jax.vmap(sample, in_axes=-1, out_axes=-1)(self.texels)
 
     def value(self, uv: Array, rgb: bool) -> Array:
         """The field's value at uv: (n, 3) for an RGB field, (n,) (the luminance) for a scalar."""
@@ -82,23 +79,31 @@ class MappedField(eqx.Module):
     uv: object = eqx.field(static=True)  # the kind's `uv(params, p) -> (2,)`; None for a mesh
 
 
+def textured_fields(objects: tuple) -> tuple[tuple[int, str], ...]:
+    """(object index, field) of every material field of a scene that is a `Texture`."""
+    return tuple(
+        (i, f)
+        for i, o in enumerate(objects)
+        for f in o.material.__dataclass_fields__
+        if isinstance(getattr(o.material, f), Texture)
+    )
+
+
 def mapped_fields(objects: tuple) -> tuple[MappedField, ...]:
-    """Every (object, field) of a scene whose material value is a `Texture`."""
+    """The `MappedField` of every (object, field) of `textured_fields`."""
     from .geometry import TriangleMesh
 
     out = []
-    for i, o in enumerate(objects):
-        for field in o.material.__dataclass_fields__:
-            texture = getattr(o.material, field)
-            if not isinstance(texture, Texture):
-                continue
-            if isinstance(o, TriangleMesh):
-                out.append(MappedField(texture, None, (), i, field, None))
-            elif type(o).uv is None:
-                raise ValueError(f"Scene.objects[{i}]: a {type(o).__name__} has no uv to map {field}")
-            else:
-                w2o = jnp.linalg.inv(o.transform)
-                out.append(MappedField(texture, w2o, o.params(), i, field, type(o).uv))
+    for i, field in textured_fields(objects):
+        o = objects[i]
+        texture = getattr(o.material, field)
+        if isinstance(o, TriangleMesh):
+            out.append(MappedField(texture, None, (), i, field, None))
+        elif type(o).uv is None:
+            raise ValueError(f"Scene.objects[{i}]: a {type(o).__name__} has no uv to map {field}")
+        else:
+            w2o = jnp.linalg.inv(o.transform)
+            out.append(MappedField(texture, w2o, o.params(), i, field, type(o).uv))
     return tuple(out)
 
 
@@ -107,9 +112,9 @@ def mesh_corner_uv(objects: tuple) -> Array | None:
     (0 for meshes without uv); None when no mesh is mapped."""
     from .geometry import TriangleMesh
 
-    meshes = [o for o in objects if isinstance(o, TriangleMesh)]
-    if not any(is_mapped(m.material) for m in meshes):
+    if not any(isinstance(objects[i], TriangleMesh) for i, _ in textured_fields(objects)):
         return None
+    meshes = [o for o in objects if isinstance(o, TriangleMesh)]
     rows = []
     for m in meshes:
         uv = jnp.zeros((m.vertices.shape[0], 2)) if m.uv is None else m.uv
@@ -119,24 +124,22 @@ def mesh_corner_uv(objects: tuple) -> Array | None:
 
 def apply_textures(fields, materials, hit, p: Array, corner_uv: Array | None, rgb: tuple):
     """`materials` (per ray) with each mapped field's texture value where a ray hit its object;
-    p (n, 3) the world hit points; `rgb` the names of the RGB fields."""
+    p (n, 3) the world hit points; `rgb` the names of the RGB fields. The uv of an object is
+    computed once, however many of its fields are mapped."""
     from .geometry._mesh import blend_corners
 
+    uv_of = {}
     for f in fields:
         with jax.named_scope("texture"):
-            if f.uv is None:  # a mesh: the corners' uv, blended at the hit
-                uv = blend_corners(hit.bary, corner_uv[hit.triangle])
-            else:
-                local = transform_point(f.world_to_object, p)
-                uv = jax.vmap(lambda q: f.uv(f.params, q))(local)
-            value = f.texture.value(uv, f.field in rgb)
+            if f.object_id not in uv_of:
+                if f.uv is None:  # a mesh: the corners' uv, blended at the hit
+                    uv_of[f.object_id] = blend_corners(hit.bary, corner_uv[hit.triangle])
+                else:
+                    local = transform_point(f.world_to_object, p)
+                    uv_of[f.object_id] = jax.vmap(lambda q, f=f: f.uv(f.params, q))(local)
+            value = f.texture.value(uv_of[f.object_id], f.field in rgb)
             on = hit.object_id == f.object_id
             old = getattr(materials, f.field)
             new = jnp.where(on.reshape(-1, *[1] * (old.ndim - 1)), value, old)
             materials = materials._replace(**{f.field: new})
     return materials
-
-
-def is_mapped(material) -> bool:
-    """Whether some field of `material` is a `Texture`."""
-    return any(isinstance(getattr(material, f), Texture) for f in material.__dataclass_fields__)

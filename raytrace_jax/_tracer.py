@@ -24,7 +24,7 @@ from jax.sharding import Mesh
 
 from ._custom_types import Array, Float, Image
 from ._devices import device_mesh, map_batch
-from ._dispersion import is_dispersive, spectral
+from ._dispersion import WAVELENGTHS, is_dispersive, spectral
 from ._edges import EdgeGradients, crossing_slots, edge_term
 from ._level import Rays, primary, world_of
 from ._math import safe_normalize
@@ -43,7 +43,7 @@ class TraceOptions(NamedTuple):
     capacity: float | None
     threshold: float
     accelerate: bool = True
-    wavelengths: int = 8  # spectral samples of a dispersive scene (`_dispersion.py`)
+    wavelengths: int = WAVELENGTHS  # spectral samples of a dispersive scene (`_dispersion.py`)
 
 
 def search_rays(scene: Scene, rays: Rays, options: TraceOptions) -> Record:
@@ -239,7 +239,7 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
 
 
 def trace_options(
-    features, depth, capacity, threshold, accelerate, wavelengths: int = 8
+    features, depth, capacity, threshold, accelerate, wavelengths: int = WAVELENGTHS
 ) -> TraceOptions:
     """Checked `TraceOptions`; depth 0 for a scene that spawns no ray (no branch)."""
     check_options(depth, capacity, threshold)
@@ -265,7 +265,7 @@ def render(
     accelerate: bool = True,
     devices: Sequence[jax.Device] | None = None,
     gradients: str | EdgeGradients = "plain",
-    wavelengths: int = 8,
+    wavelengths: int = WAVELENGTHS,
 ) -> Image:
     """Render `scene` as one XLA program: the search, then the differentiable replay along its
     record (`search` and `replay` run the two halves apart).

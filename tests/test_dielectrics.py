@@ -177,3 +177,11 @@ def test_fresnel_glass_matches_mitsuba():
     result = compare(size=24, spp=256, our_spp=16)
     assert result["fresnel"]["ratio_to_noise"] < 2.0, result["fresnel"]
     assert result["constant_weights"]["ratio_to_noise"] > 10.0, result["constant_weights"]
+
+
+def test_the_material_table_has_every_float_field_of_material():
+    """`_shading.Materials` (the traced table) lists `Material`'s float fields, in order."""
+    from raytrace_jax._materials import FLOAT_FIELDS
+    from raytrace_jax._shading import Materials
+
+    assert Materials._fields == FLOAT_FIELDS

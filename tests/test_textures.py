@@ -230,3 +230,15 @@ def test_math_guard_for_uv_at_the_poles(x64):
     value, grad = jax.value_and_grad(seen)(0.0)
     assert np.isfinite(value) and np.isfinite(grad)
     assert math.isfinite(float(seen(1e-9)))
+
+
+def test_fit_recovers_a_texture_by_its_field_name():
+    """`rt.fit(..., ["objects[0].emissive"])` fits a mapped field's texels (bounded in [0, 1])."""
+    true = np.array([[0.2, 0.7], [0.9, 0.4]])
+    square = lambda t: rt.Square(rt.Material(emissive=rt.Texture(t)), rt.scale(2.0))
+    cam = rt.Camera((0, 0, 1.2), fov=60, width=8, height=8)
+    target = rt.render(rt.Scene(cam, (square(true),), ()), depth=0)
+    start = rt.Scene(cam, (square(np.full((2, 2), 0.5)),), ())
+    result = rt.fit(start, target, ["objects[0].emissive"], depth=0)
+    assert result.converged, result.message
+    np.testing.assert_allclose(result.values["objects[0].emissive"][..., 0], true, atol=1e-4)
