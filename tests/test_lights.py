@@ -259,3 +259,12 @@ def test_ray_file_light_dialects(block, kind, fields):
 def test_bad_light_blocks_name_the_line(block, message):
     with pytest.raises(rt.SceneError, match=f"<string>:3:.*{message}"):
         rt.parse_scene(SPOT_RAY.format(light=block))
+
+
+def test_a_bad_light_value_is_reported_at_its_line():
+    block = (
+        "spot_light {\n position = (0, 4, 0);\n direction = (0, -1, 0);\n size = 30;\n"
+        " color = (1, 1, 1);\n blend = 1.5;\n}"
+    )
+    with pytest.raises(rt.SceneError, match=r"<string>:8:2: spot_light: SpotLight.blend must be"):
+        rt.parse_scene(SPOT_RAY.format(light=block))

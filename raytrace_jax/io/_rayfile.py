@@ -92,6 +92,10 @@ _ATTENUATION = {
 }
 
 
+# The light's field a block key becomes, where the two names differ (for errors at the key).
+_LIGHT_FIELD = {"size": "angle", "coneangle": "angle", "focus_constraint": "exponent"}
+
+
 def light_block_fields(keyword: str) -> dict:
     """The keys of a light block. `spot_light` comes in two dialects: `size` (the full cone
     angle, degrees) with `blend` (danvim/COMP4411-Trace), or `coneangle` (the half-angle) with
@@ -400,8 +404,9 @@ class _Parser:
         self.block(token.value, handlers)
         try:
             light = make_light(token.value, {k: v for k, (v, _) in fields.items()})
-        except ValueError as e:
-            raise self.error(f"{token.value}: {e}", token) from None
+        except ValueError as e:  # at the field the message names, else at the block
+            named = [t for k, (_, t) in fields.items() if f".{_LIGHT_FIELD.get(k, k)} " in str(e)]
+            raise self.error(f"{token.value}: {e}", (named or [token])[0]) from None
         self.lights.append(light)
 
     def parse_ambient(self) -> None:
