@@ -23,7 +23,15 @@ from ._math import (
     transform_vector,
 )
 from .geometry import TriangleMesh
-from .geometry._bvh import BVH, BVH_MIN_TRIANGLES, bvh_closest, combine_layouts, refit
+from .geometry._bvh import (
+    BVH,
+    BVH_MIN_OBJECTS,
+    BVH_MIN_TRIANGLES,
+    box_layout,
+    bvh_closest,
+    combine_layouts,
+    refit,
+)
 from .geometry._mesh import barycentric_hit, blend_corners
 
 INF = float("inf")
@@ -68,7 +76,8 @@ def build_groups(
     objects: tuple, kinds: tuple[type, ...], accelerate: bool = True
 ) -> tuple[Group, ...]:
     """One `Group` per kind present, in the static order of `kinds` (traced: differentiable).
-    With `accelerate`, the mesh group carries a BVH over its stacked triangles (`mesh_bvh`)."""
+    With `accelerate`, the mesh group carries a BVH over its stacked triangles (`mesh_bvh`), and
+    a group of many analytic objects one over their bounds (`object_bvh`)."""
     groups = []
     for kind in kinds:
         members = [(i, o) for i, o in enumerate(objects) if type(o) is kind]
@@ -94,15 +103,17 @@ def build_groups(
             )
         else:
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
-            w2o = jnp.linalg.inv(jnp.stack([o.transform for _, o in members]))
+            transforms = jnp.stack([o.transform for _, o in members])
             ids = jnp.array([i for i, _ in members], jnp.int32)
+            many = accelerate and len(members) >= BVH_MIN_OBJECTS
             groups.append(
                 Group(
                     kind.__name__,
                     kind.candidates,
                     params,
-                    w2o,
+                    jnp.linalg.inv(transforms),
                     ids,
+                    object_bvh(kind, [o for _, o in members]) if many else None,
                     open_surface=kind.open_surface,
                     members=tuple(i for i, _ in members),
                     shape=kind,
@@ -119,6 +130,17 @@ def mesh_bvh(meshes: list, triangles: Array, min_triangles: int = BVH_MIN_TRIANG
     if triangles.shape[0] < min_triangles or any(m.bvh_layout is None for m in meshes):
         return None
     return refit(combine_layouts([m.bvh_layout for m in meshes]), triangles)
+
+
+def object_bvh(kind: type, objects: list) -> BVH:
+    """A BVH over analytic `objects` of one kind, around their world boxes (`kind.bounds`); the
+    layout is the boxes' Morton order (`box_layout`), so it follows traced transforms."""
+    lo, hi = jax.lax.stop_gradient(kind.bounds(objects))
+    # a few ulps wider: the kernel's hits near an outline (in object space) must not fall
+    # outside a box rounded in world space
+    pad = 8 * jnp.finfo(lo.dtype).eps * jnp.maximum(jnp.abs(lo), jnp.abs(hi))
+    lo, hi = lo - pad, hi + pad
+    return refit(box_layout(lo, hi), jnp.stack([lo, hi], axis=1))
 
 
 def scene_bvh(objects: tuple, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
@@ -193,19 +215,20 @@ def _closest_item(group: Group, o, d, tmin, tmax=None, only=None) -> tuple[Array
     def keep(t, object_id):
         return t if only is None else jnp.where(object_id == only, t, INF)
 
-    if group.bvh is not None:
-        v, _ = group.params
-
-        def triangle_t(tri, o, d):
-            corners, object_id = tri
-            return keep(_nearest(group.candidates((corners, corners), o, d)[0], tmin)[0], object_id)
-
-        with jax.named_scope("bvh"):
-            t, item = bvh_closest(group.bvh, triangle_t, (v, group.object_id), o, d, tmin, tmax)
-        return jnp.where(t < (INF if tmax is None else tmax), t, INF), item
-
     def per_item(params, w2o, object_id, o, d):
         return keep(_nearest(_local(group, params, w2o, o, d)[0], tmin)[0], object_id)
+
+    if group.bvh is not None:
+        if group.world_to_object is None:  # world-space triangles: corners (T, 3, 3)
+            items = (group.params[0], group.object_id)  # the kernel reads only the corners
+            item_t = lambda item, o, d: per_item((item[0], item[0]), None, item[1], o, d)
+        else:
+            items = (group.params, group.world_to_object, group.object_id)
+            item_t = lambda item, o, d: per_item(*item, o, d)
+        with jax.named_scope("bvh"):
+            t, item = bvh_closest(group.bvh, item_t, items, o, d, tmin, tmax)
+        found = t < (INF if tmax is None else tmax)
+        return jnp.where(found, t, INF), jnp.where(found, item, 0)
 
     def combine(carry, t, ids):
         t = jnp.where(ids < k, t, INF)  # padding items never win
@@ -330,6 +353,9 @@ def occluders(
                     crossed = crossed.at[:, slots[m]].set(jnp.where(found, item, -1))
                 else:
                     blocked = blocked | found
+            continue
+        if g.bvh is not None and all(slots[m] < 0 for m in g.members):  # any hit blocks
+            blocked = blocked | jnp.isfinite(_closest_item(g, o, d, tmin, tmax)[0])
             continue
         slot_of = jnp.array([slots[i] for i in g.members] + [-1], jnp.int32)
 

@@ -52,8 +52,11 @@ def pad(rays: Rays, size: int) -> Rays:
 
 def scene_extent(scene: Scene) -> Array:
     """A length bounding the scene's coordinates (objects and camera), for scaling RAY_EPSILON."""
-    sizes = [jnp.max(jnp.abs(scene.camera.position))] + [o.extent() for o in scene.objects]
-    return jax.lax.stop_gradient(jnp.max(jnp.stack(sizes)))
+    kinds = dict.fromkeys(type(o) for o in scene.objects)  # in order of appearance
+    sizes = [jnp.max(jnp.abs(scene.camera.position))[None]] + [
+        kind.extents([o for o in scene.objects if type(o) is kind]) for kind in kinds
+    ]
+    return jax.lax.stop_gradient(jnp.max(jnp.concatenate(sizes)))
 
 
 # The default offset as a fraction of the scene's extent: ~90 float32 ulps of the largest coordinate,

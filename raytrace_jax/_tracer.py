@@ -48,7 +48,7 @@ class TraceOptions(NamedTuple):
 
 def search_rays(scene: Scene, rays: Rays, options: TraceOptions) -> Record:
     """The search of `options.depth` levels from the primary `rays` (no gradient)."""
-    world = world_of(jax.lax.stop_gradient(scene), *_static(options))
+    world = jax.lax.stop_gradient(world_of(scene, *_static(options)))  # stacked: few leaves
     return search_levels(world, rays, options.depth, options.capacity)
 
 
@@ -279,7 +279,8 @@ def render(
       (1.0 at first); under jit or vmap with no such render yet, the dense tree
       (see `run_with_retry` and docs/speed.md).
     - `threshold`: rays whose path weight falls below it (all channels) are not traced.
-    - `accelerate`: use a BVH for meshes with many triangles (else every triangle is tested).
+    - `accelerate`: use a BVH for meshes with many triangles and for kinds with many objects
+      (else every triangle and object is tested).
     - `devices`: spread the image rows over these devices (e.g. `jax.devices()`); None: one device.
     - `gradients`: `"plain"`, AD of the samples (the image's derivative misses what edges that
       move contribute to the pixel integrals); `"edges"`, or an `EdgeGradients` with its

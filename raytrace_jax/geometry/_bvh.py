@@ -1,12 +1,14 @@
-"""A bounding volume hierarchy over triangles: its layout built on the host with NumPy (binned SAH)
-from a mesh's concrete vertices, its boxes refitted in JAX from the triangles as they are (traced
-too: fitted vertices, a transform under jit), and traversed in JAX as a wavefront of (ray, node)
-pairs.
+"""A bounding volume hierarchy over triangles or whole objects: its layout built on the host with
+NumPy (binned SAH) from a mesh's concrete vertices, or in JAX from the Morton order of objects'
+boxes (traceable, for groups of many analytic primitives); its boxes refitted in JAX from the
+items as they are (traced too: fitted vertices, a transform under jit), and traversed in JAX as a
+wavefront of (ray, node) pairs.
 
 Layout: a depth-first array in which node i's first child is node i + 1 and `skip[i]` is the node
 after node i's subtree (-1 at the end), so an inner node's second child is `skip[i + 1]`.
 """
 
+import functools
 import hashlib
 
 import equinox as eqx
@@ -21,18 +23,22 @@ INF = float("inf")
 BINS = 16
 LEAF_SIZE = 4
 BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than traversal
+# the same for analytic objects, whose kernels are cheaper still: at 1,000 small spheres (256x256,
+# depth 3) the BVH and testing every sphere take about as long (`benchmarks/many_spheres.py`)
+BVH_MIN_OBJECTS = 1000
+MORTON_BITS = 10  # per axis: 30-bit codes
 
 
 class BVHLayout(eqx.Module):
-    """The topology of a BVH, without its boxes: `skip` (nodes,), leaf triangle ranges `start`,
-    `count` (nodes,; count 0 for inner nodes) and `order`, the triangle permutation (triangles,)
-    that makes every leaf a contiguous range. Valid for any positions of the same triangles (a
-    poor fit only costs traversal time), so it is built once from concrete vertices and kept."""
+    """The topology of a BVH, without its boxes: `skip` (nodes,), leaf item ranges `start`,
+    `count` (nodes,; count 0 for inner nodes) and `order`, the item permutation (items,) that
+    makes every leaf a contiguous range. Valid for any positions of the same items (a poor fit
+    only costs traversal time), so a mesh's is built once from concrete vertices and kept."""
 
     skip: Int[Array, " nodes"]
     start: Int[Array, " nodes"]
     count: Int[Array, " nodes"]
-    order: Int[Array, " triangles"]
+    order: Int[Array, " items"]
     leaf_size: int = eqx.field(static=True)
     depth: int = eqx.field(static=True)  # levels below the root
 
@@ -45,7 +51,7 @@ class BVH(eqx.Module):
     skip: Int[Array, " nodes"]
     start: Int[Array, " nodes"]
     count: Int[Array, " nodes"]
-    order: Int[Array, " triangles"]
+    order: Int[Array, " items"]
     leaf_size: int = eqx.field(static=True)
     depth: int = eqx.field(static=True)
 
@@ -84,8 +90,8 @@ def _sah_split(cmin, cmax, centroids, tri_lo, tri_hi):
 
 
 def _build(tris: np.ndarray, leaf_size: int) -> BVHLayout:
-    """Binned SAH splits, falling back to a median split along the widest axis when SAH finds
-    none (or the tree gets deep)."""
+    """Binned SAH splits of triangles (T, 3, 3), falling back to a median split along the widest
+    axis when SAH finds none (or the tree gets deep)."""
     tri_lo, tri_hi = tris.min(axis=1), tris.max(axis=1)
     centroids = tris.mean(axis=1)
     order = np.arange(len(tris))
@@ -175,10 +181,60 @@ def combine_layouts(layouts: list[BVHLayout]) -> BVHLayout:
     return BVHLayout(cat(skips), cat(starts), cat(counts), cat(orders), layouts[0].leaf_size, depth)
 
 
-def refit(layout: BVHLayout, triangles: Float[Array, "T 3 3"]) -> BVH:
-    """The boxes of `layout` around `triangles` (T, 3, 3): each leaf's from its triangles, each
-    inner node's from its children, one level per pass (`depth` passes). No gradient."""
-    tris = jax.lax.stop_gradient(triangles)
+@functools.cache
+def _halves(k: int, leaf_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """`skip`, `start`, `count` and depth of the tree that halves k items in a fixed order down to
+    leaves of at most `leaf_size`: the topology depends on k alone."""
+    start, count, skip = [], [], []
+    deepest = 0
+
+    def build(b: int, e: int, depth: int) -> None:
+        nonlocal deepest
+        deepest = max(deepest, depth)
+        node = len(start)
+        start.append(b)
+        count.append(e - b if e - b <= leaf_size else 0)
+        skip.append(-1)
+        if e - b > leaf_size:
+            build(b, (b + e) // 2, depth + 1)
+            build((b + e) // 2, e, depth + 1)
+        skip[node] = len(start)
+
+    build(0, k, 0)
+    skip = np.array(skip)
+    skip = np.where(skip >= len(skip), -1, skip)
+    return skip.astype(np.int32), np.array(start, np.int32), np.array(count, np.int32), deepest
+
+
+def _morton(points: Float[Array, "k 3"]) -> Array:
+    """30-bit Morton codes (k,) of points quantised in their bounding box (Karras 2012): the
+    bits of the three cell coordinates interleaved, so nearby points get nearby codes."""
+    lo, hi = jnp.min(points, axis=0), jnp.max(points, axis=0)
+    cells = 2**MORTON_BITS
+    unit = safe_div(points - lo, hi - lo, 0.0)
+    q = jnp.clip((unit * cells).astype(jnp.uint32), 0, cells - 1)
+    # spread the 10 bits of q three apart (the "expandBits" masks)
+    for shift, mask in ((16, 0x030000FF), (8, 0x0300F00F), (4, 0x030C30C3), (2, 0x09249249)):
+        q = (q | (q << shift)) & jnp.uint32(mask)
+    return (q[:, 0] << 2) | (q[:, 1] << 1) | q[:, 2]
+
+
+def box_layout(lo: Float[Array, "k 3"], hi: Float[Array, "k 3"], leaf_size: int = LEAF_SIZE):
+    """A layout over k items' boxes, traceable: the items in Morton order of their centres, halved
+    down to leaves (a linear BVH with median splits; the order is computed in the program, so
+    it follows the items under jit). No gradient."""
+    lo, hi = jax.lax.stop_gradient((lo, hi))
+    skip, start, count, depth = _halves(lo.shape[0], leaf_size)
+    order = jnp.argsort(_morton(0.5 * (lo + hi))).astype(jnp.int32)
+    as_jnp = functools.partial(jnp.asarray, dtype=jnp.int32)
+    return BVHLayout(as_jnp(skip), as_jnp(start), as_jnp(count), order, leaf_size, depth)
+
+
+def refit(layout: BVHLayout, items: Float[Array, "T P 3"]) -> BVH:
+    """The boxes of `layout` around `items` (T, P, 3), each item given by P points it lies within
+    (a triangle's corners, or a box's two corners): each leaf's box from its items, each inner
+    node's from its children, one level per pass (`depth` passes). No gradient."""
+    tris = jax.lax.stop_gradient(items)
     t_lo, t_hi = jnp.min(tris, axis=1), jnp.max(tris, axis=1)
     lanes = jnp.arange(layout.leaf_size)
     pos = jnp.clip(layout.start[:, None] + lanes, 0, tris.shape[0] - 1)
@@ -225,35 +281,35 @@ def _box_entry(lo, hi, o, inv_d):
 
 
 def bvh_closest(
-    bvh: BVH, triangle_t, triangles, o: Array, d: Array, tmin, tmax=None, chunk: int = 16384
+    bvh: BVH, item_t, items, o: Array, d: Array, tmin, tmax=None, chunk: int = 16384
 ) -> tuple[Array, Array]:
-    """Nearest triangle hit beyond tmin of each ray: distance (n,) and the triangle index (n,) in
-    the original order. `triangles` is a pytree of per-triangle data (leading axis: triangles, in
-    the original order) and `triangle_t(one_triangle, o, d)` the hit distance of one ray (inf for
-    none). No gradient flows through the search.
+    """Nearest item hit beyond tmin of each ray: distance (n,) and the item index (n,) in the
+    original order. `items` is a pytree of per-item data (leading axis: items, in the original
+    order: triangles, or objects) and `item_t(one_item, o, d)` the hit distance of one ray (inf
+    for none). No gradient flows through the search.
 
     Wavefront traversal: each chunk of rays shares one stack of (ray, node) pairs whose boxes the
-    ray enters; every step pops up to `chunk` pairs, tests the leaves' triangles (lowering each
+    ray enters; every step pops up to `chunk` pairs, tests the leaves' items (lowering each
     ray's best t) and pushes the children whose boxes are entered before it, the nearer one on
     top. A step works on `chunk` pairs whatever rays they belong to, so no lane waits for the
     ray with the longest path (a loop per ray did: 227 steps for a mean of 36 on an
     81,920-triangle sphere).
     """
-    bvh, triangles, o, d = jax.lax.stop_gradient((bvh, triangles, o, d))
+    bvh, items, o, d = jax.lax.stop_gradient((bvh, items, o, d))
     inv_d = safe_div(1.0, d, INF)  # +-inf for axis-parallel rays: the slab test stays exact
     inv_d = jnp.where((d == 0) & jnp.signbit(d), -INF, inv_d)
     n = o.shape[0]
     far = jnp.full(n, INF, o.dtype) if tmax is None else tmax
     # node data packed per row, so each (ray, node) pair reads one row: the two children's boxes
-    # and [left, right, first triangle, count]; triangles in leaf order, padded for the last leaf
+    # and [left, right, first item, count]; items in leaf order, padded for the last leaf
     left = jnp.minimum(jnp.arange(bvh.skip.shape[0], dtype=jnp.int32) + 1, bvh.skip.shape[0] - 1)
     right = jnp.maximum(bvh.skip[left], 0)
     boxes = jnp.concatenate([bvh.lo[left], bvh.hi[left], bvh.lo[right], bvh.hi[right]], 1)
     links = jnp.stack([left, right, bvh.start, bvh.count], 1).astype(jnp.int32)
-    pad = bvh.leaf_size
+    pad = bvh.leaf_size  # copies of the last item: never tested, but finite for every kind
     in_order = jax.tree.map(
-        lambda x: jnp.concatenate([x[bvh.order], jnp.zeros((pad, *x.shape[1:]), x.dtype)]),
-        triangles,
+        lambda x: jnp.concatenate([x[bvh.order], jnp.repeat(x[bvh.order[-1:]], pad, 0)]),
+        items,
     )
     c = min(chunk, n)
     extra = (-n) % c
@@ -261,16 +317,16 @@ def bvh_closest(
     rays = jnp.concatenate([rays, jnp.repeat(rays[-1:], extra, 0)]) if extra else rays
     root = (bvh.lo[0], bvh.hi[0])
     t, idx = jax.lax.map(
-        lambda r: _wavefront(bvh, boxes, links, root, triangle_t, in_order, r, tmin),
+        lambda r: _wavefront(bvh, boxes, links, root, item_t, in_order, r, tmin),
         rays.reshape(-1, c, rays.shape[1]),
     )
     t, idx = t.reshape(-1)[:n], idx.reshape(-1)[:n]
     return t, bvh.order[idx]
 
 
-def _wavefront(bvh, boxes, links, root, triangle_t, triangles, rays, tmin):
+def _wavefront(bvh, boxes, links, root, item_t, items, rays, tmin):
     """`bvh_closest` for one chunk of c rays (c, 10): origin, 1 / direction, direction, far.
-    Returns the best t (c,) and the triangle's position in leaf order (c,)."""
+    Returns the best t (c,) and the item's position in leaf order (c,)."""
     c = rays.shape[0]
     o, far = rays[:, 0:3], rays[:, 9]
     size = c * 2 * (bvh.depth + 2)  # pending pairs: about depth per ray at most in LIFO order
@@ -303,9 +359,9 @@ def _wavefront(bvh, boxes, links, root, triangle_t, triangles, rays, tmin):
             lambda x: jax.vmap(lambda s: jax.lax.dynamic_slice_in_dim(x, s, bvh.leaf_size))(
                 link[:, 2]
             ),
-            triangles,
+            items,
         )
-        t = jax.vmap(jax.vmap(triangle_t, (0, None, None)), (0, 0, 0))(block, ro, rd)
+        t = jax.vmap(jax.vmap(item_t, (0, None, None)), (0, 0, 0))(block, ro, rd)
         t = jnp.where((leaf_lanes < count[:, None]) & (t > tmin) & leaf[:, None], t, INF)
         j = jnp.argmin(t, axis=1).astype(jnp.int32)
         t_leaf = jnp.take_along_axis(t, j[:, None], axis=1)[:, 0]

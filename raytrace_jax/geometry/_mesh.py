@@ -110,9 +110,10 @@ class TriangleMesh(eqx.Module):
             n = safe_normalize(transform_normal(inv, self.normals))[self.faces]
         return v, n
 
-    def extent(self) -> Array:
-        """A bound on the absolute world coordinates of the triangles (scales RAY_EPSILON)."""
-        return jnp.max(jnp.abs(self.triangles()[0]))
+    @classmethod
+    def extents(cls, objects: list) -> Array:
+        """Bounds (k,) on the absolute world coordinates of the meshes' triangles."""
+        return jnp.stack([jnp.max(jnp.abs(o.triangles()[0])) for o in objects])
 
     def corner_materials(self) -> Material:
         """The material at each corner of each triangle: fields with leading axes (F, 3)."""

@@ -59,10 +59,29 @@ class AbstractShape(eqx.Module):
         """The radius of a ball about the object-space origin that holds the shape."""
         return 1.0
 
-    def extent(self) -> Array:
-        """A bound on the absolute world coordinates of the shape (scales RAY_EPSILON)."""
-        linear = jnp.sqrt(jnp.sum(self.transform[:3, :3] ** 2))
-        return jnp.max(jnp.abs(self.transform[:3, 3])) + linear * self.reach()
+    @classmethod
+    def extents(cls, objects: list) -> Array:
+        """Bounds (k,) on the absolute world coordinates of k objects of this kind (they scale
+        RAY_EPSILON): |translation|_max + |linear part|_F reach. Stacked, so a scene of many
+        objects adds a few operations, not a few per object."""
+        m, reach = stacked_placement(objects)
+        linear = jnp.sqrt(jnp.sum(m[:, :3, :3] ** 2, axis=(1, 2)))
+        return jnp.max(jnp.abs(m[:, :3, 3]), axis=1) + linear * reach
+
+    @classmethod
+    def bounds(cls, objects: list) -> tuple[Array, Array]:
+        """World boxes (lo, hi), each (k, 3), of k objects of this kind: the box of the ball of
+        radius `reach()` mapped by the transform M has half extent reach |M_i| along axis i, |M_i|
+        the norm of row i of M's linear part."""
+        m, reach = stacked_placement(objects)
+        half = reach[:, None] * jnp.sqrt(jnp.sum(m[:, :3, :3] ** 2, axis=2))
+        return m[:, :3, 3] - half, m[:, :3, 3] + half
+
+
+def stacked_placement(objects: list) -> tuple[Array, Array]:
+    """The transforms (k, 4, 4) and reaches (k,) of objects of one kind."""
+    m = jnp.stack([o.transform for o in objects])
+    return m, jnp.stack([jnp.asarray(o.reach(), m.dtype) for o in objects])
 
 
 def init_shape(shape, material: Material | None, transform) -> None:
