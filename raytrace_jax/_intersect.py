@@ -33,6 +33,7 @@ from .geometry._bvh import (
     refit,
 )
 from .geometry._mesh import barycentric_hit, blend_corners
+from .geometry._shape import ball_bounds, stacked_placement
 
 INF = float("inf")
 FAR = 1e30  # the length to a directional light: finite, so k_t^FAR and its gradient are 0
@@ -103,7 +104,7 @@ def build_groups(
             )
         else:
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
-            transforms = jnp.stack([o.transform for _, o in members])
+            transforms, reach = stacked_placement([o for _, o in members])
             ids = jnp.array([i for i, _ in members], jnp.int32)
             many = accelerate and len(members) >= BVH_MIN_OBJECTS
             groups.append(
@@ -113,7 +114,7 @@ def build_groups(
                     params,
                     jnp.linalg.inv(transforms),
                     ids,
-                    object_bvh(kind, [o for _, o in members]) if many else None,
+                    object_bvh(transforms, reach) if many else None,
                     open_surface=kind.open_surface,
                     members=tuple(i for i, _ in members),
                     shape=kind,
@@ -132,10 +133,11 @@ def mesh_bvh(meshes: list, triangles: Array, min_triangles: int = BVH_MIN_TRIANG
     return refit(combine_layouts([m.bvh_layout for m in meshes]), triangles)
 
 
-def object_bvh(kind: type, objects: list) -> BVH:
-    """A BVH over analytic `objects` of one kind, around their world boxes (`kind.bounds`); the
-    layout is the boxes' Morton order (`box_layout`), so it follows traced transforms."""
-    lo, hi = jax.lax.stop_gradient(kind.bounds(objects))
+def object_bvh(transforms: Array, reach: Array) -> BVH:
+    """A BVH over analytic objects of one kind placed by `transforms` (k, 4, 4), around the world
+    boxes of their bounding balls (radius `reach` (k,), `ball_bounds`); the layout is the boxes'
+    Morton order (`box_layout`), so it follows traced transforms. No gradient."""
+    lo, hi = ball_bounds(transforms, reach)
     # a few ulps wider: the kernel's hits near an outline (in object space) must not fall
     # outside a box rounded in world space
     pad = 8 * jnp.finfo(lo.dtype).eps * jnp.maximum(jnp.abs(lo), jnp.abs(hi))

@@ -89,51 +89,56 @@ def _sah_split(cmin, cmax, centroids, tri_lo, tri_hi):
     return best[1], best[2]
 
 
+def _tree(n: int, leaf_size: int, split) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """`skip`, `start`, `count` and depth of the depth-first layout over n items that
+    `split(b, e, depth) -> mid` divides (items [b, e) into [b, mid) and [mid, e)) down to leaves
+    of at most `leaf_size`."""
+    start, count, skip = [], [], []
+    deepest = 0
+
+    def build(b: int, e: int, depth: int) -> None:
+        nonlocal deepest
+        deepest = max(deepest, depth)
+        node = len(start)
+        start.append(b)
+        count.append(e - b if e - b <= leaf_size else 0)
+        skip.append(-1)
+        if e - b > leaf_size:
+            mid = split(b, e, depth)
+            build(b, mid, depth + 1)
+            build(mid, e, depth + 1)
+        skip[node] = len(start)  # the first node after this subtree
+
+    build(0, n, 0)
+    skip = np.array(skip)
+    skip = np.where(skip >= len(skip), -1, skip)
+    return skip.astype(np.int32), np.array(start, np.int32), np.array(count, np.int32), deepest
+
+
 def _build(tris: np.ndarray, leaf_size: int) -> BVHLayout:
     """Binned SAH splits of triangles (T, 3, 3), falling back to a median split along the widest
     axis when SAH finds none (or the tree gets deep)."""
     tri_lo, tri_hi = tris.min(axis=1), tris.max(axis=1)
     centroids = tris.mean(axis=1)
     order = np.arange(len(tris))
-    start, count, skip = [], [], []
-    deepest = [0]
 
-    def build(b: int, e: int, depth: int) -> None:
-        deepest[0] = max(deepest[0], depth)
-        node = len(start)
+    def split(b: int, e: int, depth: int) -> int:  # reorders order[b:e] around the split
         idx = order[b:e]
-        start.append(b)
-        count.append(0)
-        skip.append(-1)
-        if e - b <= leaf_size:
-            count[node] = e - b
-        else:
-            c = centroids[idx]
-            axis, threshold = (None, None)
-            if depth < 48:
-                axis, threshold = _sah_split(c.min(0), c.max(0), c, tri_lo[idx], tri_hi[idx])
-            if axis is None:
-                widest = int(np.argmax(c.max(0) - c.min(0)))
-                order[b:e] = idx[np.argsort(c[:, widest], kind="stable")]
-                mid = (b + e) // 2
-            else:
-                left = c[:, axis] < threshold
-                order[b:e] = np.concatenate([idx[left], idx[~left]])
-                mid = b + int(left.sum())
-            build(b, mid, depth + 1)
-            build(mid, e, depth + 1)
-        skip[node] = len(start)  # the first node after this subtree
+        c = centroids[idx]
+        axis, threshold = (None, None)
+        if depth < 48:
+            axis, threshold = _sah_split(c.min(0), c.max(0), c, tri_lo[idx], tri_hi[idx])
+        if axis is None:
+            widest = int(np.argmax(c.max(0) - c.min(0)))
+            order[b:e] = idx[np.argsort(c[:, widest], kind="stable")]
+            return (b + e) // 2
+        left = c[:, axis] < threshold
+        order[b:e] = np.concatenate([idx[left], idx[~left]])
+        return b + int(left.sum())
 
-    build(0, len(tris), 0)
-    n = len(start)
-    return BVHLayout(
-        skip=jnp.asarray(np.where(np.array(skip) >= n, -1, skip).astype(np.int32)),
-        start=jnp.asarray(np.array(start, dtype=np.int32)),
-        count=jnp.asarray(np.array(count, dtype=np.int32)),
-        order=jnp.asarray(order.astype(np.int32)),
-        leaf_size=leaf_size,
-        depth=deepest[0],
-    )
+    skip, start, count, depth = _tree(len(tris), leaf_size, split)
+    as_jnp = functools.partial(jnp.asarray, dtype=jnp.int32)
+    return BVHLayout(as_jnp(skip), as_jnp(start), as_jnp(count), as_jnp(order), leaf_size, depth)
 
 
 _layouts: dict[tuple, BVHLayout] = {}
@@ -181,31 +186,6 @@ def combine_layouts(layouts: list[BVHLayout]) -> BVHLayout:
     return BVHLayout(cat(skips), cat(starts), cat(counts), cat(orders), layouts[0].leaf_size, depth)
 
 
-@functools.cache
-def _halves(k: int, leaf_size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """`skip`, `start`, `count` and depth of the tree that halves k items in a fixed order down to
-    leaves of at most `leaf_size`: the topology depends on k alone."""
-    start, count, skip = [], [], []
-    deepest = 0
-
-    def build(b: int, e: int, depth: int) -> None:
-        nonlocal deepest
-        deepest = max(deepest, depth)
-        node = len(start)
-        start.append(b)
-        count.append(e - b if e - b <= leaf_size else 0)
-        skip.append(-1)
-        if e - b > leaf_size:
-            build(b, (b + e) // 2, depth + 1)
-            build((b + e) // 2, e, depth + 1)
-        skip[node] = len(start)
-
-    build(0, k, 0)
-    skip = np.array(skip)
-    skip = np.where(skip >= len(skip), -1, skip)
-    return skip.astype(np.int32), np.array(start, np.int32), np.array(count, np.int32), deepest
-
-
 def _morton(points: Float[Array, "k 3"]) -> Array:
     """30-bit Morton codes (k,) of points quantised in their bounding box (Karras 2012): the
     bits of the three cell coordinates interleaved, so nearby points get nearby codes."""
@@ -224,7 +204,7 @@ def box_layout(lo: Float[Array, "k 3"], hi: Float[Array, "k 3"], leaf_size: int 
     down to leaves (a linear BVH with median splits; the order is computed in the program, so
     it follows the items under jit). No gradient."""
     lo, hi = jax.lax.stop_gradient((lo, hi))
-    skip, start, count, depth = _halves(lo.shape[0], leaf_size)
+    skip, start, count, depth = _tree(lo.shape[0], leaf_size, lambda b, e, _: (b + e) // 2)
     order = jnp.argsort(_morton(0.5 * (lo + hi))).astype(jnp.int32)
     as_jnp = functools.partial(jnp.asarray, dtype=jnp.int32)
     return BVHLayout(as_jnp(skip), as_jnp(start), as_jnp(count), order, leaf_size, depth)

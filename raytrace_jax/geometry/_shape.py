@@ -68,14 +68,13 @@ class AbstractShape(eqx.Module):
         linear = jnp.sqrt(jnp.sum(m[:, :3, :3] ** 2, axis=(1, 2)))
         return jnp.max(jnp.abs(m[:, :3, 3]), axis=1) + linear * reach
 
-    @classmethod
-    def bounds(cls, objects: list) -> tuple[Array, Array]:
-        """World boxes (lo, hi), each (k, 3), of k objects of this kind: the box of the ball of
-        radius `reach()` mapped by the transform M has half extent reach |M_i| along axis i, |M_i|
-        the norm of row i of M's linear part."""
-        m, reach = stacked_placement(objects)
-        half = reach[:, None] * jnp.sqrt(jnp.sum(m[:, :3, :3] ** 2, axis=2))
-        return m[:, :3, 3] - half, m[:, :3, 3] + half
+
+def ball_bounds(transforms: Array, reach: Array) -> tuple[Array, Array]:
+    """World boxes (lo, hi), each (k, 3), of balls of radius `reach` (k,) about the object-space
+    origin mapped by `transforms` (k, 4, 4): the box of a ball of radius r mapped by M has half
+    extent r |M_i| along axis i, |M_i| the norm of row i of M's linear part."""
+    half = reach[:, None] * jnp.sqrt(jnp.sum(transforms[:, :3, :3] ** 2, axis=2))
+    return transforms[:, :3, 3] - half, transforms[:, :3, 3] + half
 
 
 def stacked_placement(objects: list) -> tuple[Array, Array]:
