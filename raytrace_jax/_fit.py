@@ -3,7 +3,10 @@
 The fit is least squares on the residual image r(u) = sqrt(w) (render(scene(u)) - target), with
 u the free values of the selected parameters (`_parameters`). The solver is stepped from Python
 (`init`, then jitted `step` and `terminate`), so that each step can be reported, Ctrl-C returns
-the last accepted point, and a buffer overflow is retried with a larger buffer.
+the last accepted point, and a buffer overflow is retried with a larger buffer. The step is
+compiled once per structure (`_advance`: the scene's values but the fitted ones, which prune its
+branches, the parameters, solver and options); targets, weights and start values are arguments,
+so a second fit of the structure from another start or to another target compiles nothing.
 
 Gradients: a parameter that moves no edge (shading coefficients, light colours) gets plain AD,
 its exact derivative. One that moves edges (index, geometry, camera, light positions) needs the
@@ -13,6 +16,7 @@ per parameter in the Jacobian); `"edges"` the edge-sampling term of `render`; `"
 """
 
 import dataclasses
+import hashlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -29,7 +33,7 @@ from ._colour import srgb_encode
 from ._edges import EdgeGradients
 from ._parameters import Parameter, from_free, inside, select, to_free
 from ._scene import Scene
-from ._tracer import render
+from ._tracer import remembered_capacity, render
 
 # Central differences move a value by this fraction of max(|value|, 1) either way.
 DIFFERENCE_STEP = 1e-2
@@ -169,24 +173,36 @@ def _solver(solver, rtol: float, atol: float):
     return solver
 
 
-@dataclasses.dataclass(frozen=True)
-class _Problem:
+class _Problem(eqx.Module):
     """The residual of a fit: the scene with the start values, the views, encoded targets and
-    the square roots of the weights (views, height, width, 3)."""
+    the square roots of the weights (views, height, width, 3). A pytree whose static part
+    (parameters, space, modes) is compared by value, so fits of one structure share a compiled
+    step (`_advance`)."""
 
-    start: Scene
-    params: tuple[Parameter, ...]
     views: Camera | None  # cameras stacked along a leading axis, or None: the scene's own
     targets: jax.Array
     sqrt_weights: jax.Array
-    count: float  # the number of weighted values (the loss is their mean)
-    space: str
-    gradients: Any  # "plain", "differences" or the settings of render's `gradients`
-    options: dict  # render's keyword arguments
+    # the scene with the start values: static (its values prune the program's branches)
+    frozen: "_Frozen" = eqx.field(static=True)
+    count: float = eqx.field(static=True)  # the number of weighted values (their mean: the loss)
+    params: tuple[Parameter, ...] = eqx.field(static=True)
+    space: str = eqx.field(static=True)
+    gradients: Any = eqx.field(static=True)  # "plain", "differences" or render's `gradients`
+    settings: tuple = eqx.field(static=True)  # render's keyword arguments, (name, value) pairs
+
+    @property
+    def start(self) -> Scene:
+        return self.frozen.scene
+
+    @property
+    def options(self) -> dict:
+        return dict(self.settings)
 
     @classmethod
-    def build(cls, scene, targets, params, *, cameras, mask, weights, space, loss, **modes):
-        """The checked problem; `modes` are the `gradients` and render `options` fields."""
+    def build(
+        cls, scene, targets, params, *, cameras, mask, weights, space, loss, gradients, options
+    ):
+        """The checked problem: `gradients` the fit's mode, `options` render's arguments."""
         if loss != "l2":
             raise ValueError(f"loss must be 'l2', got {loss!r}")
         if space not in ("linear", "srgb"):
@@ -205,14 +221,15 @@ class _Problem:
             raise ValueError("mask/weights leave no pixel to fit")
         dtype = jnp.result_type(float)
         return cls(
-            start,
-            params,
             views,
             jnp.asarray(encoded, dtype),
             jnp.sqrt(w).astype(dtype),
+            _Frozen(start, params),
             count,
+            params,
             space,
-            **modes,
+            gradients,
+            tuple(sorted((k, _hashable(v)) for k, v in options.items())),
         )
 
     def free(self) -> tuple:
@@ -259,6 +276,33 @@ class _Problem:
         cameras = [jax.tree.map(lambda x: x[i], self.views) for i in range(len(self.targets))]
         at = lambda c: np.asarray(render(eqx.tree_at(lambda s: s.camera, scene, c), **self.options))
         return np.stack([at(c) for c in cameras])
+
+
+class _Frozen:
+    """A concrete scene as a static value of a jitted function, equal to another with the same
+    structure and values but for the fitted `params` (which the step replaces)."""
+
+    def __init__(self, scene: Scene, params: tuple[Parameter, ...]):
+        self.scene = scene
+        neutral = _with_values(scene, params, [jnp.zeros_like(p.get(scene)) for p in params])
+        leaves, treedef = jax.tree.flatten(neutral)
+        digest = hashlib.sha1()
+        for x in leaves:
+            x = np.asarray(x)
+            digest.update(f"{x.dtype}{x.shape}".encode())
+            digest.update(x.tobytes())
+        self.key = (treedef, digest.hexdigest())
+
+    def __hash__(self) -> int:
+        return hash(self.key)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, _Frozen) and self.key == other.key
+
+
+def _hashable(value):
+    """A render option as a static value (a list of devices as a tuple)."""
+    return tuple(value) if isinstance(value, list) else value
 
 
 def _with_values(scene: Scene, params, values) -> Scene:
@@ -354,41 +398,23 @@ def _weights(shape, mask, weights) -> np.ndarray:
 def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
     """Step `solver` from the start until it terminates, `max_steps`, or Ctrl-C: the last
     accepted free values, the loss of each accepted point, steps, the result and why it stopped."""
-    minimiser = isinstance(solver, optx.AbstractMinimiser)
-    # forward mode: few parameters, many residuals (and the differences have no transpose)
-    options = {"autodiff_mode": "fwd"} if minimiser else {"jac": "fwd"}
-    tags = frozenset()
-
-    def fn(u, args):
-        r = problem.residual(problem.images(problem.values(u)))
-        return (0.5 * jnp.sum(r**2) if minimiser else r), problem.loss(r)
-
-    def compiled():
-        @eqx.filter_jit
-        def advance(u, state):
-            u, state, loss = solver.step(fn, u, None, options, state, tags)
-            done, result = solver.terminate(fn, u, None, options, state, tags)
-            return u, state, loss, done, result
-
-        return advance
-
     u = problem.free()
-    problem.each(problem.values(u))
-    f_struct, aux_struct = jax.eval_shape(fn, u, None)
-    state = solver.init(fn, u, None, options, f_struct, aux_struct, tags)
-    advance, grown = compiled(), 0
+    problem.each(problem.values(u))  # sizes the ray buffer of the jitted steps
+    buffer = remembered_capacity(problem.start, **problem.options)
+    state, grown = _init(solver, problem, buffer, u), 0
     losses, steps, result, stop = [], 0, optx.RESULTS.successful, "terminated"
     best, since = math.inf, 0
     try:
         while steps < max_steps:
             t0 = time.perf_counter()
             try:
-                u, state, loss, done, result = advance(u, state)
+                u, state, loss, done, result = _advance(solver, problem, buffer, u, state)
             except Exception as e:  # the values moved past the remembered ray buffer: grow it
                 if "ray buffer overflow" not in str(e) or grown == 3:
                     raise
                 problem.each(problem.values(u))
-                advance, grown = compiled(), grown + 1
+                buffer = remembered_capacity(problem.start, **problem.options)
+                grown += 1
                 continue
             steps += 1
             if not losses or float(loss) != losses[-1]:  # a rejected step repeats the loss
@@ -404,6 +430,47 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
     except KeyboardInterrupt:
         stop = "interrupted"
     return u, losses, steps, result, stop
+
+
+def _objective(solver) -> Callable:
+    """fn(u, problem) -> (what `solver` minimises, the loss): the residual for least squares,
+    half its squared norm for a minimiser."""
+    minimiser = isinstance(solver, optx.AbstractMinimiser)
+
+    def fn(u, problem: _Problem):
+        r = problem.residual(problem.images(problem.values(u)))
+        return (0.5 * jnp.sum(r**2) if minimiser else r), problem.loss(r)
+
+    return fn
+
+
+def _solver_options(solver) -> dict:
+    # forward mode: few parameters, many residuals (and the differences have no transpose)
+    return (
+        {"autodiff_mode": "fwd"} if isinstance(solver, optx.AbstractMinimiser) else {"jac": "fwd"}
+    )
+
+
+@eqx.filter_jit
+def _init(solver, problem: _Problem, buffer, u):
+    """The solver's state at `u`, jitted like `_advance`: its static part (the jaxprs of a
+    linearised residual) then comes from the cache, so the next fit of the same structure
+    finds `_advance` compiled."""
+    del buffer
+    fn, options = _objective(solver), _solver_options(solver)
+    f_struct, aux_struct = jax.eval_shape(fn, u, problem)
+    return solver.init(fn, u, problem, options, f_struct, aux_struct, frozenset())
+
+
+@eqx.filter_jit
+def _advance(solver, problem: _Problem, buffer, u, state):
+    """One solver step and its termination test, compiled once per solver, problem structure
+    and remembered ray `buffer` (static: the capacity the renders inside were traced with)."""
+    del buffer  # only part of the cache key: `render` reads the remembered capacity
+    fn, options, tags = _objective(solver), _solver_options(solver), frozenset()
+    u, state, loss = solver.step(fn, u, problem, options, state, tags)
+    done, result = solver.terminate(fn, u, problem, options, state, tags)
+    return u, state, loss, done, result
 
 
 def _report(progress, step: FitStep) -> None:

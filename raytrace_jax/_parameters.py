@@ -47,15 +47,65 @@ _SCENE_SHADING = {"ambient", "background"}
 INSIDE = 1e-3
 
 
+class _Path(NamedTuple):
+    """One leaf of the scene, at a `jax.tree_util` key path."""
+
+    path: tuple
+
+    def get(self, scene: Scene) -> jax.Array:
+        for key in self.path:
+            scene = _step(scene, key)
+        return scene
+
+    def set(self, scene: Scene, value) -> Scene:
+        return eqx.tree_at(self.get, scene, value)
+
+
+class _ObjectField(NamedTuple):
+    """A field of objects `indices`, set together: `part` "material" (a material field),
+    "texels" (a mapped material field's texels), "translation" (the transform's last column) or
+    "geometry" (a leaf of the object itself)."""
+
+    indices: tuple[int, ...]
+    field: str
+    part: str
+
+    def _of(self, scene: Scene, i: int):
+        obj = scene.objects[i]
+        if self.part == "translation":
+            return obj.transform[:3, 3]
+        if self.part == "geometry":
+            return getattr(obj, self.field)
+        value = getattr(obj.material, self.field)
+        return value.texels if self.part == "texels" else value
+
+    def get(self, scene: Scene) -> jax.Array:
+        return self._of(scene, self.indices[0])
+
+    def set(self, scene: Scene, value) -> Scene:
+        if self.part == "translation":
+            where = lambda t: [t.objects[i].transform for i in self.indices]
+            moved = [scene.objects[i].transform.at[:3, 3].set(value) for i in self.indices]
+            return eqx.tree_at(where, scene, moved)
+        where = lambda t: [self._of(t, i) for i in self.indices]
+        return eqx.tree_at(where, scene, [value] * len(self.indices))
+
+
 class Parameter(NamedTuple):
-    """One fitted value: `get(scene)` and `set(scene, value) -> scene`, its `bounds` (lo, hi)
-    and whether changing it moves edges in the image (`moves_edges`)."""
+    """One fitted value: where it is in a scene (`get(scene)`, `set(scene, value) -> scene`),
+    its `bounds` (lo, hi) and whether changing it moves edges in the image (`moves_edges`).
+    Compared by value, so that fits of the same parameters share their compiled step."""
 
     name: str
-    get: Callable[[Scene], jax.Array]
-    set: Callable[[Scene, jax.Array], Scene]
+    at: _Path | _ObjectField
     bounds: tuple[float, float]
     moves_edges: bool
+
+    def get(self, scene: Scene) -> jax.Array:
+        return self.at.get(scene)
+
+    def set(self, scene: Scene, value) -> Scene:
+        return self.at.set(scene, value)
 
 
 def select(
@@ -90,17 +140,8 @@ def select(
 def _leaf(path: tuple, field: str, scene_level: bool) -> Parameter:
     """A parameter that is one leaf of the scene, at a `jax.tree_util` key path."""
     name = jax.tree_util.keystr(path).lstrip(".")
-
-    def get(scene):
-        for key in path:
-            scene = _step(scene, key)
-        return scene
-
-    def set(scene, value):
-        return eqx.tree_at(get, scene, value)
-
     shading = field in (_SCENE_SHADING if scene_level else _SHADING)
-    return Parameter(name, get, set, _BOUNDS.get(field, (-math.inf, math.inf)), not shading)
+    return Parameter(name, _Path(path), _BOUNDS.get(field, (-math.inf, math.inf)), not shading)
 
 
 def _step(node, key):
@@ -216,30 +257,16 @@ def _object_field(scene: Scene, name: str, indices: tuple[int, ...], field: str)
                 f"{name!r} is a Cauchy index: select its coefficients with a function, e.g. "
                 f"where=lambda s: s.objects[{indices[0]}].material.index.b"
             )
-        texels = isinstance(value, Texture)  # a mapped field: its texels are the parameter
-        leaf = lambda m: getattr(m, field).texels if texels else getattr(m, field)
-        of = lambda s, i: s.objects[i].material
-        get = lambda s: leaf(of(s, indices[0]))
-        put = lambda s, v: eqx.tree_at(
-            lambda t: [leaf(of(t, i)) for i in indices], s, [v] * len(indices)
-        )
-        return Parameter(
-            name, get, put, _BOUNDS.get(field, (-math.inf, math.inf)), field == "index"
-        )
+        part = "texels" if isinstance(value, Texture) else "material"  # a map: its texels
+        at = _ObjectField(indices, field, part)
+        return Parameter(name, at, _BOUNDS.get(field, (-math.inf, math.inf)), field == "index")
     if field == "translation" and "transform" in geometry:
-        get = lambda s: s.objects[indices[0]].transform[:3, 3]
-        put = lambda s, v: eqx.tree_at(
-            lambda t: [t.objects[i].transform for i in indices],
-            s,
-            [s.objects[i].transform.at[:3, 3].set(v) for i in indices],
+        return Parameter(
+            name, _ObjectField(indices, field, "translation"), (-math.inf, math.inf), True
         )
-        return Parameter(name, get, put, (-math.inf, math.inf), True)
     if field in geometry:
-        get = lambda s: getattr(s.objects[indices[0]], field)
-        put = lambda s, v: eqx.tree_at(
-            lambda t: [getattr(t.objects[i], field) for i in indices], s, [v] * len(indices)
-        )
-        return Parameter(name, get, put, _BOUNDS.get(field, (-math.inf, math.inf)), True)
+        at = _ObjectField(indices, field, "geometry")
+        return Parameter(name, at, _BOUNDS.get(field, (-math.inf, math.inf)), True)
     choices = ", ".join((*MATERIAL_FIELDS, "translation", *geometry))
     raise ValueError(f"{name!r}: {type(first).__name__} has no field {field!r} (fields: {choices})")
 

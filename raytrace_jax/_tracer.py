@@ -11,6 +11,7 @@ depth) and the work grows with the rays that matter, not with 2^depth.
 """
 
 import functools
+import inspect
 import math
 import warnings
 from collections.abc import Sequence
@@ -317,6 +318,21 @@ def render(
             break
         edges = edges._replace(capacity=2.0 * edges.capacity * int(count) / slots)
     return image + term
+
+
+def remembered_capacity(scene: Scene, **render_options) -> float | None:
+    """The ray buffer `render(scene, **render_options)` would trace with: the given `capacity`,
+    else what the concrete renders of the scene's structure needed (None before any)."""
+    bound = inspect.signature(render).bind(scene, **render_options)
+    bound.apply_defaults()
+    given = bound.arguments
+    if given["capacity"] is not None:
+        return given["capacity"]
+    trace = {k: given[k] for k in ("depth", "capacity", "threshold", "accelerate")}
+    key = _prepared(
+        scene, given["spp"], given["devices"], wavelengths=given["wavelengths"], **trace
+    )[3]
+    return _needed.get(key)
 
 
 def _edge_settings(gradients) -> EdgeGradients | None:

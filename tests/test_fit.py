@@ -152,6 +152,26 @@ def test_fit_with_a_mask_weights_srgb_and_bfgs():
     assert isinstance(result.result, type(optx.RESULTS.successful))
 
 
+def test_fits_of_one_structure_share_their_compiled_step(monkeypatch):
+    """Fits of the same scene (but the fitted values) and parameters, from other starts and to
+    other targets, trace the solver's step once; a repeated fit repeats its losses exactly; a
+    value that is not fitted is part of the program (it prunes branches), so changing it traces
+    anew."""
+    traces = []
+    objective = _fit._objective
+    monkeypatch.setattr(_fit, "_objective", lambda solver: traces.append(1) or objective(solver))
+    target = np.asarray(rt.render(mirrors(), depth=1))
+    where = lambda s: s.objects[2].material.reflective
+    fit = lambda kr, target: rt.fit(mirrors(kr=kr), target, where, depth=1, max_steps=3)
+    first = fit((0.2, 0.4), target)
+    traced = len(traces)
+    again, other = fit((0.2, 0.4), target), fit((0.5, 0.4), 0.9 * target)
+    assert len(traces) == traced
+    assert again.losses == first.losses and other.losses != first.losses
+    fit((0.2, 0.5), target)  # objects[3]'s k_r, not fitted, changed
+    assert len(traces) > traced
+
+
 @pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_fit_sees_several_views_at_once():
     views = [
