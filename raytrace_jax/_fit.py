@@ -333,7 +333,9 @@ def _with_differences(image_of: Callable, moves_edges: tuple[bool, ...]) -> Call
             h = DIFFERENCE_STEP * jnp.maximum(jnp.abs(x), 1.0)
             steps = (jnp.eye(x.size, dtype=x.dtype) * jnp.ravel(h)).reshape(x.size, *x.shape)
             at = lambda v: image_of((*values[:i], v, *values[i + 1 :]))
-            columns = jax.vmap(lambda step: at(x + step) - at(x - step))(steps)
+            # one batch of the 2 x.size moved values: one render in the program, not two
+            moved = jax.vmap(at)(jnp.concatenate([x + steps, x - steps]))
+            columns = moved[: x.size] - moved[x.size :]
             d_out = d_out + jnp.tensordot(jnp.ravel(t / (2 * h)), columns, axes=1)
         return out, d_out
 
