@@ -9,9 +9,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import trimesh
+from helpers import jaxpr_scopes
 from showcase import showcase_scene
 
 import raytrace_jax as rt
+from raytrace_jax import _intersect
 
 DEPTH = 3
 mirror_kr = lambda s: s.objects[2].material.reflective
@@ -122,3 +125,38 @@ def test_orbit_example_renders_each_view_as_render_does():
     sheet = contact_sheet(images, columns=3)
     assert sheet.shape == (24, 36, 3)
     np.testing.assert_array_equal(sheet[12:, :12], images[3])
+
+
+def _accelerated(x: float, size: int = 12) -> rt.Scene:
+    """A mesh of 320 triangles (through its BVH) moved along x, among 70 small spheres (through
+    theirs, with the threshold the BVH tests use), over a mirror-like floor."""
+    ball = trimesh.creation.icosphere(subdivisions=2)
+    mesh = rt.TriangleMesh(
+        ball.vertices, ball.faces, material=rt.Material(diffuse=0.7, reflective=0.2),
+        transform=rt.translate(x, 0.0, 0.6) @ rt.scale(0.6),
+    )  # fmt: skip
+    rng = np.random.default_rng(2)
+    spheres = tuple(
+        rt.Sphere(rt.Material(diffuse=tuple(rng.uniform(0.2, 0.9, 3))), center=c, radius=0.15)
+        for c in rng.uniform((-2, -2, 0.1), (2, 2, 0.5), (70, 3))
+    )
+    floor = rt.Square(rt.Material(diffuse=0.4, reflective=0.5), rt.scale(8))
+    cam = rt.Camera((0, -4, 4), look_at=(0, 0, 0), updir=(0, 0, 1), width=size, height=size)
+    light = rt.PointLight((1, -2, 5), 1.0, constant=1.0, quadratic=0.0)
+    return rt.Scene(cam, (floor, mesh, *spheres), (light,), ambient=0.1)
+
+
+@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
+def test_a_batch_through_both_bvhs_equals_testing_every_item(x64, monkeypatch):
+    """Under vmap the mesh BVH is refitted to each scene's moved triangles and the spheres' BVH
+    is laid out from each scene's transforms: the batch equals rendering each scene testing
+    every triangle and sphere."""
+    monkeypatch.setattr(_intersect, "BVH_MIN_OBJECTS", 64)
+    scenes = [_accelerated(x) for x in (-1.0, 0.0, 1.2)]
+    program = jax.make_jaxpr(lambda s: rt.render_batch(s, depth=1, capacity=2.0))(scenes)
+    assert "bvh" in jaxpr_scopes(program.jaxpr)
+    batch = rt.render_batch(scenes, depth=1)
+    for image, scene in zip(batch, scenes):
+        every = rt.render(scene, depth=1, accelerate=False)
+        np.testing.assert_allclose(image, every, rtol=0, atol=1e-12)
+    assert np.ptp(np.asarray(batch), axis=0).max() > 0.1  # the mesh really moved
