@@ -160,15 +160,16 @@ def test_fits_of_one_structure_share_their_compiled_step(monkeypatch):
     traces = []
     objective = _fit._objective
     monkeypatch.setattr(_fit, "_objective", lambda solver: traces.append(1) or objective(solver))
-    target = np.asarray(rt.render(mirrors(), depth=1))
-    where = lambda s: s.objects[2].material.reflective
-    fit = lambda kr, target: rt.fit(mirrors(kr=kr), target, where, depth=1, max_steps=3)
-    first = fit((0.2, 0.4), target)
+    target = np.asarray(rt.render(mirrors(), depth=0))  # depth 0: a small program
+    where = lambda s: s.lights[0].color
+    fit = lambda kr, color, target: rt.fit(mirrors(kr, color), target, where, depth=0, max_steps=3)
+    first = fit((0.7, 0.4), (0.5, 0.5, 0.5), target)
     traced = len(traces)
-    again, other = fit((0.2, 0.4), target), fit((0.5, 0.4), 0.9 * target)
+    again = fit((0.7, 0.4), (0.5, 0.5, 0.5), target)
+    other = fit((0.7, 0.4), (0.8, 0.2, 0.6), 0.9 * target)
     assert len(traces) == traced
     assert again.losses == first.losses and other.losses != first.losses
-    fit((0.2, 0.5), target)  # objects[3]'s k_r, not fitted, changed
+    fit((0.7, 0.5), (0.5, 0.5, 0.5), target)  # objects[3]'s k_r, not fitted, changed
     assert len(traces) > traced
 
 
