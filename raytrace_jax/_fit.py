@@ -421,9 +421,9 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
             steps += 1
             if not losses or float(loss) != losses[-1]:  # a rejected step repeats the loss
                 losses.append(float(loss))
-            _report(
-                progress, FitStep(steps, float(loss), problem.named(u), time.perf_counter() - t0)
-            )
+            if progress:  # the values by name cost host round trips: only when reported
+                seconds = time.perf_counter() - t0
+                _report(progress, FitStep(steps, float(loss), problem.named(u), seconds))
             best, since = (float(loss), 0) if loss < best * (1 - rtol) else (best, since + 1)
             if bool(done) or result != optx.RESULTS.successful or since == STATIONARY_STEPS:
                 break
