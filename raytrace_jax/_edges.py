@@ -439,7 +439,8 @@ def _colours(world: World, camera, xy: Array, depth: int) -> Array:
     # a buffer of B^depth rays per primary one holds the dense tree's deepest level: none is
     # dropped, and the levels are one scan body (the dense tree unrolls them)
     capacity = float(_branches(world) ** depth)
-    return replay(world, rays, search(world, rays, depth, capacity), xy.shape[0])
+    record = search(world, rays, depth, capacity, camera.position)  # rays leave the eye
+    return replay(world, rays, record, xy.shape[0])
 
 
 class EdgeFunction(eqx.Module):

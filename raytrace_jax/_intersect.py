@@ -32,12 +32,16 @@ from .geometry._bvh import (
     combine_layouts,
     refit,
 )
+from .geometry._light_buffer import Pencil, candidate, candidates_of, light_buffer
 from .geometry._mesh import barycentric_hit, blend_corners
 from .geometry._shape import ball_bounds, stacked_placement
 
 INF = float("inf")
 FAR = 1e30  # the length to a directional light: finite, so k_t^FAR and its gradient are 0
 CHUNK = 16  # objects tested per step; larger groups are folded with a scan over chunks
+# from this many analytic objects of a kind, the rays of a pencil (a camera's, a point light's
+# shadow rays) test only those in their light buffer cell (`benchmarks/many_spheres.py`)
+LIGHT_BUFFER_MIN_OBJECTS = 64
 
 
 class Group(eqx.Module):
@@ -50,6 +54,7 @@ class Group(eqx.Module):
     world_to_object: Float[Array, "k 4 4"] | None
     object_id: Int[Array, " k"]
     bvh: BVH | None = None
+    bounds: tuple[Array, Array] | None = None  # items' world boxes (lo, hi), for light buffers
     open_surface: Callable | None = eqx.field(static=True, default=None)  # params -> bool
     members: tuple[int, ...] = eqx.field(static=True, default=())  # the objects' scene indices
     shape: type | None = eqx.field(static=True, default=None)  # the kind (its edge functions)
@@ -78,7 +83,8 @@ def build_groups(
 ) -> tuple[Group, ...]:
     """One `Group` per kind present, in the static order of `kinds` (traced: differentiable).
     With `accelerate`, the mesh group carries a BVH over its stacked triangles (`mesh_bvh`), and
-    a group of many analytic objects one over their bounds (`object_bvh`)."""
+    a group of many analytic objects one over their bounds (`object_bvh`) and those bounds, for
+    the light buffers of pencils of rays."""
     groups = []
     for kind in kinds:
         members = [(i, o) for i, o in enumerate(objects) if type(o) is kind]
@@ -106,7 +112,8 @@ def build_groups(
             params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
             transforms, reach = stacked_placement([o for _, o in members])
             ids = jnp.array([i for i, _ in members], jnp.int32)
-            many = accelerate and len(members) >= BVH_MIN_OBJECTS
+            many = accelerate and len(members) >= min(BVH_MIN_OBJECTS, LIGHT_BUFFER_MIN_OBJECTS)
+            bounds = object_boxes(transforms, reach) if many else None
             groups.append(
                 Group(
                     kind.__name__,
@@ -114,7 +121,8 @@ def build_groups(
                     params,
                     jnp.linalg.inv(transforms),
                     ids,
-                    object_bvh(transforms, reach) if many else None,
+                    object_bvh(*bounds) if many and len(members) >= BVH_MIN_OBJECTS else None,
+                    bounds if many and len(members) >= LIGHT_BUFFER_MIN_OBJECTS else None,
                     open_surface=kind.open_surface,
                     members=tuple(i for i, _ in members),
                     shape=kind,
@@ -133,15 +141,19 @@ def mesh_bvh(meshes: list, triangles: Array, min_triangles: int = BVH_MIN_TRIANG
     return refit(combine_layouts([m.bvh_layout for m in meshes]), triangles)
 
 
-def object_bvh(transforms: Array, reach: Array) -> BVH:
-    """A BVH over analytic objects of one kind placed by `transforms` (k, 4, 4), around the world
-    boxes of their bounding balls (radius `reach` (k,), `ball_bounds`); the layout is the boxes'
-    Morton order (`box_layout`), so it follows traced transforms. No gradient."""
-    lo, hi = ball_bounds(transforms, reach)
-    # a few ulps wider: the kernel's hits near an outline (in object space) must not fall
-    # outside a box rounded in world space
+def object_boxes(transforms: Array, reach: Array) -> tuple[Array, Array]:
+    """World boxes (lo, hi) (k, 3) of analytic objects placed by `transforms` (k, 4, 4): those of
+    their bounding balls (radius `reach` (k,), `ball_bounds`), a few ulps wider, since the
+    kernel's hits near an outline (in object space) must not fall outside a box rounded in world
+    space. No gradient."""
+    lo, hi = jax.lax.stop_gradient(ball_bounds(transforms, reach))
     pad = 8 * jnp.finfo(lo.dtype).eps * jnp.maximum(jnp.abs(lo), jnp.abs(hi))
-    lo, hi = lo - pad, hi + pad
+    return lo - pad, hi + pad
+
+
+def object_bvh(lo: Array, hi: Array) -> BVH:
+    """A BVH over analytic objects of one kind around their `object_boxes` (lo, hi) (k, 3); the
+    layout is the boxes' Morton order (`box_layout`), so it follows traced transforms."""
     return refit(box_layout(lo, hi), jnp.stack([lo, hi], axis=1))
 
 
@@ -208,9 +220,53 @@ def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple
     return jax.lax.scan(step, init, (chunks, chunk_ids))[0]
 
 
-def _closest_item(group: Group, o, d, tmin, tmax=None, only=None) -> tuple[Array, Array]:
+def _pencil_fold(
+    group: Group, pencil: Pencil, per_item: Callable, combine: Callable, init, rays: tuple, extra
+):
+    """`_fold` over each ray's candidates in the group's light buffer about the `pencil`'s point
+    (the rays `rays[:2]` = (o, d) pass through it): `combine` gets the items (n, c) per ray, and
+    padding candidates are k. Rounds of CHUNK candidates until every member ray has tested all of
+    its own (usually one round)."""
+    k, n = group.size, rays[0].shape[0]
+    with jax.named_scope("light_buffer"):
+        buffer = light_buffer(pencil.point, *group.bounds, pencil.slack)
+        first, count, most = candidates_of(
+            buffer, -rays[1] if pencil.ends else rays[1], pencil.members
+        )
+    r = len(rays)
+    pair = jax.vmap(jax.vmap(per_item, in_axes=(0, 0, 0) + (None,) * r), in_axes=(0,) * (3 + r))
+    lanes = jnp.arange(CHUNK, dtype=jnp.int32)
+
+    def step(state):
+        round_, carry = state
+        ids = candidate(
+            buffer, first, count, jnp.broadcast_to(round_ * CHUNK + lanes, (n, CHUNK)), k
+        )
+        leaves = jax.tree.map(
+            lambda x: x[jnp.minimum(ids, k - 1)], (group.params, group.world_to_object, extra)
+        )
+        return round_ + 1, combine(carry, pair(*leaves, *rays), ids)
+
+    rounds = (most + CHUNK - 1) // CHUNK
+    return jax.lax.while_loop(lambda state: state[0] < rounds, step, (jnp.int32(0), init))[1]
+
+
+def _in_pencil(pencil: Pencil | None, group: Group, searched: Callable, unsearched: Callable):
+    """`searched()` (through the light buffer) where the rays form the `pencil` and the group
+    has bounds, else `unsearched()`."""
+    if pencil is None or group.bounds is None:
+        return unsearched()
+    if isinstance(pencil.holds, bool):
+        return searched() if pencil.holds else unsearched()
+    return jax.lax.cond(pencil.holds, searched, unsearched)
+
+
+def _closest_item(
+    group: Group, o, d, tmin, tmax=None, only=None, pencil: Pencil | None = None
+) -> tuple[Array, Array]:
     """Distance (n,) and index (n,) of the nearest item each ray hits in (tmin, tmax) (inf and
-    0 if none), among the items of object `only` if given; no gradient."""
+    0 if none), among the items of object `only` if given; no gradient. Through the group's
+    light buffer where the rays form the `pencil`."""
     group, o, d = jax.lax.stop_gradient((group, o, d))
     k = group.size
 
@@ -220,6 +276,33 @@ def _closest_item(group: Group, o, d, tmin, tmax=None, only=None) -> tuple[Array
     def per_item(params, w2o, object_id, o, d):
         return keep(_nearest(_local(group, params, w2o, o, d)[0], tmin)[0], object_id)
 
+    n = o.shape[0]
+    far = jnp.full(n, INF, o.dtype) if tmax is None else tmax
+    init = (far, jnp.zeros(n, jnp.int32))
+
+    def nearest_candidate(carry, t, ids):  # ids (n, c), per ray; ties to the lower index
+        t = jnp.where(ids < k, t, INF)
+        best, item = carry
+        for j in range(t.shape[1]):
+            better = (t[:, j] < best) | ((t[:, j] == best) & (ids[:, j] < item))
+            best = jnp.where(better, t[:, j], best)
+            item = jnp.where(better, ids[:, j], item)
+        return best, item
+
+    def searched():
+        t, item = _pencil_fold(
+            group, pencil, per_item, nearest_candidate, init, (o, d), group.object_id
+        )
+        return jnp.where(t < far, t, INF), item
+
+    return _in_pencil(
+        pencil, group, searched, lambda: _closest_unbinned(group, per_item, o, d, tmin, tmax, init)
+    )
+
+
+def _closest_unbinned(group: Group, per_item: Callable, o, d, tmin, tmax, init):
+    """`_closest_item` through the group's BVH, or testing every item."""
+    k = group.size
     if group.bvh is not None:
         if group.world_to_object is None:  # world-space triangles: corners (T, 3, 3)
             items = (group.params[0], group.object_id)  # the kernel reads only the corners
@@ -229,7 +312,7 @@ def _closest_item(group: Group, o, d, tmin, tmax=None, only=None) -> tuple[Array
             item_t = lambda item, o, d: per_item(*item, o, d)
         with jax.named_scope("bvh"):
             t, item = bvh_closest(group.bvh, item_t, items, o, d, tmin, tmax)
-        found = t < (INF if tmax is None else tmax)
+        found = t < init[0]
         return jnp.where(found, t, INF), jnp.where(found, item, 0)
 
     def combine(carry, t, ids):
@@ -246,11 +329,8 @@ def _closest_item(group: Group, o, d, tmin, tmax=None, only=None) -> tuple[Array
         better = t_best < carry[0]
         return jnp.where(better, t_best, carry[0]), jnp.where(better, ids[j], carry[1])
 
-    n = o.shape[0]
-    far = jnp.full(n, INF, o.dtype) if tmax is None else tmax
-    init = (far, jnp.zeros(n, jnp.int32))
     t, item = _fold(group, per_item, combine, init, (o, d), extra=group.object_id)
-    return jnp.where(t < far, t, INF), item
+    return jnp.where(t < init[0], t, INF), item
 
 
 def object_space_hit(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
@@ -271,13 +351,16 @@ def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
     return t, safe_normalize(n)
 
 
-def closest(groups: tuple[Group, ...], o: Array, d: Array, tmin) -> tuple[Array, Array, Array]:
+def closest(
+    groups: tuple[Group, ...], o: Array, d: Array, tmin, pencil: Pencil | None = None
+) -> tuple[Array, Array, Array]:
     """The search: which item each ray (o, d: (n, 3)) meets first beyond `tmin`, as integers (no
-    gradient): `mask` (n,) whether it meets one, the `group` (n,) and the `item` (n,) within it."""
+    gradient): `mask` (n,) whether it meets one, the `group` (n,) and the `item` (n,) within it.
+    Rays that form a `pencil` are searched through light buffers."""
     best = []
     for g in groups:
         with jax.named_scope(g.kind):
-            best.append(_closest_item(g, o, d, tmin))
+            best.append(_closest_item(g, o, d, tmin, pencil=pencil))
     t_all = jnp.stack([b[0] for b in best])
     group = jnp.argmin(t_all, axis=0).astype(jnp.int32)
     item = functools.reduce(
@@ -329,9 +412,16 @@ def _hit_on_triangle(group: Group, item: Array, o, d, tmin) -> tuple[Array, Arra
 
 
 def occluders(
-    groups: tuple[Group, ...], slots: tuple[int, ...], o: Array, d: Array, tmax: Array, tmin
+    groups: tuple[Group, ...],
+    slots: tuple[int, ...],
+    o: Array,
+    d: Array,
+    tmax: Array,
+    tmin,
+    pencil: Pencil | None = None,
 ) -> tuple[Array, Array | None]:
-    """The shadow search: what the shadow rays o + t d, tmin < t < tmax, cross (no gradient).
+    """The shadow search: what the shadow rays o + t d, tmin < t < tmax, cross (no gradient);
+    through light buffers where they form a `pencil` (towards a point light).
 
     `slots[i]` is object i's column among the objects whose k_t lets light through (-1: it
     blocks). Returns `blocked` (n,), whether a ray crosses an object that blocks, and `crossed`
@@ -356,9 +446,6 @@ def occluders(
                 else:
                     blocked = blocked | found
             continue
-        if g.bvh is not None and all(slots[m] < 0 for m in g.members):  # any hit blocks
-            blocked = blocked | jnp.isfinite(_closest_item(g, o, d, tmin, tmax)[0])
-            continue
         slot_of = jnp.array([slots[i] for i in g.members] + [-1], jnp.int32)
 
         def per_item(params, w2o, _, o, d, tmax, g=g):
@@ -369,16 +456,26 @@ def occluders(
 
         def combine(carry, hits, ids, slot_of=slot_of, k=g.size):
             blocked, crossed = carry
+            # ids: (c,) shared by the rays, or (n, c) per ray (a light buffer's candidates)
             slot = slot_of[jnp.minimum(ids, k)]  # padding items: slot -1, and never hit
-            hits = hits & (ids < k)[None]
-            blocked = blocked | jnp.any(hits & (slot < 0)[None], axis=1)
+            hits = hits & (ids < k)
+            blocked = blocked | jnp.any(hits & (slot < 0), axis=1)
             if n_slots:
                 columns = jnp.arange(n_slots)
-                into = jnp.any(hits[:, :, None] & (slot[:, None] == columns)[None], axis=1)
+                into = jnp.any(hits[:, :, None] & (slot[..., None] == columns), axis=1)
                 crossed = jnp.where(into, 0, crossed)
             return blocked, crossed
 
-        blocked, crossed = _fold(g, per_item, combine, (blocked, crossed), (o, d, tmax))
+        carry, rays = (blocked, crossed), (o, d, tmax)
+        if g.bvh is not None and all(slots[m] < 0 for m in g.members):  # any hit blocks
+            unsearched = lambda carry=carry, g=g: (
+                carry[0] | jnp.isfinite(_closest_item(g, o, d, tmin, tmax)[0]),
+                carry[1],
+            )
+        else:
+            unsearched = functools.partial(_fold, g, per_item, combine, carry, rays)
+        searched = functools.partial(_pencil_fold, g, pencil, per_item, combine, carry, rays, None)
+        blocked, crossed = _in_pencil(pencil, g, searched, unsearched)
     return blocked, crossed if n_slots else None
 
 

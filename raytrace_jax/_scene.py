@@ -11,7 +11,7 @@ from ._conventions import LECTURE, Conventions
 from ._custom_types import RGB
 from ._lights import AbstractLight
 from ._textures import Texture, textured_fields
-from ._validate import check_finite, float_array
+from ._validate import check_finite, float_array, memo_by_identity
 from .geometry import ANALYTIC_KINDS, TriangleMesh
 
 _rgb = lambda x: float_array(x, (3,))
@@ -55,6 +55,7 @@ class Scene(eqx.Module):
         check_finite("Scene", "background", self.background)
 
 
+@memo_by_identity
 def _may_be_nonzero(x) -> bool:
     """False only for a concrete all-zero array: a traced value may become non-zero, and a
     texture is taken as non-zero (not read back from the device at every render)."""

@@ -17,6 +17,7 @@ from ._custom_types import Array, Bool, Int
 from ._intersect import closest, hit_on, occluders
 from ._level import Rays, World, buffer_size, pad, spawn, surface
 from ._shading import shadow_ray
+from .geometry._light_buffer import Pencil
 
 
 class Level(eqx.Module):
@@ -71,9 +72,16 @@ def _next_level(record: Level, children: Rays, spare: Array, cap: int):
     return record, jax.tree.map(lambda x: x[index], children)._replace(active=active), asked
 
 
-def _level(world: World, rays: Rays, tmin) -> tuple[Level, Rays | None, Array | None]:
-    """Search one level: its record (with `next` unset), its children and which are spare."""
-    found = closest(world.groups, rays.origin, rays.direction, tmin)
+def _level(
+    world: World, rays: Rays, tmin, eye=None, primary=True
+) -> tuple[Level, Rays | None, Array | None]:
+    """Search one level: its record (with `next` unset), its children and which are spare. The
+    rays leave the `eye` (3,) where `primary` (a bool, or traced ()), if an eye is given."""
+    buffered = any(g.bounds is not None for g in world.groups)  # light buffers to search
+    pencil = None
+    if buffered and eye is not None:
+        pencil = Pencil(eye, primary, 0.0, rays.active, ends=False)
+    found = closest(world.groups, rays.origin, rays.direction, tmin, pencil)
     hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, world.barycentrics)
     s = surface(world, rays, hit)
     blocked = crossed = None
@@ -82,7 +90,15 @@ def _level(world: World, rays: Rays, tmin) -> tuple[Level, Rays | None, Array | 
 
             def one_light(light):
                 o, d, tmax = shadow_ray(light, s.p, s.normal, world.eps)
-                return occluders(world.groups, world.slots, o, d, tmax, world.eps)
+                # towards a point light, the shadow rays end at it (within their offset eps)
+                towards = Pencil(light.position, light.is_point, world.eps, s.live, ends=True)
+                pencil = towards if buffered else None
+                blocked, crossed = occluders(
+                    world.groups, world.slots, o, d, tmax, world.eps, pencil
+                )
+                # rays that hit nothing have no shadow ray: recorded as crossing nothing
+                crossed = None if crossed is None else jnp.where(s.live[:, None], crossed, -1)
+                return blocked & s.live, crossed
 
             blocked, crossed = jax.lax.map(one_light, world.lights)
     children, spare = spawn(world, rays, hit, s)
@@ -90,11 +106,12 @@ def _level(world: World, rays: Rays, tmin) -> tuple[Level, Rays | None, Array | 
     return record, children, spare
 
 
-def search(world: World, rays: Rays, depth: int, capacity: float) -> Record:
+def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> Record:
     """Search the recursion from the primary `rays` (n,) down `depth` levels, each level's
     children compacted into a buffer of `capacity` x n slots (`inf`: the dense tree, 2^l n rays
-    at level l, uncompacted, which no scene overflows)."""
-    world, rays = jax.lax.stop_gradient((world, rays))
+    at level l, uncompacted, which no scene overflows). The primary rays leave the `eye` (3,) if
+    given (a pinhole camera's: they form a pencil)."""
+    world, rays, eye = jax.lax.stop_gradient((world, rays, eye))
     n = rays.active.shape[0]
     zero = jnp.zeros((), jnp.int32)
     if not world.groups:  # an empty scene: every ray sees the background
@@ -104,7 +121,7 @@ def search(world: World, rays: Rays, depth: int, capacity: float) -> Record:
     if math.isinf(capacity) or depth == 0:  # every child is traced, spare ones included
         head = []
         for l in range(depth + 1):
-            record, children, spare = _level(world, rays, world.eps if l else 0.0)
+            record, children, spare = _level(world, rays, world.eps if l else 0.0, eye, l == 0)
             head.append(record)
             if l < depth:
                 rays = children._replace(active=children.active | spare)
@@ -116,18 +133,20 @@ def search(world: World, rays: Rays, depth: int, capacity: float) -> Record:
     if cap >= n:  # the primary rays fit the buffer: every level is the same program
         rays = pad(rays, cap)
     else:
-        record, rays, needed = _next_level(*_level(world, rays, 0.0), cap)
+        record, rays, needed = _next_level(*_level(world, rays, 0.0, eye), cap)
         head, dropped, tmins = (record,), jnp.maximum(needed - cap, 0), tmins[1:]
+        eye = None
+    levels = jnp.arange(tmins.shape[0])
 
     def body(carry, xs):
         rays, dropped, needed = carry
-        tmin, last = xs
-        record, children, spare = _level(world, rays, tmin)
+        tmin, level = xs
+        last = level == tmins.shape[0] - 1
+        record, children, spare = _level(world, rays, tmin, eye, level == 0)
         children = children._replace(active=children.active & ~last)  # the deepest: not traced
         record, rays, asked = _next_level(record, children, spare & ~last, cap)
         carry = (rays, dropped + jnp.maximum(asked - cap, 0), jnp.maximum(needed, asked))
         return carry, record
 
-    last = jnp.arange(tmins.shape[0]) == tmins.shape[0] - 1
-    (_, dropped, needed), body = jax.lax.scan(body, (rays, dropped, needed), (tmins, last))
+    (_, dropped, needed), body = jax.lax.scan(body, (rays, dropped, needed), (tmins, levels))
     return Record(head, body, dropped, needed, n)

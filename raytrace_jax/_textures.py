@@ -85,7 +85,7 @@ def textured_fields(objects: tuple) -> tuple[tuple[int, str], ...]:
         (i, f)
         for i, o in enumerate(objects)
         for f in o.material.__dataclass_fields__
-        if isinstance(getattr(o.material, f), Texture)
+        if isinstance(vars(o.material).get(f), Texture)  # not getattr: 20 fields x objects
     )
 
 

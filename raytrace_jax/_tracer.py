@@ -47,10 +47,11 @@ class TraceOptions(NamedTuple):
     wavelengths: int = WAVELENGTHS  # spectral samples of a dispersive scene (`_dispersion.py`)
 
 
-def search_rays(scene: Scene, rays: Rays, options: TraceOptions) -> Record:
-    """The search of `options.depth` levels from the primary `rays` (no gradient)."""
+def search_rays(scene: Scene, rays: Rays, options: TraceOptions, eye=None) -> Record:
+    """The search of `options.depth` levels from the primary `rays` (no gradient), which leave
+    the `eye` (3,) if given."""
     world = jax.lax.stop_gradient(world_of(scene, *_static(options)))  # stacked: few leaves
-    return search_levels(world, rays, options.depth, options.capacity)
+    return search_levels(world, rays, options.depth, options.capacity, eye)
 
 
 def replay_rays(scene: Scene, rays: Rays, record: Record, n_pixels: int, options) -> Array:
@@ -120,7 +121,8 @@ def _per_block(fn, mesh, batched, scene):
 def search_image(scene: Scene, options: TraceOptions, spp: int, mesh=None) -> Record:
     """The search of `render` (integers only; a leading block axis with a device `mesh`)."""
     rays = _primary(scene.camera, spp, mesh)
-    return _per_block(lambda r, s: search_rays(s, primary(*r), options), mesh, rays, scene)
+    search = lambda r, s: search_rays(s, primary(*r), options, s.camera.position)
+    return _per_block(search, mesh, rays, scene)
 
 
 def replay_image(scene: Scene, record: Record, options: TraceOptions, spp: int, mesh=None):
@@ -179,7 +181,7 @@ def structure_key(tree, options: TraceOptions, *static) -> tuple:
     Features are left out: a traced scene's differ from a concrete one's only in branches whose
     children have weight 0, which never take a slot from a child that counts (`_compact`)."""
     leaves, treedef = jax.tree.flatten(tree)
-    shapes = tuple((jnp.shape(x), jnp.result_type(x)) for x in leaves)
+    shapes = tuple((jnp.shape(x), getattr(x, "dtype", None) or jnp.result_type(x)) for x in leaves)
     return (treedef, shapes, options.depth, options.threshold, options.accelerate, *static)
 
 

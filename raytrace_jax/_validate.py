@@ -6,6 +6,7 @@ Values that are JAX tracers (inside `jit`, `grad`, `vmap`) cannot be inspected a
 import dataclasses
 import functools
 import typing
+import weakref
 
 import equinox as eqx
 import jax
@@ -31,6 +32,29 @@ def concrete(x) -> np.ndarray | None:
     if isinstance(x, jax.core.Tracer):
         return None
     return np.asarray(x)
+
+
+def memo_by_identity(fn):
+    """`fn(x)` remembered for each JAX array x by identity (JAX arrays are immutable; an entry
+    goes when its array does): a scene of many objects rendered again is not read back from the
+    device leaf by leaf again. Other values are not remembered."""
+    seen: dict[int, tuple] = {}
+
+    def forget(key):
+        seen.pop(key, None)
+
+    @functools.wraps(fn)
+    def remembered(x):
+        if not isinstance(x, jax.Array) or isinstance(x, jax.core.Tracer):
+            return fn(x)
+        entry = seen.get(id(x))
+        if entry is not None and entry[0]() is x:
+            return entry[1]
+        result = fn(x)
+        seen[id(x)] = (weakref.ref(x, lambda _, key=id(x): forget(key)), result)
+        return result
+
+    return remembered
 
 
 def check_finite(owner: str, field: str, x) -> None:
@@ -77,16 +101,25 @@ def _field_shapes(cls: type) -> dict:
     return {k: _expected_shape(v) for k, v in typing.get_type_hints(cls).items()}
 
 
+@functools.cache
+def _array_fields(cls: type) -> tuple[str, ...]:
+    """The names of a module class's fields that are not static."""
+    return tuple(f.name for f in dataclasses.fields(cls) if not f.metadata.get("static", False))
+
+
+@functools.cache
+def _is_float(dtype) -> bool:
+    return bool(jnp.issubdtype(dtype, jnp.floating))
+
+
 def _shapes(module: eqx.Module, path: str, batch: int, out: list) -> None:
     """(path, name, leaf, expected shape, leading axes) of every array field below `module`;
     under a `vertex_materials` field each has one leading axis more (one row per vertex)."""
     shapes = _field_shapes(type(module))
-    for field in dataclasses.fields(module):
-        if field.metadata.get("static", False):
-            continue
-        value = getattr(module, field.name)
-        where = f"{path}.{field.name}"
-        extra = batch + (field.name == "vertex_materials")
+    for name in _array_fields(type(module)):
+        value = getattr(module, name)
+        where = f"{path}.{name}"
+        extra = batch + (name == "vertex_materials")
         if isinstance(value, eqx.Module):
             _shapes(value, where, extra, out)
         elif isinstance(value, tuple):
@@ -94,8 +127,34 @@ def _shapes(module: eqx.Module, path: str, batch: int, out: list) -> None:
                 if isinstance(item, eqx.Module):
                     _shapes(item, f"{where}[{i}]", extra, out)
         elif value is not None and hasattr(value, "shape"):
-            shape = shapes.get(field.name)
-            out.append((where, field.name, value, shape, extra))
+            out.append((where, name, value, shapes.get(name), extra))
+
+
+# What each field's values must be, with the NumPy or jnp test of a bad value.
+_RULES = {
+    "finite": lambda a, xp: ~xp.isfinite(a),
+    "finite and > 0": lambda a, xp: ~(a > 0) | ~xp.isfinite(a),
+    "finite and >= 0": lambda a, xp: ~(a >= 0) | ~xp.isfinite(a),
+}
+
+
+def _rule(name: str) -> str:
+    if name in POSITIVE:
+        return "finite and > 0"
+    return "finite and >= 0" if name in NON_NEGATIVE else "finite"
+
+
+@memo_by_identity
+def _breaks(value) -> tuple[bool, bool, bool]:
+    """Whether a concrete float array breaks each rule of `_RULES`, in order."""
+    a = np.asarray(value)
+    return tuple(bool(np.any(bad(a, np))) for bad in _RULES.values())
+
+
+def _check_concrete(where: str, rule: str, value) -> None:
+    """Raise ValueError when a concrete float `value` breaks its rule."""
+    if _breaks(value)[list(_RULES).index(rule)]:
+        raise ValueError(f"{where} must be {rule}, got {np.asarray(value).tolist()}")
 
 
 def checked_scene(scene):
@@ -113,22 +172,14 @@ def checked_scene(scene):
                 f"{where} must have shape {shape}, got {tuple(jnp.shape(value)[batch:])}"
                 + (f" (after {batch} leading axis)" if batch else "")
             )
-        if not jnp.issubdtype(jnp.result_type(value), jnp.floating):
+        if not _is_float(getattr(value, "dtype", None) or jnp.result_type(value)):
             continue
-        bad = lambda a, xp: ~xp.isfinite(a)
-        rule = "be finite"
-        if name in POSITIVE:
-            bad, rule = (lambda a, xp: ~(a > 0) | ~xp.isfinite(a)), "be finite and > 0"
-        elif name in NON_NEGATIVE:
-            bad, rule = (lambda a, xp: ~(a >= 0) | ~xp.isfinite(a)), "be finite and >= 0"
-        a = concrete(value)
-        if a is not None:  # NumPy on the host: under an outer jit, jnp would stage the check
-            if np.any(bad(a, np)):
-                raise ValueError(f"{where} must {rule}, got {a.tolist()}")
+        if not isinstance(value, jax.core.Tracer):  # on the host: jnp would stage the check
+            _check_concrete(where, _rule(name), value)
         else:
             traced.append(value)
-            flags.append(jnp.any(bad(value, jnp)))
-            messages.append(f"{where} must {rule}")
+            flags.append(jnp.any(_RULES[_rule(name)](value, jnp)))
+            messages.append(f"{where} must be {_rule(name)}")
     if not traced:
         return scene
     flags = jnp.stack(flags)

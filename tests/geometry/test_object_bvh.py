@@ -86,6 +86,8 @@ def test_a_crowd_record_equals_every_object_tested(x64, monkeypatch):
 
 def test_only_groups_of_many_objects_are_searched_through_a_bvh(monkeypatch):
     monkeypatch.setattr(_intersect, "BVH_MIN_OBJECTS", MANY)
+    # the camera's and the point light's rays go through light buffers, not the BVH
+    monkeypatch.setattr(_intersect, "LIGHT_BUFFER_MIN_OBJECTS", 10**9)
 
     def scopes(scene, **options):
         program = jax.make_jaxpr(lambda s: rt.search(s, depth=0, capacity=1.0, **options).record)

@@ -1,0 +1,181 @@
+"""The light buffer (Haines and Greenberg 1986): a cube of direction cells about a point, each
+listing the items whose box it may see, for a *pencil* of rays, rays that all pass through that
+point (the primary rays of a pinhole camera; the shadow rays towards a point light). A ray of the
+pencil then tests the items of its cell (and the few items too wide for the cells) instead of
+every item: a search without gradients, equal in result to testing every item, since the boxes
+are conservative.
+
+A direction e lies on the cube face (a, s) of its largest component e_a (sign s), at face
+coordinates (u, v) = (e_b, e_c) / |e_a| in [-1, 1]^2, b < c the other axes; each face is cut into
+R x R cells uniform in (u, v), at a few levels of R. A box is listed in the cells its direction
+cone may cover, on at most one face per axis (an item seen on both faces of an axis is wide).
+"""
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .._custom_types import Array, Bool, Float, Int
+
+INF = float("inf")
+RESOLUTIONS = (
+    64,
+    16,
+    4,
+)  # cells along a face's side, finest first: a cell 1.4, 5.6, 22 degrees wide
+SPAN = 4  # an item is listed in at most SPAN x SPAN cells of a face, at the finest level it fits
+
+
+class Pencil(NamedTuple):
+    """Rays (n,) through `point` (3,): they leave it (`ends=False`: a camera's primary rays) or
+    end there (`ends=True`: shadow rays towards a point light), passing within `slack` of it
+    (the shadow rays' origin offset). `holds` (): whether they do at all (else the buffer is not
+    used); `members` (n,): the rays that count (the others' results are never read)."""
+
+    point: Float[Array, " 3"]
+    holds: Bool[Array, ""]
+    slack: Array | float
+    members: Bool[Array, " n"] | None
+    ends: bool
+
+
+class LightBuffer(eqx.Module):
+    """The cells' item lists, the cells of every level numbered one after the other: `items`
+    (pairs,) sorted by cell, increasing within a cell, the first index of each cell's list
+    `start` (cells + 1,), and the `wide` items (k,: their indices first, then k), too wide for
+    the coarsest cells, with their number `n_wide` (), which every ray tests."""
+
+    items: Int[Array, " pairs"]
+    start: Int[Array, " cells1"]
+    wide: Int[Array, " k"]
+    n_wide: Int[Array, ""]
+    resolutions: tuple[int, ...] = eqx.field(static=True)
+
+
+def _ratio_range(u0, u1, w0, w1):
+    """The range of u / w over the box [u0, u1] x [w0, w1] where w > 0 (w1 > 0 assumed; -inf or
+    inf where the box reaches w = 0 on that side)."""
+    w_lo = jnp.maximum(w0, 0.0)
+    near = w_lo > 0
+    w_lo_safe = jnp.where(near, w_lo, 1.0)  # double where: no 0 / 0 in the unused branch
+    w_hi = jnp.where(w1 > 0, w1, 1.0)
+    lo = jnp.where(u0 >= 0, u0 / w_hi, jnp.where(near, u0 / w_lo_safe, -INF))
+    hi = jnp.where(u1 <= 0, u1 / w_hi, jnp.where(near, u1 / w_lo_safe, INF))
+    return lo, hi
+
+
+def _cell_index(r: Array, resolution: int) -> Array:
+    """The cell column (or row) of face coordinates r in [-1, 1]."""
+    i = jnp.floor((jnp.clip(r, -1.0, 1.0) + 1.0) * (resolution / 2))
+    return jnp.clip(i, 0, resolution - 1).astype(jnp.int32)
+
+
+def _face_rects(rel_lo, rel_hi, axis: int, sign: float, resolution: int):
+    """The cell rectangles (i0, i1, j0, j1: (k,)) of boxes (k, 3), relative to the point, on
+    face (axis, sign), and whether they meet the face at all."""
+    b, c = (x for x in range(3) if x != axis)
+    w = sign * rel_lo[:, axis], sign * rel_hi[:, axis]
+    w0, w1 = jnp.minimum(*w), jnp.maximum(*w)
+    u_lo, u_hi = _ratio_range(rel_lo[:, b], rel_hi[:, b], w0, w1)
+    v_lo, v_hi = _ratio_range(rel_lo[:, c], rel_hi[:, c], w0, w1)
+    meets = (w1 > 0) & (u_lo <= 1) & (u_hi >= -1) & (v_lo <= 1) & (v_hi >= -1)
+    rect = tuple(_cell_index(r, resolution) for r in (u_lo, u_hi, v_lo, v_hi))
+    return rect, meets
+
+
+def light_buffer(
+    point: Array,
+    lo: Array,
+    hi: Array,
+    slack: Array | float = 0.0,
+    resolutions: tuple[int, ...] = RESOLUTIONS,
+    span: int = SPAN,
+) -> LightBuffer:
+    """The light buffer of the boxes (lo, hi) (k, 3) about `point` (3,), each box widened by
+    `slack` and a few ulps of the coordinates (directions and hit points are rounded); each box
+    listed at the finest level of `resolutions` where it spans at most `span` cells a side."""
+    k = lo.shape[0]
+    ulps = (
+        8
+        * jnp.finfo(lo.dtype).eps
+        * (jnp.max(jnp.abs(point)) + jnp.maximum(jnp.abs(lo), jnp.abs(hi)))
+    )
+    rel_lo, rel_hi = lo - point - slack - ulps, hi - point + slack + ulps
+    steps = jnp.arange(span, dtype=jnp.int32)
+    offset, level = 0, jnp.full(k, len(resolutions), jnp.int32)  # the level listing each box
+    cells = [[None] * 3 for _ in resolutions]
+    for at, resolution in reversed(list(enumerate(resolutions))):  # coarsest first
+        offset = sum(6 * r**2 for r in resolutions[:at])
+        wide = jnp.zeros(k, bool)
+        for axis in range(3):
+            (pos, meets_pos), (neg, meets_neg) = (
+                _face_rects(rel_lo, rel_hi, axis, sign, resolution) for sign in (1.0, -1.0)
+            )
+            face = jnp.where(meets_pos, 2 * axis, 2 * axis + 1)
+            i0, i1, j0, j1 = (jnp.where(meets_pos, p, q) for p, q in zip(pos, neg))
+            meets = meets_pos | meets_neg
+            too_wide = (i1 - i0 >= span) | (j1 - j0 >= span)
+            wide = wide | (meets_pos & meets_neg) | (meets & too_wide)
+            i, j = i0[:, None, None] + steps[:, None], j0[:, None, None] + steps[None, :]
+            listed = meets[:, None, None] & (i <= i1[:, None, None]) & (j <= j1[:, None, None])
+            cell = offset + (face[:, None, None] * resolution + i) * resolution + j
+            cells[at][axis] = jnp.where(listed, cell, -1)
+        level = jnp.where(wide, level, at)
+    n_cells = sum(6 * r**2 for r in resolutions)
+    chosen = sum(
+        jnp.where((level == at)[None, :, None, None], jnp.stack(c), 0) for at, c in enumerate(cells)
+    )  # (3, k, span, span): item-major within each face's block
+    unlisted = (chosen < 0) | (level == len(resolutions))[None, :, None, None]
+    chosen = jnp.where(unlisted, n_cells, chosen).reshape(-1)
+    items = jnp.broadcast_to(
+        jnp.arange(k, dtype=jnp.int32)[None, :, None, None], (3, k, span, span)
+    )
+    chosen, items = jax.lax.sort((chosen, items.reshape(-1)), num_keys=1, is_stable=True)
+    start = jnp.searchsorted(chosen, jnp.arange(n_cells + 1), side="left").astype(jnp.int32)
+    wide = level == len(resolutions)
+    (wide_items,) = jnp.nonzero(wide, size=k, fill_value=k)
+    return LightBuffer(items, start, wide_items.astype(jnp.int32), jnp.sum(wide), resolutions)
+
+
+def cell_of(e: Array, resolution: int) -> Int[Array, " n"]:
+    """The cell (n,) of each direction e (n, 3) (not necessarily unit; 0 gives some cell)."""
+    axis = jnp.argmax(jnp.abs(e), axis=1)
+    major = jnp.take_along_axis(e, axis[:, None], 1)[:, 0]
+    scale = jnp.where(major == 0, 1.0, jnp.abs(major))
+    b = jnp.where(axis == 0, 1, 0)
+    c = jnp.where(axis == 2, 1, 2)
+    u = jnp.take_along_axis(e, b[:, None], 1)[:, 0] / scale
+    v = jnp.take_along_axis(e, c[:, None], 1)[:, 0] / scale
+    face = 2 * axis + (major < 0)
+    return ((face * resolution + _cell_index(u, resolution)) * resolution) + _cell_index(
+        v, resolution
+    )
+
+
+def candidates_of(buffer: LightBuffer, e: Array, members: Array | None):
+    """Per ray of directions e (n, 3): its cell's first list position and count at each level
+    (levels, n), and the most candidates (its cells' and the wide ones) any member ray has ()."""
+    cells, offset = [], 0
+    for resolution in buffer.resolutions:
+        cells.append(offset + cell_of(e, resolution))
+        offset += 6 * resolution**2
+    cell = jnp.stack(cells)
+    first, count = buffer.start[cell], buffer.start[cell + 1] - buffer.start[cell]
+    total = jnp.sum(count, axis=0)
+    total = total if members is None else jnp.where(members, total, 0)
+    return first, count, jnp.max(total) + buffer.n_wide
+
+
+def candidate(buffer: LightBuffer, first: Array, count: Array, slot: Array, k: int) -> Array:
+    """The item (n, c) in candidate `slot` (n, c) of each ray: its cells' lists, level by level,
+    then the wide items, then k (none)."""
+    item = jnp.full(slot.shape, k, jnp.int32)
+    for f, c in zip(first, count):
+        here = (slot >= 0) & (slot < c[:, None])
+        listed = buffer.items[jnp.clip(f[:, None] + slot, 0, buffer.items.shape[0] - 1)]
+        item = jnp.where(here, listed, item)
+        slot = slot - c[:, None]
+    wide = buffer.wide[jnp.clip(slot, 0, k - 1)]
+    return jnp.where((slot >= 0) & (slot < buffer.n_wide), wide, item)
