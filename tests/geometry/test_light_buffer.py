@@ -8,6 +8,7 @@ from helpers import jaxpr_scopes
 
 import raytrace_jax as rt
 from raytrace_jax import _intersect
+from raytrace_jax.geometry import _light_buffer
 from raytrace_jax.geometry._light_buffer import candidate, candidates_of, light_buffer
 
 
@@ -55,6 +56,21 @@ def test_every_box_a_ray_meets_is_among_its_candidates(resolutions):
     assert not np.any(meets & ~listed)
     if resolutions != (8,):
         assert wide < k // 5 and listed.sum() < 0.2 * n * k
+
+
+def test_the_two_sorts_give_one_buffer(monkeypatch):
+    """(cell, item) pairs sorted as one packed key, or (beyond int32) stably by cell: the same
+    lists."""
+    rng = np.random.default_rng(2)
+    centre, half = rng.uniform(-3, 3, (200, 3)), rng.uniform(0.01, 0.5, (200, 3))
+    boxes = jnp.asarray(centre - half), jnp.asarray(centre + half)
+    packed = light_buffer(jnp.zeros(3), *boxes)
+    monkeypatch.setattr(_light_buffer, "PACKED_KEYS", 0)
+    stable = light_buffer(jnp.zeros(3), *boxes)
+    listed = int(packed.start[-1])  # the pairs after it are unlisted, in no order
+    np.testing.assert_array_equal(packed.items[:listed], stable.items[:listed])
+    for field in ("start", "wide", "n_wide"):
+        np.testing.assert_array_equal(getattr(packed, field), getattr(stable, field))
 
 
 def test_a_box_around_the_point_is_seen_everywhere_and_a_box_behind_nowhere():
