@@ -20,11 +20,8 @@ import jax.numpy as jnp
 from .._custom_types import Array, Bool, Float, Int
 
 INF = float("inf")
-RESOLUTIONS = (
-    64,
-    16,
-    4,
-)  # cells along a face's side, finest first: a cell 1.4, 5.6, 22 degrees wide
+# cells along a face's side, finest first: a cell about 1.4, 5.6 and 22 degrees wide
+RESOLUTIONS = (64, 16, 4)
 PACKED_KEYS = 2**31  # (cell, item) pairs sorted as one int32 key while they fit in one
 SPAN = 4  # an item is listed in at most SPAN x SPAN cells of a face, at the finest level it fits
 
@@ -32,11 +29,12 @@ SPAN = 4  # an item is listed in at most SPAN x SPAN cells of a face, at the fin
 class Pencil(NamedTuple):
     """Rays (n,) through `point` (3,): they leave it (`ends=False`: a camera's primary rays) or
     end there (`ends=True`: shadow rays towards a point light), passing within `slack` of it
-    (the shadow rays' origin offset). `holds` (): whether they do at all (else the buffer is not
-    used); `members` (n,): the rays that count (the others' results are never read)."""
+    (the shadow rays' origin offset). `holds` (), or a bool where known when tracing: whether
+    they do at all (else the buffer is not used); `members` (n,): the rays that count (the
+    others' results are never read)."""
 
     point: Float[Array, " 3"]
-    holds: Bool[Array, ""]
+    holds: Bool[Array, ""] | bool
     slack: Array | float
     members: Bool[Array, " n"] | None
     ends: bool
