@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from .._custom_types import Array, Bool, Float, Int
+from .._math import safe_div
 
 INF = float("inf")
 # cells along a face's side, finest first: a cell about 1.4, 5.6 and 22 degrees wide
@@ -57,11 +58,8 @@ def _ratio_range(u0, u1, w0, w1):
     """The range of u / w over the box [u0, u1] x [w0, w1] where w > 0 (w1 > 0 assumed; -inf or
     inf where the box reaches w = 0 on that side)."""
     w_lo = jnp.maximum(w0, 0.0)
-    near = w_lo > 0
-    w_lo_safe = jnp.where(near, w_lo, 1.0)  # double where: no 0 / 0 in the unused branch
-    w_hi = jnp.where(w1 > 0, w1, 1.0)
-    lo = jnp.where(u0 >= 0, u0 / w_hi, jnp.where(near, u0 / w_lo_safe, -INF))
-    hi = jnp.where(u1 <= 0, u1 / w_hi, jnp.where(near, u1 / w_lo_safe, INF))
+    lo = jnp.where(u0 >= 0, safe_div(u0, w1), safe_div(u0, w_lo, -INF))
+    hi = jnp.where(u1 <= 0, safe_div(u1, w1), safe_div(u1, w_lo, INF))
     return lo, hi
 
 
@@ -147,11 +145,10 @@ def cell_of(e: Array, resolution: int) -> Int[Array, " n"]:
     """The cell (n,) of each direction e (n, 3) (not necessarily unit; 0 gives some cell)."""
     axis = jnp.argmax(jnp.abs(e), axis=1)
     major = jnp.take_along_axis(e, axis[:, None], 1)[:, 0]
-    scale = jnp.where(major == 0, 1.0, jnp.abs(major))
     b = jnp.where(axis == 0, 1, 0)
     c = jnp.where(axis == 2, 1, 2)
-    u = jnp.take_along_axis(e, b[:, None], 1)[:, 0] / scale
-    v = jnp.take_along_axis(e, c[:, None], 1)[:, 0] / scale
+    u = safe_div(jnp.take_along_axis(e, b[:, None], 1)[:, 0], jnp.abs(major))
+    v = safe_div(jnp.take_along_axis(e, c[:, None], 1)[:, 0], jnp.abs(major))
     face = 2 * axis + (major < 0)
     return ((face * resolution + _cell_index(u, resolution)) * resolution) + _cell_index(
         v, resolution
