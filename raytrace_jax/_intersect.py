@@ -229,7 +229,10 @@ def _pencil_fold(
     its own (usually one round)."""
     k, n = group.size, rays[0].shape[0]
     with jax.named_scope("light_buffer"):
-        buffer = light_buffer(pencil.point, *group.bounds, pencil.slack)
+        if pencil.buffers is not None:
+            buffer = pencil.buffers[group.kind]
+        else:
+            buffer = light_buffer(pencil.point, *group.bounds, pencil.slack)
         first, count, most = candidates_of(
             buffer, -rays[1] if pencil.ends else rays[1], pencil.members
         )

@@ -17,7 +17,7 @@ from ._custom_types import Array, Bool, Int
 from ._intersect import closest, hit_on, occluders
 from ._level import Rays, World, buffer_size, pad, spawn, surface
 from ._shading import shadow_ray
-from .geometry._light_buffer import Pencil
+from .geometry._light_buffer import Pencil, light_buffer
 
 
 class Level(eqx.Module):
@@ -72,11 +72,31 @@ def _next_level(record: Level, children: Rays, spare: Array, cap: int):
     return record, jax.tree.map(lambda x: x[index], children)._replace(active=active), asked
 
 
+def _light_buffers(world: World) -> dict | None:
+    """Per light (stacked along a leading axis), the light buffer about its position of each
+    group with bounds, by kind: built once for the shadow rays of every level (None: no light
+    buffers to search). A directional light's are empty: its shadow rays form no pencil."""
+    bounded = [g for g in world.groups if g.bounds is not None]
+    if world.lights is None or world.shadows_searched_in_replay or not bounded:
+        return None
+
+    def one_light(light):
+        build = lambda: {
+            g.kind: light_buffer(light.position, *g.bounds, world.eps) for g in bounded
+        }
+        empty = lambda: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(build))
+        return jax.lax.cond(light.is_point, build, empty)
+
+    with jax.named_scope("light_buffer"):
+        return jax.lax.map(one_light, world.lights)
+
+
 def _level(
-    world: World, rays: Rays, tmin, eye=None, primary=True
+    world: World, rays: Rays, tmin, eye=None, primary=True, towards=None
 ) -> tuple[Level, Rays | None, Array | None]:
     """Search one level: its record (with `next` unset), its children and which are spare. The
-    rays leave the `eye` (3,) where `primary` (a bool, or traced ()), if an eye is given."""
+    rays leave the `eye` (3,) where `primary` (a bool, or traced ()), if an eye is given; the
+    shadow rays use the lights' buffers `towards` (`_light_buffers`) if given."""
     buffered = any(g.bounds is not None for g in world.groups)  # light buffers to search
     pencil = None
     if buffered and eye is not None:
@@ -88,11 +108,12 @@ def _level(
     if world.lights is not None and not world.shadows_searched_in_replay:
         with jax.named_scope("shadow_rays"):
 
-            def one_light(light):
+            def one_light(light_and_buffers):
+                light, buffers = light_and_buffers
                 o, d, tmax = shadow_ray(light, s.p, s.normal, world.eps)
                 # towards a point light, the shadow rays end at it (within their offset eps)
-                towards = Pencil(light.position, light.is_point, world.eps, s.live, ends=True)
-                pencil = towards if buffered else None
+                pencil = Pencil(light.position, light.is_point, world.eps, s.live, True, buffers)
+                pencil = pencil if buffered else None
                 blocked, crossed = occluders(
                     world.groups, world.slots, o, d, tmax, world.eps, pencil
                 )
@@ -100,7 +121,7 @@ def _level(
                 crossed = None if crossed is None else jnp.where(s.live[:, None], crossed, -1)
                 return blocked & s.live, crossed
 
-            blocked, crossed = jax.lax.map(one_light, world.lights)
+            blocked, crossed = jax.lax.map(one_light, (world.lights, towards))
     children, spare = spawn(world, rays, hit, s)
     record = Level(rays.active, found[0] & rays.active, found[1], found[2], blocked, crossed, None)
     return record, children, spare
@@ -118,10 +139,12 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
         return Record((), None, zero, zero, n)
     if not (world.features.reflection or world.features.refraction):
         depth = 0
+    towards = _light_buffers(world)
     if math.isinf(capacity) or depth == 0:  # every child is traced, spare ones included
         head = []
         for l in range(depth + 1):
-            record, children, spare = _level(world, rays, world.eps if l else 0.0, eye, l == 0)
+            tmin = world.eps if l else 0.0
+            record, children, spare = _level(world, rays, tmin, eye, l == 0, towards)
             head.append(record)
             if l < depth:
                 rays = children._replace(active=children.active | spare)
@@ -133,7 +156,7 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
     if cap >= n:  # the primary rays fit the buffer: every level is the same program
         rays = pad(rays, cap)
     else:
-        record, rays, needed = _next_level(*_level(world, rays, 0.0, eye), cap)
+        record, rays, needed = _next_level(*_level(world, rays, 0.0, eye, True, towards), cap)
         head, dropped, tmins = (record,), jnp.maximum(needed - cap, 0), tmins[1:]
         eye = None
     levels = jnp.arange(tmins.shape[0])
@@ -142,7 +165,7 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
         rays, dropped, needed = carry
         tmin, level = xs
         last = level == tmins.shape[0] - 1
-        record, children, spare = _level(world, rays, tmin, eye, level == 0)
+        record, children, spare = _level(world, rays, tmin, eye, level == 0, towards)
         children = children._replace(active=children.active & ~last)  # the deepest: not traced
         record, rays, asked = _next_level(record, children, spare & ~last, cap)
         carry = (rays, dropped + jnp.maximum(asked - cap, 0), jnp.maximum(needed, asked))

@@ -32,13 +32,15 @@ class Pencil(NamedTuple):
     end there (`ends=True`: shadow rays towards a point light), passing within `slack` of it
     (the shadow rays' origin offset). `holds` (), or a bool where known when tracing: whether
     they do at all (else the buffer is not used); `members` (n,): the rays that count (the
-    others' results are never read)."""
+    others' results are never read); `buffers`: the light buffers about `point` by group kind,
+    where built once for several batches of rays (else each search builds its own)."""
 
     point: Float[Array, " 3"]
     holds: Bool[Array, ""] | bool
     slack: Array | float
     members: Bool[Array, " n"] | None
     ends: bool
+    buffers: dict | None = None
 
 
 class LightBuffer(eqx.Module):

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import jaxpr_scopes
+from helpers import equations, jaxpr_scopes
 
 import raytrace_jax as rt
 from raytrace_jax import _intersect
@@ -121,11 +121,24 @@ def _same_records(scene, depth):
 def test_the_search_through_light_buffers_equals_testing_every_item(x64):
     """The render's record (every level's hits, the shadow rays' blockers and crossings, for a
     point and a directional light) is that of testing every sphere, in float64; the program
-    searches through light buffers."""
+    searches through light buffers, building the point light's once for all levels."""
     scene = _many_spheres(count=_intersect.LIGHT_BUFFER_MIN_OBJECTS, size=16)
     assert _same_records(scene, depth=2)
     jaxpr = jax.make_jaxpr(lambda s: rt.search(s, depth=2, capacity=1.0).record)(scene).jaxpr
     assert "light_buffer" in jaxpr_scopes(jaxpr)
+    # a build sorts one key per (face axis, item, cell of a SPAN x SPAN block)
+    pairs = (3 * _intersect.LIGHT_BUFFER_MIN_OBJECTS * _light_buffer.SPAN**2,)
+
+    def builds(j):
+        return sum(
+            e.primitive.name == "sort" and e.invars[0].aval.shape == pairs for e in equations(j)
+        )
+
+    (levels,) = [
+        e for e in equations(jaxpr) if e.primitive.name == "scan" and e.params["length"] == 3
+    ]
+    assert builds(jaxpr) == 2  # one for the eye, one for the lights
+    assert builds(levels.params["jaxpr"].jaxpr) == 1  # the eye's, at the primary level
 
 
 @pytest.mark.slow  # >= 30 s on 2 cores
