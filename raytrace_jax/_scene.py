@@ -1,6 +1,7 @@
 """The `Scene` pytree and its static features: what the compiled program must model."""
 
 import dataclasses
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -105,24 +106,42 @@ class Features:
 
     @classmethod
     def of(cls, scene: Scene) -> "Features":
-        kinds = tuple(
-            k for k in (*ANALYTIC_KINDS, TriangleMesh) if any(type(o) is k for o in scene.objects)
-        )
-
-        def materials(o):
-            vertex = getattr(o, "vertex_materials", None)
-            return (o.material,) if vertex is None else (o.material, vertex)
-
-        def may(o, field):
-            return any(_may_be_nonzero(getattr(m, field)) for m in materials(o))
-
+        present = set(map(type, scene.objects))
+        each = [_object_features(o) for o in scene.objects]
         return cls(
-            kinds=kinds,
-            may_reflect=tuple(may(o, "reflective") for o in scene.objects),
-            may_transmit=tuple(may(o, "transmissive") for o in scene.objects),
+            kinds=tuple(k for k in (*ANALYTIC_KINDS, TriangleMesh) if k in present),
+            may_reflect=tuple(f.reflect for f in each),
+            may_transmit=tuple(f.transmit for f in each),
             n_lights=len(scene.lights),
-            vertex_materials=any(len(materials(o)) > 1 for o in scene.objects),
-            fresnel=tuple(o.material.fresnel for o in scene.objects),
-            may_absorb=tuple(may(o, "absorption") for o in scene.objects),
-            textured=textured_fields(scene.objects),
+            vertex_materials=any(f.vertex for f in each),
+            fresnel=tuple(f.fresnel for f in each),
+            may_absorb=tuple(f.absorb for f in each),
+            textured=tuple((i, field) for i, f in enumerate(each) for field in f.textured),
         )
+
+
+class _ObjectFeatures(NamedTuple):
+    """What one object adds to `Features`."""
+
+    reflect: bool
+    transmit: bool
+    absorb: bool
+    vertex: bool  # a mesh with per-vertex materials
+    fresnel: bool
+    textured: tuple[str, ...]  # its material's fields that are textures
+
+
+@memo_by_identity
+def _object_features(o) -> _ObjectFeatures:
+    vertex = getattr(o, "vertex_materials", None)
+    materials = (o.material,) if vertex is None else (o.material, vertex)
+    may = lambda field: any(_may_be_nonzero(getattr(m, field)) for m in materials)
+    textured = tuple(f for _, f in textured_fields((o,)))
+    return _ObjectFeatures(
+        may("reflective"),
+        may("transmissive"),
+        may("absorption"),
+        vertex is not None,
+        o.material.fresnel,
+        textured,
+    )

@@ -181,8 +181,16 @@ def structure_key(tree, options: TraceOptions, *static) -> tuple:
     Features are left out: a traced scene's differ from a concrete one's only in branches whose
     children have weight 0, which never take a slot from a child that counts (`_compact`)."""
     leaves, treedef = jax.tree.flatten(tree)
-    shapes = tuple((jnp.shape(x), getattr(x, "dtype", None) or jnp.result_type(x)) for x in leaves)
+    shapes = tuple(map(_signature, leaves))
     return (treedef, shapes, options.depth, options.threshold, options.accelerate, *static)
+
+
+def _signature(x) -> tuple:
+    """A leaf's shape and dtype (arrays have them; Python numbers are asked through jnp)."""
+    try:
+        return x.shape, x.dtype
+    except AttributeError:
+        return jnp.shape(x), jnp.result_type(x)
 
 
 # The remembered capacity: what the last concrete run needed, with room for parameters that move a

@@ -34,24 +34,42 @@ def concrete(x) -> np.ndarray | None:
     return np.asarray(x)
 
 
-def memo_by_identity(fn):
-    """`fn(x)` remembered for each JAX array x by identity (JAX arrays are immutable; an entry
-    goes when its array does): a scene of many objects rendered again is not read back from the
-    device leaf by leaf again. Other values are not remembered."""
-    seen: dict[int, tuple] = {}
+def _frozen(x) -> bool:
+    """Whether `x` can never change: a concrete JAX array, or a module (frozen) whose leaves
+    all are."""
+    if isinstance(x, eqx.Module):
+        return all(_frozen(leaf) for leaf in jax.tree.leaves(x))
+    return isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)
 
-    def forget(key):
-        seen.pop(key, None)
+
+class IdentityMemo:
+    """Values remembered for frozen objects (`_frozen`) by identity, an entry going when its
+    object does: a scene of many objects rendered again is not walked, nor read back from the
+    device, leaf by leaf again. Other objects are never remembered."""
+
+    def __init__(self):
+        self._seen: dict[int, tuple] = {}
+
+    def get(self, x, default=None):
+        entry = self._seen.get(id(x))
+        return entry[1] if entry is not None and entry[0]() is x else default
+
+    def put(self, x, value) -> None:
+        if _frozen(x):
+            forget = lambda _, key=id(x): self._seen.pop(key, None)
+            self._seen[id(x)] = (weakref.ref(x, forget), value)
+
+
+def memo_by_identity(fn):
+    """`fn(x)`, remembered for each frozen x by identity (`IdentityMemo`)."""
+    memo, missing = IdentityMemo(), object()
 
     @functools.wraps(fn)
     def remembered(x):
-        if not isinstance(x, jax.Array) or isinstance(x, jax.core.Tracer):
-            return fn(x)
-        entry = seen.get(id(x))
-        if entry is not None and entry[0]() is x:
-            return entry[1]
-        result = fn(x)
-        seen[id(x)] = (weakref.ref(x, lambda _, key=id(x): forget(key)), result)
+        result = memo.get(x, missing)
+        if result is missing:
+            result = fn(x)
+            memo.put(x, result)
         return result
 
     return remembered
@@ -112,9 +130,10 @@ def _is_float(dtype) -> bool:
     return bool(jnp.issubdtype(dtype, jnp.floating))
 
 
-def _shapes(module: eqx.Module, path: str, batch: int, out: list) -> None:
+def _shapes(module: eqx.Module, path: str, batch: int, out: list, skip=frozenset()) -> None:
     """(path, name, leaf, expected shape, leading axes) of every array field below `module`;
-    under a `vertex_materials` field each has one leading axis more (one row per vertex)."""
+    under a `vertex_materials` field each has one leading axis more (one row per vertex). The
+    modules in tuples whose ids are in `skip` are left out."""
     shapes = _field_shapes(type(module))
     for name in _array_fields(type(module)):
         value = getattr(module, name)
@@ -124,7 +143,7 @@ def _shapes(module: eqx.Module, path: str, batch: int, out: list) -> None:
             _shapes(value, where, extra, out)
         elif isinstance(value, tuple):
             for i, item in enumerate(value):
-                if isinstance(item, eqx.Module):
+                if isinstance(item, eqx.Module) and id(item) not in skip:
                     _shapes(item, f"{where}[{i}]", extra, out)
         elif value is not None and hasattr(value, "shape"):
             out.append((where, name, value, shapes.get(name), extra))
@@ -157,14 +176,20 @@ def _check_concrete(where: str, rule: str, value) -> None:
         raise ValueError(f"{where} must be {rule}, got {np.asarray(value).tolist()}")
 
 
+_passed = IdentityMemo()  # the objects and lights found good by `checked_scene`
+
+
 def checked_scene(scene):
     """The scene, checked before tracing: every leaf that has a fixed shape has it (else
     ValueError naming the leaf's path); concrete float leaves are finite, `index` > 0 and the
     attenuation coefficients >= 0 (ValueError); traced ones get the same checks in the program
     (one `eqx.branched_error_if` over all of them, naming the first bad one). Catches values set
     around the constructors, e.g. by `eqx.tree_at`."""
+    # the objects and lights that passed before (frozen: they still do) are not walked again
+    parts = (*scene.objects, *scene.lights)
+    passed = {id(x) for x in parts if _passed.get(x, False)}
     leaves: list = []
-    _shapes(scene, "Scene", 0, leaves)
+    _shapes(scene, "Scene", 0, leaves, passed)
     traced, flags, messages = [], [], []
     for where, name, value, shape, batch in leaves:
         if shape is not None and jnp.shape(value)[batch:] != shape:
@@ -181,6 +206,9 @@ def checked_scene(scene):
             flags.append(jnp.any(_RULES[_rule(name)](value, jnp)))
             messages.append(f"{where} must be {_rule(name)}")
     if not traced:
+        for x in parts:
+            if id(x) not in passed:
+                _passed.put(x, True)
         return scene
     flags = jnp.stack(flags)
     checked = eqx.branched_error_if(traced, jnp.any(flags), jnp.argmax(flags), messages)

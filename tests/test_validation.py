@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 import raytrace_jax as rt
+from raytrace_jax import _validate
+from raytrace_jax._scene import Features
 
 
 @pytest.mark.parametrize(
@@ -123,3 +125,26 @@ def test_traced_bad_values_raise_in_the_program():
     assert np.all(np.isfinite(np.asarray(render(jnp.asarray(1.3)))))
     with pytest.raises(Exception, match=r"objects\[1\]\.material\.index must be finite and > 0"):
         jax.block_until_ready(render(jnp.asarray(-1.0)))
+
+
+def test_objects_that_passed_are_not_checked_again_and_a_changed_one_is(monkeypatch):
+    """The objects and lights of a scene checked before (frozen: JAX arrays only) are not walked
+    again; one changed around its constructor is a new object, checked and featured anew."""
+    scene = _glass()
+    checked = []
+    check = _validate._check_concrete
+    monkeypatch.setattr(
+        _validate, "_check_concrete", lambda where, *a: checked.append(where) or check(where, *a)
+    )
+    _validate.checked_scene(scene)
+    assert any("objects[1]" in w for w in checked) and any("lights[0]" in w for w in checked)
+    checked.clear()
+    _validate.checked_scene(scene)
+    assert checked and not any("objects" in w or "lights" in w for w in checked)  # the camera's
+    bad = eqx.tree_at(lambda s: s.objects[1].material.index, scene, jnp.asarray(-1.0))
+    with pytest.raises(ValueError, match=r"objects\[1\]\.material\.index must be finite and > 0"):
+        _validate.checked_scene(bad)
+    assert Features.of(scene).may_reflect == (False, False)
+    mirror = eqx.tree_at(lambda s: s.objects[0].material.reflective, scene, jnp.full(3, 0.5))
+    assert Features.of(mirror).may_reflect == (True, False)
+    assert Features.of(scene).may_reflect == (False, False)
