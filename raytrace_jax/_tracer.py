@@ -33,7 +33,7 @@ from ._replay import replay as replay_levels
 from ._scene import Features, Scene
 from ._search import Record
 from ._search import search as search_levels
-from ._validate import checked_scene
+from ._validate import IdentityMemo, checked_scene
 
 
 class TraceOptions(NamedTuple):
@@ -180,9 +180,17 @@ def structure_key(tree, options: TraceOptions, *static) -> tuple:
     camera size, conventions), leaf shapes, depth, threshold, BVH use and further `static`.
     Features are left out: a traced scene's differ from a concrete one's only in branches whose
     children have weight 0, which never take a slot from a child that counts (`_compact`)."""
-    leaves, treedef = jax.tree.flatten(tree)
-    shapes = tuple(map(_signature, leaves))
-    return (treedef, shapes, options.depth, options.threshold, options.accelerate, *static)
+    signature = _signatures.get(tree)
+    if signature is None:
+        leaves, treedef = jax.tree.flatten(tree)
+        signature = (treedef, tuple(map(_signature, leaves)))
+        _signatures.put(tree, signature)
+    return (*signature, options.depth, options.threshold, options.accelerate, *static)
+
+
+_signatures = (
+    IdentityMemo()
+)  # a frozen scene's treedef and leaf signatures (10,021 at 1,000 spheres)
 
 
 def _signature(x) -> tuple:
