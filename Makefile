@@ -15,8 +15,8 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/raytrace-jax demo -o showcase.png
 
-# one worker per core (at most 4: each holds its own compiled programs), a test file per worker
-XDIST := -n auto --maxprocesses 4 --dist loadfile
+# one worker per core (at most 4: each holds its own compiled programs); idle workers take tests left
+XDIST := -n auto --maxprocesses 4 --dist worksteal
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST)
