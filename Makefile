@@ -15,8 +15,9 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/raytrace-jax demo -o showcase.png
 
-# one worker per core (at most 4: each holds its own compiled programs); idle workers take tests left
-XDIST := -n auto --maxprocesses 4 --dist worksteal
+# one worker per core (at most 4: each holds its own compiled programs), a test file per worker
+# (its tests share compiled programs: --dist worksteal took 803 s against 756 s on 2 cores)
+XDIST := -n auto --maxprocesses 4 --dist loadfile
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST)
