@@ -2,12 +2,13 @@
 
 Problems (float32, this machine): the glass sphere of examples/fit_glass.py (index 1.52 and k_t
 0.8 from 1.3 and 0.5: the index moves edges) and the mirrors of examples/fit_mirror.py (two k_r
-and a light colour, all shading). Solvers: Levenberg-Marquardt, Gauss-Newton, BFGS and gradient
-descent; gradients: plain AD and the default (central differences for values that move edges).
-Each fit reports its steps, wall time (compiles included, and apart: the first step), the
-parameter error (max |fitted - true|) and the step where it first fell below 1e-3.
+and a light colour, all shading). Solvers: Levenberg-Marquardt, Gauss-Newton, Dogleg, BFGS and
+gradient descent (`--solvers` picks some); gradients: plain AD and the default (central
+differences for values that move edges). Each fit reports its steps, wall time (compiles
+included, and apart: the first step), the parameter error (max |fitted - true|) and the step
+where it first fell below 1e-3.
 
-    python benchmarks/fits.py [--size 32] [--out docs/fits.png]
+    python benchmarks/fits.py [--size 32] [--out docs/fits.png] [--solvers dogleg ...]
 """
 
 import argparse
@@ -28,6 +29,7 @@ import fit_mirror  # noqa: E402
 SOLVERS = {
     "levenberg-marquardt": lambda: optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8),
     "gauss-newton": lambda: optx.GaussNewton(rtol=1e-6, atol=1e-8),
+    "dogleg": lambda: optx.Dogleg(rtol=1e-6, atol=1e-8),
     "bfgs": lambda: optx.BFGS(rtol=1e-6, atol=1e-8),
     "gradient-descent": lambda: optx.GradientDescent(learning_rate=1.0, rtol=1e-6, atol=1e-8),
 }
@@ -98,6 +100,7 @@ def main():
     parser.add_argument("--size", type=int, default=32)
     parser.add_argument("--max-steps", type=int, default=100)
     parser.add_argument("--out", default="docs/fits.png")
+    parser.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=list(SOLVERS))
     args = parser.parse_args()
     print(f"{platform.processor() or platform.machine()}, {args.size}x{args.size}, float32")
     print(
@@ -107,11 +110,18 @@ def main():
     rows = []
     for name, (true_scene, start, where, truth, depth) in problems(args.size).items():
         modes = ("plain", "auto") if name == "glass" else ("plain",)
-        for solver in SOLVERS:
+        for solver in args.solvers:
             for mode in modes:
-                r = run(
-                    true_scene, start, where, np.asarray(truth), depth, solver, mode, args.max_steps
-                )
+                try:
+                    r = run(
+                        true_scene, start, where, np.asarray(truth), depth, solver, mode,
+                        args.max_steps,
+                    )  # fmt: skip
+                except Exception as error:  # a solver that fails is a row of the table too
+                    lines = str(error).strip().splitlines()
+                    message = next((m for m in lines if " must " in m), lines[0])[-80:]
+                    print(f"| {name} | {solver} | {mode} | failed: {message} | | | | |", flush=True)
+                    continue
                 rows.append((name, solver, mode, r))
                 reach = f"{r['reached']} ({r['at']:.1f})" if r["reached"] else "never"
                 print(
