@@ -175,6 +175,10 @@ DENSE_WARNING = (
 _needed: dict[tuple, float] = {}
 
 
+# a frozen scene's treedef and leaf signatures (10,021 leaves at 1,000 spheres: 26 ms to read)
+_signatures = IdentityMemo()
+
+
 def structure_key(tree, options: TraceOptions, *static) -> tuple:
     """What decides the rays a render spawns, apart from values: the pytree structure (kinds,
     camera size, conventions), leaf shapes, depth, threshold, BVH use and further `static`.
@@ -186,11 +190,6 @@ def structure_key(tree, options: TraceOptions, *static) -> tuple:
         signature = (treedef, tuple(map(_signature, leaves)))
         _signatures.put(tree, signature)
     return (*signature, options.depth, options.threshold, options.accelerate, *static)
-
-
-_signatures = (
-    IdentityMemo()
-)  # a frozen scene's treedef and leaf signatures (10,021 at 1,000 spheres)
 
 
 def _signature(x) -> tuple:
