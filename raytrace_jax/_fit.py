@@ -69,8 +69,8 @@ class FitResult:
     **Attributes:** `scene` (the fitted scene), `values` (fitted values by parameter name),
     `losses` (the loss of each accepted point, the start first), `steps` (solver steps),
     `seconds` (wall time of the fit), `result` (the optimistix `RESULTS`), `converged` and
-    `message` (the verdict: a fit that stops at `max_steps`, on a staircase, or is interrupted
-    says so).
+    `message` (the verdict: a fit that stops at `max_steps`, on a staircase, at a step to a
+    non-finite value, or is interrupted says so).
     """
 
     scene: Scene
@@ -398,8 +398,9 @@ def _weights(shape, mask, weights) -> np.ndarray:
 
 
 def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
-    """Step `solver` from the start until it terminates, `max_steps`, or Ctrl-C: the last
-    accepted free values, the loss of each accepted point, steps, the result and why it stopped."""
+    """Step `solver` from the start until it terminates, `max_steps`, a step to values the
+    render refuses (non-finite), or Ctrl-C: the last accepted free values, the loss of each
+    accepted point, steps, the result and why it stopped."""
     u = problem.free()
     problem.each(problem.values(u))  # sizes the ray buffer of the jitted steps
     buffer = remembered_capacity(problem.start, **problem.options)
@@ -412,6 +413,9 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
             try:
                 u, state, loss, done, result = _advance(solver, problem, buffer, u, state)
             except Exception as e:  # the values moved past the remembered ray buffer: grow it
+                if "must be finite" in str(e):  # the step's values: the render refused them
+                    stop = "non-finite"
+                    break
                 if "ray buffer overflow" not in str(e) or grown == 3:
                     raise
                 problem.each(problem.values(u))
@@ -500,6 +504,11 @@ def _verdict(problem: _Problem, values, losses, steps, result, stop, max_steps):
         return False, f"interrupted after {steps} steps (loss {final:.4g}): the last accepted point"
     if stop == "max_steps":
         return False, f"not converged: max_steps={max_steps} reached (loss {final:.4g})"
+    if stop == "non-finite":
+        return False, (
+            f"the solver stepped to a non-finite value after {steps} steps (loss {final:.4g}): "
+            "the last accepted point (try solver='levenberg-marquardt')"
+        )
     if result != optx.RESULTS.successful:
         return False, f"the solver failed after {steps} steps: {optx.RESULTS[result]}"
     name, value, lower = _probe(problem, values)

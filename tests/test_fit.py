@@ -337,3 +337,21 @@ def test_fit_with_the_edge_term_moves_an_edge_that_plain_ad_cannot():
     )
     assert abs(x_of(plain)) < 1e-6  # AD's gradient is 0: it cannot move
     assert abs(x_of(edges) - 0.13) < 0.03, edges.message
+
+
+def test_a_step_to_non_finite_values_ends_the_fit_at_the_last_accepted_point():
+    """A solver step the render refuses (a non-finite value) ends the fit with the values
+    accepted before it and a verdict that says so, not an error from inside the program."""
+    target = np.asarray(rt.render(mirrors(), depth=0))
+    with jax.debug_nans(False):  # the NaN step is the point of the test
+        solver = optx.GradientDescent(learning_rate=math.nan, rtol=1e-6, atol=1e-8)
+        result = rt.fit(
+            mirrors(color=(0.5, 0.5, 0.5)),
+            target,
+            lambda s: s.lights[0].color,
+            solver=solver,
+            depth=0,
+            max_steps=5,
+        )
+    assert not result.converged and "non-finite" in result.message, result.message
+    np.testing.assert_allclose(result.values["lights[0].color"], 0.5, rtol=1e-6)
