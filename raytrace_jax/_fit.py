@@ -412,10 +412,11 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
             t0 = time.perf_counter()
             try:
                 u, state, loss, done, result = _advance(solver, problem, buffer, u, state)
-            except Exception as e:  # the values moved past the remembered ray buffer: grow it
-                if "must be finite" in str(e):  # the step's values: the render refused them
+            except Exception as e:
+                if "must be finite" in str(e):  # the render refused the step's values
                     stop = "non-finite"
                     break
+                # the values moved past the remembered ray buffer: grow it
                 if "ray buffer overflow" not in str(e) or grown == 3:
                     raise
                 problem.each(problem.values(u))

@@ -33,7 +33,7 @@ from ._replay import replay as replay_levels
 from ._scene import Features, Scene
 from ._search import Record
 from ._search import search as search_levels
-from ._validate import IdentityMemo, checked_scene
+from ._validate import IdentityMemo, checked_scene, frozen
 
 
 class TraceOptions(NamedTuple):
@@ -188,7 +188,7 @@ def structure_key(tree, options: TraceOptions, *static) -> tuple:
     if signature is None:
         leaves, treedef = jax.tree.flatten(tree)
         signature = (treedef, tuple(map(_signature, leaves)))
-        _signatures.put(tree, signature)
+        _signatures.put(tree, signature, frozen(tree, leaves))  # one flatten, not two
     return (*signature, options.depth, options.threshold, options.accelerate, *static)
 
 

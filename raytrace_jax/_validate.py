@@ -34,16 +34,16 @@ def concrete(x) -> np.ndarray | None:
     return np.asarray(x)
 
 
-def _frozen(x) -> bool:
+def frozen(x, leaves=None) -> bool:
     """Whether `x` can never change: a concrete JAX array, or a module (frozen) whose leaves
-    all are."""
+    all are (`leaves`: its leaves, where already flattened)."""
     if isinstance(x, eqx.Module):
-        return all(_frozen(leaf) for leaf in jax.tree.leaves(x))
+        return all(map(frozen, jax.tree.leaves(x) if leaves is None else leaves))
     return isinstance(x, jax.Array) and not isinstance(x, jax.core.Tracer)
 
 
 class IdentityMemo:
-    """Values remembered for frozen objects (`_frozen`) by identity, an entry going when its
+    """Values remembered for frozen objects (`frozen`) by identity, an entry going when its
     object does: a scene of many objects rendered again is not walked, nor read back from the
     device, leaf by leaf again. Other objects are never remembered."""
 
@@ -54,8 +54,9 @@ class IdentityMemo:
         entry = self._seen.get(id(x))
         return entry[1] if entry is not None and entry[0]() is x else default
 
-    def put(self, x, value) -> None:
-        if _frozen(x):
+    def put(self, x, value, is_frozen: bool | None = None) -> None:
+        """Remember `value` for `x` if it is frozen (`is_frozen`, where known)."""
+        if frozen(x) if is_frozen is None else is_frozen:
             forget = lambda _, key=id(x): self._seen.pop(key, None)
             self._seen[id(x)] = (weakref.ref(x, forget), value)
 
