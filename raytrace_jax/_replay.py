@@ -9,17 +9,14 @@ what differentiation stores is this level's values, and the record's integers ar
 import jax
 import jax.numpy as jnp
 
+from . import _buffer as buffer
 from ._custom_types import Array, Float
 from ._intersect import hit_on, transmittance
-from ._level import Rays, Surface, World, pad, spawn, surface
+from ._level import Rays, Surface, World, spawn, surface
 from ._math import dot
 from ._search import Level, Record
 from ._shading import Lights, shade, shadow_ray
 from .geometry._mesh import barycentric_hit, blend_corners
-
-
-def _gather(rays: Rays, index: Array) -> Rays:
-    return jax.tree.map(lambda x: x[index], rays)
 
 
 def _see_through(world: World, light: Lights, s: Surface, blocked, crossed) -> Array:
@@ -103,26 +100,29 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
     image = jnp.zeros((n_pixels, 3), rays.origin.dtype)
     if not world.groups:  # an empty scene: every ray sees the background
         return image.at[rays.pixel].add(jnp.where(rays.active[:, None], world.background, 0.0))
-    for l, level in enumerate(record.head):
+    for l, level in enumerate(record.head):  # the dense tree
         colour, children = _level(world, rays, level, world.eps if l else 0.0)
         image = image.at[rays.pixel].add(colour)
         if children is not None:
-            rays = children if level.next is None else _gather(children, level.next)
+            rays = children
     if record.body is None:
         return image
-    size = record.body.active.shape[1]
-    if not record.head:
-        rays = pad(rays, size)
-    tmins = jnp.full(record.body.active.shape[0], world.eps)
-    if not record.head:
-        tmins = tmins.at[0].set(0.0)  # primary rays start at the eye
+    first = buffer.chunks(rays, record.body.active.shape[1])
+    k = first.active.shape[0]  # the primary level's steps
 
-    @jax.checkpoint  # the backward recomputes a level from its rays (cheap: no search in it)
-    def step(carry, xs):
-        image, rays = carry
-        level, tmin = xs
-        colour, children = _level(world, rays, level, tmin)
+    @jax.checkpoint  # the backward recomputes a step from its rays (cheap: no search in it)
+    def one_step(carry, xs):
+        image, pool = carry
+        level, filled, step = xs
+        primary = step < k
+        rays = buffer.step_rays(first, step, pool)
+        colour, children = _level(world, rays, level, jnp.where(primary, 0.0, world.eps))
         image = image.at[rays.pixel].add(colour)
-        return (image, _gather(children, level.next)), None
+        pool = buffer.select(primary, pool, buffer.empty(pool, pool.active.shape[0]))
+        pool = buffer.put(pool, level.next, children)
+        pool = buffer.select(step >= k - 1, buffer.close(pool, filled), pool)
+        return (image, pool), None
 
-    return jax.lax.scan(step, (image, rays), (record.body, tmins))[0][0]
+    pool = buffer.empty(rays, 2 * first.active.shape[1])
+    steps = jnp.arange(record.filled.shape[0])
+    return jax.lax.scan(one_step, (image, pool), (record.body, record.filled, steps))[0][0]

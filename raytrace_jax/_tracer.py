@@ -183,7 +183,7 @@ def structure_key(tree, options: TraceOptions, *static) -> tuple:
     """What decides the rays a render spawns, apart from values: the pytree structure (kinds,
     camera size, conventions), leaf shapes, depth, threshold, BVH use and further `static`.
     Features are left out: a traced scene's differ from a concrete one's only in branches whose
-    children have weight 0, which never take a slot from a child that counts (`_compact`)."""
+    children have weight 0, which never take a slot from a child that counts (`_buffer.py`)."""
     signature = _signatures.get(tree)
     if signature is None:
         leaves, treedef = jax.tree.flatten(tree)
@@ -206,10 +206,18 @@ HEADROOM = 1.25
 GRAIN = 1 / 64
 
 
-def _sufficient(record: Record) -> float:
-    """The capacity a structure is remembered with after a run that produced `record`."""
+def _sufficient(record: Record, depth: int) -> float:
+    """The capacity a structure is remembered with after a run that produced `record` (of
+    `depth` levels): `HEADROOM` times what it needed, c, or 1/floor(1/c) where that traces fewer
+    slots in all. Each step traces a buffer, and the primary level takes ceil(1/c) steps, the
+    last part empty, at c, or floor(1/c) full ones at 1/floor(1/c) (`_buffer.py`)."""
     fraction = float(jnp.max(record.needed)) / record.size
-    return max(GRAIN, math.ceil(fraction * HEADROOM / GRAIN) * GRAIN)
+    c = max(GRAIN, math.ceil(fraction * HEADROOM / GRAIN) * GRAIN)
+    if c >= 1:
+        return c
+    whole = math.floor(1 / c)
+    slots = lambda capacity: (math.ceil(1 / capacity - 1e-9) + depth) * capacity
+    return min((c, 1 / whole), key=slots)
 
 
 def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
@@ -244,13 +252,15 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
             )
         if int(dropped) > 0:
             grown = True
-            options = options._replace(capacity=max(2.0 * options.capacity, _sufficient(record)))
+            options = options._replace(
+                capacity=max(2.0 * options.capacity, _sufficient(record, options.depth))
+            )
             continue
         if auto:
             if key not in _needed:  # the first run of this structure sizes its buffer
                 if len(_needed) > 256:  # many structures (a sweep over sizes): start afresh
                     _needed.clear()
-                _needed[key] = _sufficient(record)
+                _needed[key] = _sufficient(record, options.depth)
             elif grown:
                 _needed[key] = options.capacity
         return result

@@ -121,10 +121,11 @@ def _same_records(scene, depth):
 def test_the_search_through_light_buffers_equals_testing_every_item(x64):
     """The render's record (every level's hits, the shadow rays' blockers and crossings, for a
     point and a directional light) is that of testing every sphere, in float64; the program
-    searches through light buffers, building the point light's once for all levels."""
+    searches through light buffers, building the eye's and the point light's once for all
+    levels, outside the levels' steps (here two for the primary level, one for each other)."""
     scene = _many_spheres(count=_intersect.LIGHT_BUFFER_MIN_OBJECTS, size=16)
     assert _same_records(scene, depth=2)
-    jaxpr = jax.make_jaxpr(lambda s: rt.search(s, depth=2, capacity=1.0).record)(scene).jaxpr
+    jaxpr = jax.make_jaxpr(lambda s: rt.search(s, depth=2, capacity=0.5).record)(scene).jaxpr
     assert "light_buffer" in jaxpr_scopes(jaxpr)
     # a build sorts one key per (face axis, item, cell of a SPAN x SPAN block)
     pairs = (3 * _intersect.LIGHT_BUFFER_MIN_OBJECTS * _light_buffer.SPAN**2,)
@@ -134,11 +135,10 @@ def test_the_search_through_light_buffers_equals_testing_every_item(x64):
             e.primitive.name == "sort" and e.invars[0].aval.shape == pairs for e in equations(j)
         )
 
-    (levels,) = [
-        e for e in equations(jaxpr) if e.primitive.name == "scan" and e.params["length"] == 3
-    ]
+    steps = [e for e in equations(jaxpr) if e.primitive.name == "scan" and e.params["length"] == 4]
+    levels = max(steps, key=lambda e: sum(1 for _ in equations(e.params["jaxpr"].jaxpr)))
     assert builds(jaxpr) == 2  # one for the eye, one for the lights
-    assert builds(levels.params["jaxpr"].jaxpr) == 1  # the eye's, at the primary level
+    assert builds(levels.params["jaxpr"].jaxpr) == 0
 
 
 @pytest.mark.slow  # >= 30 s on 2 cores

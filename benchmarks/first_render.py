@@ -1,0 +1,105 @@
+"""What a new user waits for: the first, second and steady `rt.render` of the showcase, each
+measured in a fresh process, with XLA's compile split into trace, lowering and backend.
+
+    python benchmarks/first_render.py [--sizes 64 512] [--processes 3] [--depth 5]
+
+The first render searches at capacity 1.0 and remembers the buffer the scene needs; the second
+compiles the program at that capacity (`_tracer.run_with_retry`); later ones reuse it. The error
+figure beside the times: the largest difference between the second render's image and the dense
+tree's (`capacity=inf`, which drops no ray). Medians over the processes.
+"""
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+CHILD = r"""
+import collections, json, math, sys, time
+t0 = time.perf_counter()
+import jax, numpy as np
+from jax import monitoring
+import raytrace_jax as rt
+from raytrace_jax._tracer import remembered_capacity
+imported = time.perf_counter() - t0
+events = collections.defaultdict(float)
+monitoring.register_event_duration_secs_listener(
+    lambda name, s, **kw: events.__setitem__(name, events[name] + s)
+)
+size, depth = int(sys.argv[1]), int(sys.argv[2])
+scene = rt.showcase_scene(size, size)
+out = {"import": imported}
+for call in ("first", "second", "third"):
+    events.clear()
+    t = time.perf_counter()
+    image = np.asarray(rt.render(scene, depth=depth))
+    out[call] = time.perf_counter() - t
+    for stage in ("jaxpr_trace", "jaxpr_to_mlir_module", "backend_compile"):
+        out[f"{call} {stage}"] = events[f"/jax/core/compile/{stage}_duration"]
+out["capacity"] = remembered_capacity(scene, depth=depth)
+dense = np.asarray(rt.render(scene, depth=depth, capacity=math.inf))
+out["error"] = float(np.abs(image - dense).max())
+print(json.dumps(out))
+"""
+
+
+def measure(size: int, depth: int) -> dict:
+    """One fresh process's figures (seconds; see CHILD)."""
+    run = subprocess.run(
+        [sys.executable, "-c", CHILD, str(size), str(depth)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def main(sizes, processes: int, depth: int):
+    import jax
+
+    print(
+        f"showcase, depth {depth}, float32, {jax.devices()[0].device_kind}, {processes} processes\n"
+    )
+    print(
+        "| size | call | wall s | trace s | lowering s | backend compile s |\n"
+        "|---|---|---|---|---|---|"
+    )
+    for size in sizes:
+        runs = []
+        for _ in range(processes):
+            t = time.perf_counter()
+            runs.append(measure(size, depth))
+            runs[-1]["process"] = time.perf_counter() - t
+        med = lambda key: float(np.median([r[key] for r in runs]))
+        for call in ("first", "second", "third"):
+            stages = [
+                med(f"{call} {s}")
+                for s in ("jaxpr_trace", "jaxpr_to_mlir_module", "backend_compile")
+            ]
+            print(
+                f"| {size} | {call} | {med(call):.2f} | "
+                + " | ".join(f"{s:.2f}" for s in stages)
+                + " |"
+            )
+        capacity = runs[0]["capacity"]
+        error = max(r["error"] for r in runs)
+        print(
+            f"| {size} | import raytrace_jax | {med('import'):.2f} | | | |\n"
+            f"\n{size}x{size}: remembered capacity {capacity:.4f}; max |second - dense tree| "
+            f"{error:.1e}; each process's wall times: "
+            + ", ".join(f"{r['first']:.2f}/{r['second']:.2f}" for r in runs)
+            + "\n",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 512])
+    parser.add_argument("--processes", type=int, default=3)
+    parser.add_argument("--depth", type=int, default=5)
+    args = parser.parse_args()
+    main(args.sizes, args.processes, args.depth)
