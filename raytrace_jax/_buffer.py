@@ -2,17 +2,18 @@
 
 Every step of the levels' `lax.scan` traces `cap` rays: the primary level takes ceil(n / cap)
 steps, one per slice (`chunks`) of the n primary rays, and each later level one step, on the
-buffer the level before filled. A step's children go to `slots` of a *pool* of 2 cap rays: those
-that count to the next free slot of the first half, the spare ones (weight 0) to the next of the
-second. A level's last step `close`s the pool: the counted children first, then spare ones in the
-slots left, form the next level's buffer, which the pool then holds in its first half (the second
-empty). So whatever the capacity, every step is the same program.
+buffer the level before filled. So whatever the capacity, every step is the same program.
+
+A step writes its children into the next level's buffer at their `slots`, filling it from both
+ends: the children that count from the front, in order, and the spare ones (weight 0) from the
+back, where the counted ones leave room. A counted child of a later step of the primary level
+may take the slot of an earlier spare one: spare rays never take a slot from a ray that counts.
 """
 
 import jax
 import jax.numpy as jnp
 
-from ._custom_types import Array, Int
+from ._custom_types import Array, Bool, Int
 from ._level import Rays, pad
 
 
@@ -23,52 +24,40 @@ def chunks(rays: Rays, cap: int) -> Rays:
     return jax.tree.map(lambda x: x.reshape(k, cap, *x.shape[1:]), pad(rays, k * cap))
 
 
-def step_rays(primary: Rays, step: Array, pool: Rays) -> Rays:
+def step_rays(primary: Rays, step: Array, buffer: Rays) -> Rays:
     """The rays (cap,) that `step` traces: its slice of the `primary` chunks while there are,
-    else the buffer that the level before left in the `pool`."""
+    else the `buffer` that the level before filled."""
     own = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, step, keepdims=False), primary)
-    cap = primary.active.shape[1]
-    return select(step < primary.active.shape[0], own, jax.tree.map(lambda x: x[:cap], pool))
+    k = primary.active.shape[0]
+    return jax.tree.map(lambda x, y: jnp.where(step < k, x, y), own, buffer)
 
 
 def slots(counted: Array, spare: Array, filled: Array, spared: Array, cap: int):
-    """Where in the pool (2 cap,) each child (m,) of a step goes: the `counted` ones from slot
-    `filled`, the `spare` ones from slot cap + `spared`, in order; 2 cap + its index (distinct,
-    out of range: not kept) for the others and those past their half. With the new counts."""
+    """Where in the next buffer (cap,) each child (m,) of a step goes, and the new counts of
+    counted children (`filled`: those past cap are dropped) and of spare ones kept (`spared`).
+    The counted from slot `filled` up, the spare from slot cap - 1 - `spared` down while above
+    the counted; cap + its index (distinct, out of range: not kept) for the others."""
     m = counted.shape[0]
-    rank_c = jnp.cumsum(counted, dtype=jnp.int32) - 1 + filled
-    rank_s = jnp.cumsum(spare, dtype=jnp.int32) - 1 + spared
-    gone = 2 * cap + jnp.arange(m, dtype=jnp.int32)
-    dest = jnp.where(spare & (rank_s < cap), cap + rank_s, gone)
-    dest = jnp.where(counted & (rank_c < cap), rank_c, dest)
-    count = lambda mask: jnp.sum(mask, dtype=jnp.int32)
-    return dest, filled + count(counted), spared + count(spare)
+    to_front = filled + jnp.cumsum(counted, dtype=jnp.int32) - 1
+    filled = filled + jnp.sum(counted, dtype=jnp.int32)
+    to_back = cap - spared - jnp.cumsum(spare, dtype=jnp.int32)
+    kept = spare & (to_back >= filled)
+    gone = cap + jnp.arange(m, dtype=jnp.int32)
+    dest = jnp.where(counted & (to_front < cap), to_front, jnp.where(kept, to_back, gone))
+    return dest, filled, spared + jnp.sum(kept, dtype=jnp.int32)
 
 
-def put(pool: Rays, dest: Int[Array, " m"], children: Rays) -> Rays:
-    """The pool with the `children` (m,) written to their slots `dest` (distinct; out of range:
-    dropped)."""
-    write = lambda p, c: p.at[dest].set(c, mode="drop", unique_indices=True)
-    return jax.tree.map(write, pool, children)
+def put(buffer: Rays, dest: Int[Array, " m"], children: Rays) -> Rays:
+    """The buffer with the `children` (m,) written to their slots `dest` (distinct; out of
+    range: dropped)."""
+    write = lambda b, c: b.at[dest].set(c, mode="drop", unique_indices=True)
+    return jax.tree.map(write, buffer, children)
 
 
-def close(pool: Rays, filled: Array, spared: Array | None = None) -> Rays:
-    """The pool after a level's last step: the next level's buffer (the `filled` counted
-    children, past cap dropped, then spare ones) in its first half, the second empty. `active`
-    marks the buffer's rays if `spared` is given (the search; the replay reads them from the
-    record)."""
-    cap = pool.active.shape[0] // 2
+def occupied(cap: int, filled: Array, spared: Array) -> Bool[Array, " cap"]:
+    """The slots of a buffer that hold a ray: the first `filled`, the last `spared`."""
     slot = jnp.arange(cap, dtype=jnp.int32)
-    index = jnp.where(slot < filled, slot, cap + slot - jnp.minimum(filled, cap))
-    buffer = jax.tree.map(lambda x: x[index], pool)
-    if spared is not None:
-        buffer = buffer._replace(active=slot < filled + spared)
-    return jax.tree.map(lambda x: jnp.concatenate([x, jnp.zeros_like(x)]), buffer)
-
-
-def select(mask: Array, a: Rays, b: Rays) -> Rays:
-    """`a` where `mask` (), else `b`."""
-    return jax.tree.map(lambda x, y: jnp.where(mask, x, y), a, b)
+    return (slot < filled) | (slot >= cap - spared)
 
 
 def empty(like: Rays, size: int) -> Rays:

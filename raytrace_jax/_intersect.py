@@ -355,15 +355,22 @@ def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
 
 
 def closest(
-    groups: tuple[Group, ...], o: Array, d: Array, tmin, pencil: Pencil | None = None
+    groups: tuple[Group, ...],
+    o: Array,
+    d: Array,
+    tmin,
+    pencil: Pencil | None = None,
+    live: Array | None = None,
 ) -> tuple[Array, Array, Array]:
     """The search: which item each ray (o, d: (n, 3)) meets first beyond `tmin`, as integers (no
     gradient): `mask` (n,) whether it meets one, the `group` (n,) and the `item` (n,) within it.
-    Rays that form a `pencil` are searched through light buffers."""
+    Rays that form a `pencil` are searched through light buffers; rays not `live` (n,), if
+    given, meet nothing (in a BVH they enter no node)."""
+    tmax = None if live is None else jnp.where(live, INF, -INF)
     best = []
     for g in groups:
         with jax.named_scope(g.kind):
-            best.append(_closest_item(g, o, d, tmin, pencil=pencil))
+            best.append(_closest_item(g, o, d, tmin, tmax, pencil=pencil))
     t_all = jnp.stack([b[0] for b in best])
     group = jnp.argmin(t_all, axis=0).astype(jnp.int32)
     item = functools.reduce(

@@ -112,17 +112,13 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
 
     @jax.checkpoint  # the backward recomputes a step from its rays (cheap: no search in it)
     def one_step(carry, xs):
-        image, pool = carry
-        level, filled, step = xs
-        primary = step < k
-        rays = buffer.step_rays(first, step, pool)
-        colour, children = _level(world, rays, level, jnp.where(primary, 0.0, world.eps))
+        image, ahead = carry  # `ahead`: the next level's buffer
+        level, step = xs
+        rays = buffer.step_rays(first, step, ahead)
+        colour, children = _level(world, rays, level, jnp.where(step < k, 0.0, world.eps))
         image = image.at[rays.pixel].add(colour)
-        pool = buffer.select(primary, pool, buffer.empty(pool, pool.active.shape[0]))
-        pool = buffer.put(pool, level.next, children)
-        pool = buffer.select(step >= k - 1, buffer.close(pool, filled), pool)
-        return (image, pool), None
+        return (image, buffer.put(ahead, level.next, children)), None
 
-    pool = buffer.empty(rays, 2 * first.active.shape[1])
-    steps = jnp.arange(record.filled.shape[0])
-    return jax.lax.scan(one_step, (image, pool), (record.body, record.filled, steps))[0][0]
+    ahead = buffer.empty(rays, first.active.shape[1])
+    steps = jnp.arange(record.body.active.shape[0])
+    return jax.lax.scan(one_step, (image, ahead), (record.body, steps))[0][0]

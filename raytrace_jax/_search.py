@@ -26,8 +26,8 @@ class Level(eqx.Module):
     whether each `hit` something, in which `group` and on which `item`; per light, whether its
     shadow ray is `blocked` (lights, m) and which see-through objects it `crossed` (lights, m, T:
     the item, or -1; see `occluders`); and `next` (m',), the slot of each child (in `spawn`
-    order) in the pool of the next level's buffer (`_buffer.slots`; None: in the dense tree,
-    where every child is traced in order, or with no next level)."""
+    order) in the next level's buffer (`_buffer.slots`; None: in the dense tree, where every
+    child is traced in order, or with no next level)."""
 
     active: Bool[Array, " m"]
     hit: Bool[Array, " m"]
@@ -41,14 +41,12 @@ class Level(eqx.Module):
 class Record(eqx.Module):
     """The search's result for a batch of `size` primary rays: the `head` levels of the dense
     tree, replayed one by one; or the `body`, the steps of the buffer (`_buffer.py`) stacked
-    along a leading axis (one `lax.scan` in the replay; None if none), with `filled`, the counted
-    children in the pool after each step; `dropped`, the counted rays that did not fit a buffer,
-    and `needed`, the most counted rays any level's buffer was asked to hold (needed / size: the
-    capacity that suffices)."""
+    along a leading axis (one `lax.scan` in the replay; None if none); `dropped`, the counted
+    rays that did not fit a buffer, and `needed`, the most counted rays any level's buffer was
+    asked to hold (needed / size: the capacity that suffices)."""
 
     head: tuple[Level, ...]
     body: Level | None
-    filled: Int[Array, " steps"] | None
     dropped: Int[Array, ""]
     needed: Int[Array, ""]
     size: int = eqx.field(static=True)
@@ -94,7 +92,7 @@ def _level(
     lights' buffers `towards` (`_light_buffers`) if given."""
     buffered = any(g.bounds is not None for g in world.groups)  # light buffers to search
     pencil = None if eye is None else eye._replace(members=rays.active)
-    found = closest(world.groups, rays.origin, rays.direction, tmin, pencil)
+    found = closest(world.groups, rays.origin, rays.direction, tmin, pencil, rays.active)
     hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, world.barycentrics)
     s = surface(world, rays, hit)
     blocked = crossed = None
@@ -104,6 +102,7 @@ def _level(
             def one_light(light_and_buffers):
                 light, buffers = light_and_buffers
                 o, d, tmax = shadow_ray(light, s.p, s.normal, world.eps)
+                tmax = jnp.where(s.live, tmax, -jnp.inf)  # no hit, no shadow ray to search
                 # towards a point light, the shadow rays end at it (within their offset eps)
                 pencil = Pencil(light.position, light.is_point, world.eps, s.live, True, buffers)
                 pencil = pencil if buffered else None
@@ -129,7 +128,7 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
     n = rays.active.shape[0]
     zero = jnp.zeros((), jnp.int32)
     if not world.groups:  # an empty scene: every ray sees the background
-        return Record((), None, None, zero, zero, n)
+        return Record((), None, zero, zero, n)
     if not (world.features.reflection or world.features.refraction):
         depth = 0
     towards, pencil = _light_buffers(world), _eye_pencil(world, eye)
@@ -142,7 +141,7 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
             head.append(record)
             if l < depth:
                 rays = children._replace(active=children.active | spare)
-        return Record(tuple(head), None, None, zero, zero, n)
+        return Record(tuple(head), None, zero, zero, n)
 
     cap = buffer_size(capacity, n)
     first = buffer.chunks(rays, cap)
@@ -150,29 +149,25 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
     steps = k + depth
 
     def one_step(carry, step):
-        pool, filled, spared, dropped, needed = carry
+        ahead, filled, spared, dropped, needed = carry  # `ahead`: the next level's buffer
         primary = step < k
-        rays = buffer.step_rays(first, step, pool)
+        rays = buffer.step_rays(first, step, ahead)
         tmin = jnp.where(primary, 0.0, world.eps)  # primary rays start at the eye
         eye = None if pencil is None else pencil._replace(holds=primary)
         record, children, spare = _level(world, rays, tmin, eye, towards)
         traced = step < steps - 1  # the deepest level's children are not traced
-        # a later level's pool starts empty (its counts are 0 after the level before closed)
-        pool = buffer.select(primary, pool, buffer.empty(pool, 2 * cap))
         dest, filled, spared = buffer.slots(
             children.active & traced, spare & traced, filled, spared, cap
         )
-        pool = buffer.put(pool, dest, children)
-        ends = step >= k - 1  # a level's last step
-        pool = buffer.select(ends, buffer.close(pool, filled, spared), pool)
+        ahead = buffer.put(ahead, dest, children)
+        ahead = ahead._replace(active=buffer.occupied(cap, filled, spared))
         record = eqx.tree_at(lambda r: r.next, record, dest, is_leaf=lambda x: x is None)
+        ends = step >= k - 1  # a level's last step: the next level starts counting
         dropped = dropped + jnp.where(ends, jnp.maximum(filled - cap, 0), 0)
         needed = jnp.where(ends, jnp.maximum(needed, filled), needed)
-        zero_if_ends = lambda x: jnp.where(ends, 0, x)
-        carry = (pool, zero_if_ends(filled), zero_if_ends(spared), dropped, needed)
-        return carry, (record, filled)
+        filled, spared = (jnp.where(ends, 0, x) for x in (filled, spared))
+        return (ahead, filled, spared, dropped, needed), record
 
-    pool = buffer.empty(rays, 2 * cap)
-    init = (pool, zero, zero, zero, zero)
-    (_, _, _, dropped, needed), (body, filled) = jax.lax.scan(one_step, init, jnp.arange(steps))
-    return Record((), body, filled, dropped, needed, n)
+    init = (buffer.empty(rays, cap), zero, zero, zero, zero)
+    (_, _, _, dropped, needed), body = jax.lax.scan(one_step, init, jnp.arange(steps))
+    return Record((), body, dropped, needed, n)

@@ -207,11 +207,10 @@ def test_program_size_does_not_grow_with_depth():
         fn = lambda s: trace(s, o, d, pix, None, 64, **options)
         return _equation_count(jax.make_jaxpr(fn)(scene).jaxpr)
 
-    # compacted levels are one scan body: the program is the same for every depth >= 1
-    compacted = [count(depth, 1.0) for depth in range(1, 6)]
+    # compacted levels are one scan body: the program is the same for every depth >= 1, and
+    # for every capacity (below 1, the primary level takes several steps of the same body)
+    compacted = [count(depth, c) for depth in (1, 2, 5) for c in (1.0, 0.5, 0.3)]
     assert len(set(compacted)) == 1, compacted
-    # with capacity < 1 the primary level is compacted into the smaller buffer: one more body
-    assert count(3, 0.5) == count(5, 0.5) < 2.2 * compacted[0]
     # the dense, uncompacted tree unrolls one program per level
     dense = np.array([count(depth, math.inf) for depth in range(0, 4)])
     assert np.all(np.diff(dense) > 0.8 * dense[0]), dense
