@@ -1,9 +1,10 @@
 """The replay: the image along a search's `Record`, as straight-line differentiable code.
 
-Level by level it gathers each ray from its parent's children, recomputes t and the normal on the
-item the search recorded (`hit_on`), shades with the recorded visibility, weights, reflects or
-refracts, and scatters the colour into the image. No search, no compaction, no checkpoint policy:
-what differentiation stores is this level's values, and the record's integers are constants.
+Step by step (`_buffer.py`) it takes its rays from the buffer the level before filled, recomputes t
+and the normal on the item the search recorded (`hit_on`), shades with the recorded visibility,
+weights, reflects or refracts, writes the children to the slots the search gave them, and scatters
+the colour into the image. No search, no compaction, no checkpoint policy: what differentiation
+stores is this step's values, and the record's integers are constants.
 """
 
 import jax

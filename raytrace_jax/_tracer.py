@@ -6,8 +6,9 @@ the medium it travels in. Rendering is two passes over the levels: a *search* (`
 `stop_gradient(scene)` that decides which rays exist and what each meets, returning integers only
 (a `Record`), and a *replay* (`_replay.py`) that recomputes every value along the record as
 straight-line differentiable code. Each level's children are gathered into a fixed-capacity buffer
-for the next (compaction), so every level is the same program (one `lax.scan` body whatever the
-depth) and the work grows with the rays that matter, not with 2^depth.
+for the next (compaction, `_buffer.py`), so every level is the same program (one `lax.scan` body
+whatever the depth and the capacity) and the work grows with the rays that matter, not with
+2^depth.
 """
 
 import functools
