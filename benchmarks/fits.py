@@ -26,10 +26,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
 import fit_glass  # noqa: E402
 import fit_mirror  # noqa: E402
 
+from raytrace_jax._dogleg import dogleg  # noqa: E402
+
 SOLVERS = {
     "levenberg-marquardt": lambda: optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8),
     "gauss-newton": lambda: optx.GaussNewton(rtol=1e-6, atol=1e-8),
-    "dogleg": lambda: optx.Dogleg(rtol=1e-6, atol=1e-8),
+    "dogleg": lambda: dogleg(rtol=1e-6, atol=1e-8),  # as `rt.fit(solver="dogleg")` builds it
     "bfgs": lambda: optx.BFGS(rtol=1e-6, atol=1e-8),
     "gradient-descent": lambda: optx.GradientDescent(learning_rate=1.0, rtol=1e-6, atol=1e-8),
 }

@@ -30,6 +30,7 @@ import optimistix as optx
 
 from ._camera import Camera
 from ._colour import srgb_encode
+from ._dogleg import dogleg
 from ._edges import EdgeGradients
 from ._parameters import Parameter, from_free, inside, select, to_free
 from ._scene import Scene
@@ -45,10 +46,11 @@ PROBE_RTOL = 1e-4
 # (in float32 a solver's own test on the step can fail to pass at a nonzero residual).
 STATIONARY_STEPS = 10
 
+
 SOLVERS = {
     "levenberg-marquardt": optx.LevenbergMarquardt,
     "gauss-newton": optx.GaussNewton,
-    "dogleg": optx.Dogleg,
+    "dogleg": dogleg,
     "bfgs": optx.BFGS,
 }
 

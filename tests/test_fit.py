@@ -355,3 +355,27 @@ def test_a_step_to_non_finite_values_ends_the_fit_at_the_last_accepted_point():
         )
     assert not result.converged and "non-finite" in result.message, result.message
     np.testing.assert_allclose(result.values["lights[0].color"], 0.5, rtol=1e-6)
+
+
+@pytest.mark.parametrize("newton_to_cauchy", [3000.0, 6000.0, 20000.0])
+def test_the_dogleg_step_ends_on_the_trust_regions_edge_in_float32(newton_to_cauchy):
+    """`solver="dogleg"`: where the Newton step is thousands of times the Cauchy step (r(y) =
+    J y + r0, J = diag(1 / ratio, 1): |Newton| = ratio |Cauchy|), a step between them has the
+    trust region's length (`_dogleg.StableDoglegDescent`; optimistix's closed form for the
+    two-norm missed by up to 21% here in float32, and gave NaN on the glass fit)."""
+    import lineax as lx
+
+    jac = jnp.diag(jnp.array([1.0 / newton_to_cauchy, 1.0], jnp.float32))
+    info = optx.FunctionInfo.ResidualJac(jnp.ones(2, jnp.float32), lx.MatrixLinearOperator(jac))
+    descent = _fit.SOLVERS["dogleg"](rtol=1e-6, atol=1e-8).descent
+    y = jnp.zeros(2, jnp.float32)
+    state = descent.query(y, info, descent.init(y, info))
+    for radius in (1.14, 1.2, 1.8, 3.0, 6.0):  # in units of |Cauchy| (= 1 here)
+        step, result = descent.step(jnp.float32(radius / state.newton_norm), state)
+        assert result == optx.RESULTS.successful
+        np.testing.assert_allclose(optx.two_norm(step), radius, rtol=1e-5)
+    # a radius past the Newton step: the Newton step; inside the Cauchy step: C scaled to it
+    step, _ = descent.step(jnp.float32(1.5), state)
+    np.testing.assert_allclose(step, state.newton)
+    step, _ = descent.step(jnp.float32(0.5 / state.newton_norm), state)
+    np.testing.assert_allclose(step, 0.5 * state.cauchy / state.cauchy_norm, rtol=1e-6)
