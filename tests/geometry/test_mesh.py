@@ -9,7 +9,7 @@ import trimesh
 from helpers import one_ray
 
 import raytrace_jax as rt
-from raytrace_jax._intersect import build_groups, intersect, scene_bvh
+from raytrace_jax._intersect import build_groups, closest, intersect, scene_bvh
 
 
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".off", ".glb"])
@@ -91,6 +91,12 @@ def test_bvh_hits_match_brute_force_and_trimesh(x64):
     np.testing.assert_allclose(
         np.asarray(fast.normal)[index_ray], ball.face_normals[index_tri], atol=1e-6
     )
+    # rays that are not live meet nothing (in the BVH they enter no node); the others the same
+    live = np.arange(300) % 3 > 0
+    found = closest(fast_groups, jnp.asarray(o), jnp.asarray(d), 0.0, live=jnp.asarray(live))
+    np.testing.assert_array_equal(found[0], hit & live)
+    np.testing.assert_array_equal(np.asarray(found[2])[live], np.asarray(
+        closest(fast_groups, jnp.asarray(o), jnp.asarray(d), 0.0)[2])[live])  # fmt: skip
 
 
 def test_accelerated_render_equals_brute_force():
