@@ -5,6 +5,8 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
+from ._math import safe_div
+
 
 def _dot(x, y) -> jax.Array:
     return sum(jnp.vdot(a, b) for a, b in zip(jax.tree.leaves(x), jax.tree.leaves(y)))
@@ -18,7 +20,8 @@ class StableDoglegDescent(optx.DoglegDescent):
     / a (Press et al., Numerical Recipes, 5.6). Its discriminant is a sum of non-negative terms.
     optimistix solves for t = 1 + s: in float32, where |N| is thousands of times |C| (a
     near-singular J^T J, as plain AD's d/d(index) makes it), its b^2 - 4ac cancels to rounding
-    error, and the step missed the edge by 10-20%, or was NaN on the glass fit."""
+    error, and the step missed the edge by up to 67% (`test_fit.py`'s cases), or was NaN on
+    the glass fit."""
 
     def step(self, step_size, state):
         radius = state.newton_norm * step_size
@@ -27,17 +30,12 @@ class StableDoglegDescent(optx.DoglegDescent):
         c = jnp.maximum(radius**2 - state.cauchy_norm**2, 0.0)
         root = jnp.sqrt(b**2 + a * c)
         num, den = jnp.where(b >= 0, c, root - b), jnp.where(b >= 0, b + root, a)
-        s = jnp.clip(jnp.where(den > 0, num / jnp.where(den > 0, den, 1.0), 0.0), 0.0, 1.0)
-        # inside the radius: along the leg (or N itself); else C scaled onto the edge
-        shrink = radius / jnp.where(state.cauchy_norm > 0, state.cauchy_norm, 1.0)
-        s = jnp.where(step_size < 1, s, 1.0)
+        s = jnp.where(step_size < 1, jnp.clip(safe_div(num, den), 0.0, 1.0), 1.0)
+        # inside the radius: along the leg (or N itself); else C scaled onto the edge (0 if C is)
+        shrink = safe_div(radius, state.cauchy_norm)
         on_leg = state.cauchy_norm <= radius
         step = jax.tree.map(
-            lambda c, d: jnp.where(
-                on_leg, c + s * d, jnp.where(state.cauchy_norm > 0, c * shrink, 0.0)
-            ),
-            state.cauchy,
-            leg,
+            lambda c, d: jnp.where(on_leg, c + s * d, c * shrink), state.cauchy, leg
         )
         return step, state.result
 

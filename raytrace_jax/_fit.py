@@ -46,7 +46,6 @@ PROBE_RTOL = 1e-4
 # (in float32 a solver's own test on the step can fail to pass at a nonzero residual).
 STATIONARY_STEPS = 10
 
-
 SOLVERS = {
     "levenberg-marquardt": optx.LevenbergMarquardt,
     "gauss-newton": optx.GaussNewton,

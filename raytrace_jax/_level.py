@@ -105,6 +105,11 @@ class World(eqx.Module):
         return self.corners is not None or self.corner_uv is not None
 
     @property
+    def buffered(self) -> bool:
+        """Whether some group has bounds: rays that form a pencil search its light buffer."""
+        return any(g.bounds is not None for g in self.groups)
+
+    @property
     def absorb(self) -> bool:
         """k_t^length along rays and shadow rays inside objects (the UT 2026 convention)."""
         return self.conventions.transmission == "absorb"

@@ -62,8 +62,7 @@ def _light_buffers(world: World) -> dict | None:
     """Per light (stacked along a leading axis), its `_buffers_about` its position: built once
     for the shadow rays of every level (None: no light buffers to search). A directional light's
     are empty: its shadow rays form no pencil."""
-    bounded = any(g.bounds is not None for g in world.groups)
-    if world.lights is None or world.shadows_searched_in_replay or not bounded:
+    if world.lights is None or world.shadows_searched_in_replay or not world.buffered:
         return None
 
     def one_light(light):
@@ -78,7 +77,7 @@ def _light_buffers(world: World) -> dict | None:
 def _eye_pencil(world: World, eye: Array | None) -> Pencil | None:
     """The primary rays as a pencil through the `eye` (3,), its light buffers built once (None:
     no eye, or no light buffers to search); `holds` is set per level."""
-    if eye is None or not any(g.bounds is not None for g in world.groups):
+    if eye is None or not world.buffered:
         return None
     with jax.named_scope("light_buffer"):
         return Pencil(eye, True, 0.0, None, False, _buffers_about(world, eye, 0.0))
@@ -90,7 +89,6 @@ def _level(
     """Search one level: its record (with `next` unset), its children and which are spare. The
     rays form the `eye` pencil where it `holds` (primary rays), if given; the shadow rays use the
     lights' buffers `towards` (`_light_buffers`) if given."""
-    buffered = any(g.bounds is not None for g in world.groups)  # light buffers to search
     pencil = None if eye is None else eye._replace(members=rays.active)
     found = closest(world.groups, rays.origin, rays.direction, tmin, pencil, rays.active)
     hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, world.barycentrics)
@@ -105,7 +103,7 @@ def _level(
                 tmax = jnp.where(s.live, tmax, -jnp.inf)  # no hit, no shadow ray to search
                 # towards a point light, the shadow rays end at it (within their offset eps)
                 pencil = Pencil(light.position, light.is_point, world.eps, s.live, True, buffers)
-                pencil = pencil if buffered else None
+                pencil = pencil if world.buffered else None
                 blocked, crossed = occluders(
                     world.groups, world.slots, o, d, tmax, world.eps, pencil
                 )

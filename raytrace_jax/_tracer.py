@@ -28,7 +28,7 @@ from ._custom_types import Array, Float, Image
 from ._devices import device_mesh, map_batch
 from ._dispersion import WAVELENGTHS, is_dispersive, spectral
 from ._edges import EdgeGradients, crossing_slots, edge_term
-from ._level import Rays, primary, world_of
+from ._level import Rays, buffer_size, primary, world_of
 from ._math import safe_normalize
 from ._replay import replay as replay_levels
 from ._scene import Features, Scene
@@ -216,9 +216,13 @@ def _sufficient(record: Record, depth: int) -> float:
     c = max(GRAIN, math.ceil(fraction * HEADROOM / GRAIN) * GRAIN)
     if c >= 1:
         return c
-    whole = math.floor(1 / c)
-    slots = lambda capacity: (math.ceil(1 / capacity - 1e-9) + depth) * capacity
-    return min((c, 1 / whole), key=slots)
+    n = record.size
+
+    def slots(capacity):  # (primary steps + depth) x the buffer
+        cap = buffer_size(capacity, n)
+        return (-(-n // cap) + depth) * cap
+
+    return min((c, 1 / math.floor(1 / c)), key=slots)
 
 
 def run_with_retry(call, options: TraceOptions, key: tuple | None = None):

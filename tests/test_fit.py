@@ -362,7 +362,7 @@ def test_the_dogleg_step_ends_on_the_trust_regions_edge_in_float32(newton_to_cau
     """`solver="dogleg"`: where the Newton step is thousands of times the Cauchy step (r(y) =
     J y + r0, J = diag(1 / ratio, 1): |Newton| = ratio |Cauchy|), a step between them has the
     trust region's length (`_dogleg.StableDoglegDescent`; optimistix's closed form for the
-    two-norm missed by up to 21% here in float32, and gave NaN on the glass fit)."""
+    two-norm missed by up to 67% here in float32, and gave NaN on the glass fit)."""
     import lineax as lx
 
     jac = jnp.diag(jnp.array([1.0 / newton_to_cauchy, 1.0], jnp.float32))
