@@ -122,7 +122,8 @@ def render_batch(
         raise ValueError("render_batch: give a non-empty sequence of Scene, or a stacked Scene")
     check_options(depth, capacity, threshold)
     scenes[0].camera.sample_offsets(spp)
-    scenes = [checked_scene(s) for s in scenes]
+    scenes, guards = zip(*map(checked_scene, scenes))
+    scenes = list(scenes)
     batched, shared, stacked, treedef = _split(scenes)
     features = _union([Features.of(s) for s in scenes])
     mesh = device_mesh(devices)
@@ -135,4 +136,7 @@ def render_batch(
     key = structure_key(
         (batched, shared), options._replace(depth=depth), "batch", stacked, spp, mesh
     )
-    return run_with_retry(call, options, key)
+    images = run_with_retry(call, options, key)
+    for guard in guards:
+        images = guard(images)
+    return images

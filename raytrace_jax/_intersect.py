@@ -22,6 +22,7 @@ from ._math import (
     transform_point,
     transform_vector,
 )
+from ._stacking import stack_trees
 from .geometry import TriangleMesh
 from .geometry._bvh import (
     BVH,
@@ -109,7 +110,7 @@ def build_groups(
                 )
             )
         else:
-            params = jax.tree.map(lambda *x: jnp.stack(x), *[o.params() for _, o in members])
+            params = stack_trees([o.params() for _, o in members])
             transforms, reach = stacked_placement([o for _, o in members])
             ids = jnp.array([i for i, _ in members], jnp.int32)
             many = accelerate and len(members) >= min(BVH_MIN_OBJECTS, LIGHT_BUFFER_MIN_OBJECTS)

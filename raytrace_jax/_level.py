@@ -6,6 +6,7 @@ replay (`_replay.py`) runs the same functions on the live scene to compute their
 two agree on every ray by construction.
 """
 
+import dataclasses
 import math
 from typing import NamedTuple
 
@@ -108,6 +109,14 @@ class World(eqx.Module):
     def buffered(self) -> bool:
         """Whether some group has bounds: rays that form a pencil search its light buffer."""
         return any(g.bounds is not None for g in self.groups)
+
+    def for_replay(self) -> "World":
+        """This world without what only the search reads (the BVHs and light buffers' bounds),
+        but where the UT 2026 shadows search in the replay (`shadows_searched_in_replay`)."""
+        if self.shadows_searched_in_replay:
+            return self
+        bare = lambda g: dataclasses.replace(g, bvh=None, bounds=None)
+        return dataclasses.replace(self, groups=tuple(map(bare, self.groups)))
 
     @property
     def absorb(self) -> bool:

@@ -15,6 +15,7 @@ from ._conventions import Conventions
 from ._custom_types import Array
 from ._materials import RGB_FIELDS
 from ._math import dot, norm, safe_div, safe_normalize, safe_pow
+from ._stacking import stack
 from ._textures import Texture
 from .geometry import TriangleMesh
 from .geometry._mesh import blend_corners
@@ -42,7 +43,7 @@ class Materials(NamedTuple):
         value = lambda m, f: (
             jnp.zeros(_SHAPES[f]) if isinstance(getattr(m, f), Texture) else getattr(m, f)
         )
-        return cls(*(jnp.stack([value(m, f) for m in ms]) for f in cls._fields))
+        return cls(*(stack([value(m, f) for m in ms]) for f in cls._fields))
 
     def at(self, object_id: Array) -> "Materials":
         """Per-ray materials for the objects hit."""

@@ -28,7 +28,7 @@ from ._custom_types import Array, Float, Image
 from ._devices import device_mesh, map_batch
 from ._dispersion import WAVELENGTHS, is_dispersive, spectral
 from ._edges import EdgeGradients, crossing_slots, edge_term
-from ._level import Rays, buffer_size, primary, world_of
+from ._level import Rays, World, buffer_size, primary, world_of
 from ._math import safe_normalize
 from ._replay import replay as replay_levels
 from ._scene import Features, Scene
@@ -48,24 +48,21 @@ class TraceOptions(NamedTuple):
     wavelengths: int = WAVELENGTHS  # spectral samples of a dispersive scene (`_dispersion.py`)
 
 
-def search_rays(scene: Scene, rays: Rays, options: TraceOptions, eye=None) -> Record:
+def scene_world(scene: Scene, options: TraceOptions) -> World:
+    """The stacked `World` of a scene (built once per render: search and replay share it)."""
+    return world_of(scene, options.features, options.threshold, options.accelerate)
+
+
+def search_rays(world: World, rays: Rays, options: TraceOptions, eye=None) -> Record:
     """The search of `options.depth` levels from the primary `rays` (no gradient), which leave
     the `eye` (3,) if given."""
-    world = jax.lax.stop_gradient(world_of(scene, *_static(options)))  # stacked: few leaves
+    world = jax.lax.stop_gradient(world)  # stacked: few leaves
     return search_levels(world, rays, options.depth, options.capacity, eye)
 
 
-def replay_rays(scene: Scene, rays: Rays, record: Record, n_pixels: int, options) -> Array:
+def replay_rays(world: World, rays: Rays, record: Record, n_pixels: int) -> Array:
     """The image (n_pixels, 3) along a `record` of `search_rays` for the same rays."""
-    features, threshold, accelerate = _static(options)
-    # no BVH to refit: the replay searches nothing (but the UT 2026 shadows, see `_replay._walked`)
-    accelerate = accelerate and scene.conventions.transmission == "absorb"
-    world = world_of(scene, features, threshold, accelerate)
-    return replay_levels(world, rays, record, n_pixels)
-
-
-def _static(options: TraceOptions) -> tuple:
-    return options.features, options.threshold, options.accelerate
+    return replay_levels(world.for_replay(), rays, record, n_pixels)
 
 
 def trace(
@@ -83,8 +80,9 @@ def trace(
     all); `options` are the fields of `TraceOptions`. The replay of the search."""
     options = TraceOptions(**options)
     rays = primary(origins, directions, pixel, active)
-    record = search_rays(scene, rays, options)
-    return replay_rays(scene, rays, record, n_pixels, options), record
+    world = scene_world(scene, options)
+    record = search_rays(world, rays, options)
+    return replay_rays(world, rays, record, n_pixels), record
 
 
 def _row_blocks(cam, spp: int, blocks: int):
@@ -121,18 +119,23 @@ def _per_block(fn, mesh, batched, scene):
 
 def search_image(scene: Scene, options: TraceOptions, spp: int, mesh=None) -> Record:
     """The search of `render` (integers only; a leading block axis with a device `mesh`)."""
-    rays = _primary(scene.camera, spp, mesh)
-    search = lambda r, s: search_rays(s, primary(*r), options, s.camera.position)
-    return _per_block(search, mesh, rays, scene)
+    return _search_world(scene_world(scene, options), scene.camera, options, spp, mesh)
+
+
+def _search_world(world: World, cam, options: TraceOptions, spp: int, mesh) -> Record:
+    search = lambda r, w: search_rays(w[0], primary(*r), options, w[1])
+    return _per_block(search, mesh, _primary(cam, spp, mesh), (world, cam.position))
 
 
 def replay_image(scene: Scene, record: Record, options: TraceOptions, spp: int, mesh=None):
     """The image (height, width, 3) along a `search_image` record of the same scene structure."""
-    cam = scene.camera
+    return _replay_world(scene_world(scene, options), scene.camera, record, spp, mesh)
+
+
+def _replay_world(world: World, cam, record: Record, spp: int, mesh):
     n_pixels = cam.width * cam.height
-    rays = _primary(cam, spp, mesh)
-    run = lambda b, s: replay_rays(s, primary(*b[0]), b[1], n_pixels, options)
-    total = _per_block(run, mesh, (rays, record), scene)
+    run = lambda b, w: replay_rays(w, primary(*b[0]), b[1], n_pixels)
+    total = _per_block(run, mesh, (_primary(cam, spp, mesh), record), world)
     if mesh is not None:
         total = jnp.sum(total, axis=0)
     return (total / spp).reshape(cam.height, cam.width, 3)
@@ -145,8 +148,9 @@ def render_image(scene: Scene, options: TraceOptions, spp: int, mesh=None):
     if is_dispersive(scene):
         one = lambda s: render_image(s, options, spp, mesh)
         return spectral(one, scene, options.wavelengths)
-    record = search_image(scene, options, spp, mesh)
-    return replay_image(scene, record, options, spp, mesh), record
+    world = scene_world(scene, options)
+    record = _search_world(world, scene.camera, options, spp, mesh)
+    return _replay_world(world, scene.camera, record, spp, mesh), record
 
 
 _render = jax.jit(render_image, static_argnames=("options", "spp", "mesh"))
@@ -326,14 +330,16 @@ def render(
     """
     edges = _edge_settings(gradients)
     trace = dict(depth=depth, capacity=capacity, threshold=threshold, accelerate=accelerate)
-    scene, options, mesh, key = _prepared(scene, spp, devices, wavelengths=wavelengths, **trace)
+    scene, guard, options, mesh, key = _prepared(
+        scene, spp, devices, wavelengths=wavelengths, **trace
+    )
     if edges is not None and is_dispersive(scene):
         raise ValueError("gradients='edges' does not handle dispersion (a Cauchy index) yet")
     # one program: the search and the replay of its record (an overflow reruns it)
     call = lambda options: _render(scene, _one_level(options), spp, mesh)
     image = run_with_retry(call, options, key)
     if edges is None or not scene.objects:  # no object: no edge
-        return image
+        return guard(image)
     # under jit/vmap (leaves traced even without gradient) nothing can be retried: an overflow
     # raises; stop_gradient makes eager jax.grad's leaves concrete, where retries work
     traced = any(
@@ -349,7 +355,7 @@ def render(
         if int(count) <= slots:
             break
         edges = edges._replace(capacity=2.0 * edges.capacity * int(count) / slots)
-    return image + term
+    return guard(image + term)
 
 
 def remembered_capacity(scene: Scene, **render_options) -> float | None:
@@ -363,7 +369,7 @@ def remembered_capacity(scene: Scene, **render_options) -> float | None:
     trace = {k: given[k] for k in ("depth", "capacity", "threshold", "accelerate")}
     key = _prepared(
         scene, given["spp"], given["devices"], wavelengths=given["wavelengths"], **trace
-    )[3]
+    )[4]
     return _needed.get(key)
 
 
@@ -393,15 +399,15 @@ _edge_term = jax.jit(edge_term, static_argnames=("options", "edges", "strict"))
 
 
 def _prepared(scene, spp, devices, **trace):
-    """What `render` and `search` check and derive before tracing: the checked scene, the
-    options (from `trace`, the arguments of `trace_options`), the device mesh and the structure
-    key of the remembered capacity."""
+    """What `render` and `search` check and derive before tracing: the checked scene and the
+    guard of its outputs (`checked_scene`), the options (from `trace`, the arguments of
+    `trace_options`), the device mesh and the structure key of the remembered capacity."""
     scene.camera.sample_offsets(spp)  # validates spp before tracing
-    scene = checked_scene(scene)
+    scene, guard = checked_scene(scene)
     options = trace_options(Features.of(scene), **trace)
     mesh = device_mesh(devices)
     key = structure_key(scene, options._replace(depth=trace["depth"]), "render", spp, mesh)
-    return scene, options, mesh, key
+    return scene, guard, options, mesh, key
 
 
 class Paths(eqx.Module):
@@ -436,14 +442,14 @@ def search(
             "render it with `render`"
         )
     trace = dict(depth=depth, capacity=capacity, threshold=threshold, accelerate=accelerate)
-    scene, options, mesh, key = _prepared(scene, spp, devices, **trace)
+    scene, guard, options, mesh, key = _prepared(scene, spp, devices, **trace)
     fixed = jax.lax.stop_gradient(scene)  # integers out: concrete even under eager grad
 
     def call(options):
         record = _search_image(fixed, _one_level(options), spp, mesh)
         return record, record
 
-    record = run_with_retry(call, options, key)
+    record = guard(run_with_retry(call, options, key))
     return Paths(record, options._replace(capacity=None), spp, mesh, _structure(scene))
 
 
@@ -455,7 +461,8 @@ def replay(scene: Scene, paths: Paths) -> Image:
             "replay: the scene differs in structure (objects, lights, their kinds and order, "
             "camera size, conventions, leaf shapes) from the one the paths were searched for"
         )
-    return _replay_image(checked_scene(scene), paths.record, paths.options, paths.spp, paths.mesh)
+    scene, guard = checked_scene(scene)
+    return guard(_replay_image(scene, paths.record, paths.options, paths.spp, paths.mesh))
 
 
 def _structure(scene: Scene) -> tuple:
@@ -481,12 +488,12 @@ def trace_rays(
         raise ValueError(
             f"trace_rays: origins {origins.shape} and directions {directions.shape} differ in shape"
         )
-    scene = checked_scene(scene)
+    scene, guard = checked_scene(scene)
     options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
     directions = safe_normalize(directions)
     key = structure_key((scene, origins), options._replace(depth=depth), "trace_rays")
     call = lambda options: _trace_rays(scene, origins, directions, _one_level(options))
-    return run_with_retry(call, options, key)
+    return guard(run_with_retry(call, options, key))
 
 
 def check_options(depth, capacity, threshold):

@@ -5,6 +5,7 @@ Values that are JAX tracers (inside `jit`, `grad`, `vmap`) cannot be inspected a
 
 import dataclasses
 import functools
+import math
 import typing
 import weakref
 
@@ -12,6 +13,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from ._stacking import stack
 
 
 def float_array(x, shape: tuple[int, ...] | None = None) -> jax.Array:
@@ -180,18 +183,36 @@ def _check_concrete(where: str, rule: str, value) -> None:
 _passed = IdentityMemo()  # the objects and lights found good by `checked_scene`
 
 
-def checked_scene(scene):
-    """The scene, checked before tracing: every leaf that has a fixed shape has it (else
-    ValueError naming the leaf's path); concrete float leaves are finite, `index` > 0 and the
-    attenuation coefficients >= 0 (ValueError); traced ones get the same checks in the program
-    (one `eqx.branched_error_if` over all of them, naming the first bad one). Catches values set
-    around the constructors, e.g. by `eqx.tree_at`."""
+def _flags(checks: list) -> tuple[jax.Array, list[str]]:
+    """Whether each traced leaf breaks its rule, (n,), and the messages in that order, for
+    `checks` of (value, rule, message): tested per (rule, shape, dtype) on the leaves stacked,
+    a few operations per group instead of a few per leaf."""
+    groups: dict[tuple, list] = {}
+    for value, rule, message in checks:
+        key = (rule, jnp.shape(value), jnp.result_type(value))
+        groups.setdefault(key, []).append((value, message))
+    flags, messages = [], []
+    for (rule, shape, _), members in groups.items():
+        bad = _RULES[rule](stack([v for v, _ in members]), jnp)
+        flags.append(jnp.any(bad.reshape(len(members), math.prod(shape)), axis=1))
+        messages += [m for _, m in members]
+    return jnp.concatenate(flags), messages
+
+
+def checked_scene(scene) -> tuple:
+    """The scene, checked before tracing, and a `guard` for the outputs of programs that read it.
+    Every leaf that has a fixed shape has it (else ValueError naming the leaf's path); concrete
+    float leaves are finite, `index` > 0 and the attenuation coefficients >= 0 (ValueError).
+    Traced ones get the same checks in the program: `guard(outputs)` attaches them to the
+    outputs (one `eqx.branched_error_if`, naming the first bad leaf; the identity when no leaf
+    is traced), so they run wherever the outputs are computed. Catches values set around the
+    constructors, e.g. by `eqx.tree_at`."""
     # the objects and lights that passed before (frozen: they still do) are not walked again
     parts = (*scene.objects, *scene.lights)
     passed = {id(x) for x in parts if _passed.get(x, False)}
     leaves: list = []
     _shapes(scene, "Scene", 0, leaves, passed)
-    traced, flags, messages = [], [], []
+    traced, checks = [], []  # traced float leaves, and (value, rule, message) of each
     for where, name, value, shape, batch in leaves:
         if shape is not None and jnp.shape(value)[batch:] != shape:
             raise ValueError(
@@ -204,14 +225,19 @@ def checked_scene(scene):
             _check_concrete(where, _rule(name), value)
         else:
             traced.append(value)
-            flags.append(jnp.any(_RULES[_rule(name)](value, jnp)))
-            messages.append(f"{where} must be {_rule(name)}")
+            checks.append((value, _rule(name), f"{where} must be {_rule(name)}"))
     if not traced:
         for x in parts:
             if id(x) not in passed:
                 _passed.put(x, True)
-        return scene
-    flags = jnp.stack(flags)
-    checked = eqx.branched_error_if(traced, jnp.any(flags), jnp.argmax(flags), messages)
-    replaced = {id(old): new for old, new in zip(traced, checked)}
-    return jax.tree.map(lambda x: replaced.get(id(x), x), scene)
+        return scene, _unguarded
+    # on the outputs, not on the leaves: a branch carrying every leaf of a scene of 1,000
+    # objects doubled the program's compile (300 spheres under jit: 21 s against 11 s)
+    flags, messages = _flags(checks)
+    return scene, lambda out: eqx.branched_error_if(
+        out, jnp.any(flags), jnp.argmax(flags), messages
+    )
+
+
+def _unguarded(out):
+    return out

@@ -127,6 +127,43 @@ def test_traced_bad_values_raise_in_the_program():
         jax.block_until_ready(render(jnp.asarray(-1.0)))
 
 
+def test_traced_bad_values_raise_through_every_entry_point():
+    # the checks ride on each entry point's outputs: trace_rays reads no camera, replay and
+    # render_batch check the scenes they are given
+    scene = _glass()
+    index = lambda s: s.objects[1].material.index
+    with_index = lambda k: eqx.tree_at(index, scene, k)
+    message = r"objects\[1\]\.material\.index must be finite and > 0"
+    paths = rt.search(scene, depth=1)
+    calls = {
+        "trace_rays": lambda k: rt.trace_rays(
+            with_index(k), [[0, 0, 5]], [[0, 0, -1]], depth=1, capacity=1.0
+        ),
+        "search": lambda k: rt.search(with_index(k), depth=1, capacity=1.0).record,
+        "replay": lambda k: rt.replay(with_index(k), paths),
+        "render_batch": lambda k: rt.render_batch([scene, with_index(k)], depth=1, capacity=1.0),
+    }
+    for name, call in calls.items():
+        jitted = jax.jit(call)
+        jax.block_until_ready(jitted(jnp.asarray(1.3)))
+        with pytest.raises(Exception, match=message):
+            jax.block_until_ready(jitted(jnp.asarray(-1.0)))
+
+
+def test_the_checks_of_traced_leaves_branch_over_the_outputs_not_the_leaves():
+    # a branch carrying every traced leaf (10 per sphere) doubled the compile of many objects
+    from helpers import equations
+
+    spheres = tuple(
+        rt.Sphere(rt.Material(diffuse=0.5), center=(i, 0, 0), radius=0.3) for i in range(50)
+    )
+    scene = rt.Scene(rt.Camera((0, 0, 9), width=4, height=4), spheres, (rt.PointLight((0, 3, 3)),))
+    rt.render(scene, depth=1)
+    jaxpr = jax.make_jaxpr(lambda s: rt.render(s, depth=1))(scene).jaxpr
+    branches = [e for e in equations(jaxpr) if e.primitive.name == "cond"]
+    assert branches and max(len(e.invars) for e in branches) < 20
+
+
 def test_objects_that_passed_are_not_checked_again_and_a_changed_one_is(monkeypatch):
     """The objects and lights of a scene checked before (frozen: JAX arrays only) are not walked
     again; one changed around its constructor is a new object, checked and featured anew."""

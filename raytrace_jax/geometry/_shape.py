@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, Matrix4
 from .._materials import Material
+from .._stacking import stack
 from .._validate import float_array
 from ._transform import check_transform
 
@@ -79,8 +80,8 @@ def ball_bounds(transforms: Array, reach: Array) -> tuple[Array, Array]:
 
 def stacked_placement(objects: list) -> tuple[Array, Array]:
     """The transforms (k, 4, 4) and reaches (k,) of objects of one kind."""
-    m = jnp.stack([o.transform for o in objects])
-    return m, jnp.stack([jnp.asarray(o.reach(), m.dtype) for o in objects])
+    m = stack([o.transform for o in objects])
+    return m, stack([o.reach() for o in objects]).astype(m.dtype)
 
 
 def init_shape(shape, material: Material | None, transform) -> None:
