@@ -16,6 +16,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._custom_types import Array, Bool, Float, Int
 from .._math import safe_div
@@ -65,22 +66,29 @@ def _ratio_range(u0, u1, w0, w1):
     return lo, hi
 
 
-def _cell_index(r: Array, resolution: int) -> Array:
-    """The cell column (or row) of face coordinates r in [-1, 1]."""
-    i = jnp.floor((jnp.clip(r, -1.0, 1.0) + 1.0) * (resolution / 2))
+def _cell_index(r: Array, resolution: Array | int) -> Array:
+    """The cell column (or row) of face coordinates r in [-1, 1] (`resolution` broadcasts)."""
+    i = jnp.floor((jnp.clip(r, -1.0, 1.0) + 1.0) * (jnp.asarray(resolution, r.dtype) / 2))
     return jnp.clip(i, 0, resolution - 1).astype(jnp.int32)
 
 
-def _face_rects(rel_lo, rel_hi, axis: int, sign: float, resolution: int):
-    """The cell rectangles (i0, i1, j0, j1: (k,)) of boxes (k, 3), relative to the point, on
-    face (axis, sign), and whether they meet the face at all."""
-    b, c = (x for x in range(3) if x != axis)
-    w = sign * rel_lo[:, axis], sign * rel_hi[:, axis]
+# the six faces (axis a, sign s), numbered 2a + (s < 0), and the axes (a, b, c) of each, b < c
+_AXES = np.array([[a, *(x for x in range(3) if x != a)] for a in range(3) for _ in (0, 1)])
+_SIGNS = np.array([1.0, -1.0] * 3)
+
+
+def _face_rects(rel_lo, rel_hi, resolutions: Array):
+    """The cell rectangles (i0, i1, j0, j1: each (levels, 6, k)) of boxes (k, 3), relative to
+    the point, on each face at each level of `resolutions` (levels, 1, 1), and whether a box
+    meets each face at all (6, k)."""
+    lo, hi = rel_lo.T[_AXES.T], rel_hi.T[_AXES.T]  # (3, 6, k): a, b, c per face
+    signs = jnp.asarray(_SIGNS, lo.dtype)[:, None]
+    w = signs * lo[0], signs * hi[0]
     w0, w1 = jnp.minimum(*w), jnp.maximum(*w)
-    u_lo, u_hi = _ratio_range(rel_lo[:, b], rel_hi[:, b], w0, w1)
-    v_lo, v_hi = _ratio_range(rel_lo[:, c], rel_hi[:, c], w0, w1)
+    u_lo, u_hi = _ratio_range(lo[1], hi[1], w0, w1)
+    v_lo, v_hi = _ratio_range(lo[2], hi[2], w0, w1)
     meets = (w1 > 0) & (u_lo <= 1) & (u_hi >= -1) & (v_lo <= 1) & (v_hi >= -1)
-    rect = tuple(_cell_index(r, resolution) for r in (u_lo, u_hi, v_lo, v_hi))
+    rect = tuple(_cell_index(r, resolutions) for r in (u_lo, u_hi, v_lo, v_hi))
     return rect, meets
 
 
@@ -94,39 +102,37 @@ def light_buffer(
 ) -> LightBuffer:
     """The light buffer of the boxes (lo, hi) (k, 3) about `point` (3,), each box widened by
     `slack` and a few ulps of the coordinates (directions and hit points are rounded); each box
-    listed at the finest level of `resolutions` where it spans at most `span` cells a side."""
-    k = lo.shape[0]
+    listed at the finest level of `resolutions` where it spans at most `span` cells a side.
+    Every level, axis and face at once: arrays (levels, axes, k, ...)."""
+    k, levels = lo.shape[0], len(resolutions)
     ulps = (
         8
         * jnp.finfo(lo.dtype).eps
         * (jnp.max(jnp.abs(point)) + jnp.maximum(jnp.abs(lo), jnp.abs(hi)))
     )
     rel_lo, rel_hi = lo - point - slack - ulps, hi - point + slack + ulps
+    res = jnp.array(resolutions, jnp.int32)[:, None, None]
+    rects, meets = _face_rects(rel_lo, rel_hi, res)
+    # per axis, the face of its sign that the box meets (the positive one where it meets both)
+    meets_pos, meets_neg = meets[0::2], meets[1::2]  # (3, k)
+    face = jnp.where(meets_pos, 2 * jnp.arange(3)[:, None], 2 * jnp.arange(3)[:, None] + 1)
+    i0, i1, j0, j1 = (jnp.where(meets_pos, r[:, 0::2], r[:, 1::2]) for r in rects)
+    meets = meets_pos | meets_neg
+    too_wide = (i1 - i0 >= span) | (j1 - j0 >= span)  # (levels, 3, k)
+    wide = jnp.any((meets_pos & meets_neg) | (meets & too_wide), axis=1)  # (levels, k)
+    # the finest level where the box is not wide, else `levels` (listed nowhere: a wide item)
+    level = jnp.where(jnp.all(wide, axis=0), levels, jnp.argmin(wide, axis=0))
     steps = jnp.arange(span, dtype=jnp.int32)
-    offset, level = 0, jnp.full(k, len(resolutions), jnp.int32)  # the level listing each box
-    cells = [[None] * 3 for _ in resolutions]
-    for at, resolution in reversed(list(enumerate(resolutions))):  # coarsest first
-        offset = sum(6 * r**2 for r in resolutions[:at])
-        wide = jnp.zeros(k, bool)
-        for axis in range(3):
-            (pos, meets_pos), (neg, meets_neg) = (
-                _face_rects(rel_lo, rel_hi, axis, sign, resolution) for sign in (1.0, -1.0)
-            )
-            face = jnp.where(meets_pos, 2 * axis, 2 * axis + 1)
-            i0, i1, j0, j1 = (jnp.where(meets_pos, p, q) for p, q in zip(pos, neg))
-            meets = meets_pos | meets_neg
-            too_wide = (i1 - i0 >= span) | (j1 - j0 >= span)
-            wide = wide | (meets_pos & meets_neg) | (meets & too_wide)
-            i, j = i0[:, None, None] + steps[:, None], j0[:, None, None] + steps[None, :]
-            listed = meets[:, None, None] & (i <= i1[:, None, None]) & (j <= j1[:, None, None])
-            cell = offset + (face[:, None, None] * resolution + i) * resolution + j
-            cells[at][axis] = jnp.where(listed, cell, -1)
-        level = jnp.where(wide, level, at)
+    grid = lambda x: x[..., None, None]  # (levels, 3, k) -> (levels, 3, k, 1, 1)
+    i, j = grid(i0) + steps[:, None], grid(j0) + steps[None, :]
+    listed = grid(meets) & (i <= grid(i1)) & (j <= grid(j1))
+    offset = jnp.cumsum(jnp.array([0] + [6 * r**2 for r in resolutions[:-1]]))
+    cell = grid(offset[:, None, None]) + (grid(face) * grid(res) + i) * grid(res) + j
+    cells = jnp.where(listed, cell, -1)  # (levels, 3, k, span, span)
+    on_level = level[None, None, :, None, None] == jnp.arange(levels)[:, None, None, None, None]
+    chosen = jnp.sum(jnp.where(on_level, cells, 0), axis=0)  # (3, k, span, span): item-major
     n_cells = sum(6 * r**2 for r in resolutions)
-    chosen = sum(
-        jnp.where((level == at)[None, :, None, None], jnp.stack(c), 0) for at, c in enumerate(cells)
-    )  # (3, k, span, span): item-major within each face's block
-    unlisted = (chosen < 0) | (level == len(resolutions))[None, :, None, None]
+    unlisted = (chosen < 0) | (level == levels)[None, :, None, None]
     chosen = jnp.where(unlisted, n_cells, chosen).reshape(-1)
     items = jnp.broadcast_to(
         jnp.arange(k, dtype=jnp.int32)[None, :, None, None], (3, k, span, span)
@@ -138,7 +144,7 @@ def light_buffer(
     else:
         chosen, items = jax.lax.sort((chosen, items), num_keys=1, is_stable=True)
     start = jnp.searchsorted(chosen, jnp.arange(n_cells + 1), side="left").astype(jnp.int32)
-    wide = level == len(resolutions)
+    wide = level == levels
     (wide_items,) = jnp.nonzero(wide, size=k, fill_value=k)
     return LightBuffer(items, start, wide_items.astype(jnp.int32), jnp.sum(wide), resolutions)
 

@@ -177,3 +177,16 @@ def test_a_batch_of_views_through_light_buffers_equals_testing_every_item(x64):
     images = rt.render_batch(scenes, depth=2)
     for scene, image in zip(scenes, images):
         np.testing.assert_allclose(image, rt.render(scene, depth=2, accelerate=False), atol=1e-12)
+
+
+def test_the_build_traces_every_level_axis_and_face_at_once():
+    # unrolled per level, axis and sign it was 4,000 equations a build, half the compile of a
+    # scene of 100 spheres; as arrays (levels, axes, k, ...) its program is one for any levels
+    lo, hi = jnp.zeros((50, 3)) - 0.1, jnp.zeros((50, 3)) + 0.1
+    size = lambda resolutions: sum(
+        1
+        for _ in equations(
+            jax.make_jaxpr(lambda p: light_buffer(p, lo, hi, 0.0, resolutions))(jnp.ones(3)).jaxpr
+        )
+    )
+    assert size((64,)) == size((64, 16, 4)) == size((128, 64, 16, 4)) < 600
