@@ -4,11 +4,16 @@ TARGET --param NAME.FIELD` fits parameters of a `.ray` scene to a target image.
 
 Every option and the output path are checked before anything is loaded or rendered; a bad one is
 reported in one line with exit code 2.
+
+Each command is a new process, which would compile its XLA program anew: the command line keeps
+compiled programs on disk (JAX's persistent compilation cache, `--cache`), so a later command of
+the same scene structure and options skips XLA's compile.
 """
 
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -28,6 +33,24 @@ from .io import PRESETS, SceneError, load_mesh, load_scene, read_image, write_im
 from .io._image import check_output_path
 
 MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb"}
+CACHE_ENV = "RAYTRACE_JAX_CACHE"  # the compile cache's folder, or "off"
+
+
+def default_cache() -> str:
+    """$RAYTRACE_JAX_CACHE, else raytrace_jax/xla in the user's cache folder ($XDG_CACHE_HOME,
+    else ~/.cache)."""
+    if CACHE_ENV in os.environ:
+        return os.environ[CACHE_ENV]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "raytrace_jax", "xla")
+
+
+def use_compile_cache(folder: str) -> None:
+    """Keep the programs that take over a second to compile in `folder` ("off": none). A cache
+    the user gave JAX (JAX_COMPILATION_CACHE_DIR, `jax_compilation_cache_dir`) is kept as is."""
+    if folder == "off" or jax.config.jax_compilation_cache_dir:
+        return
+    jax.config.update("jax_compilation_cache_dir", folder)
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter):
@@ -193,6 +216,17 @@ def _common_options(p: argparse.ArgumentParser, output: str | None) -> None:
     p.add_argument("--depth", type=int, default=5, help="reflection/refraction levels")
     p.add_argument("--spp", type=int, default=1, help="samples per pixel (a perfect square)")
     p.add_argument("--time", type=int, default=0, metavar="N", help="render N more times, timed")
+    _cache_option(p)
+
+
+def _cache_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--cache",
+        default=None,
+        metavar="DIR",
+        help="compiled programs kept here for later commands, or 'off' (default: "
+        f"${CACHE_ENV}, else ~/.cache/raytrace_jax/xla)",
+    )
 
 
 def parser() -> argparse.ArgumentParser:
@@ -258,12 +292,14 @@ def parser() -> argparse.ArgumentParser:
         "--precision", choices=("float32", "float64"), default="float32", help="float precision"
     )
     f.add_argument("--quiet", action="store_true", help="no progress line per step")
+    _cache_option(f)
     f.set_defaults(run=fit_command)
     return top
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    use_compile_cache(args.cache or default_cache())
     try:
         return args.run(args)
     except (UsageError, SceneError, OSError) as e:

@@ -1,3 +1,4 @@
+import os
 import sys
 from pathlib import Path
 
@@ -7,6 +8,8 @@ import pytest
 import raytrace_jax  # noqa: F401  (selects the recommended XLA:CPU flags before any work)
 
 jax.config.update("jax_debug_nans", True)
+# the CLI's compile cache stays off in-process (tests/test_cli.py turns it on in subprocesses)
+os.environ["RAYTRACE_JAX_CACHE"] = "off"
 # four host devices, as XLA_FLAGS=--xla_force_host_platform_device_count=4, for the sharding tests
 jax.config.update("jax_num_cpu_devices", 4)
 

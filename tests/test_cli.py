@@ -110,3 +110,40 @@ def test_demo_runs_from_a_fresh_wheel(tmp_path):
     )
     assert result.returncode == 0, result.stderr
     assert rt.read_image(work / "demo.png").shape == (12, 16, 3)
+
+
+def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):
+    """Each command is a new process; the second of one scene structure loads its render
+    program from the cache folder instead of compiling it (JAX logs each cache hit and miss
+    with JAX_LOG_COMPILES and JAX_EXPLAIN_CACHE_MISSES; every compile is cached here, as a fast
+    machine may compile in under the default second) and renders the same image. `--cache off`
+    reads and writes none."""
+    logs = {"JAX_LOG_COMPILES": "1", "JAX_EXPLAIN_CACHE_MISSES": "1"}
+    env = {**os.environ, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", **logs}
+    miss = "PERSISTENT COMPILATION CACHE MISS for 'jit_render_image'"
+    command = [sys.executable, "-m", "raytrace_jax.cli", "render", SLAB, "--width", "24"]
+
+    def render(output, cache):
+        out = tmp_path / output
+        done = subprocess.run(
+            [*command, "-o", out, "--cache", cache],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        assert done.returncode == 0, done.stderr
+        return rt.read_image(out), done.stderr
+
+    cache = tmp_path / "cache"
+    first, log = render("first.png", cache)
+    assert miss in log
+    entries = set(os.listdir(cache))
+    assert any(name.startswith("jit_render_image") for name in entries)
+    second, log = render("second.png", cache)
+    assert "cache hit for 'jit_render_image'" in log
+    assert miss not in log
+    np.testing.assert_array_equal(first, second)
+    _, log = render("third.png", "off")
+    assert "cache hit" not in log and set(os.listdir(cache)) == entries
+    assert not (tmp_path / "off").exists()
