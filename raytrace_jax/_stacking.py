@@ -3,8 +3,8 @@
 XLA:CPU fuses a concatenation of k operands (and a tree of them) into one fusion whose compile
 time grows faster than linearly in k: a jitted stack of 1,000 arrays of shape (3,) compiled in
 5.6 s, of 3,000 in 125 s. A tree of concatenations of `FAN_IN` operands with each level behind an
-optimisation barrier, so that no fusion spans two levels, compiles in about linear time: 0.6 s for
-1,000 and 6 s for 10,000 (one run each on the 2-core machine).
+optimisation barrier, so that no fusion spans two levels, compiles in about linear time: 0.4 s for
+1,000 and 3 to 4 s for 10,000 (one run each on the 2-core machine).
 """
 
 from collections.abc import Sequence

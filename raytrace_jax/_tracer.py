@@ -15,7 +15,7 @@ import functools
 import inspect
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import equinox as eqx
@@ -369,7 +369,7 @@ def remembered_capacity(scene: Scene, **render_options) -> float | None:
     trace = {k: given[k] for k in ("depth", "capacity", "threshold", "accelerate")}
     key = _prepared(
         scene, given["spp"], given["devices"], wavelengths=given["wavelengths"], **trace
-    )[4]
+    ).key
     return _needed.get(key)
 
 
@@ -398,16 +398,26 @@ def _edge_settings(gradients) -> EdgeGradients | None:
 _edge_term = jax.jit(edge_term, static_argnames=("options", "edges", "strict"))
 
 
-def _prepared(scene, spp, devices, **trace):
+class _Prepared(NamedTuple):
     """What `render` and `search` check and derive before tracing: the checked scene and the
-    guard of its outputs (`checked_scene`), the options (from `trace`, the arguments of
-    `trace_options`), the device mesh and the structure key of the remembered capacity."""
+    guard of its outputs (`checked_scene`), the options, the device mesh and the structure key
+    of the remembered capacity."""
+
+    scene: Scene
+    guard: Callable
+    options: TraceOptions
+    mesh: Mesh | None
+    key: tuple
+
+
+def _prepared(scene, spp, devices, **trace) -> _Prepared:
+    """`_Prepared` for a render of `scene` (`trace`: the arguments of `trace_options`)."""
     scene.camera.sample_offsets(spp)  # validates spp before tracing
     scene, guard = checked_scene(scene)
     options = trace_options(Features.of(scene), **trace)
     mesh = device_mesh(devices)
     key = structure_key(scene, options._replace(depth=trace["depth"]), "render", spp, mesh)
-    return scene, guard, options, mesh, key
+    return _Prepared(scene, guard, options, mesh, key)
 
 
 class Paths(eqx.Module):
