@@ -212,7 +212,7 @@ def checked_scene(scene) -> tuple:
     passed = {id(x) for x in parts if _passed.get(x, False)}
     leaves: list = []
     _shapes(scene, "Scene", 0, leaves, passed)
-    traced, checks = [], []  # traced float leaves, and (value, rule, message) of each
+    checks = []  # (value, rule, message) of each traced float leaf
     for where, name, value, shape, batch in leaves:
         if shape is not None and jnp.shape(value)[batch:] != shape:
             raise ValueError(
@@ -224,15 +224,14 @@ def checked_scene(scene) -> tuple:
         if not isinstance(value, jax.core.Tracer):  # on the host: jnp would stage the check
             _check_concrete(where, _rule(name), value)
         else:
-            traced.append(value)
             checks.append((value, _rule(name), f"{where} must be {_rule(name)}"))
-    if not traced:
+    if not checks:
         for x in parts:
             if id(x) not in passed:
                 _passed.put(x, True)
         return scene, _unguarded
     # on the outputs, not on the leaves: a branch carrying every leaf of a scene of 1,000
-    # objects doubled the program's compile (300 spheres under jit: 21 s against 11 s)
+    # objects doubled the program's compile (300 spheres under jit: 20.7 s against 9.7 s)
     flags, messages = _flags(checks)
     return scene, lambda out: eqx.branched_error_if(
         out, jnp.any(flags), jnp.argmax(flags), messages

@@ -45,11 +45,25 @@ def default_cache() -> str:
     return os.path.join(base, "raytrace_jax", "xla")
 
 
-def use_compile_cache(folder: str) -> None:
-    """Keep the programs that take over a second to compile in `folder` ("off": none). A cache
-    the user gave JAX (JAX_COMPILATION_CACHE_DIR, `jax_compilation_cache_dir`) is kept as is."""
-    if folder == "off" or jax.config.jax_compilation_cache_dir:
+def use_compile_cache(given: str | None) -> None:
+    """Keep the programs that take over a second to compile in the folder `given` by --cache,
+    else in `default_cache()` ("off" or empty: none). A given folder that cannot be made or
+    written is a UsageError; the default one is then skipped. A cache the user gave JAX
+    (JAX_COMPILATION_CACHE_DIR, `jax_compilation_cache_dir`) is kept as is."""
+    folder = default_cache() if given is None else given
+    if folder in ("off", "") or jax.config.jax_compilation_cache_dir:
         return
+    try:
+        os.makedirs(folder, exist_ok=True)
+        writable = os.access(folder, os.W_OK)
+    except OSError as e:
+        writable, why = False, e.strerror
+    else:
+        why = "not writable"
+    if not writable:
+        if given is None:
+            return
+        raise UsageError(f"--cache {folder}: cannot keep compiled programs there ({why})")
     jax.config.update("jax_compilation_cache_dir", folder)
 
 
@@ -299,8 +313,8 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    use_compile_cache(args.cache or default_cache())
     try:
+        use_compile_cache(args.cache)
         return args.run(args)
     except (UsageError, SceneError, OSError) as e:
         print(f"raytrace-jax: error: {e}", file=sys.stderr)

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -52,6 +53,18 @@ def test_bad_outputs_are_refused_before_rendering(capsys, tmp_path, monkeypatch,
     code, _, err = run(capsys, "render", SLAB, "-o", tmp_path / output)
     assert code == 2 and not rendered and message in err and err.count("\n") == 1
     assert ".tmp" not in err and sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_cache_folder_that_cannot_be_written_is_a_one_line_error(capsys, tmp_path, monkeypatch):
+    rendered = []
+    monkeypatch.setattr(cli, "render", lambda *a, **k: rendered.append(1))
+    taken = tmp_path / "a file"
+    taken.write_text("mine")
+    for folder in (taken, taken / "below"):
+        code, _, err = run(capsys, "render", SLAB, "-o", tmp_path / "a.png", "--cache", folder)
+        assert code == 2 and not rendered and err.count("\n") == 1
+        assert err.startswith(f"raytrace-jax: error: --cache {folder}: cannot keep")
+    assert taken.read_text() == "mine" and not jax.config.jax_compilation_cache_dir
 
 
 def test_missing_and_malformed_scene_files(capsys, tmp_path):

@@ -31,9 +31,9 @@ def test_stack_has_no_operation_per_array_and_no_wide_concatenation():
 
 
 def test_host_values_stack_into_one_constant():
-    jaxpr = jax.make_jaxpr(lambda: stack([1.0] * 100 + [np.float32(2.0)]))()
-    assert not jaxpr.jaxpr.eqns
-    np.testing.assert_array_equal(jaxpr.consts[0] if jaxpr.consts else jaxpr(), [1.0] * 100 + [2])
+    values = [1.0] * 100 + [np.float32(2.0)]
+    assert not jax.make_jaxpr(lambda: stack(values))().jaxpr.eqns
+    np.testing.assert_array_equal(jax.jit(lambda: stack(values))(), [1.0] * 100 + [2.0])
 
 
 def test_gradients_and_vmap_pass_through_the_barriers():
