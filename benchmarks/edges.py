@@ -1,12 +1,14 @@
 """Edge-aware gradients: speed against error, and the picture of docs/edges.md.
 
 For each problem, the derivative of a loss (the image weighed by a column ramp) by plain AD and by
-`gradients=EdgeGradients(spp=...)` for a few lattice densities, against the truth: analytic for an
+`gradients=EdgeGradients(...)` for a few settings of its lattices, against the truth: analytic for an
 emissive square (seen directly, and in a mirror), central finite differences of a 1,024-spp render
 for a glass sphere before a checkered wall (the index, and the sphere's x), at 4,096 spp. Times are medians of
 one run (float64, this machine): forward, plain gradient, edge gradient; compile = first - median.
 
-    python benchmarks/edges.py [--size 16] [--lattice 4 16 64] [--out docs]
+    python benchmarks/edges.py [--size 16] [--settings 16,1 16 64,1024] [--out docs]
+
+A setting is `spp[,refine[,crowded]]` (EdgeGradients' fields; refine 1: no refinement).
 """
 
 import argparse
@@ -51,7 +53,13 @@ def problems(size):
         yield label, at, 2, float(p0[k]), fd[0.005], ramp
 
 
-def main(size, lattices, out):
+def setting(text):
+    """The `EdgeGradients` of "spp[,refine[,crowded]]"."""
+    fields = zip(("spp", "refine", "crowded"), (int, int, float), text.split(","))
+    return rt.EdgeGradients(**{name: kind(value) for name, kind, value in fields})
+
+
+def main(size, settings, out):
     rows = []
     for name, scene_of, depth, x, truth, weight in problems(size):
         x = jnp.asarray(x)
@@ -60,14 +68,17 @@ def main(size, lattices, out):
             lambda: jax.grad(lambda v: jnp.sum(rt.render(scene_of(v), depth=depth) * weight))(x)
         )
         rows.append((name, "plain", float(g), truth, plain, forward, 0.0))
-        for k in lattices:
+        for edges in settings:
             fn = lambda: jax.grad(
-                lambda v: jnp.sum(
-                    rt.render(scene_of(v), depth=depth, gradients=rt.EdgeGradients(spp=k)) * weight
-                )
+                lambda v: jnp.sum(rt.render(scene_of(v), depth=depth, gradients=edges) * weight)
             )(x)
             g, first, median = first_and_median(fn)
-            rows.append((name, f"edges {k}", float(g), truth, median, forward, first - median))
+            label = f"edges {edges.spp}" + (
+                f", {edges.refine} in {edges.crowded:.3g} of pixels"
+                if edges.refine > edges.spp
+                else ""
+            )
+            rows.append((name, label, float(g), truth, median, forward, first - median))
     print("| problem | gradients | value | truth | error | gradient s | / forward | compile s |")
     print("|---|---|---|---|---|---|---|---|")
     for name, mode, g, truth, t, fwd, comp in rows:
@@ -98,7 +109,7 @@ def picture(size, out):
     )[1]
     images = [
         ("finite differences (spp 1024)", fd),
-        ("edges (spp 16, lattice 64)", jvp(rt.EdgeGradients(spp=64))),
+        ("edges (spp 16, default lattices)", jvp("edges")),
         ("plain AD (spp 16)", jvp("plain")),
     ]
     scale = float(jnp.max(jnp.abs(fd.mean(-1))))
@@ -118,7 +129,7 @@ def picture(size, out):
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=16)
-    ap.add_argument("--lattice", type=int, nargs="+", default=[4, 16, 64])
+    ap.add_argument("--settings", nargs="+", default=["16,1", "16", "64,1024"])
     ap.add_argument("--out", default="")
     a = ap.parse_args()
-    main(a.size, a.lattice, a.out)
+    main(a.size, [setting(t) for t in a.settings], a.out)

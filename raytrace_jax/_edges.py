@@ -8,7 +8,8 @@ of its image point, so every edge, seen directly or through any chain of mirrors
 curve in the image plane where the *signature* of a sample changes: what each node of its ray tree
 meets (object and face) and whether each of its shadow rays is blocked. Here (docs/edges.md):
 
-1. the signature of every point of a lattice over the image, with a border of one point (`_nodes`);
+1. the signature of every point of a lattice over the image, with a border of one point, and of
+   a finer lattice in each pixel where segments whose ends differ crowd (`_nodes`, `_lattice`);
 2. neighbours whose signatures first differ at one node, its ancestors alike, are a crossing of
    one edge with that lattice segment (`_crossings`);
 3. an edge function h(x, theta), smooth across the edge, 0 on it and > 0 on the first point's
@@ -58,33 +59,43 @@ class EdgeGradients(NamedTuple):
     - `rounds`: searches per segment: each after the first looks for another edge between
       the last one found and the segment's far end (edges closer than the lattice spacing,
       as near a refracting rim).
+    - `refine`: lattice points per pixel (a perfect square) in the pixels where crossings
+      crowd, found on the first lattice: a refracting rim compresses the edges seen through
+      it below any uniform spacing (docs/edges.md). At most `spp`: no refinement.
+    - `crowded`: the fraction of the pixels refined, those with the most crossing segments.
     """
 
     spp: int = 16
     capacity: float = 0.5
     iterations: int = 12
     rounds: int = 2
+    refine: int = 1024
+    crowded: float = 0.125
 
 
-def lattice(camera, spp: int) -> tuple[Array, tuple[int, int], float]:
-    """The image points (n, 2) of the stratified samples of every pixel and a border of one
-    point, in pixel units (x right, y up from the image's bottom edge), row by row; the
-    lattice's (rows, columns) and its spacing."""
-    k = math.isqrt(spp)
-    camera.sample_offsets(spp)  # validates spp
+def _grid(camera, k: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """The image points (n, 2) of k x k stratified samples per pixel and a border of one point,
+    in pixel units (x right, y up from the image's bottom edge), row by row; (rows, columns)."""
     shift = 0.5 if camera.sampling == "center" else 0.0
     cols, rows = camera.width * k + 2, camera.height * k + 2
-    x = (np.arange(cols) - 1 + shift) / k
-    y = (np.arange(rows) - 1 + shift) / k
-    gx, gy = np.meshgrid(x, y, indexing="xy")
-    xy = np.stack([gx.ravel(), gy.ravel()], axis=-1)
-    return jnp.asarray(xy, camera.position.dtype), (rows, cols), 1.0 / k
+    gx, gy = np.meshgrid((np.arange(cols) - 1 + shift) / k, (np.arange(rows) - 1 + shift) / k)
+    return np.stack([gx.ravel(), gy.ravel()], axis=-1), (rows, cols)
+
+
+def refined_pixels(camera, edges: EdgeGradients) -> int:
+    """How many pixels get the finer lattice (0: none)."""
+    if edges.refine <= edges.spp or edges.crowded <= 0:
+        return 0
+    n = camera.width * camera.height
+    return min(n, max(1, math.ceil(edges.crowded * n)))
 
 
 def crossing_slots(camera, edges: EdgeGradients) -> int:
-    """Crossings a round holds: `edges.capacity` times the lattice's points."""
-    k = math.isqrt(edges.spp)
-    return max(1, math.ceil(edges.capacity * (camera.width * k + 2) * (camera.height * k + 2)))
+    """Crossings a round holds: `edges.capacity` times the lattice's points, refined ones too."""
+    k, m = math.isqrt(edges.spp), math.isqrt(edges.refine)
+    points = (camera.width * k + 2) * (camera.height * k + 2)
+    points += refined_pixels(camera, edges) * (m + 2) ** 2
+    return max(1, math.ceil(edges.capacity * points))
 
 
 def camera_rays(camera, xy: Array) -> tuple[Array, Array]:
@@ -472,6 +483,19 @@ class Edges(eqx.Module):
     count: Array
 
 
+class Lattice(NamedTuple):
+    """Image points `xy` (n, 2) and their signatures `nodes`; per point the `spacing` of its
+    lattice and the pixel it refines (`owner`, -1 for the first lattice): a segment's crossings
+    take its far end's, the one point of it every round keeps; and which pixels (H W,) are
+    `refined`, where the first lattice's crossings count for nothing."""
+
+    xy: Array
+    nodes: list[Node]
+    spacing: Array
+    owner: Array
+    refined: Array
+
+
 def find_edges(scene, options, edges: EdgeGradients) -> list[Edges]:
     """Steps 1-4 of the module docstring on `scene` (taken without gradient): the search side
     of the term, as `_search.search` is of the image. Each of `edges.rounds` after the first
@@ -479,29 +503,84 @@ def find_edges(scene, options, edges: EdgeGradients) -> list[Edges]:
     scene = jax.lax.stop_gradient(scene)
     cam = scene.camera
     world = world_of(scene, options.features, options.threshold, options.accelerate)
-    xy, (rows, cols), spacing = lattice(cam, edges.spp)
-    o, d = camera_rays(cam, xy)
-    nodes = _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
+
+    def signatures(xy):
+        o, d = camera_rays(cam, xy)
+        return _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
+
+    lat, seg_a, seg_b = _lattice(world, cam, edges, signatures)
     capacity = crossing_slots(cam, edges)
-    along = functools.partial(_on_segments, world, cam, spacing, edges, options.depth, capacity)
-    found, beyond, b = along(xy, nodes, *map(jnp.asarray, _segments(rows, cols)))
+    along = functools.partial(_on_segments, world, cam, edges, options.depth, capacity)
+    found, beyond, b = along(lat, seg_a, seg_b)
     rounds = [found]
     for _ in range(edges.rounds - 1):
-        o, d = camera_rays(cam, beyond)
-        more = _nodes(world, primary(o, d, jnp.arange(capacity), None), options.depth)
-        n = xy.shape[0]
-        seg_a = n + jnp.arange(capacity)
-        found, beyond, b = along(
-            jnp.concatenate([xy, beyond]), _join(nodes, more, n, capacity), seg_a, b
-        )
+        n = lat.xy.shape[0]
+        nodes = _join(lat.nodes, signatures(beyond), n, capacity)
+        lat = lat._replace(xy=jnp.concatenate([lat.xy, beyond]), nodes=nodes)
+        found, beyond, b = along(lat, n + jnp.arange(capacity), b)
         rounds.append(found)
     return rounds
 
 
-def _on_segments(world, cam, spacing, edges, depth, capacity, xy, nodes, seg_a, seg_b):
-    """The first crossing of each segment (seg_a[i], seg_b[i]) of points xy whose signatures
-    are `nodes`, as `Edges`; and for a further round, the point just beyond each crossing
-    (its segment's far end where there is none) and that far end's index."""
+def _lattice(world: World, cam, edges: EdgeGradients, signatures) -> tuple[Lattice, Array, Array]:
+    """The lattice of `edges.spp` points per pixel, joined by one of `edges.refine` points per
+    pixel in each crowded pixel (`_crowded`), with its border of one point in the neighbours so
+    that its segments cover the whole pixel; and the segments (a, b) of both."""
+    k, m = math.isqrt(edges.spp), math.isqrt(edges.refine)
+    grid, (rows, cols) = _grid(cam, k)
+    seg_a, seg_b = _segments(rows, cols)
+    xy = jnp.asarray(grid, cam.position.dtype)
+    nodes = signatures(xy)
+    n, n_pixels, count = xy.shape[0], cam.width * cam.height, refined_pixels(cam, edges)
+    spacing, owner = jnp.full(n, 1.0 / k, xy.dtype), jnp.full(n, -1, jnp.int32)
+    if not count:
+        lat = Lattice(xy, nodes, spacing, owner, jnp.zeros(n_pixels, bool))
+        return lat, jnp.asarray(seg_a), jnp.asarray(seg_b)
+    pixels = _crowded(world, cam, nodes, grid, seg_a, seg_b, count)
+    local, side = _pixel_grid(m), m + 2
+    corner = jnp.stack([pixels % cam.width, cam.height - 1 - pixels // cam.width], -1)
+    fine = (corner[:, None, :].astype(xy.dtype) + jnp.asarray(local, xy.dtype)).reshape(-1, 2)
+    sub_a, sub_b = _segments(side, side)
+    start = n + side * side * np.arange(count)[:, None]
+    lat = Lattice(
+        jnp.concatenate([xy, fine]),
+        _join(nodes, signatures(fine), n, fine.shape[0]),
+        jnp.concatenate([spacing, jnp.full(fine.shape[0], 1.0 / m, xy.dtype)]),
+        jnp.concatenate([owner, jnp.repeat(pixels, side * side)]),
+        jnp.zeros(n_pixels, bool).at[pixels].set(True),
+    )
+    seg_a = np.concatenate([seg_a, (start + sub_a).ravel()])
+    seg_b = np.concatenate([seg_b, (start + sub_b).ravel()])
+    return lat, jnp.asarray(seg_a), jnp.asarray(seg_b)
+
+
+def _pixel_grid(m: int) -> np.ndarray:
+    """The points ((m + 2)^2, 2) of m x m strata of the unit pixel and a border of one point,
+    row by row."""
+    u = (np.arange(m + 2) - 0.5) / m
+    gx, gy = np.meshgrid(u, u)
+    return np.stack([gx.ravel(), gy.ravel()], axis=-1)
+
+
+def _crowded(world: World, cam, nodes, grid: np.ndarray, seg_a, seg_b, count: int) -> Array:
+    """The `count` pixels (count,) (row-major indices, row 0 at the top) that the most segments
+    whose signatures differ cross: each counts for the pixel of its midpoint."""
+    masks, _ = _first_differences(nodes, jnp.asarray(seg_a), jnp.asarray(seg_b), _branches(world))
+    differs = functools.reduce(jnp.logical_or, [mask.any(axis=0) for mask in masks])
+    mid = 0.5 * (grid[seg_a] + grid[seg_b])
+    col = np.floor(mid[:, 0]).astype(np.int64)
+    row = cam.height - 1 - np.floor(mid[:, 1]).astype(np.int64)
+    inside = (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
+    pixel = np.where(inside, row * cam.width + col, cam.width * cam.height)  # outside: dropped
+    crossed = jnp.zeros(cam.width * cam.height).at[pixel].add(differs, mode="drop")
+    return jax.lax.top_k(crossed, count)[1].astype(jnp.int32)
+
+
+def _on_segments(world, cam, edges, depth, capacity, lat: Lattice, seg_a, seg_b):
+    """The first crossing of each segment (seg_a[i], seg_b[i]) of the lattice `lat`, as
+    `Edges`; and for a further round, the point just beyond each crossing (its segment's far
+    end where there is none) and that far end's index."""
+    nodes, xy = lat.nodes, lat.xy
     levels = len(nodes)
     cr = _crossings(nodes, seg_a, seg_b, _branches(world), capacity)
     xa, xb = xy[cr.a], xy[cr.b]
@@ -528,14 +607,15 @@ def _on_segments(world, cam, spacing, edges, depth, capacity, xy, nodes, seg_a, 
     slope = lambda e: jax.jvp(lambda x: h(world, cam, x), (x,), (tangent(e),))[1]
     length = jnp.sum(jnp.abs(jax.vmap(slope)(jnp.eye(2, dtype=x.dtype))), axis=0)  # |h_x| + |h_y|
     inside = (x[:, 0] >= 0) & (x[:, 0] < cam.width) & (x[:, 1] >= 0) & (x[:, 1] < cam.height)
-    counted = valid & inside & (length > 0) & jnp.isfinite(length)
-    weight = spacing * jump / jnp.where(counted, length, 1.0)[:, None]
     col = jnp.clip(jnp.floor(x[:, 0]), 0, cam.width - 1).astype(jnp.int32)
     row = jnp.clip(cam.height - 1 - jnp.floor(x[:, 1]), 0, cam.height - 1).astype(jnp.int32)
+    pixel, owner = row * cam.width + col, lat.owner[cr.b]
+    mine = jnp.where(owner < 0, ~lat.refined[pixel], pixel == owner)  # each pixel one lattice
+    counted = valid & inside & mine & (length > 0) & jnp.isfinite(length)
+    weight = lat.spacing[cr.b][:, None] * jump / jnp.where(counted, length, 1.0)[:, None]
     weight = jnp.where(counted[:, None], weight, 0.0)
     beyond = jnp.where(valid[:, None], sides[1], xb)  # no crossing: the far end, alike to itself
-    found = Edges(h, x, weight, row * cam.width + col, cr.count)
-    return found, beyond, cr.b
+    return Edges(h, x, weight, pixel, cr.count), beyond, cr.b
 
 
 def _join(nodes: list[Node], more: list[Node], n: int, c: int) -> list[Node]:

@@ -383,11 +383,15 @@ def _edge_settings(gradients) -> EdgeGradients | None:
         raise ValueError(
             f"gradients must be 'plain', 'edges' or an EdgeGradients, got {gradients!r}"
         )
-    k = math.isqrt(gradients.spp) if isinstance(gradients.spp, int) and gradients.spp > 0 else 0
-    if k * k != gradients.spp:
-        raise ValueError(f"EdgeGradients.spp must be a perfect square, got {gradients.spp!r}")
+    for name in ("spp", "refine"):
+        value = getattr(gradients, name)
+        k = math.isqrt(value) if isinstance(value, int) and value > 0 else 0
+        if k * k != value:
+            raise ValueError(f"EdgeGradients.{name} must be a perfect square, got {value!r}")
     if not gradients.capacity > 0:
         raise ValueError(f"EdgeGradients.capacity must be > 0, got {gradients.capacity!r}")
+    if not 0 <= gradients.crowded <= 1:
+        raise ValueError(f"EdgeGradients.crowded must be in [0, 1], got {gradients.crowded!r}")
     for name in ("iterations", "rounds"):
         value = getattr(gradients, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:

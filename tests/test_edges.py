@@ -88,6 +88,26 @@ def _glass_scene(index, x=0.0, kt=0.9, diffuse=0.3):
     return rt.Scene(camera, (glass, *tiles), (light,), ambient=1.0)
 
 
+@pytest.mark.slow  # ~170 s: the term compiles in ~120 s, the differences render 4M samples
+def test_edges_seen_through_a_glass_sphere_follow_its_index(x64):
+    """The checkered wall seen through a glass sphere (16x16): its edges crowd towards the rim,
+    where the refined lattice takes them. d/d(index) of a ramp-weighed image against central
+    differences of 4,096-spp renders: -5.0% measured (-15.5% without refinement); plain AD
+    sees almost none of it."""
+    camera = rt.Camera((0, 0, 3), look_at=(0, 0, 0), width=16, height=16, fov=40.0)
+    at = lambda index: eqx.tree_at(lambda s: s.camera, _glass_scene(index, 0.1), camera)
+    ramp = np.broadcast_to((np.arange(16) / 16)[None, :, None], (16, 16, 3))
+    loss = lambda g, spp=1: (
+        lambda i: jnp.sum(rt.render(at(i), depth=2, spp=spp, gradients=g) * ramp)
+    )
+    h = 0.005
+    truth = (loss("plain", 4096)(1.5 + h) - loss("plain", 4096)(1.5 - h)) / (2 * h)
+    edges = jax.grad(loss("edges"))(jnp.asarray(1.5))
+    plain = jax.grad(loss("plain"))(jnp.asarray(1.5))
+    assert abs(float(edges / truth) - 1) < 0.07, (float(edges), float(truth))
+    assert abs(float(plain / truth)) < 0.01
+
+
 @pytest.mark.slow  # ~130 s, most of it compiling (the signature tree of 17 objects)
 def test_the_image_is_the_plain_image_and_shading_gradients_are_plain_ad():
     """The term's value is 0, and a parameter that moves no edge (k_t, diffuse) gets plain AD's
@@ -155,11 +175,35 @@ def test_the_image_is_the_plain_image():
         (rt.EdgeGradients(capacity=0.0), "capacity must be > 0"),
         (rt.EdgeGradients(iterations=0), "iterations must be an integer >= 1"),
         (rt.EdgeGradients(rounds=0), "rounds must be an integer >= 1"),
+        (rt.EdgeGradients(refine=8), "refine must be a perfect square"),
+        (rt.EdgeGradients(crowded=1.5), "crowded must be in"),
     ],
 )
 def test_bad_gradients_options_are_refused(gradients, message):
     with pytest.raises(ValueError, match=message):
         rt.render(_moving_square(0.0), gradients=gradients)
+
+
+def _per_pixel(gradients, x=0.13):
+    """d(image)/dx (N, N) of the moving square, mean of the channels."""
+    image = lambda x: rt.render(_moving_square(x, turn=0.4), gradients=gradients)
+    return np.asarray(jax.jvp(image, (jnp.asarray(x),), (jnp.asarray(1.0),))[1]).mean(-1)
+
+
+@pytest.mark.slow  # ~50 s: three compilations of the term
+def test_refined_pixels_take_the_finer_lattice_and_only_those(x64):
+    """Refining every pixel is the finer lattice everywhere (the same segments, each crossing
+    counted by the pixel it lies in); refining a few changes those pixels alone, to the finer
+    lattice's values, and they are pixels the square's outline crosses."""
+    coarse = _per_pixel(rt.EdgeGradients(spp=4, refine=1))
+    fine = _per_pixel(rt.EdgeGradients(spp=16, refine=1))
+    everywhere = _per_pixel(rt.EdgeGradients(spp=4, refine=16, crowded=1.0))
+    np.testing.assert_allclose(everywhere, fine, rtol=1e-9, atol=1e-12)
+    few = _per_pixel(rt.EdgeGradients(spp=4, refine=16, crowded=8 / N**2))
+    changed = ~np.isclose(few, coarse, rtol=1e-9, atol=1e-12)
+    assert 0 < changed.sum() <= 8
+    np.testing.assert_allclose(few[changed], fine[changed], rtol=1e-9, atol=1e-12)
+    assert np.all(fine[changed] != 0)  # on the outline
 
 
 @pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
