@@ -2,10 +2,11 @@
 gradients and plain AD against central finite differences of the pixel integral.
 
 Scenes: a glass sphere before a checkered wall (`benchmarks/edges.py`'s), the showcase, and the
-corpus's `chipbuster_sphere_refract2.ray` (a glass lens before two cylinders; skipped without
-`../shared`). Parameters: a glass object's index, an object's x translation, a light's position
-(a directional light's direction) in x, the camera's fov. The target is the scene with each
-parameter moved by `OFFSET`, rendered at `--fd-spp`; the loss is the mean squared difference.
+corpus's `aashish-sheshadri_sphere_refract.ray` (a glass lens before two cylinders; skipped
+without `../shared`). Parameters: a glass object's index, an object's translation across the
+view (x; y for the corpus scene, whose camera looks along -x), a light's position (a directional
+light's direction) in x, the camera's fov. The target is the scene with each parameter moved by
+`OFFSET`, rendered at `--fd-spp`; the loss is the mean squared difference.
 
 - finite differences: of the loss of `--fd-spp` renders, steps 2e-2 / 1e-2 / 5e-3 (times the
   parameter's scale), each reported; the truth is the smallest step's;
@@ -36,6 +37,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from edges import glass  # noqa: E402
 
 CORPUS = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "sbt"
+# a flattened glass sphere (a lens) before two cylinders 1.5 px wide at 24x24 (those of
+# chipbuster_sphere_refract2.ray, 3.5x as far, are 0.4 px wide: differences of 256-spp renders
+# of it changed by 2x between steps)
+CORPUS_SCENE = "aashish-sheshadri_sphere_refract.ray"
 STEPS = (2e-2, 1e-2, 5e-3)
 PARAMETERS = ("index", "object x", "light x", "fov")
 # how far the target's parameters are from the scene's, and the scale of each parameter's steps
@@ -47,13 +52,14 @@ def _add(scene, where, h):
     return eqx.tree_at(where, scene, where(scene) + h)
 
 
-def mover(glass_object: int, moved_object: int):
-    """scene, h (4,) -> the scene with the four parameters moved by h."""
+def mover(glass_object: int, moved_object: int, axis: int = 0):
+    """scene, h (4,) -> the scene with the four parameters moved by h (the object along the
+    world `axis`)."""
 
     def move(scene, h):
         scene = _add(scene, lambda s: s.objects[glass_object].material.index, h[0])
         place = lambda s: s.objects[moved_object].transform
-        scene = eqx.tree_at(place, scene, place(scene).at[0, 3].add(h[1]))
+        scene = eqx.tree_at(place, scene, place(scene).at[axis, 3].add(h[1]))
         light = scene.lights[0]
         field = "position" if hasattr(light, "position") else "direction"
         at = lambda s: getattr(s.lights[0], field)
@@ -71,11 +77,11 @@ def scenes(size, names):
         scene = rt.showcase_scene(size, size)
         yield "showcase", scene, 3, mover(3, 2)
     if "corpus" in names and CORPUS.is_dir():
-        scene = rt.load_scene(CORPUS / "chipbuster_sphere_refract2.ray", width=size)
+        scene = rt.load_scene(CORPUS / CORPUS_SCENE, width=size)
         # the file gives no fov: the SBT default's (an image plane of height 1 at distance 1)
         fov = jnp.asarray(np.degrees(2 * np.arctan(0.5)))
         scene = eqx.tree_at(lambda s: s.camera.fov, scene, fov, is_leaf=lambda x: x is None)
-        yield "chipbuster_sphere_refract2.ray", scene, 3, mover(0, 1)
+        yield CORPUS_SCENE, scene, 3, mover(0, 1, axis=1)  # y: across the view
 
 
 def measure(scene, depth, move, spp, fd_spp):

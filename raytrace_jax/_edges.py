@@ -166,7 +166,8 @@ class Crossings(eqx.Module):
     `level` and `node` of the tree (node q of level l: branch q // B^(l-1) of node q mod B^(l-1)),
     for the node's own hit (`light` -1) or one light's shadow ray; and per level of a's tree
     (C, levels) the `group`, `item`, `hit`, `face` its chain of ancestors met, with b's at the
-    crossing's node (`*_b`, (C,)). No gradient."""
+    crossing's node (`*_b`, (C,)); for a shadow crossing, whether a's shadow ray meets an
+    object (`blocked_a`: one that blocks, or one that lets light through). No gradient."""
 
     valid: Array
     a: Array
@@ -251,8 +252,12 @@ def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int) ->
         at_b["face"].append(nd.face[slot_b])
         active_a.append(lev.active[slot_a])
         at_b["active"].append(lev.active[slot_b])
-        if lev.blocked is not None:
-            blocked_a.append(lev.blocked[jnp.maximum(light, 0), slot_a])
+        if lev.blocked is not None:  # a's shadow ray meets an object that blocks or tints it
+            shadowed = lev.blocked[jnp.maximum(light, 0), slot_a]
+            if lev.crossed is not None:
+                crossed = lev.crossed[jnp.maximum(light, 0), slot_a] >= 0
+                shadowed = shadowed | jnp.any(crossed, axis=-1)
+            blocked_a.append(shadowed)
     pick = lambda xs: jnp.take_along_axis(jnp.stack(xs, 1), level[:, None], axis=1)[:, 0]
     stack = lambda xs: jnp.stack(xs, axis=1)
     return Crossings(

@@ -271,6 +271,26 @@ def test_frustum_outlines_and_rims_have_boundary_terms(x64, kind):
     assert abs(float(plain) - edges.fd) > 0.2 * abs(edges.fd)
 
 
+@pytest.mark.slow  # ~90 s
+def test_the_shadow_of_a_see_through_pane_moves_with_the_light(x64):
+    """A pane that lets 60% of the light through shadows the floor: the shadow's outline, where
+    shadow rays start or stop crossing the pane, moves with the light. Both sides of it count:
+    the lattice segments that leave the shadow and those that enter it (the pane is out of view,
+    so the shadow is the only edge)."""
+    floor = rt.Square(rt.Material(diffuse=0.7), rt.scale(6.0))
+    place = rt.translate(1.5, 0.0, 1.0) @ rt.rotate((0, 0, 1), 0.4) @ rt.scale(0.5)
+    pane = rt.Square(rt.Material(transmissive=0.6), place)
+    camera = rt.Camera((0, 0, DIST), look_at=(0, 0, 0), width=N, height=N, fov=FOV)
+    light = rt.PointLight((3.0, 0.2, 2.5), 1.0)
+    scene = rt.Scene(camera, (floor, pane), (light,), ambient=0.0)
+    loss = lambda image: jnp.sum(image * RAMP)
+    checks = rt.check_gradients(
+        scene, lambda s: (s.lights[0].position,), loss=loss, gradients=EDGES, spp=16, depth=1
+    )
+    for check in checks:
+        assert check.passed and not check.step_dependent, str(check)
+
+
 @pytest.mark.slow  # ~60 s
 def test_a_mesh_outline_through_its_bvh(x64):
     """An emissive icosphere (320 triangles: searched through the BVH) moved sideways: the
