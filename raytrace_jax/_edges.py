@@ -501,30 +501,55 @@ class Lattice(NamedTuple):
     refined: Array
 
 
-def find_edges(scene, options, edges: EdgeGradients) -> list[Edges]:
+class Ends(NamedTuple):
+    """The segments of a round's crossings (C,): the image points of their first and far ends
+    `a`, `b` (C, 2), and the far end's lattice `spacing` (C,), `owner` (C,) and signatures
+    `nodes` (a lattice of C points), which every later round keeps."""
+
+    a: Array
+    b: Array
+    spacing: Array
+    owner: Array
+    nodes: list[Node]
+
+
+def find_edges(scene, options, edges: EdgeGradients) -> Edges:
     """Steps 1-4 of the module docstring on `scene` (taken without gradient): the search side
     of the term, as `_search.search` is of the image. Each of `edges.rounds` after the first
-    looks for further edges between each crossing found and its segment's far end."""
+    looks for further edges between each crossing found and its segment's far end. The rounds
+    are one `lax.scan` body: the `Edges`' leaves are stacked, (rounds, C, ...)."""
     scene = jax.lax.stop_gradient(scene)
     cam = scene.camera
     world = world_of(scene, options.features, options.threshold, options.accelerate)
+    B, C = _branches(world), crossing_slots(cam, edges)
 
     def signatures(xy):
         o, d = camera_rays(cam, xy)
         return _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
 
     lat, seg_a, seg_b = _lattice(world, cam, edges, signatures)
-    capacity = crossing_slots(cam, edges)
-    along = functools.partial(_on_segments, world, cam, edges, options.depth, capacity)
-    found, beyond, b = along(lat, seg_a, seg_b)
-    rounds = [found]
-    for _ in range(edges.rounds - 1):
-        n = lat.xy.shape[0]
-        nodes = _join(lat.nodes, signatures(beyond), n, capacity)
-        lat = lat._replace(xy=jnp.concatenate([lat.xy, beyond]), nodes=nodes)
-        found, beyond, b = along(lat, n + jnp.arange(capacity), b)
-        rounds.append(found)
-    return rounds
+    cr = _crossings(lat.nodes, seg_a, seg_b, B, C)
+    n = lat.xy.shape[0]
+    ends = Ends(
+        lat.xy[cr.a], lat.xy[cr.b], lat.spacing[cr.b], lat.owner[cr.b], _take(lat.nodes, cr.b, n)
+    )
+
+    def further(beyond, ends):
+        """The crossings of the segments from just beyond each crossing to its far end."""
+        nodes = _join(signatures(beyond), ends.nodes, C, C)
+        cr = _crossings(nodes, jnp.arange(C), C + jnp.arange(C), B, C)
+        far = cr.b - C  # its far end's index in `ends`
+        nodes = _take(ends.nodes, far, C)
+        return cr, Ends(beyond[cr.a], ends.b[far], ends.spacing[far], ends.owner[far], nodes)
+
+    def one_round(carry, r):
+        found, beyond = _on_segments(world, cam, edges, options.depth, lat.refined, *carry)
+        if edges.rounds > 1:  # a cond: the last round skips it
+            next_round = lambda: further(beyond, carry[1])
+            carry = jax.lax.cond(r + 1 < edges.rounds, next_round, lambda: carry)
+        return carry, found
+
+    return jax.lax.scan(one_round, (cr, ends), jnp.arange(edges.rounds))[1]
 
 
 def _lattice(world: World, cam, edges: EdgeGradients, signatures) -> tuple[Lattice, Array, Array]:
@@ -581,16 +606,14 @@ def _crowded(world: World, cam, nodes, grid: np.ndarray, seg_a, seg_b, count: in
     return jax.lax.top_k(crossed, count)[1].astype(jnp.int32)
 
 
-def _on_segments(world, cam, edges, depth, capacity, lat: Lattice, seg_a, seg_b):
-    """The first crossing of each segment (seg_a[i], seg_b[i]) of the lattice `lat`, as
-    `Edges`; and for a further round, the point just beyond each crossing (its segment's far
-    end where there is none) and that far end's index."""
-    nodes, xy = lat.nodes, lat.xy
-    levels = len(nodes)
-    cr = _crossings(nodes, seg_a, seg_b, _branches(world), capacity)
-    xa, xb = xy[cr.a], xy[cr.b]
+def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
+    """The crossings `cr` of the segments `ends` resolved into `Edges`, and for a further
+    round, the point just beyond each crossing (its segment's far end where there is none);
+    `refined` (H W,) marks the pixels where only refined lattices' crossings count."""
+    levels, capacity = len(ends.nodes), cr.valid.shape[0]
+    xa, xb = ends.a, ends.b
     blocker = None
-    if world.lights is not None and nodes[0].level.blocked is not None:
+    if world.lights is not None and ends.nodes[0].level.blocked is not None:
         blocked_end = jnp.where(cr.blocked_a[:, None], xa, xb)
         blocker = _blockers(world, cam, blocked_end, cr, levels)
     twice = jax.tree.map(lambda x: jnp.concatenate([x, x]) if x.ndim else x, cr)  # a, b at once
@@ -614,40 +637,45 @@ def _on_segments(world, cam, edges, depth, capacity, lat: Lattice, seg_a, seg_b)
     inside = (x[:, 0] >= 0) & (x[:, 0] < cam.width) & (x[:, 1] >= 0) & (x[:, 1] < cam.height)
     col = jnp.clip(jnp.floor(x[:, 0]), 0, cam.width - 1).astype(jnp.int32)
     row = jnp.clip(cam.height - 1 - jnp.floor(x[:, 1]), 0, cam.height - 1).astype(jnp.int32)
-    pixel, owner = row * cam.width + col, lat.owner[cr.b]
-    mine = jnp.where(owner < 0, ~lat.refined[pixel], pixel == owner)  # each pixel one lattice
+    pixel = row * cam.width + col
+    mine = jnp.where(ends.owner < 0, ~refined[pixel], pixel == ends.owner)  # one lattice a pixel
     counted = valid & inside & mine & (length > 0) & jnp.isfinite(length)
-    weight = lat.spacing[cr.b][:, None] * jump / jnp.where(counted, length, 1.0)[:, None]
+    weight = ends.spacing[:, None] * jump / jnp.where(counted, length, 1.0)[:, None]
     weight = jnp.where(counted[:, None], weight, 0.0)
     beyond = jnp.where(valid[:, None], sides[1], xb)  # no crossing: the far end, alike to itself
-    return Edges(h, x, weight, pixel, cr.count), beyond, cr.b
+    return Edges(h, x, weight, pixel, cr.count), beyond
+
+
+def _pointwise(f, *lattices: list[Node]) -> list[Node]:
+    """`f(*arrays, axis)` on every array of signatures in the layout of `_nodes`: its points run
+    along `axis` (0; 1 for the per-light ones, (lights, ...)), in blocks of one per tree slot."""
+    along = lambda *xs: f(*xs, axis=0 if xs[0].ndim == 1 else 1)
+    return [jax.tree.map(along, *nodes) for nodes in zip(*lattices)]
 
 
 def _join(nodes: list[Node], more: list[Node], n: int, c: int) -> list[Node]:
-    """The signatures of n points then c more, level by level, in the layout of `_nodes`."""
+    """The signatures of n points then c more."""
 
-    def join(x, y, axis=0):
+    def join(x, y, axis):
         m = x.shape[axis] // n
         x = x.reshape(*x.shape[:axis], m, n, *x.shape[axis + 1 :])
         y = y.reshape(*y.shape[:axis], m, c, *y.shape[axis + 1 :])
         z = jnp.concatenate([x, y], axis=axis + 1)
         return z.reshape(*z.shape[:axis], m * (n + c), *z.shape[axis + 2 :])
 
-    joined = []
-    for a, b in zip(nodes, more):
-        la, lb = a.level, b.level
-        per_light = lambda x, y: None if x is None else join(x, y, axis=1)
-        level = Level(
-            join(la.active, lb.active),
-            join(la.hit, lb.hit),
-            join(la.group, lb.group),
-            join(la.item, lb.item),
-            per_light(la.blocked, lb.blocked),
-            per_light(la.crossed, lb.crossed),
-            None,
-        )
-        joined.append(Node(level, join(a.object, b.object), join(a.face, b.face)))
-    return joined
+    return _pointwise(join, nodes, more)
+
+
+def _take(nodes: list[Node], index: Array, n: int) -> list[Node]:
+    """The signatures of the points `index` (c,) of a lattice of n."""
+
+    def take(x, axis):
+        m = x.shape[axis] // n
+        x = x.reshape(*x.shape[:axis], m, n, *x.shape[axis + 1 :])
+        y = jnp.take(x, index, axis=axis + 1)
+        return y.reshape(*y.shape[:axis], m * index.shape[0], *y.shape[axis + 2 :])
+
+    return _pointwise(take, nodes)
 
 
 OVERFLOW = (
@@ -666,12 +694,13 @@ def edge_term(scene, options, edges: EdgeGradients, strict: bool = False):
     live = world_of(scene, options.features, options.threshold, False)
     cam = scene.camera
     image = jnp.zeros((cam.height * cam.width, 3), live.eps.dtype)
-    rounds = find_edges(scene, options, edges)
-    count = functools.reduce(jnp.maximum, [found.count for found in rounds])
-    for found in rounds:
-        weight = found.weight
-        if strict:
-            weight = eqx.error_if(weight, count > crossing_slots(cam, edges), OVERFLOW)
-        h = found.h(live, cam, found.x)
-        image = image.at[found.pixel].add(weight * (h - jax.lax.stop_gradient(h))[:, None])
+    found = find_edges(scene, options, edges)
+    count = jnp.max(found.count)
+    # the rounds' crossings as one batch (R C, ...): one rebuild of their chains
+    found = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), found)
+    weight = found.weight
+    if strict:
+        weight = eqx.error_if(weight, count > crossing_slots(cam, edges), OVERFLOW)
+    h = found.h(live, cam, found.x)
+    image = image.at[found.pixel].add(weight * (h - jax.lax.stop_gradient(h))[:, None])
     return image.reshape(cam.height, cam.width, 3), count
