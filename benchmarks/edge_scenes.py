@@ -60,9 +60,8 @@ def mover(glass_object: int, moved_object: int, axis: int = 0):
         scene = _add(scene, lambda s: s.objects[glass_object].material.index, h[0])
         place = lambda s: s.objects[moved_object].transform
         scene = eqx.tree_at(place, scene, place(scene).at[axis, 3].add(h[1]))
-        light = scene.lights[0]
-        field = "position" if hasattr(light, "position") else "direction"
-        at = lambda s: getattr(s.lights[0], field)
+        point = isinstance(scene.lights[0], rt.PointLight)  # else directional
+        at = lambda s: s.lights[0].position if point else s.lights[0].direction
         scene = eqx.tree_at(at, scene, at(scene).at[0].add(h[2]))
         return _add(scene, lambda s: s.camera.fov, h[3])
 

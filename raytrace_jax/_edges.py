@@ -221,11 +221,12 @@ def _first_differences(nodes: list[Node], seg_a, seg_b, branches: int):
     return masks, meta
 
 
-def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int) -> Crossings:
-    """The first differing nodes of every lattice segment, compacted into `capacity` slots."""
+def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int, differences=None):
+    """The first differing nodes of every lattice segment, compacted into `capacity` slots
+    (`Crossings`); `differences`: the segments' `_first_differences`, where known."""
     n = nodes[0].level.active.shape[0]
     S = seg_a.shape[0]
-    masks, meta = _first_differences(nodes, seg_a, seg_b, branches)
+    masks, meta = differences or _first_differences(nodes, seg_a, seg_b, branches)
     sizes = np.array([x.size for x in masks])
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     flat = jnp.concatenate([x.ravel() for x in masks])
@@ -527,8 +528,8 @@ def find_edges(scene, options, edges: EdgeGradients) -> Edges:
         o, d = camera_rays(cam, xy)
         return _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
 
-    lat, seg_a, seg_b = _lattice(world, cam, edges, signatures)
-    cr = _crossings(lat.nodes, seg_a, seg_b, B, C)
+    lat, seg_a, seg_b, differences = _lattice(world, cam, edges, signatures)
+    cr = _crossings(lat.nodes, seg_a, seg_b, B, C, differences)
     n = lat.xy.shape[0]
     ends = Ends(
         lat.xy[cr.a], lat.xy[cr.b], lat.spacing[cr.b], lat.owner[cr.b], _take(lat.nodes, cr.b, n)
@@ -552,10 +553,11 @@ def find_edges(scene, options, edges: EdgeGradients) -> Edges:
     return jax.lax.scan(one_round, (cr, ends), jnp.arange(edges.rounds))[1]
 
 
-def _lattice(world: World, cam, edges: EdgeGradients, signatures) -> tuple[Lattice, Array, Array]:
+def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     """The lattice of `edges.spp` points per pixel, joined by one of `edges.refine` points per
     pixel in each crowded pixel (`_crowded`), with its border of one point in the neighbours so
-    that its segments cover the whole pixel; and the segments (a, b) of both."""
+    that its segments cover the whole pixel; the segments (a, b) of both; and their
+    `_first_differences`."""
     k, m = math.isqrt(edges.spp), math.isqrt(edges.refine)
     grid, (rows, cols) = _grid(cam, k)
     seg_a, seg_b = _segments(rows, cols)
@@ -563,25 +565,39 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures) -> tuple[Latti
     nodes = signatures(xy)
     n, n_pixels, count = xy.shape[0], cam.width * cam.height, refined_pixels(cam, edges)
     spacing, owner = jnp.full(n, 1.0 / k, xy.dtype), jnp.full(n, -1, jnp.int32)
+    B = _branches(world)
+    masks, meta = _first_differences(nodes, jnp.asarray(seg_a), jnp.asarray(seg_b), B)
     if not count:
         lat = Lattice(xy, nodes, spacing, owner, jnp.zeros(n_pixels, bool))
-        return lat, jnp.asarray(seg_a), jnp.asarray(seg_b)
-    pixels = _crowded(world, cam, nodes, grid, seg_a, seg_b, count)
+        return lat, jnp.asarray(seg_a), jnp.asarray(seg_b), (masks, meta)
+    pixels = _crowded(cam, masks, grid, seg_a, seg_b, count)
     local, side = _pixel_grid(m), m + 2
     corner = jnp.stack([pixels % cam.width, cam.height - 1 - pixels // cam.width], -1)
     fine = (corner[:, None, :].astype(xy.dtype) + jnp.asarray(local, xy.dtype)).reshape(-1, 2)
     sub_a, sub_b = _segments(side, side)
-    start = n + side * side * np.arange(count)[:, None]
+    start = side * side * np.arange(count)[:, None]  # in the fine points
+    fine_a, fine_b = (start + sub_a).ravel(), (start + sub_b).ravel()
+    more = signatures(fine)
+    fine_masks = _first_differences(more, jnp.asarray(fine_a), jnp.asarray(fine_b), B)[0]
     lat = Lattice(
         jnp.concatenate([xy, fine]),
-        _join(nodes, signatures(fine), n, fine.shape[0]),
+        _join(nodes, more, n, fine.shape[0]),
         jnp.concatenate([spacing, jnp.full(fine.shape[0], 1.0 / m, xy.dtype)]),
         jnp.concatenate([owner, jnp.repeat(pixels, side * side)]),
         jnp.zeros(n_pixels, bool).at[pixels].set(True),
     )
-    seg_a = np.concatenate([seg_a, (start + sub_a).ravel()])
-    seg_b = np.concatenate([seg_b, (start + sub_b).ravel()])
-    return lat, jnp.asarray(seg_a), jnp.asarray(seg_b)
+    seg_a, seg_b = np.concatenate([seg_a, n + fine_a]), np.concatenate([seg_b, n + fine_b])
+    masks = [jnp.concatenate(pair, axis=1) for pair in zip(masks, fine_masks)]
+    return lat, jnp.asarray(seg_a), jnp.asarray(seg_b), (masks, meta)
+
+
+def _pixel_of(cam, x: Array) -> tuple[Array, Array]:
+    """The pixel (n,) of image points x (n, 2) (row-major, row 0 at the top; clipped into the
+    image), and whether x lies in the image (n,)."""
+    inside = (x[:, 0] >= 0) & (x[:, 0] < cam.width) & (x[:, 1] >= 0) & (x[:, 1] < cam.height)
+    col = jnp.clip(jnp.floor(x[:, 0]), 0, cam.width - 1).astype(jnp.int32)
+    row = jnp.clip(cam.height - 1 - jnp.floor(x[:, 1]), 0, cam.height - 1).astype(jnp.int32)
+    return row * cam.width + col, inside
 
 
 def _pixel_grid(m: int) -> np.ndarray:
@@ -592,16 +608,13 @@ def _pixel_grid(m: int) -> np.ndarray:
     return np.stack([gx.ravel(), gy.ravel()], axis=-1)
 
 
-def _crowded(world: World, cam, nodes, grid: np.ndarray, seg_a, seg_b, count: int) -> Array:
+def _crowded(cam, masks: list[Array], grid: np.ndarray, seg_a, seg_b, count: int) -> Array:
     """The `count` pixels (count,) (row-major indices, row 0 at the top) that the most segments
-    whose signatures differ cross: each counts for the pixel of its midpoint."""
-    masks, _ = _first_differences(nodes, jnp.asarray(seg_a), jnp.asarray(seg_b), _branches(world))
+    whose signatures differ (`masks` of `_first_differences`) cross: each counts for the pixel
+    of its midpoint."""
     differs = functools.reduce(jnp.logical_or, [mask.any(axis=0) for mask in masks])
-    mid = 0.5 * (grid[seg_a] + grid[seg_b])
-    col = np.floor(mid[:, 0]).astype(np.int64)
-    row = cam.height - 1 - np.floor(mid[:, 1]).astype(np.int64)
-    inside = (col >= 0) & (col < cam.width) & (row >= 0) & (row < cam.height)
-    pixel = np.where(inside, row * cam.width + col, cam.width * cam.height)  # outside: dropped
+    pixel, inside = _pixel_of(cam, jnp.asarray(0.5 * (grid[seg_a] + grid[seg_b])))
+    pixel = jnp.where(inside, pixel, cam.width * cam.height)  # outside: dropped
     crossed = jnp.zeros(cam.width * cam.height).at[pixel].add(differs, mode="drop")
     return jax.lax.top_k(crossed, count)[1].astype(jnp.int32)
 
@@ -634,10 +647,7 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     tangent = lambda e: jnp.broadcast_to(e, x.shape)
     slope = lambda e: jax.jvp(lambda x: h(world, cam, x), (x,), (tangent(e),))[1]
     length = jnp.sum(jnp.abs(jax.vmap(slope)(jnp.eye(2, dtype=x.dtype))), axis=0)  # |h_x| + |h_y|
-    inside = (x[:, 0] >= 0) & (x[:, 0] < cam.width) & (x[:, 1] >= 0) & (x[:, 1] < cam.height)
-    col = jnp.clip(jnp.floor(x[:, 0]), 0, cam.width - 1).astype(jnp.int32)
-    row = jnp.clip(cam.height - 1 - jnp.floor(x[:, 1]), 0, cam.height - 1).astype(jnp.int32)
-    pixel = row * cam.width + col
+    pixel, inside = _pixel_of(cam, x)
     mine = jnp.where(ends.owner < 0, ~refined[pixel], pixel == ends.owner)  # one lattice a pixel
     counted = valid & inside & mine & (length > 0) & jnp.isfinite(length)
     weight = ends.spacing[:, None] * jump / jnp.where(counted, length, 1.0)[:, None]
