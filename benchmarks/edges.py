@@ -74,7 +74,7 @@ def main(size, settings, out):
             )(x)
             g, first, median = first_and_median(fn)
             label = f"edges {edges.spp}" + (
-                f", {edges.refine} in {edges.crowded:.3g} of pixels"
+                f", {edges.refine} in {edges.crowded:.3g} (w + h) pixels"
                 if edges.refine > edges.spp
                 else ""
             )

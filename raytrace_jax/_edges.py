@@ -62,7 +62,9 @@ class EdgeGradients(NamedTuple):
     - `refine`: lattice points per pixel (a perfect square) in the pixels where crossings
       crowd, found on the first lattice: a refracting rim compresses the edges seen through
       it below any uniform spacing (docs/edges.md). At most `spp`: no refinement.
-    - `crowded`: the fraction of the pixels refined, those with the most crossing segments.
+    - `crowded`: how many pixels are refined, per pixel of the image's width + height (the
+      edges' length grows with the image's side, not its area): those with the most crossing
+      segments. The default, 1, refines 32 pixels at 16x16 (1/8 of them), 128 at 64x64.
     """
 
     spp: int = 16
@@ -70,7 +72,7 @@ class EdgeGradients(NamedTuple):
     iterations: int = 12
     rounds: int = 2
     refine: int = 1024
-    crowded: float = 0.125
+    crowded: float = 1.0
 
 
 def _grid(camera, k: int) -> tuple[np.ndarray, tuple[int, int]]:
@@ -87,7 +89,7 @@ def refined_pixels(camera, edges: EdgeGradients) -> int:
     if edges.refine <= edges.spp or edges.crowded <= 0:
         return 0
     n = camera.width * camera.height
-    return min(n, max(1, math.ceil(edges.crowded * n)))
+    return min(n, max(1, math.ceil(edges.crowded * (camera.width + camera.height))))
 
 
 def crossing_slots(camera, edges: EdgeGradients) -> int:

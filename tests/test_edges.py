@@ -176,7 +176,7 @@ def test_the_image_is_the_plain_image():
         (rt.EdgeGradients(iterations=0), "iterations must be an integer >= 1"),
         (rt.EdgeGradients(rounds=0), "rounds must be an integer >= 1"),
         (rt.EdgeGradients(refine=8), "refine must be a perfect square"),
-        (rt.EdgeGradients(crowded=1.5), "crowded must be in"),
+        (rt.EdgeGradients(crowded=-0.5), "crowded must be >= 0"),
     ],
 )
 def test_bad_gradients_options_are_refused(gradients, message):
@@ -197,9 +197,9 @@ def test_refined_pixels_take_the_finer_lattice_and_only_those(x64):
     lattice's values, and they are pixels the square's outline crosses."""
     coarse = _per_pixel(rt.EdgeGradients(spp=4, refine=1))
     fine = _per_pixel(rt.EdgeGradients(spp=16, refine=1))
-    everywhere = _per_pixel(rt.EdgeGradients(spp=4, refine=16, crowded=1.0))
+    everywhere = _per_pixel(rt.EdgeGradients(spp=4, refine=16, crowded=N / 2))  # N^2 pixels
     np.testing.assert_allclose(everywhere, fine, rtol=1e-9, atol=1e-12)
-    few = _per_pixel(rt.EdgeGradients(spp=4, refine=16, crowded=8 / N**2))
+    few = _per_pixel(rt.EdgeGradients(spp=4, refine=16, crowded=8 / (2 * N)))  # 8 pixels
     changed = ~np.isclose(few, coarse, rtol=1e-9, atol=1e-12)
     assert 0 < changed.sum() <= 8
     np.testing.assert_allclose(few[changed], fine[changed], rtol=1e-9, atol=1e-12)
