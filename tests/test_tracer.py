@@ -216,6 +216,24 @@ def test_program_size_does_not_grow_with_depth():
     assert np.all(np.diff(dense) > 0.8 * dense[0]), dense
 
 
+def test_a_scene_built_inside_jit_prunes_as_outside():
+    """`jax.jit(lambda kd: render(build(kd)))`: the values given as numbers stay known inside
+    the jitted function, so the program has no branch that they rule out (jnp staged them as
+    tracers: every object might reflect and transmit, 3x the edge-aware gradient's time)."""
+
+    def build(kd, kt=0.0):
+        ball = rt.Sphere(rt.Material(diffuse=kd, transmissive=kt), center=(0, 0, 0), radius=1)
+        floor = rt.Square(rt.Material(diffuse=0.5), rt.translate(0, -1, 0))
+        cam = rt.Camera((0, 0, 5), width=4, height=4)
+        return rt.Scene(cam, (ball, floor), (rt.PointLight((2, 3, 4), 1.0),))
+
+    scopes = lambda f, x: jaxpr_scopes(jax.make_jaxpr(f)(x).jaxpr)
+    names = scopes(lambda kd: rt.render(build(kd), depth=3, capacity=1.0), 0.5)
+    assert "Sphere" in names and not names & {"reflection", "refraction"}
+    names = scopes(lambda kt: rt.render(build(0.5, kt), depth=3, capacity=1.0), 0.0)
+    assert "refraction" in names and "reflection" not in names  # k_t traced: kept
+
+
 @pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_dense_and_compacted_trees_agree(x64):
     from showcase import showcase_scene
