@@ -9,6 +9,7 @@ included, and apart: the first step), the parameter error (max |fitted - true|) 
 where it first fell below 1e-3.
 
     python benchmarks/fits.py [--size 32] [--out docs/fits.png] [--solvers dogleg ...]
+        [--modes plain auto edges]
 """
 
 import argparse
@@ -103,6 +104,10 @@ def main():
     parser.add_argument("--max-steps", type=int, default=100)
     parser.add_argument("--out", default="docs/fits.png")
     parser.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=list(SOLVERS))
+    parser.add_argument(
+        "--modes", nargs="+", default=["plain", "auto"], choices=["plain", "auto", "edges"],
+        help="gradient modes of the glass problem (the mirrors, all shading: plain only)",
+    )  # fmt: skip
     args = parser.parse_args()
     print(f"{platform.processor() or platform.machine()}, {args.size}x{args.size}, float32")
     print(
@@ -111,7 +116,7 @@ def main():
     print("|---|---|---|---|---|---|---|---|")
     rows = []
     for name, (true_scene, start, where, truth, depth) in problems(args.size).items():
-        modes = ("plain", "auto") if name == "glass" else ("plain",)
+        modes = args.modes if name == "glass" else ("plain",)
         for solver in args.solvers:
             for mode in modes:
                 try:
