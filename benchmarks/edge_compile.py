@@ -29,6 +29,7 @@ import jax.numpy as jnp, numpy as np
 import raytrace_jax as rt
 sys.path.insert(0, sys.argv[3])
 from edges import glass, setting
+from _timing import first_and_median
 size, edges = int(sys.argv[1]), setting(sys.argv[2])
 ramp = jnp.asarray(np.broadcast_to((np.arange(size) / size)[None, :, None], (size, size, 3)))
 p0 = jnp.asarray([0.1, 1.5])
@@ -40,13 +41,9 @@ lowered = jax.jit(jax.grad(loss)).lower(jnp.asarray(1.5))
 t1 = time.perf_counter()
 compiled = lowered.compile()
 t2 = time.perf_counter()
-runs = []
-for _ in range(4):
-    t = time.perf_counter()
-    value = float(compiled(jnp.asarray(1.5)))
-    runs.append(time.perf_counter() - t)
+value, _, run = first_and_median(lambda: compiled(jnp.asarray(1.5)))
 ops = sum(line.strip().startswith("%") for line in lowered.as_text().splitlines())
-out = dict(trace=t1 - t0, compile=t2 - t1, run=float(np.median(runs[1:])), ops=ops, value=value)
+out = dict(trace=t1 - t0, compile=t2 - t1, run=run, ops=ops, value=float(value))
 print(json.dumps(out))
 """
 

@@ -9,7 +9,6 @@ A setting is benchmarks/edges.py's `spp[,refine[,crowded]]`.
 """
 
 import argparse
-import time
 
 import jax
 
@@ -17,6 +16,7 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from _timing import first_and_median  # noqa: E402
 from edges import glass, setting  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
@@ -43,15 +43,12 @@ def main(size: int, fd_spp: int, settings: list[str]):
     for text in settings:
         edges = setting(text)
         grad = jax.grad(lambda v, edges=edges: loss(v, gradients=edges))
-        seconds, value = [], None
-        for _ in range(2):
-            t = time.perf_counter()
-            value = float(grad(jnp.asarray(1.5)))
-            seconds.append(time.perf_counter() - t)
+        value, first, second = first_and_median(lambda grad=grad: grad(jnp.asarray(1.5)), 1)
+        value = float(value)
         pixels = refined_pixels(scene(1.5).camera, edges)
         print(
             f"| {text} | {pixels} | {value:.5g} | {100 * (value / truth - 1):+.1f}% "
-            f"| {seconds[0]:.1f} | {seconds[1]:.2f} |",
+            f"| {first:.1f} | {second:.2f} |",
             flush=True,
         )
 

@@ -223,12 +223,12 @@ def _first_differences(nodes: list[Node], seg_a, seg_b, branches: int):
     return masks, meta
 
 
-def _crossings(nodes: list[Node], seg_a, seg_b, branches: int, capacity: int, differences=None):
-    """The first differing nodes of every lattice segment, compacted into `capacity` slots
-    (`Crossings`); `differences`: the segments' `_first_differences`, where known."""
+def _crossings(nodes: list[Node], seg_a, seg_b, differences, branches: int, capacity: int):
+    """The first differing nodes of every lattice segment (their `_first_differences`),
+    compacted into `capacity` slots."""
     n = nodes[0].level.active.shape[0]
     S = seg_a.shape[0]
-    masks, meta = differences or _first_differences(nodes, seg_a, seg_b, branches)
+    masks, meta = differences
     sizes = np.array([x.size for x in masks])
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     flat = jnp.concatenate([x.ravel() for x in masks])
@@ -531,7 +531,7 @@ def find_edges(scene, options, edges: EdgeGradients) -> Edges:
         return _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
 
     lat, seg_a, seg_b, differences = _lattice(world, cam, edges, signatures)
-    cr = _crossings(lat.nodes, seg_a, seg_b, B, C, differences)
+    cr = _crossings(lat.nodes, seg_a, seg_b, differences, B, C)
     n = lat.xy.shape[0]
     ends = Ends(
         lat.xy[cr.a], lat.xy[cr.b], lat.spacing[cr.b], lat.owner[cr.b], _take(lat.nodes, cr.b, n)
@@ -540,7 +540,8 @@ def find_edges(scene, options, edges: EdgeGradients) -> Edges:
     def further(beyond, ends):
         """The crossings of the segments from just beyond each crossing to its far end."""
         nodes = _join(signatures(beyond), ends.nodes, C, C)
-        cr = _crossings(nodes, jnp.arange(C), C + jnp.arange(C), B, C)
+        a, b = jnp.arange(C), C + jnp.arange(C)
+        cr = _crossings(nodes, a, b, _first_differences(nodes, a, b, B), B, C)
         far = cr.b - C  # its far end's index in `ends`
         nodes = _take(ends.nodes, far, C)
         return cr, Ends(beyond[cr.a], ends.b[far], ends.spacing[far], ends.owner[far], nodes)
@@ -658,36 +659,31 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     return Edges(h, x, weight, pixel, cr.count), beyond
 
 
-def _pointwise(f, *lattices: list[Node]) -> list[Node]:
-    """`f(*arrays, axis)` on every array of signatures in the layout of `_nodes`: its points run
-    along `axis` (0; 1 for the per-light ones, (lights, ...)), in blocks of one per tree slot."""
-    along = lambda *xs: f(*xs, axis=0 if xs[0].ndim == 1 else 1)
+def _pointwise(f, lattices: tuple, sizes: tuple[int, ...]) -> list[Node]:
+    """`f(*arrays, axis)` on every array of signatures of `lattices` (of `sizes` points each,
+    in the layout of `_nodes`), each seen as (..., tree slots, points, ...) with its points along
+    `axis` (1; 2 for the per-light arrays, (lights, ...)); f's result is flattened back."""
+
+    def along(*xs):
+        axis = 0 if xs[0].ndim == 1 else 1
+        blocks = [
+            x.reshape(*x.shape[:axis], x.shape[axis] // n, n, *x.shape[axis + 1 :])
+            for x, n in zip(xs, sizes)
+        ]
+        y = f(*blocks, axis=axis + 1)
+        return y.reshape(*y.shape[:axis], -1, *y.shape[axis + 2 :])
+
     return [jax.tree.map(along, *nodes) for nodes in zip(*lattices)]
 
 
 def _join(nodes: list[Node], more: list[Node], n: int, c: int) -> list[Node]:
     """The signatures of n points then c more."""
-
-    def join(x, y, axis):
-        m = x.shape[axis] // n
-        x = x.reshape(*x.shape[:axis], m, n, *x.shape[axis + 1 :])
-        y = y.reshape(*y.shape[:axis], m, c, *y.shape[axis + 1 :])
-        z = jnp.concatenate([x, y], axis=axis + 1)
-        return z.reshape(*z.shape[:axis], m * (n + c), *z.shape[axis + 2 :])
-
-    return _pointwise(join, nodes, more)
+    return _pointwise(lambda x, y, axis: jnp.concatenate([x, y], axis), (nodes, more), (n, c))
 
 
 def _take(nodes: list[Node], index: Array, n: int) -> list[Node]:
     """The signatures of the points `index` (c,) of a lattice of n."""
-
-    def take(x, axis):
-        m = x.shape[axis] // n
-        x = x.reshape(*x.shape[:axis], m, n, *x.shape[axis + 1 :])
-        y = jnp.take(x, index, axis=axis + 1)
-        return y.reshape(*y.shape[:axis], m * index.shape[0], *y.shape[axis + 2 :])
-
-    return _pointwise(take, nodes)
+    return _pointwise(lambda x, axis: jnp.take(x, index, axis=axis), (nodes,), (n,))
 
 
 OVERFLOW = (

@@ -391,7 +391,9 @@ def _edge_settings(gradients) -> EdgeGradients | None:
     if not gradients.capacity > 0:
         raise ValueError(f"EdgeGradients.capacity must be > 0, got {gradients.capacity!r}")
     if not 0 <= gradients.crowded < math.inf:
-        raise ValueError(f"EdgeGradients.crowded must be >= 0, got {gradients.crowded!r}")
+        raise ValueError(
+            f"EdgeGradients.crowded must be finite and >= 0, got {gradients.crowded!r}"
+        )
     for name in ("iterations", "rounds"):
         value = getattr(gradients, name)
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -3,6 +3,7 @@
 Values that are JAX tracers (inside `jit`, `grad`, `vmap`) cannot be inspected and are let through.
 """
 
+import contextlib
 import dataclasses
 import functools
 import math
@@ -21,20 +22,18 @@ def float_array(x, shape: tuple[int, ...] | None = None) -> jax.Array:
     """`x` as an array of JAX's default float dtype, broadcast to `shape` if given. Values too
     large for the dtype become inf (and are then refused by `check_finite`), without a warning."""
     dtype = jnp.result_type(float)
-    if isinstance(x, jax.core.Tracer):
-        a = jnp.asarray(x, dtype=dtype)
-        return a if shape is None else jnp.broadcast_to(a, shape)
-    # a value known now stays known inside jit (jnp would stage it as a tracer there): what a
-    # scene built inside a jitted function leaves out (a material that never reflects) is then
-    # pruned from its program, as outside (`Features.of`)
-    with jax.ensure_compile_time_eval():
-        if isinstance(x, jax.Array):
-            a = jnp.asarray(x, dtype=dtype)
-            return a if shape is None else jnp.broadcast_to(a, shape)
+    if not isinstance(x, jax.Array | jax.core.Tracer):
         with np.errstate(over="ignore"):
             x = np.asarray(x, dtype=dtype)
         # broadcast on the host: a NaN then reaches `check_finite` even under jax_debug_nans
-        return jnp.asarray(x if shape is None else np.broadcast_to(x, shape), dtype=dtype)
+        x = x if shape is None else np.broadcast_to(x, shape)
+    # a value known now stays known inside jit (jnp would stage it as a tracer there): what a
+    # scene built inside a jitted function leaves out (a material that never reflects) is then
+    # pruned from its program, as outside (`Features.of`)
+    traced = isinstance(x, jax.core.Tracer)
+    with contextlib.nullcontext() if traced else jax.ensure_compile_time_eval():
+        a = jnp.asarray(x, dtype=dtype)
+        return a if shape is None else jnp.broadcast_to(a, shape)
 
 
 def concrete(x) -> np.ndarray | None:

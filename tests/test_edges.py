@@ -176,7 +176,7 @@ def test_the_image_is_the_plain_image():
         (rt.EdgeGradients(iterations=0), "iterations must be an integer >= 1"),
         (rt.EdgeGradients(rounds=0), "rounds must be an integer >= 1"),
         (rt.EdgeGradients(refine=8), "refine must be a perfect square"),
-        (rt.EdgeGradients(crowded=-0.5), "crowded must be >= 0"),
+        (rt.EdgeGradients(crowded=-0.5), "crowded must be finite and >= 0"),
     ],
 )
 def test_bad_gradients_options_are_refused(gradients, message):
