@@ -260,6 +260,20 @@ def _box_entry(lo, hi, o, inv_d):
     return jnp.where((near <= far) & (far >= 0), near, INF)
 
 
+def _child_entries(box: Float[Array, "c 12"], o, inv_d) -> tuple[Array, Array]:
+    """The slab test of both children's boxes (rows: lo, hi of the first child, then of the
+    second) for rays (c, 3): entry distances (c,) and (c,), +inf on a miss. The minimum and
+    maximum over the axes are reductions, and a reduction ends an XLA fusion: the several
+    consumers of the entries (the order of the children, the pushes' masks, nodes and
+    distances) read them instead of each recomputing both slab tests (traversal 1.6x faster
+    than `_box_entry` per child, `benchmarks/bvh_throughput.py`)."""
+    t = (box.reshape(-1, 2, 2, 3) - o[:, None, None]) * inv_d[:, None, None]
+    near = jnp.max(jnp.minimum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1), axis=0)
+    far = jnp.min(jnp.maximum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1), axis=0)
+    entry = jnp.where((near <= far) & (far >= 0), near, INF)
+    return entry[:, 0], entry[:, 1]
+
+
 def bvh_closest(
     bvh: BVH, item_t, items, o: Array, d: Array, tmin, tmax=None, chunk: int = 16384
 ) -> tuple[Array, Array]:
@@ -321,12 +335,13 @@ def _wavefront(bvh, boxes, links, root, item_t, items, rays, tmin):
     top = c + jnp.sum(pending, dtype=jnp.int32)
     leaf_lanes = jnp.arange(bvh.leaf_size)
 
+    def top_pairs(stacks, top):  # the next pop, carried: no read of a stack before its update,
+        # so XLA updates the stacks in place instead of copying them every step
+        return tuple(jax.lax.dynamic_slice(s, (top - c,), (c,)) for s in stacks)
+
     def step(state):
-        stack_ray, stack_node, stack_t, top, best_t, best = state
+        stack_ray, stack_node, stack_t, top, best_t, best, (r, node, t_enter) = state
         k = jnp.clip(jnp.minimum(top - c, c + size - top), 1, c)  # pop k, push at most 2k
-        r = jax.lax.dynamic_slice(stack_ray, (top - c,), (c,))
-        node = jax.lax.dynamic_slice(stack_node, (top - c,), (c,))
-        t_enter = jax.lax.dynamic_slice(stack_t, (top - c,), (c,))
         top = top - k
         ray = rays[r]
         ro, rinv, rd = ray[:, 0:3], ray[:, 3:6], ray[:, 6:9]
@@ -351,24 +366,24 @@ def _wavefront(bvh, boxes, links, root, item_t, items, rays, tmin):
         best = best.at[jnp.where(won, r, c)].set(link[:, 2] + j, mode="drop")
 
         inner = valid & (count == 0)
-        box = boxes[node]
-        e_left = _box_entry(box[:, 0:3], box[:, 3:6], ro, rinv)
-        e_right = _box_entry(box[:, 6:9], box[:, 9:12], ro, rinv)
+        e_left, e_right = _child_entries(boxes[node], ro, rinv)
         limit = best_t[r]
         near_left = e_left <= e_right
         near = jnp.where(near_left, link[:, 0], link[:, 1])
         far_ = jnp.where(near_left, link[:, 1], link[:, 0])
         e_near = jnp.minimum(e_left, e_right)
         e_far = jnp.maximum(e_left, e_right)
-        # the farther child first, so the nearer one ends on top of the stack
-        push = jnp.stack([inner & (e_far < limit), inner & (e_near < limit)], 1).reshape(-1)
+        # every farther child below every nearer one, so each ray's nearer child is popped first
+        push = jnp.concatenate([inner & (e_far < limit), inner & (e_near < limit)])
         slot = jnp.where(push, top + jnp.cumsum(push, dtype=jnp.int32) - 1, c + size)
-        stack_ray = stack_ray.at[slot].set(jnp.repeat(r, 2), mode="drop")
-        stack_node = stack_node.at[slot].set(jnp.stack([far_, near], 1).reshape(-1), mode="drop")
-        stack_t = stack_t.at[slot].set(jnp.stack([e_far, e_near], 1).reshape(-1), mode="drop")
+        stack_ray = stack_ray.at[slot].set(jnp.concatenate([r, r]), mode="drop")
+        stack_node = stack_node.at[slot].set(jnp.concatenate([far_, near]), mode="drop")
+        stack_t = stack_t.at[slot].set(jnp.concatenate([e_far, e_near]), mode="drop")
         top = jnp.minimum(top + jnp.sum(push, dtype=jnp.int32), c + size)
-        return stack_ray, stack_node, stack_t, top, best_t, best
+        stacks = (stack_ray, stack_node, stack_t)
+        return *stacks, top, best_t, best, top_pairs(stacks, top)
 
-    state = (stack_ray, stack_node, stack_t, top, far, jnp.zeros(c, jnp.int32))
+    stacks = (stack_ray, stack_node, stack_t)
+    state = (*stacks, top, far, jnp.zeros(c, jnp.int32), top_pairs(stacks, top))
     state = jax.lax.while_loop(lambda s: s[3] > c, step, state)
     return state[4], state[5]
