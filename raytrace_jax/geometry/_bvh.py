@@ -266,10 +266,20 @@ def _child_entries(box: Float[Array, "c 12"], o, inv_d) -> tuple[Array, Array]:
     maximum over the axes are reductions, and a reduction ends an XLA fusion: the several
     consumers of the entries (the order of the children, the pushes' masks, nodes and
     distances) read them instead of each recomputing both slab tests (traversal 1.6x faster
-    than `_box_entry` per child, `benchmarks/bvh_throughput.py`)."""
+    than `_box_entry` per child, `benchmarks/bvh_throughput.py`). Near and far are one
+    reduction of two operands, which XLA:CPU emits itself; as two reductions it handed them to
+    YNNPACK, which took 27% of a traversal step."""
     t = (box.reshape(-1, 2, 2, 3) - o[:, None, None]) * inv_d[:, None, None]
-    near = jnp.max(jnp.minimum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1), axis=0)
-    far = jnp.min(jnp.maximum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1), axis=0)
+    slabs = (  # (axis, ray, child): each slab's entry and exit
+        jnp.minimum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1),
+        jnp.maximum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1),
+    )
+    near, far = jax.lax.reduce(
+        slabs,
+        (jnp.array(-INF, t.dtype), jnp.array(INF, t.dtype)),
+        lambda x, y: (jnp.maximum(x[0], y[0]), jnp.minimum(x[1], y[1])),
+        (0,),
+    )
     entry = jnp.where((near <= far) & (far >= 0), near, INF)
     return entry[:, 0], entry[:, 1]
 
