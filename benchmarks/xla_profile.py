@@ -1,0 +1,106 @@
+"""Where XLA:CPU spends a program's time: the thunks (fusions, scatters, copies) of steady calls,
+summed over the runtime's threads, from a `jax.profiler` trace.
+
+    python benchmarks/xla_profile.py bvh [--rays 65536] [--top 25]
+    python benchmarks/xla_profile.py render SCENE.ray [--width 512] [--depth 5] [--top 25]
+
+`bvh`: closest hits of `benchmarks/bvh_throughput.py`'s random rays on its 81,920-triangle
+icosphere. `render`: `rt.render` of a scene file. Prints thread-milliseconds per call, each
+thunk's share and how often it ran per call; names are those of the optimised HLO (print it
+with `jax.jit(f).lower(...).compile().as_text()` to see what a fusion computes). Stop 28 found
+the BVH traversal's recomputed slab tests and stack copies this way (docs/speed.md).
+"""
+
+import argparse
+import collections
+import sys
+import tempfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.profiler import ProfileData
+
+import raytrace_jax as rt
+
+CALLS = 3
+
+
+def bvh_call(rays: int):
+    """A jitted closest-hit cast and its arguments (see bvh_throughput.py)."""
+    import trimesh
+
+    from raytrace_jax._intersect import build_groups, intersect
+
+    ball = trimesh.creation.icosphere(subdivisions=6)
+    groups = build_groups((rt.TriangleMesh(ball.vertices, ball.faces),), (rt.TriangleMesh,), True)
+    rng = np.random.default_rng(0)
+    o = rng.normal(size=(rays, 3))
+    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
+    d = rng.normal(size=(rays, 3)) * 0.5 - o
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+
+    def nearest_t(o, d):
+        hit = intersect(groups, o, d, 0.0)
+        return jnp.where(hit.mask, hit.t, jnp.inf)
+
+    args = (jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32))
+    return jax.jit(nearest_t), args
+
+
+def render_call(path: str, width: int, depth: int):
+    scene = rt.load_scene(path, width=width)
+    return (lambda s: rt.render(s, depth=depth)), (scene,)
+
+
+def thunk_times(fn, args) -> tuple[collections.Counter, collections.Counter]:
+    """Nanoseconds and counts per thunk name over CALLS steady calls of fn(*args)."""
+    for _ in range(2):  # compile, and (render) the remembered buffer's second compile
+        jax.block_until_ready(fn(*args))
+    with tempfile.TemporaryDirectory() as tmp:
+        jax.profiler.start_trace(tmp)
+        for _ in range(CALLS):
+            jax.block_until_ready(fn(*args))
+        jax.profiler.stop_trace()
+        (path,) = Path(tmp).rglob("*.xplane.pb")
+        profile = ProfileData.from_file(str(path))
+    ns, count = collections.Counter(), collections.Counter()
+    for plane in profile.planes:
+        for line in plane.lines:
+            if "Eigen" not in line.name:  # the runtime's worker threads
+                continue
+            for event in line.events:
+                if event.name.startswith(("ThunkExecutor", "while")):  # containers, not work
+                    continue
+                ns[event.name] += event.duration_ns
+                count[event.name] += 1
+    return ns, count
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", choices=["bvh", "render"])
+    parser.add_argument("scene", nargs="?")
+    parser.add_argument("--rays", type=int, default=65536)
+    parser.add_argument("--width", type=int, default=512)
+    parser.add_argument("--depth", type=int, default=5)
+    parser.add_argument("--top", type=int, default=25)
+    args = parser.parse_args(argv)
+    if args.what == "render" and not args.scene:
+        parser.error("render needs a scene file")
+    fn, fn_args = (
+        bvh_call(args.rays)
+        if args.what == "bvh"
+        else render_call(args.scene, args.width, args.depth)
+    )
+    ns, count = thunk_times(fn, fn_args)
+    total = sum(ns.values())
+    print(f"{total / CALLS / 1e6:.1f} thread-ms per call ({jax.devices()[0].device_kind})")
+    print("| thunk | ms per call | share | runs per call |\n|---|---|---|---|")
+    for name, t in ns.most_common(args.top):
+        print(f"| {name} | {t / CALLS / 1e6:.2f} | {t / total:.1%} | {count[name] / CALLS:.0f} |")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
