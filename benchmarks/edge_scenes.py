@@ -8,14 +8,18 @@ view (x; y for the corpus scene, whose camera looks along -x), a light's positio
 light's direction) in x, the camera's fov. The target is the scene with each parameter moved by
 `OFFSET`, rendered at `--fd-spp`; the loss is the mean squared difference.
 
-- finite differences: of the loss of `--fd-spp` renders, steps 2e-2 / 1e-2 / 5e-3 (times the
-  parameter's scale), each reported; the truth is the smallest step's;
+- finite differences: of the loss of `--fd-spp` renders, steps `--steps` (default 2e-2 / 1e-2 /
+  5e-3, times the parameter's scale), each reported; the truth is the last step's. The samples
+  are a fixed grid 1/sqrt(fd-spp) px apart, so a step that moves an edge by less than that
+  crosses no sample and misses its boundary term: widen the steps (or raise `--fd-spp`) where
+  the differences spread over them (docs/edges.md, the corpus scene's fov);
 - edge-aware gradients and plain AD: `jax.jacfwd` of the image (spp `--spp`) over all four
   parameters at once; their loss derivative is sum(2 r dI) / n with r the residual of the
   `--fd-spp` image, which is what the differences differentiate;
 - cosine: of each per-pixel derivative image with the differences' at the middle step.
 
     python benchmarks/edge_scenes.py [--size 24] [--spp 16] [--fd-spp 256] [--scenes glass ...]
+                                     [--steps 2e-2 1e-2 5e-3]
 """
 
 import argparse
@@ -83,7 +87,7 @@ def scenes(size, names):
         yield CORPUS_SCENE, scene, 3, mover(0, 1, axis=1)  # y: across the view
 
 
-def measure(scene, depth, move, spp, fd_spp):
+def measure(scene, depth, move, spp, fd_spp, steps=STEPS):
     """Per parameter: the differences at each step, edges' and plain AD's loss derivatives and
     the cosines of their per-pixel images with the differences'; and the seconds of each
     method's derivative images (first call, which compiles, and a second)."""
@@ -97,11 +101,11 @@ def measure(scene, depth, move, spp, fd_spp):
     rows = {p: {"fd": [], "edges": None, "plain": None} for p in PARAMETERS}
     fd_images = {}
     for i, p in enumerate(PARAMETERS):
-        for rel in STEPS:
+        for rel in steps:
             h = zero.at[i].set(rel * SCALE[p])
             up, down = integral(h), integral(-h)
             rows[p]["fd"].append((loss(up) - loss(down)) / (2 * h[i]))
-            if rel == STEPS[1]:
+            if rel == steps[len(steps) // 2]:
                 fd_images[p] = (up - down) / (2 * h[i])
     seconds = {}
     for mode in ("plain", "edges"):
@@ -120,15 +124,15 @@ def measure(scene, depth, move, spp, fd_spp):
     return rows, seconds
 
 
-def main(size, spp, fd_spp, names):
+def main(size, spp, fd_spp, names, steps=STEPS):
     print(f"{size}x{size}, image spp {spp}, differences of {fd_spp}-spp renders, float64")
     print(
-        "| scene | parameter | FD h = 2e-2 / 1e-2 / 5e-3 | edges | error | cosine "
+        f"| scene | parameter | FD h = {' / '.join(f'{h:g}' for h in steps)} | edges | error | cosine "
         "| plain AD | error | cosine |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, scene, depth, move in scenes(size, names):
-        rows, seconds = measure(scene, depth, move, spp, fd_spp)
+        rows, seconds = measure(scene, depth, move, spp, fd_spp, steps)
         for p in PARAMETERS:
             r = rows[p]
             truth = r["fd"][-1]
@@ -152,5 +156,6 @@ if __name__ == "__main__":
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--fd-spp", type=int, default=256)
     ap.add_argument("--scenes", nargs="+", default=["glass", "showcase", "corpus"])
+    ap.add_argument("--steps", type=float, nargs="+", default=list(STEPS))
     a = ap.parse_args()
-    main(a.size, a.spp, a.fd_spp, a.scenes)
+    main(a.size, a.spp, a.fd_spp, a.scenes, tuple(a.steps))
