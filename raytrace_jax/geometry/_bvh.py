@@ -265,10 +265,10 @@ def _child_entries(box: Float[Array, "c 12"], o, inv_d) -> tuple[Array, Array]:
     second) for rays (c, 3): entry distances (c,) and (c,), +inf on a miss. The minimum and
     maximum over the axes are reductions, and a reduction ends an XLA fusion: the several
     consumers of the entries (the order of the children, the pushes' masks, nodes and
-    distances) read them instead of each recomputing both slab tests (traversal 1.6x faster
-    than `_box_entry` per child, `benchmarks/bvh_throughput.py`). Near and far are one
+    distances) read them instead of each recomputing both slab tests. Near and far are one
     reduction of two operands, which XLA:CPU emits itself; as two reductions it handed them to
-    YNNPACK, which took 27% of a traversal step."""
+    YNNPACK, which took 27% of a traversal step. With `_wavefront`'s blocked pushes and
+    carried pops, the traversal got 1.9x to 2.1x faster (docs/speed.md)."""
     t = (box.reshape(-1, 2, 2, 3) - o[:, None, None]) * inv_d[:, None, None]
     slabs = (  # (axis, ray, child): each slab's entry and exit
         jnp.minimum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1),
