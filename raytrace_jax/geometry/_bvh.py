@@ -250,38 +250,21 @@ def build_bvh(triangles: np.ndarray, leaf_size: int = LEAF_SIZE) -> BVH:
 
 
 def _box_entry(lo, hi, o, inv_d):
-    """Slab test (Kay-Kajiya) for rays (..., 3): entry distance (...), +inf on a miss. Written per
-    axis: XLA:CPU does not fuse reductions over a trailing axis of 3."""
+    """Slab test (Kay-Kajiya) for rays (..., 3): entry distance (...), +inf on a miss.
+
+    Near and far over the three axes are one reduction of two operands. A reduction ends an XLA
+    fusion, so where several computations use the entries (the BVH traversal's children order
+    and pushes) they read them instead of each recomputing the slabs; as two reductions XLA:CPU
+    handed them to YNNPACK, which took 27% of a traversal step (docs/speed.md)."""
     t0 = (lo - o) * inv_d
     t1 = (hi - o) * inv_d
-    a, b = jnp.minimum(t0, t1), jnp.maximum(t0, t1)
-    near = jnp.maximum(jnp.maximum(a[..., 0], a[..., 1]), a[..., 2])
-    far = jnp.minimum(jnp.minimum(b[..., 0], b[..., 1]), b[..., 2])
-    return jnp.where((near <= far) & (far >= 0), near, INF)
-
-
-def _child_entries(box: Float[Array, "c 12"], o, inv_d) -> tuple[Array, Array]:
-    """The slab test of both children's boxes (rows: lo, hi of the first child, then of the
-    second) for rays (c, 3): entry distances (c,) and (c,), +inf on a miss. The minimum and
-    maximum over the axes are reductions, and a reduction ends an XLA fusion: the several
-    consumers of the entries (the order of the children, the pushes' masks, nodes and
-    distances) read them instead of each recomputing both slab tests. Near and far are one
-    reduction of two operands, which XLA:CPU emits itself; as two reductions it handed them to
-    YNNPACK, which took 27% of a traversal step. With `_wavefront`'s blocked pushes and
-    carried pops, the traversal got 1.9x to 2.1x faster (docs/speed.md)."""
-    t = (box.reshape(-1, 2, 2, 3) - o[:, None, None]) * inv_d[:, None, None]
-    slabs = (  # (axis, ray, child): each slab's entry and exit
-        jnp.minimum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1),
-        jnp.maximum(t[:, :, 0], t[:, :, 1]).transpose(2, 0, 1),
-    )
     near, far = jax.lax.reduce(
-        slabs,
-        (jnp.array(-INF, t.dtype), jnp.array(INF, t.dtype)),
+        (jnp.minimum(t0, t1), jnp.maximum(t0, t1)),
+        (jnp.array(-INF, t0.dtype), jnp.array(INF, t0.dtype)),
         lambda x, y: (jnp.maximum(x[0], y[0]), jnp.minimum(x[1], y[1])),
-        (0,),
+        (t0.ndim - 1,),
     )
-    entry = jnp.where((near <= far) & (far >= 0), near, INF)
-    return entry[:, 0], entry[:, 1]
+    return jnp.where((near <= far) & (far >= 0), near, INF)
 
 
 def bvh_closest(
@@ -376,7 +359,8 @@ def _wavefront(bvh, boxes, links, root, item_t, items, rays, tmin):
         best = best.at[jnp.where(won, r, c)].set(link[:, 2] + j, mode="drop")
 
         inner = valid & (count == 0)
-        e_left, e_right = _child_entries(boxes[node], ro, rinv)
+        box = boxes[node].reshape(c, 2, 2, 3)  # (ray, child, lo/hi, axis)
+        e_left, e_right = _box_entry(box[:, :, 0], box[:, :, 1], ro[:, None], rinv[:, None]).T
         limit = best_t[r]
         near_left = e_left <= e_right
         near = jnp.where(near_left, link[:, 0], link[:, 1])
