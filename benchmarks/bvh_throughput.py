@@ -21,23 +21,34 @@ import raytrace_jax as rt
 from raytrace_jax._intersect import build_groups, intersect
 
 
-def main(subdivisions: int, n: int):
-    ball = trimesh.creation.icosphere(subdivisions=subdivisions)
-    t0 = time.perf_counter()
-    mesh = rt.TriangleMesh(ball.vertices, ball.faces)  # builds the BVH layout
-    build = time.perf_counter() - t0
+def random_rays(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """n rays (origins, unit directions; float64) from a sphere of radius 3, aimed near the
+    centre."""
     rng = np.random.default_rng(0)
     o = rng.normal(size=(n, 3))
     o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
     d = rng.normal(size=(n, 3)) * 0.5 - o
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def caster(mesh: rt.TriangleMesh):
+    """The jitted closest-hit distance (inf for a miss) of rays (n, 3) against `mesh`."""
     groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
 
     def nearest_t(o, d):
         hit = intersect(groups, o, d, 0.0)
         return jnp.where(hit.mask, hit.t, jnp.inf)
 
-    closest = jax.jit(nearest_t)
+    return jax.jit(nearest_t)
+
+
+def main(subdivisions: int, n: int):
+    ball = trimesh.creation.icosphere(subdivisions=subdivisions)
+    t0 = time.perf_counter()
+    mesh = rt.TriangleMesh(ball.vertices, ball.faces)  # builds the BVH layout
+    build = time.perf_counter() - t0
+    o, d = random_rays(n)
+    closest = caster(mesh)
     oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
     _, _, seconds = first_and_median(lambda: closest(oj, dj), repeats=5)
     print(

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.profiler import ProfileData
 
 import raytrace_jax as rt
@@ -28,25 +27,14 @@ CALLS = 3
 
 
 def bvh_call(rays: int):
-    """A jitted closest-hit cast and its arguments (see bvh_throughput.py)."""
+    """A jitted closest-hit cast and its arguments (bvh_throughput.py's)."""
     import trimesh
-
-    from raytrace_jax._intersect import build_groups, intersect
+    from bvh_throughput import caster, random_rays
 
     ball = trimesh.creation.icosphere(subdivisions=6)
-    groups = build_groups((rt.TriangleMesh(ball.vertices, ball.faces),), (rt.TriangleMesh,), True)
-    rng = np.random.default_rng(0)
-    o = rng.normal(size=(rays, 3))
-    o = 3 * o / np.linalg.norm(o, axis=1, keepdims=True)
-    d = rng.normal(size=(rays, 3)) * 0.5 - o
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-
-    def nearest_t(o, d):
-        hit = intersect(groups, o, d, 0.0)
-        return jnp.where(hit.mask, hit.t, jnp.inf)
-
+    o, d = random_rays(rays)
     args = (jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32))
-    return jax.jit(nearest_t), args
+    return caster(rt.TriangleMesh(ball.vertices, ball.faces)), args
 
 
 def render_call(path: str, width: int, depth: int):
