@@ -10,6 +10,7 @@ after node i's subtree (-1 at the end), so an inner node's second child is `skip
 
 import functools
 import hashlib
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -27,6 +28,7 @@ BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than tra
 # depth 3) the BVH and testing every sphere take about as long (`benchmarks/many_spheres.py`)
 BVH_MIN_OBJECTS = 1000
 MORTON_BITS = 10  # per axis: 30-bit codes
+LEAF_SHARE = 0.5  # of a traversal step's lanes that test leaves' items
 
 
 class BVHLayout(eqx.Module):
@@ -267,6 +269,48 @@ def _box_entry(lo, hi, o, inv_d):
     return jnp.where((near <= far) & (far >= 0), near, INF)
 
 
+def _leaf_lanes(c: int) -> int:
+    """The most leaves a step of c pairs tests. Most popped pairs are inner nodes (on the
+    icosphere of benchmarks/bvh_throughput.py, 2 of 28 per ray), so testing items on every lane
+    wasted a quarter of a step (docs/speed.md)."""
+    return max(1, int(c * LEAF_SHARE))
+
+
+class _Tree(NamedTuple):
+    """What the traversal reads of a BVH: the root's box, `_grandchildren`'s rows, the leaves'
+    item ranges (nodes,)."""
+
+    root_lo: Array
+    root_hi: Array
+    kids: Array
+    boxes: Array
+    start: Array
+    count: Array
+    leaf_size: int
+    depth: int
+
+
+def _grandchildren(bvh: BVH) -> tuple[Int[Array, "n1 4"], Float[Array, "n1 24"]]:
+    """Each node's four grandchildren in the binary layout (a child that is a leaf stands for
+    itself beside a dead slot) and their boxes (lo, hi), one row per node: the binary tree read
+    as a 4-wide one. Row n is the dead node (no box, never entered)."""
+    n = bvh.skip.shape[0]
+    dead = n
+    skip = jnp.concatenate([bvh.skip, jnp.array([-1], jnp.int32)])
+    ends = jnp.concatenate([bvh.count > 0, jnp.array([True])])  # leaves and the dead node
+    nodes = [jnp.arange(n + 1, dtype=jnp.int32)]
+    for _ in range(2):
+        below = []
+        for s in nodes:
+            first = jnp.minimum(s + 1, n)
+            below += [jnp.where(ends[s], s, first), jnp.where(ends[s], dead, skip[first])]
+        nodes = below
+    kids = jnp.stack(nodes, 1)
+    lo = jnp.concatenate([bvh.lo, jnp.zeros((1, 3), bvh.lo.dtype)])
+    hi = jnp.concatenate([bvh.hi, jnp.zeros((1, 3), bvh.hi.dtype)])
+    return kids, jnp.stack([lo[kids], hi[kids]], 2).reshape(n + 1, -1)
+
+
 def bvh_closest(
     bvh: BVH, item_t, items, o: Array, d: Array, tmin, tmax=None, chunk: int = 16384
 ) -> tuple[Array, Array]:
@@ -277,107 +321,130 @@ def bvh_closest(
 
     Wavefront traversal: each chunk of rays shares one stack of (ray, node) pairs whose boxes the
     ray enters; every step pops up to `chunk` pairs, tests the leaves' items (lowering each
-    ray's best t) and pushes the children whose boxes are entered before it, the nearer one on
-    top. A step works on `chunk` pairs whatever rays they belong to, so no lane waits for the
-    ray with the longest path (a loop per ray did: 227 steps for a mean of 36 on an
-    81,920-triangle sphere).
+    ray's best t) and pushes the four grandchildren of each inner node whose boxes are entered
+    before it, the nearest on top. A step works on `chunk` pairs whatever rays they belong to,
+    so no lane waits for the ray with the longest path (a loop per ray did: 227 steps for a mean
+    of 36 on an 81,920-triangle sphere). A chunk is at most 2**31 / nodes rays, so a pair packs
+    into one int32.
     """
     bvh, items, o, d = jax.lax.stop_gradient((bvh, items, o, d))
     inv_d = safe_div(1.0, d, INF)  # +-inf for axis-parallel rays: the slab test stays exact
     inv_d = jnp.where((d == 0) & jnp.signbit(d), -INF, inv_d)
     n = o.shape[0]
     far = jnp.full(n, INF, o.dtype) if tmax is None else tmax
-    # node data packed per row, so each (ray, node) pair reads one row: the two children's boxes
-    # and [left, right, first item, count]; items in leaf order, padded for the last leaf
-    left = jnp.minimum(jnp.arange(bvh.skip.shape[0], dtype=jnp.int32) + 1, bvh.skip.shape[0] - 1)
-    right = jnp.maximum(bvh.skip[left], 0)
-    boxes = jnp.concatenate([bvh.lo[left], bvh.hi[left], bvh.lo[right], bvh.hi[right]], 1)
-    links = jnp.stack([left, right, bvh.start, bvh.count], 1).astype(jnp.int32)
+    kids, boxes = _grandchildren(bvh)
     pad = bvh.leaf_size  # copies of the last item: never tested, but finite for every kind
     in_order = jax.tree.map(
         lambda x: jnp.concatenate([x[bvh.order], jnp.repeat(x[bvh.order[-1:]], pad, 0)]),
         items,
     )
-    c = min(chunk, n)
+
+    def leaf_t(start, o, d):  # (m,), (m, 3), (m, 3) -> hit distances (m, leaf_size) beyond tmin
+        slices = jax.vmap(lambda s, x: jax.lax.dynamic_slice_in_dim(x, s, pad), (0, None))
+        block = jax.tree.map(lambda x: slices(start, x), in_order)
+        t = jax.vmap(jax.vmap(item_t, (0, None, None)), (0, 0, 0))(block, o, d)
+        return jnp.where(t > tmin, t, INF)
+
+    c = min(chunk, n, 2 ** (31 - kids.shape[0].bit_length()))
     extra = (-n) % c
     rays = jnp.concatenate([o, inv_d, d, far[:, None]], 1)
     rays = jnp.concatenate([rays, jnp.repeat(rays[-1:], extra, 0)]) if extra else rays
-    root = (bvh.lo[0], bvh.hi[0])
-    t, idx = jax.lax.map(
-        lambda r: _wavefront(bvh, boxes, links, root, item_t, in_order, r, tmin),
-        rays.reshape(-1, c, rays.shape[1]),
-    )
+    tree = _Tree(bvh.lo[0], bvh.hi[0], kids, boxes, bvh.start, bvh.count, bvh.leaf_size, bvh.depth)
+    t, idx = jax.lax.map(lambda r: _wavefront(tree, leaf_t, r), rays.reshape(-1, c, rays.shape[1]))
     t, idx = t.reshape(-1)[:n], idx.reshape(-1)[:n]
     return t, bvh.order[idx]
 
 
-def _wavefront(bvh, boxes, links, root, item_t, items, rays, tmin):
+def _wavefront(tree: _Tree, leaf_t, rays):
     """`bvh_closest` for one chunk of c rays (c, 10): origin, 1 / direction, direction, far.
     Returns the best t (c,) and the item's position in leaf order (c,)."""
     c = rays.shape[0]
-    o, far = rays[:, 0:3], rays[:, 9]
-    size = c * 2 * (bvh.depth + 2)  # pending pairs: about depth per ray at most in LIFO order
+    shift = max(1, (c - 1).bit_length())  # a pair is node << shift | ray
+    leaves = _leaf_lanes(c)
+    size = c * 3 * ((tree.depth + 1) // 2 + 2)  # pending pairs: 3 per 4-wide level and ray
     lanes = jnp.arange(c, dtype=jnp.int32)
-    entry = _box_entry(*root, o, rays[:, 3:6])
-    pending = entry < far
+    entry = _box_entry(tree.root_lo, tree.root_hi, rays[:, 0:3], rays[:, 3:6])
+    pending = entry < rays[:, 9]
     # the stack starts at offset c, so the top c pairs are always one contiguous slice
     slot = jnp.where(pending, c + jnp.cumsum(pending, dtype=jnp.int32) - 1, c + size)
-    stack_ray = jnp.zeros(c + size, jnp.int32).at[slot].set(lanes, mode="drop")
-    stack_node = jnp.zeros(c + size, jnp.int32)
-    stack_t = jnp.zeros(c + size, o.dtype).at[slot].set(entry, mode="drop")
+    stack = jnp.zeros(c + size, jnp.int32).at[slot].set(lanes, mode="drop")  # the roots
     top = c + jnp.sum(pending, dtype=jnp.int32)
-    leaf_lanes = jnp.arange(bvh.leaf_size)
 
-    def top_pairs(stacks, top):  # the next pop, carried: no read of a stack before its update,
-        # so XLA updates the stacks in place instead of copying them every step
-        return tuple(jax.lax.dynamic_slice(s, (top - c,), (c,)) for s in stacks)
+    def top_pairs(stack, top):  # the next pop, carried: no read of the stack before its update,
+        # so XLA updates it in place instead of copying it every step
+        return jax.lax.dynamic_slice(stack, (top - c,), (c,))
 
     def step(state):
-        stack_ray, stack_node, stack_t, top, best_t, best, (r, node, t_enter) = state
-        k = jnp.clip(jnp.minimum(top - c, c + size - top), 1, c)  # pop k, push at most 2k
+        stack, top, best_t, best, pairs = state
+        r, node = pairs & ((1 << shift) - 1), pairs >> shift
+        is_leaf = tree.count[node] > 0
+        # pop the top k pairs: at most `leaves` leaves, and room for 3 more pairs per pop
+        leaves_above = jnp.cumsum(is_leaf[::-1], dtype=jnp.int32)
+        k = jnp.minimum(top - c, (c + size - top) // 3)
+        k = jnp.clip(jnp.minimum(k, jnp.sum(leaves_above <= leaves, dtype=jnp.int32)), 1, c)
         top = top - k
-        ray = rays[r]
-        ro, rinv, rd = ray[:, 0:3], ray[:, 3:6], ray[:, 6:9]
-        valid = (lanes >= c - k) & (t_enter < best_t[r])
-        link = links[node]
-        count = link[:, 3]
-
-        leaf = valid & (count > 0)
-        block = jax.tree.map(
-            lambda x: jax.vmap(lambda s: jax.lax.dynamic_slice_in_dim(x, s, bvh.leaf_size))(
-                link[:, 2]
-            ),
-            items,
-        )
-        t = jax.vmap(jax.vmap(item_t, (0, None, None)), (0, 0, 0))(block, ro, rd)
-        t = jnp.where((leaf_lanes < count[:, None]) & (t > tmin) & leaf[:, None], t, INF)
-        j = jnp.argmin(t, axis=1).astype(jnp.int32)
-        t_leaf = jnp.take_along_axis(t, j[:, None], axis=1)[:, 0]
-        old = best_t[r]
-        best_t = best_t.at[r].min(t_leaf)
-        won = (t_leaf < old) & (t_leaf == best_t[r])
-        best = best.at[jnp.where(won, r, c)].set(link[:, 2] + j, mode="drop")
-
-        inner = valid & (count == 0)
-        box = boxes[node].reshape(c, 2, 2, 3)  # (ray, child, lo/hi, axis)
-        e_left, e_right = _box_entry(box[:, :, 0], box[:, :, 1], ro[:, None], rinv[:, None]).T
-        limit = best_t[r]
-        near_left = e_left <= e_right
-        near = jnp.where(near_left, link[:, 0], link[:, 1])
-        far_ = jnp.where(near_left, link[:, 1], link[:, 0])
-        e_near = jnp.minimum(e_left, e_right)
-        e_far = jnp.maximum(e_left, e_right)
-        # every farther child below every nearer one, so each ray's nearer child is popped first
-        push = jnp.concatenate([inner & (e_far < limit), inner & (e_near < limit)])
+        popped = lanes >= c - k
+        leaf = popped & is_leaf
+        best_t, best = _test_leaves(tree, leaf_t, rays, leaf, (r, node), (best_t, best))
+        push, pushed = _children(tree, rays, popped & ~is_leaf, r, node, best_t[r], shift)
         slot = jnp.where(push, top + jnp.cumsum(push, dtype=jnp.int32) - 1, c + size)
-        stack_ray = stack_ray.at[slot].set(jnp.concatenate([r, r]), mode="drop")
-        stack_node = stack_node.at[slot].set(jnp.concatenate([far_, near]), mode="drop")
-        stack_t = stack_t.at[slot].set(jnp.concatenate([e_far, e_near]), mode="drop")
+        stack = stack.at[slot].set(pushed, mode="drop")
         top = jnp.minimum(top + jnp.sum(push, dtype=jnp.int32), c + size)
-        stacks = (stack_ray, stack_node, stack_t)
-        return *stacks, top, best_t, best, top_pairs(stacks, top)
+        return stack, top, best_t, best, top_pairs(stack, top)
 
-    stacks = (stack_ray, stack_node, stack_t)
-    state = (*stacks, top, far, jnp.zeros(c, jnp.int32), top_pairs(stacks, top))
-    state = jax.lax.while_loop(lambda s: s[3] > c, step, state)
-    return state[4], state[5]
+    far = rays[:, 9]
+    state = (stack, top, far, jnp.zeros(c, jnp.int32), top_pairs(stack, top))
+    state = jax.lax.while_loop(lambda s: s[1] > c, step, state)
+    return state[2], state[3]
+
+
+def _test_leaves(tree, leaf_t, rays, leaf, pairs, best):
+    """Lower the best t (c,) and item (c,) of `best` by the items of the popped leaves: `leaf`
+    (c,) marks them among the `pairs` (ray, node), at most `LEAF_SHARE` of the lanes, which are
+    gathered into that many lanes."""
+    best_t, best = best
+    c = best_t.shape[0]
+    (which,) = jnp.nonzero(leaf, size=_leaf_lanes(c), fill_value=c)
+    ok = which < c
+    which = jnp.minimum(which, c - 1)
+    r, node = pairs[0][which], pairs[1][which]
+    start, count = tree.start[node], tree.count[node]
+    ray = rays[r]
+    t = leaf_t(start, ray[:, 0:3], ray[:, 6:9])
+    in_leaf = jnp.arange(tree.leaf_size) < count[:, None]
+    t = jnp.where(in_leaf & ok[:, None], t, INF)
+    j = jnp.argmin(t, axis=1).astype(jnp.int32)
+    t_leaf = jnp.take_along_axis(t, j[:, None], axis=1)[:, 0]
+    r = jnp.where(ok, r, c)
+    old = best_t[r]
+    best_t = best_t.at[r].min(t_leaf, mode="drop")
+    won = (t_leaf < old) & (t_leaf == best_t[r])
+    return best_t, best.at[jnp.where(won, r, c)].set(start + j, mode="drop")
+
+
+def _children(tree, rays, inner, r, node, limit, shift: int):
+    """The pushes (4c,) of the popped inner nodes (`inner`, (c,)): whether each goes, and its
+    packed pair. Block b holds each node's grandchild of rank 3 - b by entry distance (the
+    farthest first), so each ray's nearest is popped first; a grandchild is pushed when the ray
+    enters its box before `limit` (c,)."""
+    c = r.shape[0]
+    ray = rays[r]
+    kid = tree.kids[node]
+    box = tree.boxes[node].reshape(c, 4, 2, 3)  # (pair, grandchild, lo/hi, axis)
+    e = _box_entry(box[:, :, 0], box[:, :, 1], ray[:, None, 0:3], ray[:, None, 3:6])
+    dead = tree.kids.shape[0] - 1
+    e = jnp.where(inner[:, None] & (kid != dead) & (e < limit[:, None]), e, INF)
+    # ranks by pairwise comparison (ties by slot), and the grandchildren by rank: both sums, so
+    # both end an XLA fusion and are computed once (a sorting network was recomputed by each of
+    # the pushes' three consumers, docs/speed.md)
+    w = jnp.arange(4)
+    earlier = (e[:, None, :] < e[:, :, None]) | (
+        (e[:, None, :] == e[:, :, None]) & (w[None, :] < w[:, None])
+    )
+    rank = jnp.sum(earlier, axis=2, dtype=jnp.int32)  # (c, 4): 0 the nearest, misses last
+    by_rank = jnp.sum(
+        jnp.where(rank[:, None, :] == w[None, :, None], kid[:, None, :], 0), 2, dtype=jnp.int32
+    )
+    entered = jnp.sum(e < INF, axis=1, dtype=jnp.int32)
+    push = jnp.concatenate([m < entered for m in (3, 2, 1, 0)])
+    return push, jnp.concatenate([(by_rank[:, m] << shift) | r for m in (3, 2, 1, 0)])
