@@ -1,5 +1,7 @@
 """Triangle meshes: file loading through trimesh, the BVH against brute force and trimesh."""
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -9,7 +11,9 @@ import trimesh
 from helpers import one_ray
 
 import raytrace_jax as rt
+from raytrace_jax import _intersect
 from raytrace_jax._intersect import build_groups, closest, intersect, scene_bvh
+from raytrace_jax.geometry import _bvh
 
 
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".off", ".glb"])
@@ -97,6 +101,22 @@ def test_bvh_hits_match_brute_force_and_trimesh(x64):
     np.testing.assert_array_equal(found[0], hit & live)
     np.testing.assert_array_equal(np.asarray(found[2])[live], np.asarray(
         closest(fast_groups, jnp.asarray(o), jnp.asarray(d), 0.0)[2])[live])  # fmt: skip
+
+
+@pytest.mark.parametrize("chunk", [16384, 16, 7])
+def test_bvh_hits_in_chunks_and_narrow_steps(x64, monkeypatch, chunk):
+    """300 rays in one chunk, in chunks of 16 (the last one padded), and of 7 (a step tests at
+    most 3 leaves, so pops stop short of the fourth), hit what testing every triangle hits."""
+    monkeypatch.setattr(_intersect, "bvh_closest", functools.partial(_bvh.bvh_closest, chunk=chunk))
+    ball = trimesh.creation.icosphere(subdivisions=3)
+    mesh = rt.TriangleMesh(ball.vertices, ball.faces)
+    o, d = (jnp.asarray(x) for x in _random_rays(300, seed=1))
+    fast = intersect(build_groups((mesh,), (rt.TriangleMesh,), accelerate=True), o, d, 0.0)
+    slow = intersect(build_groups((mesh,), (rt.TriangleMesh,), accelerate=False), o, d, 0.0)
+    assert 0.3 < np.mean(slow.mask) < 1
+    np.testing.assert_array_equal(fast.mask, slow.mask)
+    np.testing.assert_array_equal(fast.t, slow.t)
+    np.testing.assert_array_equal(fast.normal, slow.normal)
 
 
 def test_accelerated_render_equals_brute_force():
