@@ -1,9 +1,11 @@
 """Closest-hit throughput of the mesh BVH against brute force and, where installed, Embree.
 
-    python benchmarks/bvh_throughput.py [--subdivisions 6] [--rays 65536]
+    python benchmarks/bvh_throughput.py [--subdivisions 6] [--rays 65536] [--coherent]
 
 Random rays (origins on a sphere of radius 3, aimed near the centre) against a trimesh icosphere
-(subdivisions 6: 81,920 triangles, as in ../shared/docs/measurements.md). Prints build time,
+(subdivisions 6: 81,920 triangles, as in ../shared/docs/measurements.md); with `--coherent`, a
+pinhole camera's rays instead (one eye at distance 3, a square grid of sqrt(rays) x sqrt(rays)
+pixels in scanline order over a 45-degree field, 57% of which the sphere covers). Prints build time,
 Mrays/s (median of 5, float32, this machine) and agreement with Embree's hits (embreex, `bench`
 extra) when it is importable.
 """
@@ -31,6 +33,18 @@ def random_rays(n: int) -> tuple[np.ndarray, np.ndarray]:
     return o, d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
+def camera_rays(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A pinhole camera's rays (origins, unit directions; float64): the eye at (0, 0, 3) looking
+    at the centre, a side x side grid of pixel centres (side = floor(sqrt(n))), 45-degree field."""
+    side = int(np.sqrt(n))
+    half = np.tan(np.radians(45) / 2)
+    u = (np.arange(side) + 0.5) / side * 2 - 1
+    x, y = np.meshgrid(u * half, -u * half)
+    d = np.stack([x, y, -np.ones_like(x)], -1).reshape(-1, 3)
+    o = np.broadcast_to([0.0, 0.0, 3.0], d.shape).copy()
+    return o, d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
 def caster(mesh: rt.TriangleMesh):
     """The jitted closest-hit distance (inf for a miss) of rays (n, 3) against `mesh`."""
     groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
@@ -42,20 +56,22 @@ def caster(mesh: rt.TriangleMesh):
     return jax.jit(nearest_t)
 
 
-def main(subdivisions: int, n: int):
+def main(subdivisions: int, n: int, coherent: bool = False):
     ball = trimesh.creation.icosphere(subdivisions=subdivisions)
     t0 = time.perf_counter()
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)  # builds the BVH layout
     build = time.perf_counter() - t0
-    o, d = random_rays(n)
+    o, d = camera_rays(n) if coherent else random_rays(n)
+    n = len(o)
     closest = caster(mesh)
     oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
     _, _, seconds = first_and_median(lambda: closest(oj, dj), repeats=5)
+    t = np.asarray(closest(oj, dj))
     print(
-        f"{len(ball.faces)} triangles, {n} random rays: BVH build {build:.1f} s, "
+        f"{len(ball.faces)} triangles, {n} {'camera' if coherent else 'random'} rays "
+        f"({np.isfinite(t).mean():.1%} hit): BVH build {build:.1f} s, "
         f"{n / seconds / 1e6:.3f} Mrays/s (median of 5)"
     )
-    t = np.asarray(closest(oj, dj))
     try:
         import embreex  # noqa: F401
         from trimesh.ray.ray_pyembree import RayMeshIntersector
@@ -83,5 +99,6 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--subdivisions", type=int, default=6)
     parser.add_argument("--rays", type=int, default=65536)
+    parser.add_argument("--coherent", action="store_true", help="a camera's rays, not random")
     args = parser.parse_args()
-    main(args.subdivisions, args.rays)
+    main(args.subdivisions, args.rays, args.coherent)
