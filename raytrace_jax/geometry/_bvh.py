@@ -2,7 +2,7 @@
 NumPy (binned SAH) from a mesh's concrete vertices, or in JAX from the Morton order of objects'
 boxes (traceable, for groups of many analytic primitives); its boxes refitted in JAX from the
 items as they are (traced too: fitted vertices, a transform under jit), and traversed in JAX as a
-wavefront of (ray, node) pairs.
+wavefront of (ray, node) pairs, four children (a node's grandchildren) per popped node.
 
 Layout: a depth-first array in which node i's first child is node i + 1 and `skip[i]` is the node
 after node i's subtree (-1 at the end), so an inner node's second child is `skip[i + 1]`.
@@ -24,8 +24,10 @@ INF = float("inf")
 BINS = 16
 LEAF_SIZE = 4
 BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than traversal
-# the same for analytic objects, whose kernels are cheaper still: at 1,000 small spheres (256x256,
-# depth 3) the BVH and testing every sphere take about as long (`benchmarks/many_spheres.py`)
+# the same for analytic objects, whose kernels are cheaper still; their primary and shadow rays go
+# through light buffers from 64. For the other rays, at 100 and 300 small spheres (256x256, depth
+# 3) the BVH did not pay (`benchmarks/many_spheres.py --bvh-from 64`, stop 29); at 1,000 every
+# ray through it is 2.8x faster than every ray testing every sphere
 BVH_MIN_OBJECTS = 1000
 MORTON_BITS = 10  # per axis: 30-bit codes
 LEAF_SHARE = 0.5  # of a traversal step's lanes that test leaves' items
