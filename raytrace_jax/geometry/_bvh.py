@@ -30,7 +30,8 @@ BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than tra
 # ray through it is 2.8x faster than every ray testing every sphere
 BVH_MIN_OBJECTS = 1000
 MORTON_BITS = 10  # per axis: 30-bit codes
-LEAF_SHARE = 0.5  # of a traversal step's lanes that test leaves' items
+LEAF_SHARE = 0.5  # leaf pairs a traversal step pops, per inner pair
+LEAF_STACK = 8  # pending leaf pairs the traversal holds, per inner pair a step pops
 
 
 class BVHLayout(eqx.Module):
@@ -272,9 +273,9 @@ def _box_entry(lo, hi, o, inv_d):
 
 
 def _leaf_lanes(c: int) -> int:
-    """The most leaves a step of c pairs tests. Most popped pairs are inner nodes (on the
-    icosphere of benchmarks/bvh_throughput.py, 2 of 28 per ray), so testing items on every lane
-    wasted a quarter of a step (docs/speed.md)."""
+    """The leaves a step of c inner pairs tests. Most pairs are inner nodes' (on the icosphere
+    of benchmarks/bvh_throughput.py, 2 of 16 per ray), so testing items on every lane wasted a
+    quarter of a step (docs/speed.md)."""
     return max(1, int(c * LEAF_SHARE))
 
 
@@ -294,8 +295,8 @@ class _Tree(NamedTuple):
 
 def _grandchildren(bvh: BVH) -> tuple[Int[Array, "n1 4"], Float[Array, "n1 24"]]:
     """Each node's four grandchildren in the binary layout (a child that is a leaf stands for
-    itself beside a dead slot) and their boxes (lo, hi), one row per node: the binary tree read
-    as a 4-wide one. Row n is the dead node (no box, never entered)."""
+    itself beside a dead slot; a leaf l is written ~l, negative) and their boxes (lo, hi), one
+    row per node: the binary tree read as a 4-wide one. Node n is the dead one (never entered)."""
     n = bvh.skip.shape[0]
     dead = n
     skip = jnp.concatenate([bvh.skip, jnp.array([-1], jnp.int32)])
@@ -310,7 +311,9 @@ def _grandchildren(bvh: BVH) -> tuple[Int[Array, "n1 4"], Float[Array, "n1 24"]]
     kids = jnp.stack(nodes, 1)
     lo = jnp.concatenate([bvh.lo, jnp.zeros((1, 3), bvh.lo.dtype)])
     hi = jnp.concatenate([bvh.hi, jnp.zeros((1, 3), bvh.hi.dtype)])
-    return kids, jnp.stack([lo[kids], hi[kids]], 2).reshape(n + 1, -1)
+    boxes = jnp.stack([lo[kids], hi[kids]], 2).reshape(n + 1, -1)
+    leaf = jnp.concatenate([bvh.count > 0, jnp.array([False])])[kids]
+    return jnp.where(leaf, ~kids, kids), boxes
 
 
 def bvh_closest(
@@ -359,65 +362,71 @@ def bvh_closest(
 
 def _wavefront(tree: _Tree, leaf_t, rays):
     """`bvh_closest` for one chunk of c rays (c, 10): origin, 1 / direction, direction, far.
-    Returns the best t (c,) and the item's position in leaf order (c,)."""
+    Returns the best t (c,) and the item's position in leaf order (c,).
+
+    Two stacks in one array, so that one scatter pushes to both: inner nodes' pairs from offset
+    c, leaves' pairs from `base`. A step pops up to c inner pairs and `leaves` leaf pairs, so no
+    lane tests items it does not need and the leaves do not hold back the inner pops."""
     c = rays.shape[0]
     shift = max(1, (c - 1).bit_length())  # a pair is node << shift | ray
     leaves = _leaf_lanes(c)
-    size = c * 3 * ((tree.depth + 1) // 2 + 2)  # pending pairs: 3 per 4-wide level and ray
+    size = c * 3 * ((tree.depth + 1) // 2 + 2)  # pending inner pairs: 3 per 4-wide level and ray
+    base = c + size + leaves  # the leaf stack's bottom (its top `leaves` are one slice too)
+    end = base + max(4, LEAF_STACK * c)  # room for one pop's four leaves, at least
     lanes = jnp.arange(c, dtype=jnp.int32)
     entry = _box_entry(tree.root_lo, tree.root_hi, rays[:, 0:3], rays[:, 3:6])
     pending = entry < rays[:, 9]
-    # the stack starts at offset c, so the top c pairs are always one contiguous slice
-    slot = jnp.where(pending, c + jnp.cumsum(pending, dtype=jnp.int32) - 1, c + size)
-    stack = jnp.zeros(c + size, jnp.int32).at[slot].set(lanes, mode="drop")  # the roots
-    top = c + jnp.sum(pending, dtype=jnp.int32)
+    slot = jnp.where(pending, c + jnp.cumsum(pending, dtype=jnp.int32) - 1, end)
+    stack = jnp.zeros(end, jnp.int32).at[slot].set(lanes, mode="drop")  # the roots
+    top = (c + jnp.sum(pending, dtype=jnp.int32), jnp.array(base, jnp.int32))
 
-    def top_pairs(stack, top):  # the next pop, carried: no read of the stack before its update,
+    def top_pairs(stack, top):  # the next pops, carried: no read of the stack before its update,
         # so XLA updates it in place instead of copying it every step
-        return jax.lax.dynamic_slice(stack, (top - c,), (c,))
+        return (
+            jax.lax.dynamic_slice(stack, (top[0] - c,), (c,)),
+            jax.lax.dynamic_slice(stack, (top[1] - leaves,), (leaves,)),
+        )
 
     def step(state):
-        stack, top, best_t, best, pairs = state
-        r, node = pairs & ((1 << shift) - 1), pairs >> shift
-        is_leaf = tree.count[node] > 0
-        # pop the top k pairs: at most `leaves` leaves, and room for 3 more pairs per pop
-        leaves_above = jnp.cumsum(is_leaf[::-1], dtype=jnp.int32)
-        k = jnp.minimum(top - c, (c + size - top) // 3)
-        k = jnp.clip(jnp.minimum(k, jnp.sum(leaves_above <= leaves, dtype=jnp.int32)), 1, c)
+        stack, (top, leaf_top), best_t, best, (pairs, leaf_pairs) = state
+        k_leaf = jnp.minimum(leaf_top - base, leaves)
+        leaf_top = leaf_top - k_leaf
+        # inner pops: room for 3 more inner and 4 more leaf pairs per pop (at least one pop when
+        # no leaf is pending, so that the loop moves on)
+        k = jnp.minimum(jnp.minimum(top - c, (c + size - top) // 3), (end - leaf_top) // 4)
+        k = jnp.clip(jnp.maximum(k, (k_leaf == 0).astype(jnp.int32)), 0, c)
         top = top - k
-        popped = lanes >= c - k
-        leaf = popped & is_leaf
-        best_t, best = _test_leaves(tree, leaf_t, rays, leaf, (r, node), (best_t, best))
-        push, pushed = _children(tree, rays, popped & ~is_leaf, r, node, best_t[r], shift)
-        slot = jnp.where(push, top + jnp.cumsum(push, dtype=jnp.int32) - 1, c + size)
+        unpack = lambda p: (p & ((1 << shift) - 1), p >> shift)
+        popped = jnp.arange(leaves) >= leaves - k_leaf
+        best_t, best = _test_leaves(tree, leaf_t, rays, unpack(leaf_pairs), popped, (best_t, best))
+        r, node = unpack(pairs)
+        push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, r, node, best_t[r], shift)
+        inner, leaf = push & ~to_leaf, push & to_leaf
+        slot = jnp.where(inner, top + jnp.cumsum(inner, dtype=jnp.int32) - 1, end)
+        slot = jnp.where(leaf, leaf_top + jnp.cumsum(leaf, dtype=jnp.int32) - 1, slot)
         stack = stack.at[slot].set(pushed, mode="drop")
-        top = jnp.minimum(top + jnp.sum(push, dtype=jnp.int32), c + size)
+        top = (top + jnp.sum(inner, dtype=jnp.int32), leaf_top + jnp.sum(leaf, dtype=jnp.int32))
         return stack, top, best_t, best, top_pairs(stack, top)
 
-    far = rays[:, 9]
-    state = (stack, top, far, jnp.zeros(c, jnp.int32), top_pairs(stack, top))
-    state = jax.lax.while_loop(lambda s: s[1] > c, step, state)
+    state = (stack, top, rays[:, 9], jnp.zeros(c, jnp.int32), top_pairs(stack, top))
+    state = jax.lax.while_loop(lambda s: (s[1][0] > c) | (s[1][1] > base), step, state)
     return state[2], state[3]
 
 
-def _test_leaves(tree, leaf_t, rays, leaf, pairs, best):
-    """Lower the best t (c,) and item (c,) of `best` by the items of the popped leaves: `leaf`
-    (c,) marks them among the `pairs` (ray, node), at most `LEAF_SHARE` of the lanes, which are
-    gathered into that many lanes."""
+def _test_leaves(tree, leaf_t, rays, pairs, popped, best):
+    """Lower the best t (c,) and item (c,) of `best` by the items of the leaves of `pairs`
+    (ray, node; (m,) each) where `popped` (m,)."""
     best_t, best = best
     c = best_t.shape[0]
-    (which,) = jnp.nonzero(leaf, size=_leaf_lanes(c), fill_value=c)
-    ok = which < c
-    which = jnp.minimum(which, c - 1)
-    r, node = pairs[0][which], pairs[1][which]
+    r, node = (jnp.where(popped, x, 0) for x in pairs)
     start, count = tree.start[node], tree.count[node]
     ray = rays[r]
     t = leaf_t(start, ray[:, 0:3], ray[:, 6:9])
     in_leaf = jnp.arange(tree.leaf_size) < count[:, None]
-    t = jnp.where(in_leaf & ok[:, None], t, INF)
+    t = jnp.where(in_leaf & popped[:, None], t, INF)
     j = jnp.argmin(t, axis=1).astype(jnp.int32)
     t_leaf = jnp.take_along_axis(t, j[:, None], axis=1)[:, 0]
-    r = jnp.where(ok, r, c)
+    r = jnp.where(popped, r, c)
     old = best_t[r]
     best_t = best_t.at[r].min(t_leaf, mode="drop")
     won = (t_leaf < old) & (t_leaf == best_t[r])
@@ -425,13 +434,14 @@ def _test_leaves(tree, leaf_t, rays, leaf, pairs, best):
 
 
 def _children(tree, rays, inner, r, node, limit, shift: int):
-    """The pushes (4c,) of the popped inner nodes (`inner`, (c,)): whether each goes, and its
-    packed pair. Block b holds each node's grandchild of rank 3 - b by entry distance (the
-    farthest first), so each ray's nearest is popped first; a grandchild is pushed when the ray
-    enters its box before `limit` (c,)."""
+    """The pushes (4c,) of the popped inner nodes (`inner`, (c,)): whether each goes, its
+    packed pair, and whether it is a leaf's. Block b holds each node's grandchild of rank 3 - b
+    by entry distance (the farthest first), so each ray's nearest is popped first; a grandchild
+    is pushed when the ray enters its box before `limit` (c,)."""
     c = r.shape[0]
     ray = rays[r]
-    kid = tree.kids[node]
+    code = tree.kids[node]  # ~leaf for a leaf
+    kid = jnp.where(code < 0, ~code, code)
     box = tree.boxes[node].reshape(c, 4, 2, 3)  # (pair, grandchild, lo/hi, axis)
     e = _box_entry(box[:, :, 0], box[:, :, 1], ray[:, None, 0:3], ray[:, None, 3:6])
     dead = tree.kids.shape[0] - 1
@@ -445,8 +455,10 @@ def _children(tree, rays, inner, r, node, limit, shift: int):
     )
     rank = jnp.sum(earlier, axis=2, dtype=jnp.int32)  # (c, 4): 0 the nearest, misses last
     by_rank = jnp.sum(
-        jnp.where(rank[:, None, :] == w[None, :, None], kid[:, None, :], 0), 2, dtype=jnp.int32
+        jnp.where(rank[:, None, :] == w[None, :, None], code[:, None, :], 0), 2, dtype=jnp.int32
     )
     entered = jnp.sum(e < INF, axis=1, dtype=jnp.int32)
     push = jnp.concatenate([m < entered for m in (3, 2, 1, 0)])
-    return push, jnp.concatenate([(by_rank[:, m] << shift) | r for m in (3, 2, 1, 0)])
+    code = jnp.concatenate([by_rank[:, m] for m in (3, 2, 1, 0)])
+    kid = jnp.where(code < 0, ~code, code)
+    return push, (kid << shift) | jnp.concatenate([r] * 4), code < 0
