@@ -402,8 +402,10 @@ def _wavefront(tree: _Tree, leaf_t, rays):
         r, node = unpack(pairs)
         push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, r, node, best_t[r], shift)
         inner, leaf = push & ~to_leaf, push & to_leaf
-        slot = jnp.where(inner, top + jnp.cumsum(inner, dtype=jnp.int32) - 1, end)
-        slot = jnp.where(leaf, leaf_top + jnp.cumsum(leaf, dtype=jnp.int32) - 1, slot)
+        # both stacks' slots from one cumulative sum over the two masks stacked (two sums took
+        # 13% more of a step, docs/speed.md)
+        before = jnp.cumsum(jnp.stack([inner, leaf]), axis=1, dtype=jnp.int32) - 1
+        slot = jnp.where(inner, top + before[0], jnp.where(leaf, leaf_top + before[1], end))
         stack = stack.at[slot].set(pushed, mode="drop")
         top = (top + jnp.sum(inner, dtype=jnp.int32), leaf_top + jnp.sum(leaf, dtype=jnp.int32))
         return stack, top, best_t, best, top_pairs(stack, top)
