@@ -30,7 +30,10 @@ BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than tra
 # ray through it is 2.8x faster than every ray testing every sphere
 BVH_MIN_OBJECTS = 1000
 MORTON_BITS = 10  # per axis: 30-bit codes
-LEAF_SHARE = 0.5  # leaf pairs a traversal step pops, per inner pair
+# leaf pairs a traversal step pops, per inner pair: most pairs are inner nodes' (2 of 16 per ray
+# on benchmarks/bvh_throughput.py's icosphere), and testing items on every lane of a step took a
+# quarter of it (docs/speed.md)
+LEAF_SHARE = 0.5
 LEAF_STACK = 8  # pending leaf pairs the traversal holds, per inner pair a step pops
 
 
@@ -272,13 +275,6 @@ def _box_entry(lo, hi, o, inv_d):
     return jnp.where((near <= far) & (far >= 0), near, INF)
 
 
-def _leaf_lanes(c: int) -> int:
-    """The leaves a step of c inner pairs tests. Most pairs are inner nodes' (on the icosphere
-    of benchmarks/bvh_throughput.py, 2 of 16 per ray), so testing items on every lane wasted a
-    quarter of a step (docs/speed.md)."""
-    return max(1, int(c * LEAF_SHARE))
-
-
 class _Tree(NamedTuple):
     """What the traversal reads of a BVH: the root's box, `_grandchildren`'s rows, the leaves'
     item ranges (nodes,)."""
@@ -369,7 +365,7 @@ def _wavefront(tree: _Tree, leaf_t, rays):
     lane tests items it does not need and the leaves do not hold back the inner pops."""
     c = rays.shape[0]
     shift = max(1, (c - 1).bit_length())  # a pair is node << shift | ray
-    leaves = _leaf_lanes(c)
+    leaves = max(1, int(c * LEAF_SHARE))
     size = c * 3 * ((tree.depth + 1) // 2 + 2)  # pending inner pairs: 3 per 4-wide level and ray
     base = c + size + leaves  # the leaf stack's bottom (its top `leaves` are one slice too)
     end = base + max(4, LEAF_STACK * c)  # room for one pop's four leaves, at least
@@ -402,8 +398,8 @@ def _wavefront(tree: _Tree, leaf_t, rays):
         r, node = unpack(pairs)
         push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, r, node, best_t[r], shift)
         inner, leaf = push & ~to_leaf, push & to_leaf
-        # both stacks' slots from one cumulative sum over the two masks stacked (two sums took
-        # 13% more of a step, docs/speed.md)
+        # both stacks' slots from one cumulative sum over the two masks stacked (as two sums:
+        # 137 to 165 against 116 to 155 thread-ms per cast of benchmarks/xla_profile.py bvh)
         before = jnp.cumsum(jnp.stack([inner, leaf]), axis=1, dtype=jnp.int32) - 1
         slot = jnp.where(inner, top + before[0], jnp.where(leaf, leaf_top + before[1], end))
         stack = stack.at[slot].set(pushed, mode="drop")
