@@ -10,19 +10,21 @@ light's direction) in x, the camera's fov. The target is the scene with each par
 
 - finite differences: of the loss of `--fd-spp` renders, steps `--steps` (default 2e-2 / 1e-2 /
   5e-3, times the parameter's scale), each reported; the truth is the last step's. The samples
-  are a fixed grid 1/sqrt(fd-spp) px apart, so a step that moves an edge by less than that
-  crosses no sample and misses its boundary term: widen the steps (or raise `--fd-spp`) where
-  the differences spread over them (docs/edges.md, the corpus scene's fov);
+  are the camera's `sampling="rotated"` (`--fd-sampling`): no two share a column or a row, so an
+  edge along the image's axes crosses one every 1/fd-spp px (on the "center" grid, every
+  1/sqrt(fd-spp) px: a step that moves an edge by less crosses no sample and misses its boundary
+  term, as the corpus scene's fov did, docs/edges.md);
 - edge-aware gradients and plain AD: `jax.jacfwd` of the image (spp `--spp`) over all four
   parameters at once; their loss derivative is sum(2 r dI) / n with r the residual of the
   `--fd-spp` image, which is what the differences differentiate;
 - cosine: of each per-pixel derivative image with the differences' at the middle step.
 
     python benchmarks/edge_scenes.py [--size 24] [--spp 16] [--fd-spp 256] [--scenes glass ...]
-                                     [--steps 2e-2 1e-2 5e-3]
+                                     [--steps 2e-2 1e-2 5e-3] [--fd-sampling rotated]
 """
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -87,14 +89,16 @@ def scenes(size, names):
         yield CORPUS_SCENE, scene, 3, mover(0, 1, axis=1)  # y: across the view
 
 
-def measure(scene, depth, move, spp, fd_spp, steps=STEPS):
+def measure(scene, depth, move, spp, fd_spp, steps=STEPS, fd_sampling="rotated"):
     """Per parameter: the differences at each step, edges' and plain AD's loss derivatives and
     the cosines of their per-pixel images with the differences'; and the seconds of each
     method's derivative images (first call, which compiles, and a second)."""
     offset = jnp.asarray([OFFSET[p] for p in PARAMETERS])
-    target = rt.render(move(scene, offset), depth=depth, spp=fd_spp)
+    sampled = dataclasses.replace(scene.camera, sampling=fd_sampling)
+    reference = eqx.tree_at(lambda s: s.camera, scene, sampled)  # the truth's samples
+    target = rt.render(move(reference, offset), depth=depth, spp=fd_spp)
     zero = jnp.zeros(4)
-    integral = lambda h: rt.render(move(scene, h), depth=depth, spp=fd_spp)
+    integral = lambda h: rt.render(move(reference, h), depth=depth, spp=fd_spp)
     image = integral(zero)
     loss = lambda img: float(jnp.mean((img - target) ** 2))
     residual = 2 * (image - target) / image.size
@@ -124,15 +128,18 @@ def measure(scene, depth, move, spp, fd_spp, steps=STEPS):
     return rows, seconds
 
 
-def main(size, spp, fd_spp, names, steps=STEPS):
-    print(f"{size}x{size}, image spp {spp}, differences of {fd_spp}-spp renders, float64")
+def main(size, spp, fd_spp, names, steps=STEPS, fd_sampling="rotated"):
+    print(
+        f"{size}x{size}, image spp {spp}, differences of {fd_spp}-spp renders "
+        f"({fd_sampling} samples), float64"
+    )
     print(
         f"| scene | parameter | FD h = {' / '.join(f'{h:g}' for h in steps)} | edges | error | cosine "
         "| plain AD | error | cosine |"
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, scene, depth, move in scenes(size, names):
-        rows, seconds = measure(scene, depth, move, spp, fd_spp, steps)
+        rows, seconds = measure(scene, depth, move, spp, fd_spp, steps, fd_sampling)
         for p in PARAMETERS:
             r = rows[p]
             truth = r["fd"][-1]
@@ -157,5 +164,6 @@ if __name__ == "__main__":
     ap.add_argument("--fd-spp", type=int, default=256)
     ap.add_argument("--scenes", nargs="+", default=["glass", "showcase", "corpus"])
     ap.add_argument("--steps", type=float, nargs="+", default=list(STEPS))
+    ap.add_argument("--fd-sampling", default="rotated", choices=["rotated", "center"])
     a = ap.parse_args()
-    main(a.size, a.spp, a.fd_spp, a.scenes, tuple(a.steps))
+    main(a.size, a.spp, a.fd_spp, a.scenes, tuple(a.steps), a.fd_sampling)

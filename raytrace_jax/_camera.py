@@ -24,8 +24,11 @@ class Camera(eqx.Module):
       at distance 1 (2 atan(1/2), about 53.13 degrees).
     - `aspect`: width / height of the image plane; `None` means `width / height`.
     - `width`, `height`: image size in pixels.
-    - `sampling`: `"center"` samples pixel centres; `"corner"` samples the corner x = i / W,
-      y = j / H as the course's reference binary does.
+    - `sampling`: `"center"` samples pixel centres (an s x s grid of strata' centres at spp = s^2);
+      `"corner"` samples the corner x = i / W, y = j / H as the course's reference binary does;
+      `"rotated"` one sample per stratum in the multi-jittered canonical arrangement, so that no two
+      samples share a column or a row: an edge near the image's axes is resolved to 1/spp of a
+      pixel rather than 1/s (for references of the pixel integral).
     - `basis`: `"orthonormal"` builds a right-handed orthonormal frame from viewdir and updir;
       `"as_written"` uses the vectors as written (z = -viewdir, y = updir, x = updir x z; no
       normalisation), as the UT 2026 reference binary does.
@@ -39,7 +42,7 @@ class Camera(eqx.Module):
     aspect: Scalar | None
     width: int = eqx.field(static=True)
     height: int = eqx.field(static=True)
-    sampling: Literal["center", "corner"] = eqx.field(static=True)
+    sampling: Literal["center", "corner", "rotated"] = eqx.field(static=True)
     basis: Literal["orthonormal", "as_written"] = eqx.field(static=True)
 
     def __init__(
@@ -72,8 +75,10 @@ class Camera(eqx.Module):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
                 raise ValueError(f"Camera.{name} must be a positive integer, got {value!r}")
         self.width, self.height = int(width), int(height)
-        if sampling not in ("center", "corner"):
-            raise ValueError(f"Camera.sampling must be 'center' or 'corner', got {sampling!r}")
+        if sampling not in ("center", "corner", "rotated"):
+            raise ValueError(
+                f"Camera.sampling must be 'center', 'corner' or 'rotated', got {sampling!r}"
+            )
         if basis not in ("orthonormal", "as_written"):
             raise ValueError(f"Camera.basis must be 'orthonormal' or 'as_written', got {basis!r}")
         self.sampling, self.basis = sampling, basis
@@ -121,13 +126,17 @@ class Camera(eqx.Module):
         return look, x * h * aspect, y * h
 
     def sample_offsets(self, spp: int) -> Float[Array, "spp 2"]:
-        """Deterministic stratified sub-pixel offsets in [0, 1)^2 (an s x s grid, s^2 = spp)."""
+        """Deterministic stratified sub-pixel offsets in [0, 1)^2, one in each of s x s strata
+        (s^2 = spp), row by row."""
         s = int(round(spp**0.5))
         if spp < 1 or s * s != spp:
             raise ValueError(f"spp must be a positive perfect square (1, 4, 9, ...), got {spp}")
-        shift = 0.5 if self.sampling == "center" else 0.0
-        k = (jnp.arange(s) + shift) / s
-        sx, sy = jnp.meshgrid(k, k, indexing="xy")
+        i, j = jnp.meshgrid(jnp.arange(s), jnp.arange(s), indexing="xy")  # column, row
+        if self.sampling == "rotated":  # Chiu, Shirley & Wang 1994: x = (i + (j + 1/2) / s) / s
+            sx, sy = (i * s + j + 0.5) / spp, (j * s + i + 0.5) / spp
+        else:
+            shift = 0.5 if self.sampling == "center" else 0.0
+            sx, sy = (i + shift) / s, (j + shift) / s
         return jnp.stack([sx.ravel(), sy.ravel()], axis=-1).astype(self.position.dtype)
 
     def primary_rays(

@@ -78,7 +78,7 @@ class EdgeGradients(NamedTuple):
 def _grid(camera, k: int) -> tuple[np.ndarray, tuple[int, int]]:
     """The image points (n, 2) of k x k stratified samples per pixel and a border of one point,
     in pixel units (x right, y up from the image's bottom edge), row by row; (rows, columns)."""
-    shift = 0.5 if camera.sampling == "center" else 0.0
+    shift = 0.0 if camera.sampling == "corner" else 0.5
     cols, rows = camera.width * k + 2, camera.height * k + 2
     gx, gy = np.meshgrid((np.arange(cols) - 1 + shift) / k, (np.arange(rows) - 1 + shift) / k)
     return np.stack([gx.ravel(), gy.ravel()], axis=-1), (rows, cols)

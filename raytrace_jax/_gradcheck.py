@@ -93,8 +93,9 @@ def check_gradients(
     - `rtol`: the relative error each step must meet for `passed` (default 1e-4; 5e-2 with
       edges).
     - `fd_spp`: with `gradients="edges"` (or an `EdgeGradients`), the finite differences are of
-      the pixel integral, rendered at this many samples per pixel with steps large enough to
-      move edges past many samples: what the boundary term estimates (finite differences of
+      the pixel integral, rendered at this many samples per pixel (`sampling="rotated"`, so an
+      edge along the image's axes crosses a sample every 1 / fd_spp px) with steps large enough
+      to move edges past many samples: what the boundary term estimates (finite differences of
       the sampled image at a small step reproduce plain AD, no sample crossing an edge).
     - `render_options`: passed to `render` (depth, spp, gradients, ...).
 
@@ -119,6 +120,9 @@ def check_gradients(
 
     def objective(values, options=render_options):
         s = eqx.tree_at(where, scene, values)
+        if options is integral and edges:  # no two samples in a column or row: see `Camera`
+            rotated = dataclasses.replace(s.camera, sampling="rotated")
+            s = eqx.tree_at(lambda s: s.camera, s, rotated)
         if rays is None:
             return loss(render(s, **options))
         return loss(trace_rays(s, *rays, **options))

@@ -67,6 +67,32 @@ def test_corner_sampling_shifts_half_a_pixel(x64):
     assert not np.allclose(np.asarray(centre), d)
 
 
+def test_rotated_sampling_keeps_one_sample_per_stratum_and_none_share_a_column():
+    s = 5
+    xy = np.asarray(
+        rt.Camera((0, 0, 0), width=1, height=1, sampling="rotated").sample_offsets(s * s)
+    )
+    strata = {(int(x * s), int(y * s)) for x, y in xy}
+    assert len(strata) == s * s  # stratified: one sample in each of the s x s cells
+    for axis in (0, 1):  # n-rooks: the s^2 columns (rows) of a fine grid each hold one sample
+        np.testing.assert_array_equal(np.sort(np.floor(xy[:, axis] * s * s)), np.arange(s * s))
+
+
+def test_rotated_sampling_resolves_an_upright_edge_to_a_sample(x64):
+    """One pixel spanning image x in [-1, 1] (fov 90, the plane z = -1), an emissive square
+    covering x >= edge: its value is the covered fraction (1 - edge) / 2, which `spp` samples
+    estimate to 1 / (2 spp) when no two share a column, and only to 1 / (2 sqrt(spp)) on a grid."""
+    spp, errors = 16, {"rotated": [], "center": []}
+    for edge in (-0.55, -0.2, 0.13, 0.4, 0.77):
+        square = rt.Square(rt.Material(emissive=1.0), rt.translate(edge + 2, 0, -1) @ rt.scale(4))
+        for sampling, error in errors.items():
+            camera = rt.Camera((0, 0, 0), fov=90.0, width=1, height=1, sampling=sampling)
+            value = rt.render(rt.Scene(camera, (square,), ()), spp=spp)[0, 0, 0]
+            error.append(abs(float(value) - (1 - edge) / 2))
+    assert max(errors["rotated"]) <= 0.5 / spp + 1e-12
+    assert 0.5 / spp < max(errors["center"]) <= 0.5 / math.isqrt(spp) + 1e-12
+
+
 def test_as_written_basis_keeps_vector_lengths(x64):
     cam = rt.Camera(
         (0, 0, 0), viewdir=(0, 0, -2), updir=(0, 3, 0), width=8, height=8, basis="as_written"
@@ -90,6 +116,7 @@ def test_as_written_basis_keeps_vector_lengths(x64):
         (dict(height=-3), "height"),
         (dict(width=2.5), "width"),
         (dict(position=(0, float("inf"), 0)), "position"),
+        (dict(sampling="jittered"), "sampling"),
     ],
 )
 def test_bad_camera(kwargs, field):

@@ -29,7 +29,7 @@ class Compat:
     - `kr_defaults_to_ks`: a material's k_r copies k_s when `specular` is parsed (OLD, UW13, UT13).
     - `shininess_scale`: the Phong exponent is `shininess * shininess_scale` (OLD files: 128).
     - `orthogonalize_updir`: build an orthonormal camera frame; False uses the vectors as written.
-    - `sampling`: `"center"` or `"corner"` pixel samples.
+    - `sampling`: `"center"`, `"corner"` or `"rotated"` pixel samples (see `Camera`).
     - `cone_normal`: `"gradient"` (the true normal) or `"sbt"` (the skeletons' cone normal, whose
       z term is doubled; see `Cone`).
     - `conventions`: the render conventions the scene carries (diffuse, transmission, epsilon).
