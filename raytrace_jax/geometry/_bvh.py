@@ -35,6 +35,7 @@ MORTON_BITS = 10  # per axis: 30-bit codes
 # quarter of it (docs/speed.md)
 LEAF_SHARE = 0.5
 LEAF_STACK = 8  # pending leaf pairs the traversal holds, per inner pair a step pops
+INNER_STACK = 3  # pending inner pairs it holds per ray and 4-wide level (4 pushed, 1 popped)
 
 
 class BVHLayout(eqx.Module):
@@ -366,7 +367,9 @@ def _wavefront(tree: _Tree, leaf_t, rays):
     c = rays.shape[0]
     shift = max(1, (c - 1).bit_length())  # a pair is node << shift | ray
     leaves = max(1, int(c * LEAF_SHARE))
-    size = c * 3 * ((tree.depth + 1) // 2 + 2)  # pending inner pairs: 3 per 4-wide level and ray
+    levels = (tree.depth + 1) // 2 + 2  # 4-wide levels, and a margin
+    path = 3 * levels  # room for one ray's path down the tree, depth first (see `step`)
+    size = c * max(1, INNER_STACK * levels) + path  # pending inner pairs (at least the roots)
     base = c + size + leaves  # the leaf stack's bottom (its top `leaves` are one slice too)
     end = base + max(4, LEAF_STACK * c)  # room for one pop's four leaves, at least
     lanes = jnp.arange(c, dtype=jnp.int32)
@@ -387,9 +390,12 @@ def _wavefront(tree: _Tree, leaf_t, rays):
         stack, (top, leaf_top), best_t, best, (pairs, leaf_pairs) = state
         k_leaf = jnp.minimum(leaf_top - base, leaves)
         leaf_top = leaf_top - k_leaf
-        # inner pops: room for 3 more inner and 4 more leaf pairs per pop (at least one pop when
-        # no leaf is pending, so that the loop moves on)
-        k = jnp.minimum(jnp.minimum(top - c, (c + size - top) // 3), (end - leaf_top) // 4)
+        # inner pops: room for 3 more inner and 4 more leaf pairs per pop, `path` kept back. When
+        # none fits and no leaf is pending, one pop still goes, so that the loop moves on: such
+        # pops take the top pair, the nearest grandchild of the last, so they go down one path
+        # (3 pending per level at most) until one pushes no inner pair and the stack shrinks
+        room = (c + size - path - top) // 3
+        k = jnp.minimum(jnp.minimum(top - c, room), (end - leaf_top) // 4)
         k = jnp.clip(jnp.maximum(k, (k_leaf == 0).astype(jnp.int32)), 0, c)
         top = top - k
         unpack = lambda p: (p & ((1 << shift) - 1), p >> shift)
