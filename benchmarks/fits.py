@@ -142,21 +142,24 @@ def main():
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+        colour = {s: f"C{i}" for i, s in enumerate(SOLVERS)}  # a colour per solver
+        style = {"plain": ":", "auto": "-", "edges": "--"}  # a line style per gradient mode
         for ax, problem in zip(axes, ("glass", "mirror")):
             for name, solver, mode, r in rows:
                 if name == problem and r["times"]:
                     t = np.asarray(r["times"]) - r["times"][0]
-                    ax.semilogy(
-                        t,
+                    ax.loglog(
+                        np.maximum(t, 1e-3),  # the first step at 1 ms: the axis is logarithmic
                         np.maximum(r["errors"], 1e-7),
                         label=f"{solver}, {mode}",
-                        ls="-" if mode == "auto" else "--",
+                        color=colour[solver],
+                        ls=style[mode],
                     )
             ax.axhline(1e-3, color="k", lw=0.5)
             ax.set(
                 title=f"{problem} ({args.size}x{args.size})",
-                xlabel="seconds after the first step",
+                xlabel="seconds after the first step (the first at 1e-3)",
                 ylabel="parameter error",
             )
             ax.legend(fontsize=7)
