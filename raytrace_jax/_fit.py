@@ -513,7 +513,7 @@ def _verdict(problem: _Problem, values, losses, steps, result, stop, max_steps):
         )
     if result != optx.RESULTS.successful:
         return False, f"the solver failed after {steps} steps: {optx.RESULTS[result]}"
-    name, value, lower = _probe(problem, values)
+    (name, value, lower), flat = _probe(problem, values)
     if lower < final * (1 - PROBE_RTOL):
         return False, (
             f"stalled after {steps} steps: the loss is {100 * (1 - lower / final):.2g}% lower "
@@ -521,27 +521,45 @@ def _verdict(problem: _Problem, values, losses, steps, result, stop, max_steps):
             "or a gradient that misses edges: try gradients='differences' or 'edges', or more spp)"
         )
     probes = "/".join(f"{100 * h:g}%" for h in PROBES)
+    if flat is not None:  # a minimum raises the loss around it; a step of a staircase does not
+        return False, (
+            f"stalled after {steps} steps on a flat loss (loss {final:.4g}): moving {flat} by "
+            f"{probes} leaves it exactly as it is (the image changes in steps, sample by "
+            "sample, or not at all: try more spp, a larger image or gradients='edges')"
+        )
     return True, f"converged after {steps} steps (loss {final:.4g}; no move of {probes} lowers it)"
 
 
 def _probe(problem: _Problem, values):
     """The lowest loss with one value moved by each of `PROBES` (of max(|x|, 1)) either way,
-    within its bounds: (which parameter, its value there, that loss)."""
-    best = (None, None, math.inf)
+    within its bounds: (which parameter, its value there, that loss); and the name of the first
+    value whose every move one way leaves a loss above 0 exactly as at `values` (None if none):
+    the tread of a staircase, not a minimum."""
+    loss_at = lambda v: float(problem.loss(problem.residual(problem.each(v))))
+    here = loss_at(values)
+    best, flat = (None, None, math.inf), None
     for i, (p, x) in enumerate(zip(problem.params, values)):
         x = np.asarray(x, dtype=np.float64)
         for j in range(x.size):
-            for h in PROBES:
-                for sign in (1.0, -1.0):
+            for sign in (1.0, -1.0):
+                same = []
+                for h in PROBES:
                     y = x.copy().reshape(-1)
                     y[j] = np.clip(y[j] + sign * h * max(abs(y[j]), 1.0), *p.bounds)
+                    if y[j] == x.reshape(-1)[j]:  # on its bound: no move this way
+                        continue
                     y = y.reshape(x.shape)
                     moved = (
                         *values[:i],
                         jnp.asarray(y, jnp.result_type(values[i])),
                         *values[i + 1 :],
                     )
-                    loss = float(problem.loss(problem.residual(problem.each(moved))))
+                    loss = loss_at(moved)
+                    same.append(loss == here)
                     if loss < best[2]:
                         best = (p.name, y, loss)
-    return best
+                if flat is None and here > 0 and same and all(same):
+                    flat = (
+                        p.name + (f"[{j}]" if x.size > 1 else "") + (" up" if sign > 0 else " down")
+                    )
+    return best, flat

@@ -186,18 +186,25 @@ class _Mark:
 
 
 _NAME = re.compile(
-    r"^(?:(camera|ambient|background)|(lights|objects)\[(\d+)\]|([^.\[\]]+))(?:\.(\w+))?$"
+    r"^(?:(camera|ambient|background)|(lights|objects)\[(\d+)\]|([^.\[\]]+))(\.material)?"
+    r"(?:\.(\w+))?$"
 )
+_FORMS = "NAME.FIELD for a .ray name, objects[i].FIELD, lights[i].FIELD, camera.FIELD, ambient"
 
 
 def _from_name(scene: Scene, name: str) -> Parameter:
     """`camera.FIELD`, `lights[i].FIELD`, `objects[i].FIELD`, `ambient`, `background`, or
     `NAME.FIELD` for a `.ray` name (`Scene.names`). An object's FIELD is a material field, a
-    geometry leaf (`transform`, a mesh's `vertices`) or `translation` (the transform's last column)."""
+    geometry leaf (`transform`, a mesh's `vertices`) or `translation` (the transform's last
+    column); a material field may be written `objects[i].material.FIELD`, as a function's
+    parameters are named (`FitResult.values`)."""
     m = _NAME.match(name)
     if m is None:
-        raise ValueError(f"bad parameter name {name!r} (e.g. 'glass.index', 'camera.fov')")
-    top, seq, idx, ray_name, field = m.groups()
+        raise ValueError(f"bad parameter name {name!r} (one of: {_FORMS})")
+    top, seq, idx, ray_name, material, field = m.groups()
+    if material and (seq != "objects" and ray_name is None or field not in MATERIAL_FIELDS):
+        fields = ", ".join(MATERIAL_FIELDS)
+        raise ValueError(f"{name!r}: an object's .material has the fields {fields}")
     if top in ("ambient", "background"):
         if field:
             raise ValueError(f"{name!r}: {top} has no fields")

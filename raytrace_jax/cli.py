@@ -194,6 +194,7 @@ def fit_command(args) -> int:
             args.param,
             solver=args.solver,
             space=args.space,
+            gradients=args.gradients,
             max_steps=args.max_steps,
             progress=not args.quiet,
             **options,
@@ -289,7 +290,7 @@ def parser() -> argparse.ArgumentParser:
         required=True,
         metavar="NAME.FIELD",
         help="a fitted value, repeatable: 'glass.index' (a .ray `name`), 'camera.fov', "
-        "'lights[0].color', 'objects[2].translation'",
+        "'lights[0].color', 'objects[2].translation', 'objects[0].material.index'",
     )
     f.add_argument("-o", "--output", default="fitted.json", help="the fitted values (JSON)")
     f.add_argument("--depth", type=int, default=5, help="reflection/refraction levels")
@@ -300,6 +301,13 @@ def parser() -> argparse.ArgumentParser:
         "--solver", choices=sorted(SOLVERS), default="levenberg-marquardt", help="optimistix solver"
     )
     f.add_argument("--space", choices=("linear", "srgb"), default="linear", help="loss space")
+    f.add_argument(
+        "--gradients",
+        choices=("auto", "plain", "edges", "differences"),
+        default="auto",
+        help="plain AD, central differences, the edge term (docs/edges.md), or auto: differences "
+        "for values that move edges, AD for the others",
+    )
     f.add_argument("--max-steps", type=int, default=256, help="solver steps at most")
     f.add_argument("--compat", choices=sorted(PRESETS), default="default", help="conventions")
     f.add_argument(

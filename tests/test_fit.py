@@ -63,6 +63,12 @@ def test_a_function_names_its_leaves_by_path():
     assert not any(p.moves_edges for p in params)
     (center,) = select(mirrors(), lambda s: s.objects[2].transform)
     assert center.moves_edges
+    # the names a function's parameters get are names `where` takes (the CLI's --param too)
+    again = select(mirrors(), [p.name for p in params])
+    assert [p.name for p in again] == [p.name for p in params]
+    for a, b in zip(again, params):
+        assert a.bounds == b.bounds and a.moves_edges == b.moves_edges
+        np.testing.assert_array_equal(a.get(mirrors()), b.get(mirrors()))
 
 
 @pytest.mark.parametrize(
@@ -70,6 +76,9 @@ def test_a_function_names_its_leaves_by_path():
     [
         ("glas.index", "no object or material is named 'glas'"),
         ("glass.colour", "has no field 'colour'"),
+        ("objects[0].material.translation", "material has the fields"),
+        ("camera.material.fov", "material has the fields"),
+        ("objects[0].matrial.index", "bad parameter name .*one of: NAME.FIELD"),
         ("objects[9].index", "index 9 is out of range"),
         ("camera.width", "expected one of"),
         ("glass", "name a field after the dot"),
@@ -207,6 +216,22 @@ def test_the_verdict_says_when_a_fit_did_not_converge(capsys):
     assert result.losses[-1] < result.losses[0]
 
 
+def test_the_verdict_says_when_a_fit_stops_on_a_flat_step_of_the_loss():
+    """An emissive square 0.3 to the right of the target's, 8x8 at 1 spp: no sample changes
+    colour under a move of 0.1% or 1% (its edges are 0.064 and 0.155 from the next samples), so
+    the loss is a flat step there and the fit cannot move; the solver's "successful" is not a
+    minimum, and the verdict says so."""
+
+    def square(x):
+        glow = rt.Square(rt.Material(emissive=0.8), rt.translate(x, 0.05, 0))
+        camera = rt.Camera((0, 0, 3), look_at=(0, 0, 0), fov=40, width=8, height=8)
+        return rt.Scene(camera, (glow,), ())
+
+    result = rt.fit(square(0.3), rt.render(square(0.0)), "objects[0].translation", depth=0)
+    assert not result.converged and result.losses[-1] > 0
+    assert "flat loss" in result.message and "objects[0].translation[0]" in result.message
+
+
 @pytest.mark.parametrize(
     "change, message",
     [
@@ -302,6 +327,8 @@ def test_the_cli_fits_a_named_material_and_writes_its_outputs(tmp_path):
         "glass.transmissive",
         "--depth",
         "2",
+        "--gradients",
+        "plain",  # k_t moves no edge: what "auto" gives it too
     ]
     argv += [
         "-o",
