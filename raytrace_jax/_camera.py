@@ -24,7 +24,7 @@ class Camera(eqx.Module):
       at distance 1 (2 atan(1/2), about 53.13 degrees).
     - `aspect`: width / height of the image plane; `None` means `width / height`.
     - `width`, `height`: image size in pixels.
-    - `sampling`: `"center"` samples pixel centres (an s x s grid of strata' centres at spp = s^2);
+    - `sampling`: `"center"` samples the centres of an s x s grid of strata (spp = s^2);
       `"corner"` samples the corner x = i / W, y = j / H as the course's reference binary does;
       `"rotated"` one sample per stratum in the multi-jittered canonical arrangement, so that no two
       samples share a column or a row: an edge near the image's axes is resolved to 1/spp of a
