@@ -79,6 +79,7 @@ def check_gradients(
     steps: Sequence[float] | None = None,
     rtol: float | None = None,
     fd_spp: int = 1024,
+    fd_sampling: str = "center",
     **render_options,
 ) -> list[GradientCheck]:
     """Compare AD with central finite differences for every scalar in the leaves `where(scene)`.
@@ -92,11 +93,14 @@ def check_gradients(
       (default 1e-3 to 1e-6; with `gradients="edges"`, 2e-2 to 5e-3).
     - `rtol`: the relative error each step must meet for `passed` (default 1e-4; 5e-2 with
       edges).
-    - `fd_spp`: with `gradients="edges"` (or an `EdgeGradients`), the finite differences are of
-      the pixel integral, rendered at this many samples per pixel (`sampling="rotated"`, so an
-      edge along the image's axes crosses a sample every 1 / fd_spp px) with steps large enough
-      to move edges past many samples: what the boundary term estimates (finite differences of
-      the sampled image at a small step reproduce plain AD, no sample crossing an edge).
+    - `fd_spp`, `fd_sampling`: with `gradients="edges"` (or an `EdgeGradients`), the finite
+      differences are of the pixel integral, rendered at `fd_spp` samples per pixel placed as
+      the camera's `sampling=fd_sampling` places them, with steps large enough to move edges
+      past many samples: what the boundary term estimates (finite differences of the sampled
+      image at a small step reproduce plain AD, no sample crossing an edge). `"rotated"` lets
+      an edge along the image's axes cross a sample every 1 / fd_spp px, where the grid of
+      `"center"` has 1 / sqrt(fd_spp); some oblique edges fare better on the grid
+      (docs/edges.md).
     - `render_options`: passed to `render` (depth, spp, gradients, ...).
 
     **Returns:** one `GradientCheck` per scalar parameter, in the order of `where`'s leaves.
@@ -120,9 +124,9 @@ def check_gradients(
 
     def objective(values, options=render_options):
         s = eqx.tree_at(where, scene, values)
-        if options is integral and edges:  # no two samples in a column or row: see `Camera`
-            rotated = dataclasses.replace(s.camera, sampling="rotated")
-            s = eqx.tree_at(lambda s: s.camera, s, rotated)
+        if options is integral and edges:
+            placed = dataclasses.replace(s.camera, sampling=fd_sampling)
+            s = eqx.tree_at(lambda s: s.camera, s, placed)
         if rays is None:
             return loss(render(s, **options))
         return loss(trace_rays(s, *rays, **options))

@@ -216,7 +216,10 @@ def test_check_gradients_compares_edges_with_the_pixel_integral(x64, turn):
     within 2.8% at every step; the grid's 32 columns were 6.5% to 29% off)."""
     scene = _moving_square(0.13, turn=turn)
     loss = lambda image: jnp.sum(image * RAMP)
-    (edges,) = rt.check_gradients(scene, lambda s: (s.camera.fov,), loss=loss, gradients=EDGES)
+    sampling = "rotated" if turn == 0.0 else "center"
+    (edges,) = rt.check_gradients(
+        scene, lambda s: (s.camera.fov,), loss=loss, gradients=EDGES, fd_sampling=sampling
+    )
     assert edges.passed and (turn == 0.0 or not edges.step_dependent), str(edges)
     assert edges.parameter == ".camera.fov"
     (plain,) = rt.check_gradients(
