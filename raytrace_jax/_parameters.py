@@ -202,7 +202,7 @@ def _from_name(scene: Scene, name: str) -> Parameter:
     if m is None:
         raise ValueError(f"bad parameter name {name!r} (one of: {_FORMS})")
     top, seq, idx, ray_name, material, field = m.groups()
-    if material and (seq != "objects" and ray_name is None or field not in MATERIAL_FIELDS):
+    if material and ((seq != "objects" and ray_name is None) or field not in MATERIAL_FIELDS):
         fields = ", ".join(MATERIAL_FIELDS)
         raise ValueError(f"{name!r}: an object's .material has the fields {fields}")
     if top in ("ambient", "background"):
