@@ -79,7 +79,7 @@ def check_gradients(
     steps: Sequence[float] | None = None,
     rtol: float | None = None,
     fd_spp: int = 1024,
-    fd_sampling: str = "center",
+    fd_sampling: str | None = None,
     **render_options,
 ) -> list[GradientCheck]:
     """Compare AD with central finite differences for every scalar in the leaves `where(scene)`.
@@ -95,9 +95,10 @@ def check_gradients(
       edges).
     - `fd_spp`, `fd_sampling`: with `gradients="edges"` (or an `EdgeGradients`), the finite
       differences are of the pixel integral, rendered at `fd_spp` samples per pixel placed as
-      the camera's `sampling=fd_sampling` places them, with steps large enough to move edges
-      past many samples: what the boundary term estimates (finite differences of the sampled
-      image at a small step reproduce plain AD, no sample crossing an edge). `"rotated"` lets
+      the camera's `sampling=fd_sampling` places them (None: the scene camera's own), with
+      steps large enough to move edges past many samples: what the boundary term estimates
+      (finite differences of the sampled image at a small step reproduce plain AD, no sample
+      crossing an edge). `"rotated"` lets
       an edge along the image's axes cross a sample every 1 / fd_spp px, where the grid of
       `"center"` has 1 / sqrt(fd_spp); some oblique edges fare better on the grid
       (docs/edges.md).
@@ -124,7 +125,7 @@ def check_gradients(
 
     def objective(values, options=render_options):
         s = eqx.tree_at(where, scene, values)
-        if options is integral and edges:
+        if options is integral and edges and fd_sampling is not None:
             placed = dataclasses.replace(s.camera, sampling=fd_sampling)
             s = eqx.tree_at(lambda s: s.camera, s, placed)
         if rays is None:

@@ -206,6 +206,31 @@ def test_refined_pixels_take_the_finer_lattice_and_only_those(x64):
     assert np.all(fine[changed] != 0)  # on the outline
 
 
+def test_check_gradients_samples_the_integral_as_the_camera_does_unless_told(x64, monkeypatch):
+    """The differences' renders keep the scene camera's sampling (here the SBT "corner"), or
+    take `fd_sampling`; the AD render always keeps the camera's."""
+    from raytrace_jax import _gradcheck
+
+    seen = []
+
+    def fake_render(scene, spp=1, **options):  # records what each render was asked for
+        seen.append((spp, scene.camera.sampling))
+        return jnp.full((N, N, 3), scene.camera.fov)
+
+    monkeypatch.setattr(_gradcheck, "render", fake_render)
+    camera = rt.Camera(
+        (0, 0, DIST), look_at=(0, 0, 0), width=N, height=N, fov=FOV, sampling="corner"
+    )
+    scene = rt.Scene(camera, (), ())
+    for fd_sampling, expected in ((None, "corner"), ("rotated", "rotated")):
+        seen.clear()
+        rt.check_gradients(
+            scene, lambda s: (s.camera.fov,), gradients=EDGES, fd_spp=64, fd_sampling=fd_sampling
+        )
+        assert seen[0] == (1, "corner")  # the AD render
+        assert seen[1:] and all(x == (64, expected) for x in seen[1:])
+
+
 @pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 @pytest.mark.parametrize("turn", [0.4, 0.0])
 def test_check_gradients_compares_edges_with_the_pixel_integral(x64, turn):
