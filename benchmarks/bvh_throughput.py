@@ -1,16 +1,19 @@
 """Closest-hit throughput of the mesh BVH against brute force and, where installed, Embree.
 
     python benchmarks/bvh_throughput.py [--subdivisions 6] [--rays 65536] [--coherent]
+        [--packets 8 1]
 
 Random rays (origins on a sphere of radius 3, aimed near the centre) against a trimesh icosphere
 (subdivisions 6: 81,920 triangles, as in ../shared/docs/measurements.md); with `--coherent`, a
 pinhole camera's rays instead (one eye at distance 3, a square grid of sqrt(rays) x sqrt(rays)
 pixels in scanline order over a 45-degree field, 57% of which the sphere covers). Prints build time,
-Mrays/s (median of 5, float32, this machine) and agreement with Embree's hits (embreex, `bench`
-extra) when it is importable.
+Mrays/s (median of 5, float32, this machine) for each packet width (`bvh_closest`'s `packet`: 8,
+the default, and 1, a ray per pair), and agreement with Embree's hits (embreex, `bench` extra)
+when it is importable.
 """
 
 import argparse
+import functools
 import time
 
 import jax
@@ -20,7 +23,9 @@ import trimesh
 from _timing import first_and_median
 
 import raytrace_jax as rt
+from raytrace_jax import _intersect
 from raytrace_jax._intersect import build_groups, intersect
+from raytrace_jax.geometry._bvh import bvh_closest
 
 
 def random_rays(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -56,22 +61,29 @@ def caster(mesh: rt.TriangleMesh):
     return jax.jit(nearest_t)
 
 
-def main(subdivisions: int, n: int, coherent: bool = False):
+def main(subdivisions: int, n: int, coherent: bool = False, packets=(8, 1)):
     ball = trimesh.creation.icosphere(subdivisions=subdivisions)
     t0 = time.perf_counter()
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)  # builds the BVH layout
     build = time.perf_counter() - t0
     o, d = camera_rays(n) if coherent else random_rays(n)
     n = len(o)
-    closest = caster(mesh)
     oj, dj = jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32)
-    _, _, seconds = first_and_median(lambda: closest(oj, dj), repeats=5)
-    t = np.asarray(closest(oj, dj))
     print(
-        f"{len(ball.faces)} triangles, {n} {'camera' if coherent else 'random'} rays "
-        f"({np.isfinite(t).mean():.1%} hit): BVH build {build:.1f} s, "
-        f"{n / seconds / 1e6:.3f} Mrays/s (median of 5)"
+        f"{len(ball.faces)} triangles, {n} {'camera' if coherent else 'random'} rays: "
+        f"BVH build {build:.1f} s"
     )
+    ours = []
+    for packet in packets:
+        _intersect.bvh_closest = functools.partial(bvh_closest, packet=packet)
+        closest = caster(mesh)
+        _, _, seconds = first_and_median(lambda: closest(oj, dj), repeats=5)
+        t = np.asarray(closest(oj, dj))
+        print(
+            f"packets of {packet}: {n / seconds / 1e6:.3f} Mrays/s (median of 5), "
+            f"{np.isfinite(t).mean():.1%} hit"
+        )
+        ours.append((packet, seconds, t))
     try:
         import embreex  # noqa: F401
         from trimesh.ray.ray_pyembree import RayMeshIntersector
@@ -85,14 +97,18 @@ def main(subdivisions: int, n: int, coherent: bool = False):
     locations, index_ray, _ = hits
     t_embree = np.full(n, np.inf)
     t_embree[index_ray] = np.linalg.norm(locations - o[index_ray], axis=1)
-    same = np.isfinite(t) == np.isfinite(t_embree)
-    both = np.isfinite(t) & np.isfinite(t_embree)
     print(
         f"Embree (trimesh wrapper, includes its Python overhead; median of 5 after its build): "
-        f"{n / embree_seconds / 1e6:.3f} Mrays/s; ratio {embree_seconds / seconds:.3f}; "
-        f"same hit/miss on {same.mean():.4%}, "
-        f"max relative t difference {np.max(np.abs(t[both] - t_embree[both]) / t_embree[both]):.1e}"
+        f"{n / embree_seconds / 1e6:.3f} Mrays/s"
     )
+    for packet, seconds, t in ours:
+        same = np.isfinite(t) == np.isfinite(t_embree)
+        both = np.isfinite(t) & np.isfinite(t_embree)
+        worst = np.max(np.abs(t[both] - t_embree[both]) / t_embree[both])
+        print(
+            f"packets of {packet} against Embree: time ratio {embree_seconds / seconds:.3f}, "
+            f"same hit/miss on {same.mean():.4%}, max relative t difference {worst:.1e}"
+        )
 
 
 if __name__ == "__main__":
@@ -100,5 +116,6 @@ if __name__ == "__main__":
     parser.add_argument("--subdivisions", type=int, default=6)
     parser.add_argument("--rays", type=int, default=65536)
     parser.add_argument("--coherent", action="store_true", help="a camera's rays, not random")
+    parser.add_argument("--packets", type=int, nargs="+", default=[8, 1], help="packet widths")
     args = parser.parse_args()
-    main(args.subdivisions, args.rays, args.coherent)
+    main(args.subdivisions, args.rays, args.coherent, args.packets)

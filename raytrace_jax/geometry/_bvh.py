@@ -35,7 +35,12 @@ MORTON_BITS = 10  # per axis: 30-bit codes
 # quarter of it (docs/speed.md)
 LEAF_SHARE = 0.5
 LEAF_STACK = 8  # pending leaf pairs the traversal holds, per inner pair a step pops
-INNER_STACK = 3  # pending inner pairs it holds per ray and 4-wide level (4 pushed, 1 popped)
+INNER_STACK = 3  # pending inner pairs it holds per packet and 4-wide level (4 pushed, 1 popped)
+# consecutive rays traversed as one packet: one node fetch, stack entry and push per packet, each
+# ray's own slab and item tests. Camera-ordered rays (a render's) share most nodes: 8 took
+# 16.7 pairs per packet against 12.8 per ray on an icosphere, and 1.7x to 1.9x less time; random
+# rays share few and take 2x longer (benchmarks/bvh_throughput.py, docs/speed.md)
+PACKET = 8
 
 
 class BVHLayout(eqx.Module):
@@ -258,8 +263,9 @@ def build_bvh(triangles: np.ndarray, leaf_size: int = LEAF_SIZE) -> BVH:
     return refit(build_layout(triangles, leaf_size), jnp.asarray(triangles))
 
 
-def _box_entry(lo, hi, o, inv_d):
-    """Slab test (Kay-Kajiya) for rays (..., 3): entry distance (...), +inf on a miss.
+def _box_entry(lo, hi, o, inv_d, axis: int = -1):
+    """Slab test (Kay-Kajiya) for rays whose `axis` holds x, y, z (3,): entry distance (the
+    shape without `axis`), +inf on a miss.
 
     Near and far over the three axes are one reduction of two operands. A reduction ends an XLA
     fusion, so where several computations use the entries (the BVH traversal's children order
@@ -271,7 +277,7 @@ def _box_entry(lo, hi, o, inv_d):
         (jnp.minimum(t0, t1), jnp.maximum(t0, t1)),
         (jnp.array(-INF, t0.dtype), jnp.array(INF, t0.dtype)),
         lambda x, y: (jnp.maximum(x[0], y[0]), jnp.minimum(x[1], y[1])),
-        (t0.ndim - 1,),
+        (axis % t0.ndim,),
     )
     return jnp.where((near <= far) & (far >= 0), near, INF)
 
@@ -314,20 +320,29 @@ def _grandchildren(bvh: BVH) -> tuple[Int[Array, "n1 4"], Float[Array, "n1 24"]]
 
 
 def bvh_closest(
-    bvh: BVH, item_t, items, o: Array, d: Array, tmin, tmax=None, chunk: int = 16384
+    bvh: BVH,
+    item_t,
+    items,
+    o: Array,
+    d: Array,
+    tmin,
+    tmax=None,
+    chunk: int = 8192,
+    packet: int = PACKET,
 ) -> tuple[Array, Array]:
     """Nearest item hit beyond tmin of each ray: distance (n,) and the item index (n,) in the
     original order. `items` is a pytree of per-item data (leading axis: items, in the original
     order: triangles, or objects) and `item_t(one_item, o, d)` the hit distance of one ray (inf
     for none). No gradient flows through the search.
 
-    Wavefront traversal: each chunk of rays shares one stack of (ray, node) pairs whose boxes the
-    ray enters; every step pops up to `chunk` pairs, tests the leaves' items (lowering each
-    ray's best t) and pushes the four grandchildren of each inner node whose boxes are entered
-    before it, the nearest on top. A step works on `chunk` pairs whatever rays they belong to,
-    so no lane waits for the ray with the longest path (a loop per ray did: 227 steps for a mean
-    of 36 on an 81,920-triangle sphere). A chunk is at most 2**31 / nodes rays, so a pair packs
-    into one int32.
+    Wavefront traversal of packets of `packet` consecutive rays (nearby rays, in a render's
+    order, visit nearly the same nodes): each chunk of `chunk` rays shares one stack of
+    (packet, node) pairs whose boxes a ray of the packet enters; every step pops up to
+    chunk / packet pairs, tests the leaves' items (lowering each ray's best t) and pushes the
+    four grandchildren of each inner node whose boxes a ray enters before its best t, the
+    nearest on top. A step works on its pairs whatever packets they belong to, so no lane waits
+    for the longest path (a loop per ray did: 227 steps for a mean of 36 on an 81,920-triangle
+    sphere). A chunk holds at most 2**31 / nodes packets, so a pair packs into one int32.
     """
     bvh, items, o, d = jax.lax.stop_gradient((bvh, items, o, d))
     inv_d = safe_div(1.0, d, INF)  # +-inf for axis-parallel rays: the slab test stays exact
@@ -341,40 +356,43 @@ def bvh_closest(
         items,
     )
 
-    def leaf_t(start, o, d):  # (m,), (m, 3), (m, 3) -> hit distances (m, leaf_size) beyond tmin
+    def leaf_t(start, o, d):  # (m,), (m, 3, w), (m, 3, w) -> distances (m, leaf_size, w) > tmin
         slices = jax.vmap(lambda s, x: jax.lax.dynamic_slice_in_dim(x, s, pad), (0, None))
         block = jax.tree.map(lambda x: slices(start, x), in_order)
-        t = jax.vmap(jax.vmap(item_t, (0, None, None)), (0, 0, 0))(block, o, d)
+        per_ray = jax.vmap(item_t, (None, 1, 1))  # one item, a packet's rays
+        t = jax.vmap(jax.vmap(per_ray, (0, None, None)), (0, 0, 0))(block, o, d)
         return jnp.where(t > tmin, t, INF)
 
-    c = min(chunk, n, 2 ** (31 - kids.shape[0].bit_length()))
-    extra = (-n) % c
+    w = max(1, min(packet, chunk, n))
+    c = min(max(1, min(chunk, n + w - 1) // w), 2 ** (31 - kids.shape[0].bit_length()))
+    extra = (-n) % (c * w)
     rays = jnp.concatenate([o, inv_d, d, far[:, None]], 1)
     rays = jnp.concatenate([rays, jnp.repeat(rays[-1:], extra, 0)]) if extra else rays
+    rays = rays.reshape(-1, c, w, rays.shape[1]).transpose(0, 1, 3, 2)  # chunks, packets, 10, w
     tree = _Tree(bvh.lo[0], bvh.hi[0], kids, boxes, bvh.start, bvh.count, bvh.leaf_size, bvh.depth)
-    t, idx = jax.lax.map(lambda r: _wavefront(tree, leaf_t, r), rays.reshape(-1, c, rays.shape[1]))
+    t, idx = jax.lax.map(lambda r: _wavefront(tree, leaf_t, r), rays)
     t, idx = t.reshape(-1)[:n], idx.reshape(-1)[:n]
     return t, bvh.order[idx]
 
 
 def _wavefront(tree: _Tree, leaf_t, rays):
-    """`bvh_closest` for one chunk of c rays (c, 10): origin, 1 / direction, direction, far.
-    Returns the best t (c,) and the item's position in leaf order (c,).
+    """`bvh_closest` for one chunk of c packets of w rays (c, 10, w): origin, 1 / direction,
+    direction, far. Returns the best t (c, w) and the item's position in leaf order (c, w).
 
     Two stacks in one array, so that one scatter pushes to both: inner nodes' pairs from offset
     c, leaves' pairs from `base`. A step pops up to c inner pairs and `leaves` leaf pairs, so no
     lane tests items it does not need and the leaves do not hold back the inner pops."""
-    c = rays.shape[0]
-    shift = max(1, (c - 1).bit_length())  # a pair is node << shift | ray
+    c, _, w = rays.shape
+    shift = max(1, (c - 1).bit_length())  # a pair is node << shift | packet
     leaves = max(1, int(c * LEAF_SHARE))
     levels = (tree.depth + 1) // 2 + 2  # 4-wide levels, and a margin
-    path = 3 * levels  # room for one ray's path down the tree, depth first (see `step`)
+    path = 3 * levels  # room for one packet's path down the tree, depth first (see `step`)
     size = c * max(1, INNER_STACK * levels) + path  # pending inner pairs (at least the roots)
     base = c + size + leaves  # the leaf stack's bottom (its top `leaves` are one slice too)
     end = base + max(4, LEAF_STACK * c)  # room for one pop's four leaves, at least
     lanes = jnp.arange(c, dtype=jnp.int32)
-    entry = _box_entry(tree.root_lo, tree.root_hi, rays[:, 0:3], rays[:, 3:6])
-    pending = entry < rays[:, 9]
+    entry = _box_entry(tree.root_lo[:, None], tree.root_hi[:, None], rays[:, 0:3], rays[:, 3:6], 1)
+    pending = jnp.any(entry < rays[:, 9], axis=1)
     slot = jnp.where(pending, c + jnp.cumsum(pending, dtype=jnp.int32) - 1, end)
     stack = jnp.zeros(end, jnp.int32).at[slot].set(lanes, mode="drop")  # the roots
     top = (c + jnp.sum(pending, dtype=jnp.int32), jnp.array(base, jnp.int32))
@@ -401,8 +419,8 @@ def _wavefront(tree: _Tree, leaf_t, rays):
         unpack = lambda p: (p & ((1 << shift) - 1), p >> shift)
         popped = jnp.arange(leaves) >= leaves - k_leaf
         best_t, best = _test_leaves(tree, leaf_t, rays, unpack(leaf_pairs), popped, (best_t, best))
-        r, node = unpack(pairs)
-        push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, r, node, best_t[r], shift)
+        p, node = unpack(pairs)
+        push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, p, node, best_t[p], shift)
         inner, leaf = push & ~to_leaf, push & to_leaf
         # both stacks' slots from one cumulative sum over the two masks stacked (as two sums:
         # 137 to 165 against 116 to 155 thread-ms per cast of benchmarks/xla_profile.py bvh)
@@ -412,44 +430,52 @@ def _wavefront(tree: _Tree, leaf_t, rays):
         top = (top + jnp.sum(inner, dtype=jnp.int32), leaf_top + jnp.sum(leaf, dtype=jnp.int32))
         return stack, top, best_t, best, top_pairs(stack, top)
 
-    state = (stack, top, rays[:, 9], jnp.zeros(c, jnp.int32), top_pairs(stack, top))
+    state = (stack, top, rays[:, 9], jnp.zeros((c, w), jnp.int32), top_pairs(stack, top))
     state = jax.lax.while_loop(lambda s: (s[1][0] > c) | (s[1][1] > base), step, state)
     return state[2], state[3]
 
 
 def _test_leaves(tree, leaf_t, rays, pairs, popped, best):
-    """Lower the best t (c,) and item (c,) of `best` by the items of the leaves of `pairs`
-    (ray, node; (m,) each) where `popped` (m,)."""
+    """Lower the best t (c, w) and item (c, w) of `best` by the items of the leaves of `pairs`
+    (packet, node; (m,) each) where `popped` (m,)."""
     best_t, best = best
-    c = best_t.shape[0]
-    r, node = (jnp.where(popped, x, 0) for x in pairs)
+    c, w = best_t.shape
+    p, node = (jnp.where(popped, x, 0) for x in pairs)
     start, count = tree.start[node], tree.count[node]
-    ray = rays[r]
-    t = leaf_t(start, ray[:, 0:3], ray[:, 6:9])
-    in_leaf = jnp.arange(tree.leaf_size) < count[:, None]
-    t = jnp.where(in_leaf & popped[:, None], t, INF)
-    j = jnp.argmin(t, axis=1).astype(jnp.int32)
-    t_leaf = jnp.take_along_axis(t, j[:, None], axis=1)[:, 0]
-    r = jnp.where(popped, r, c)
-    old = best_t[r]
-    best_t = best_t.at[r].min(t_leaf, mode="drop")
-    won = (t_leaf < old) & (t_leaf == best_t[r])
-    return best_t, best.at[jnp.where(won, r, c)].set(start + j, mode="drop")
+    ray = rays[p]
+    t = leaf_t(start, ray[:, 0:3], ray[:, 6:9])  # (m, leaf_size, w)
+    t = jnp.where((jnp.arange(tree.leaf_size) < count[:, None])[..., None], t, INF)
+    # the leaf's minimum unrolled, the first of equal t winning: argmin's variadic reduction over
+    # the items with the packet innermost took 38% of a step (docs/speed.md)
+    t_leaf, j = t[:, 0], jnp.zeros(t.shape[::2], jnp.int32)
+    for i in range(1, tree.leaf_size):
+        nearer = t[:, i] < t_leaf
+        t_leaf, j = jnp.where(nearer, t[:, i], t_leaf), jnp.where(nearer, i, j)
+    p = jnp.where(popped, p, c)
+    old = best_t[p]
+    best_t = best_t.at[p].min(t_leaf, mode="drop")
+    won = (t_leaf < old) & (t_leaf == best_t[p]) & popped[:, None]
+    ray_of = jnp.where(won, p[:, None] * w + jnp.arange(w), c * w)  # best, flattened
+    best = (
+        best.reshape(-1).at[ray_of.reshape(-1)].set((start[:, None] + j).reshape(-1), mode="drop")
+    )
+    return best_t, best.reshape(c, w)
 
 
-def _children(tree, rays, inner, r, node, limit, shift: int):
+def _children(tree, rays, inner, p, node, limit, shift: int):
     """The pushes (4c,) of the popped inner nodes (`inner`, (c,)): whether each goes, its
     packed pair, and whether it is a leaf's. Block b holds each node's grandchild of rank 3 - b
-    by entry distance (the farthest first), so each ray's nearest is popped first; a grandchild
-    is pushed when the ray enters its box before `limit` (c,)."""
-    c = r.shape[0]
-    ray = rays[r]
+    by the packet's nearest entry (the farthest first), so the nearest is popped first; a
+    grandchild is pushed when a ray of the packet enters its box before its `limit` (c, w)."""
+    c = p.shape[0]
+    ray = rays[p]  # (c, 10, w)
     code = tree.kids[node]  # ~leaf for a leaf
     kid = jnp.where(code < 0, ~code, code)
-    box = tree.boxes[node].reshape(c, 4, 2, 3)  # (pair, grandchild, lo/hi, axis)
-    e = _box_entry(box[:, :, 0], box[:, :, 1], ray[:, None, 0:3], ray[:, None, 3:6])
+    box = tree.boxes[node].reshape(c, 4, 2, 3, 1)  # (pair, grandchild, lo/hi, axis, ray)
+    e = _box_entry(box[:, :, 0], box[:, :, 1], ray[:, None, 0:3], ray[:, None, 3:6], 2)
+    e = jnp.min(jnp.where(e < limit[:, None], e, INF), axis=2)  # (c, 4)
     dead = tree.kids.shape[0] - 1
-    e = jnp.where(inner[:, None] & (kid != dead) & (e < limit[:, None]), e, INF)
+    e = jnp.where(inner[:, None] & (kid != dead), e, INF)
     # ranks by pairwise comparison (ties by slot), and the grandchildren by rank: both sums, so
     # both end an XLA fusion and are computed once (a sorting network was recomputed by each of
     # the pushes' three consumers, docs/speed.md)
@@ -465,4 +491,4 @@ def _children(tree, rays, inner, r, node, limit, shift: int):
     push = jnp.concatenate([m < entered for m in (3, 2, 1, 0)])
     code = jnp.concatenate([by_rank[:, m] for m in (3, 2, 1, 0)])
     kid = jnp.where(code < 0, ~code, code)
-    return push, (kid << shift) | jnp.concatenate([r] * 4), code < 0
+    return push, (kid << shift) | jnp.concatenate([p] * 4), code < 0

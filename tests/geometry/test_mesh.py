@@ -104,18 +104,32 @@ def test_bvh_hits_match_brute_force_and_trimesh(x64):
 
 
 @pytest.mark.parametrize(
-    "chunk, leaf_stack, inner_stack",
-    [(16384, 8, 3), (16, 8, 3), (7, 8, 3), (1, 0, 3), (16, 8, 0), (2, 8, 0), (1, 8, 0)],
+    "chunk, packet, leaf_stack, inner_stack",
+    [
+        (16384, 8, 8, 3),
+        (16384, 1, 8, 3),
+        (16, 8, 8, 3),
+        (16, 3, 8, 3),
+        (7, 8, 8, 3),
+        (1, 8, 0, 3),
+        (16, 8, 8, 0),
+        (2, 1, 8, 0),
+        (1, 8, 8, 0),
+    ],
 )
-def test_bvh_hits_in_chunks_and_narrow_steps(x64, monkeypatch, chunk, leaf_stack, inner_stack):
-    """300 rays in one chunk, in chunks of 16 (the last one padded), of 7 (a step tests at most
-    3 leaves), of 1 with room for 4 pending leaves only, and of 16, 2 and 1 with room for the
-    roots and one path down the tree only (every inner pop is the one that goes when none fits;
-    without the path's room, chunks of 2 and 1 overran the leaves' stack and missed hits), hit
-    what testing every triangle hits."""
+def test_bvh_hits_in_chunks_and_narrow_steps(
+    x64, monkeypatch, chunk, packet, leaf_stack, inner_stack
+):
+    """300 random rays (packets of them share few nodes) in one chunk of packets of 8 or of 1,
+    in chunks of 16 (two packets of 8, or five of 3 with the last ray in a packet of its own
+    copies), of 7 (one packet; a step tests at most 3 leaves), of 1 with room for 4 pending
+    leaves only, and of 16, 2 and 1 with room for the roots and one path down the tree only
+    (every inner pop is the one that goes when none fits; without the path's room, chunks of 2
+    and 1 overran the leaves' stack and missed hits), hit what testing every triangle hits."""
     monkeypatch.setattr(_bvh, "LEAF_STACK", leaf_stack)
     monkeypatch.setattr(_bvh, "INNER_STACK", inner_stack)
-    monkeypatch.setattr(_intersect, "bvh_closest", functools.partial(_bvh.bvh_closest, chunk=chunk))
+    closest = functools.partial(_bvh.bvh_closest, chunk=chunk, packet=packet)
+    monkeypatch.setattr(_intersect, "bvh_closest", closest)
     ball = trimesh.creation.icosphere(subdivisions=3)
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)
     o, d = (jnp.asarray(x) for x in _random_rays(300, seed=1))
