@@ -154,9 +154,16 @@ def barycentric_hit(v, o, d):
     p = cross(d, e2)
     det = dot(e1, p)
     s = o - v[0]
-    u = safe_div(dot(s, p), det)
     q = cross(s, e1)
-    w = safe_div(dot(d, q), det)
-    t = safe_div(dot(e2, q), det, INF)
-    hit = (det != 0) & (u >= 0) & (w >= 0) & (u + w <= 1)
-    return first_valid(hit, t), jnp.stack([1 - u - w, u, w])
+    u_det, w_det = dot(s, p), dot(d, q)  # u and w times det
+    # inside by signs, not quotients (exact: a factor of -1 rounds nothing), so a search that
+    # reads only t divides once
+    flip = jnp.where(det < 0, -1.0, 1.0).astype(det.dtype)
+    hit = (
+        (det != 0)
+        & (u_det * flip >= 0)
+        & (w_det * flip >= 0)
+        & ((u_det + w_det) * flip <= det * flip)
+    )
+    u, w = safe_div(u_det, det), safe_div(w_det, det)
+    return first_valid(hit, safe_div(dot(e2, q), det, INF)), jnp.stack([1 - u - w, u, w])
