@@ -1,4 +1,4 @@
-"""Closest-hit throughput of the mesh BVH against brute force and, where installed, Embree.
+"""Closest-hit throughput of the mesh BVH and, where installed, of Embree and Mitsuba 3.
 
     python benchmarks/bvh_throughput.py [--subdivisions 6] [--rays 65536] [--coherent]
         [--packets 8 1]
@@ -8,8 +8,9 @@ Random rays (origins on a sphere of radius 3, aimed near the centre) against a t
 pinhole camera's rays instead (one eye at distance 3, a square grid of sqrt(rays) x sqrt(rays)
 pixels in scanline order over a 45-degree field, 57% of which the sphere covers). Prints build time,
 Mrays/s (median of 5, float32, this machine) for each packet width (`bvh_closest`'s `packet`: 8,
-the default, and 1, a ray per pair), and agreement with Embree's hits (embreex, `bench` extra)
-when it is importable.
+the default, and 1, a ray per pair), and, in the same process, Embree's (embreex through
+trimesh, `bench` extra) and Mitsuba 3's (`ray_intersect`, LLVM backend) where importable, with
+the time ratios and how often the hits agree.
 """
 
 import argparse
@@ -84,31 +85,60 @@ def main(subdivisions: int, n: int, coherent: bool = False, packets=(8, 1)):
             f"{np.isfinite(t).mean():.1%} hit"
         )
         ours.append((packet, seconds, t))
-    try:
-        import embreex  # noqa: F401
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-    except ImportError:
-        print("embreex not installed (pip install '.[bench]'): no Embree comparison")
-        return
+    for name, cast in (("Embree", embree_cast), ("Mitsuba", mitsuba_cast)):
+        try:
+            their_seconds, t_theirs, how = cast(ball, o, d)
+        except ImportError as e:
+            print(f"{name} not available ({e}): no comparison")
+            continue
+        print(f"{name} ({how}; median of 5 after its build): {n / their_seconds / 1e6:.3f} Mrays/s")
+        for packet, seconds, t in ours:
+            same = np.isfinite(t) == np.isfinite(t_theirs)
+            both = np.isfinite(t) & np.isfinite(t_theirs)
+            worst = np.max(np.abs(t[both] - t_theirs[both]) / t_theirs[both])
+            print(
+                f"packets of {packet} against {name}: time ratio {their_seconds / seconds:.3f}, "
+                f"same hit/miss on {same.mean():.4%}, max relative t difference {worst:.1e}"
+            )
+
+
+def embree_cast(ball, o, d):
+    """Embree's median seconds and hit distances (inf for a miss) of the rays, through trimesh."""
+    import embreex  # noqa: F401
+    from trimesh.ray.ray_pyembree import RayMeshIntersector
+
     embree = RayMeshIntersector(ball)  # its first call builds Embree's scene: not counted
-    hits, _, embree_seconds = first_and_median(
+    hits, _, seconds = first_and_median(
         lambda: embree.intersects_location(o, d, multiple_hits=False), repeats=5
     )
     locations, index_ray, _ = hits
-    t_embree = np.full(n, np.inf)
-    t_embree[index_ray] = np.linalg.norm(locations - o[index_ray], axis=1)
-    print(
-        f"Embree (trimesh wrapper, includes its Python overhead; median of 5 after its build): "
-        f"{n / embree_seconds / 1e6:.3f} Mrays/s"
-    )
-    for packet, seconds, t in ours:
-        same = np.isfinite(t) == np.isfinite(t_embree)
-        both = np.isfinite(t) & np.isfinite(t_embree)
-        worst = np.max(np.abs(t[both] - t_embree[both]) / t_embree[both])
-        print(
-            f"packets of {packet} against Embree: time ratio {embree_seconds / seconds:.3f}, "
-            f"same hit/miss on {same.mean():.4%}, max relative t difference {worst:.1e}"
-        )
+    t = np.full(len(o), np.inf)
+    t[index_ray] = np.linalg.norm(locations - o[index_ray], axis=1)
+    return seconds, t, "trimesh's wrapper, its Python overhead included"
+
+
+def mitsuba_cast(ball, o, d):
+    """Mitsuba 3's median seconds and hit distances of the rays (`ray_intersect`, float32)."""
+    from vs_mitsuba import mitsuba
+
+    try:
+        mi = mitsuba()
+    except (ImportError, AttributeError) as e:  # no libLLVM: the variant does not start
+        raise ImportError(str(e).splitlines()[0]) from e
+    mesh = mi.Mesh("ball", len(ball.vertices), len(ball.faces))
+    params = mi.traverse(mesh)
+    params["vertex_positions"] = mi.Float(np.asarray(ball.vertices, np.float32).ravel())
+    params["faces"] = mi.UInt32(np.asarray(ball.faces, np.uint32).ravel())
+    params.update()
+    scene = mi.load_dict({"type": "scene", "ball": mesh})
+    rays = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+
+    def cast():
+        si = scene.ray_intersect(rays)
+        return np.where(np.asarray(si.is_valid()), np.asarray(si.t), np.inf)
+
+    t, _, seconds = first_and_median(cast, repeats=5)
+    return seconds, t, "ray_intersect, LLVM backend, the copy of its t to NumPy included"
 
 
 if __name__ == "__main__":

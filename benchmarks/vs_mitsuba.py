@@ -37,7 +37,14 @@ TARGETS = (0.1, 0.05, 0.02)  # relative RMSE: the two images differ in overall b
 
 
 def mitsuba():
-    os.environ.setdefault("DRJIT_LIBLLVM_PATH", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
+    """Mitsuba 3 on its LLVM backend, with the newest libLLVM found unless DRJIT_LIBLLVM_PATH
+    names one."""
+    found = sorted(
+        Path("/usr/lib/x86_64-linux-gnu").glob("libLLVM-*.so"),
+        key=lambda p: int(p.name[len("libLLVM-") : -len(".so")].split(".")[0]),
+    )
+    if found:
+        os.environ.setdefault("DRJIT_LIBLLVM_PATH", str(found[-1]))
     import mitsuba as mi
 
     mi.set_variant("llvm_ad_rgb")
