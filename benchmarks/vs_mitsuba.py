@@ -3,7 +3,7 @@
     python benchmarks/vs_mitsuba.py [--size 256] [--out benchmarks/out]   (tables; vs_mitsuba.png)
 
 Needs the `bench` extra plus Mitsuba (`pip install mitsuba`; its CPU variant `llvm_ad_rgb` needs
-libLLVM >= 17, e.g. `apt-get install libllvm19`, found through DRJIT_LIBLLVM_PATH).
+a libLLVM: DRJIT_LIBLLVM_PATH, else the newest in /usr/lib/x86_64-linux-gnu; 15 works).
 
 1. The showcase's geometry (ground, back wall, mirror, glass and diffuse spheres, a point light) in
    our Whitted tracer and in Mitsuba's path tracer (max_depth 6). The two solve different light
@@ -11,11 +11,14 @@ libLLVM >= 17, e.g. `apt-get install libllvm19`, found through DRJIT_LIBLLVM_PAT
    Mitsuba's 1024 spp. For each, RMSE and steady-state time per sample count, and the time to
    reach a relative RMSE (RMSE / mean of the converged image) of 0.1, 0.05 and 0.02 (interpolated
    in log-log; '-' if not reached).
-2. Closest-hit ray casts on a UV sphere of about 100k triangles: our BVH, Mitsuba's `ray_intersect`
-   and Embree (embreex), Mrays/s on the same random rays, and how often their hits agree.
+2. Closest-hit ray casts on a UV sphere of about 100k triangles: our BVH (packets of 8 rays, the
+   default, and of 1: random rays share few nodes), Mitsuba's `ray_intersect` and Embree
+   (embreex), Mrays/s on the same random rays, and how often their hits agree. A camera's rays:
+   `bvh_throughput.py --coherent`.
 """
 
 import argparse
+import functools
 import math
 import os
 import sys
@@ -166,7 +169,9 @@ def convergence(size: int):
 def ray_casts(n: int, n_ours: int):
     import trimesh
 
+    from raytrace_jax import _intersect
     from raytrace_jax._intersect import build_groups, intersect
+    from raytrace_jax.geometry._bvh import bvh_closest
 
     mi = mitsuba()
     ball = trimesh.creation.uv_sphere(radius=1.0, count=[160, 160])
@@ -183,10 +188,14 @@ def ray_casts(n: int, n_ours: int):
 
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)
     groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
-    ours = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)
     oj, dj = jnp.asarray(o[:n_ours], jnp.float32), jnp.asarray(d[:n_ours], jnp.float32)
-    seconds = median(lambda: jax.block_until_ready(ours(oj, dj))) * n / n_ours
-    ours_hit = np.asarray(ours(oj, dj))
+    rows = []
+    for packet in (8, 1):  # the default, and a ray per pair (random rays share few nodes)
+        _intersect.bvh_closest = functools.partial(bvh_closest, packet=packet)
+        ours = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)
+        seconds = median(lambda: jax.block_until_ready(ours(oj, dj))) * n / n_ours
+        rows.append((f"raytrace_jax BVH, packets of {packet} (float32)", seconds, ours(oj, dj)))
+    _intersect.bvh_closest = bvh_closest
 
     mesh_mi = mi.Mesh("ball", len(ball.vertices), len(ball.faces))
     params = mi.traverse(mesh_mi)
@@ -202,10 +211,7 @@ def ray_casts(n: int, n_ours: int):
 
     mi_seconds = median(cast)
     mi_hit = cast()
-    rows = [
-        ("raytrace_jax BVH (float32)", seconds, ours_hit),
-        ("Mitsuba ray_intersect", mi_seconds, mi_hit),
-    ]
+    rows.append(("Mitsuba ray_intersect", mi_seconds, mi_hit))
     try:
         import embreex.rtcore_scene as rtcs
         from embreex.mesh_construction import TriangleMesh as EmbreeMesh
@@ -247,7 +253,11 @@ def plot(curves: dict, throughput: dict, path: Path):
         title="time to error (showcase)",
     )
     a.legend(fontsize=7)
-    b.barh(list(throughput), list(throughput.values()), color=["C3", "C0", "C2"][: len(throughput)])
+    b.barh(
+        list(throughput),
+        list(throughput.values()),
+        color=["C3", "C1", "C0", "C2"][: len(throughput)],
+    )
     b.set(
         xscale="log", xlabel="Mrays/s (closest hit, log scale)", title="ray casts, ~100k triangles"
     )

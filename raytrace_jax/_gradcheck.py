@@ -78,7 +78,7 @@ def check_gradients(
     rays: tuple | None = None,
     steps: Sequence[float] | None = None,
     rtol: float | None = None,
-    fd_spp: int = 1024,
+    fd_spp: int | None = None,
     fd_sampling: str | None = None,
     **render_options,
 ) -> list[GradientCheck]:
@@ -93,8 +93,9 @@ def check_gradients(
       (default 1e-3 to 1e-6; with `gradients="edges"`, 2e-2 to 5e-3).
     - `rtol`: the relative error each step must meet for `passed` (default 1e-4; 5e-2 with
       edges).
-    - `fd_spp`, `fd_sampling`: with `gradients="edges"` (or an `EdgeGradients`), the finite
-      differences are of the pixel integral, rendered at `fd_spp` samples per pixel placed as
+    - `fd_spp`, `fd_sampling`: with `gradients="edges"` (or an `EdgeGradients`; an error
+      otherwise), the finite differences are of the pixel integral, rendered at `fd_spp`
+      (default 1024) samples per pixel placed as
       the camera's `sampling=fd_sampling` places them (None: the scene camera's own), with
       steps large enough to move edges past many samples: what the boundary term estimates
       (finite differences of the sampled image at a small step reproduce plain AD, no sample
@@ -118,6 +119,13 @@ def check_gradients(
     rtol = (5e-2 if edges else 1e-4) if rtol is None else rtol
     if edges and rays is not None:
         raise ValueError("check_gradients: gradients='edges' is for images, not `rays`")
+    if not edges and (fd_spp, fd_sampling) != (None, None):
+        raise ValueError(
+            "check_gradients: fd_spp and fd_sampling place the samples of the pixel integral "
+            "that gradients='edges' is checked against; plain AD is checked against the image "
+            "as sampled (render_options' spp and the camera's sampling)"
+        )
+    fd_spp = 1024 if fd_spp is None else fd_spp
     integral = {**render_options, "gradients": "plain", "spp": fd_spp} if edges else render_options
     selected = list(where(scene))
     names = _leaf_names(scene, selected)

@@ -116,3 +116,17 @@ def test_check_reports_every_step_and_flags_edges(x64):
     assert any(c.step_dependent and not c.passed for c in moved), "\n".join(map(str, moved))
     tinted = rt.check_gradients(scene, lambda s: (s.lights[0].color,), steps=steps, depth=0)
     assert all(c.passed and not c.step_dependent for c in tinted), "\n".join(map(str, tinted))
+
+
+@pytest.mark.parametrize("option", [{"fd_spp": 64}, {"fd_sampling": "rotated"}])
+def test_check_gradients_refuses_integral_options_for_plain_ad(x64, option):
+    """fd_spp and fd_sampling place the samples of the pixel integral that edge gradients are
+    checked against; with plain AD they would change nothing, so they are an error, not
+    ignored."""
+    scene = rt.Scene(
+        rt.Camera((0, 0, 3), width=2, height=2),
+        (rt.Sphere(rt.Material(diffuse=0.5), radius=1.0),),
+        (rt.PointLight((0, 2, 2), 1.0),),
+    )
+    with pytest.raises(ValueError, match="gradients='edges'"):
+        rt.check_gradients(scene, lambda s: (s.lights[0].color,), depth=0, **option)
