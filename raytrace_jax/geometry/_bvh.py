@@ -2,7 +2,8 @@
 NumPy (binned SAH) from a mesh's concrete vertices, or in JAX from the Morton order of objects'
 boxes (traceable, for groups of many analytic primitives); its boxes refitted in JAX from the
 items as they are (traced too: fitted vertices, a transform under jit), and traversed in JAX as a
-wavefront of (ray, node) pairs, four children (a node's grandchildren) per popped node.
+wavefront of (packet, node) pairs, a packet being 8 consecutive rays, four children (a node's
+grandchildren) per popped node.
 
 Layout: a depth-first array in which node i's first child is node i + 1 and `skip[i]` is the node
 after node i's subtree (-1 at the end), so an inner node's second child is `skip[i + 1]`.
