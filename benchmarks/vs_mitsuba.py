@@ -3,7 +3,9 @@
     python benchmarks/vs_mitsuba.py [--size 256] [--out benchmarks/out]   (tables; vs_mitsuba.png)
 
 Needs the `bench` extra plus Mitsuba (`pip install mitsuba`; its CPU variant `llvm_ad_rgb` needs
-a libLLVM: DRJIT_LIBLLVM_PATH, else the newest in /usr/lib/x86_64-linux-gnu; 15 works).
+libLLVM >= 17, e.g. `apt-get install libllvm19`: DRJIT_LIBLLVM_PATH, else the newest in
+/usr/lib/x86_64-linux-gnu. With LLVM 15 its path tracer stops in LLVM's instruction selection,
+`fminimum`; its `ray_intersect` runs, as in `bvh_throughput.py`).
 
 1. The showcase's geometry (ground, back wall, mirror, glass and diffuse spheres, a point light) in
    our Whitted tracer and in Mitsuba's path tracer (max_depth 6). The two solve different light
