@@ -1,6 +1,7 @@
 """Against Mitsuba 3 on this machine, in one run: time to a given error, and ray-cast throughput.
 
     python benchmarks/vs_mitsuba.py [--size 256] [--out benchmarks/out]   (tables; vs_mitsuba.png)
+    python benchmarks/vs_mitsuba.py --casts-only                          (part 2's table only)
 
 Needs the `bench` extra plus Mitsuba (`pip install mitsuba`; its CPU variant `llvm_ad_rgb` needs
 libLLVM >= 17, e.g. `apt-get install libllvm19`: DRJIT_LIBLLVM_PATH, else the newest in
@@ -275,6 +276,10 @@ if __name__ == "__main__":
     parser.add_argument("--rays", type=int, default=1 << 20)
     parser.add_argument("--rays-ours", type=int, default=1 << 16)
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out")
+    parser.add_argument("--casts-only", action="store_true", help="part 2 only: no renders")
     args = parser.parse_args()
-    curves = convergence(args.size)
-    plot(curves, ray_casts(args.rays, args.rays_ours), args.out / "vs_mitsuba.png")
+    if args.casts_only:
+        ray_casts(args.rays, args.rays_ours)
+    else:
+        curves = convergence(args.size)
+        plot(curves, ray_casts(args.rays, args.rays_ours), args.out / "vs_mitsuba.png")
