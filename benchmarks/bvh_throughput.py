@@ -7,14 +7,13 @@ Random rays (origins on a sphere of radius 3, aimed near the centre) against a t
 (subdivisions 6: 81,920 triangles, as in ../shared/docs/measurements.md); with `--coherent`, a
 pinhole camera's rays instead (one eye at distance 3, a square grid of sqrt(rays) x sqrt(rays)
 pixels in scanline order over a 45-degree field, 57% of which the sphere covers). Prints build time,
-Mrays/s (median of 5, float32, this machine) for each packet width (`bvh_closest`'s `packet`: 8,
+Mrays/s (median of 5, float32, this machine) for each packet width (`geometry/_bvh.py`'s `PACKET`: 8,
 the default, and 1, a ray per pair), and, in the same process, Embree's (embreex through
 trimesh, `bench` extra) and Mitsuba 3's (`ray_intersect`, LLVM backend) where importable, with
 the time ratios and how often the hits agree.
 """
 
 import argparse
-import functools
 import time
 
 import jax
@@ -24,9 +23,8 @@ import trimesh
 from _timing import first_and_median
 
 import raytrace_jax as rt
-from raytrace_jax import _intersect
 from raytrace_jax._intersect import build_groups, intersect
-from raytrace_jax.geometry._bvh import bvh_closest
+from raytrace_jax.geometry import _bvh
 
 
 def random_rays(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +74,7 @@ def main(subdivisions: int, n: int, coherent: bool = False, packets=(8, 1)):
     )
     ours = []
     for packet in packets:
-        _intersect.bvh_closest = functools.partial(bvh_closest, packet=packet)
+        _bvh.PACKET = packet
         closest = caster(mesh)
         _, _, seconds = first_and_median(lambda: closest(oj, dj), repeats=5)
         t = np.asarray(closest(oj, dj))

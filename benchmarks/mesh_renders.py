@@ -6,13 +6,12 @@ default) and of 1, in the same process.
 
 Every corpus scene that loads and holds at least `--min-triangles` triangles (or the named ones),
 rendered by `rt.render(scene)` as a user calls it, float32: the first call (compile and run) and
-the steady median of 5 for each packet width (`geometry/_bvh.bvh_closest`'s `packet`), the
+the steady median of 5 for each packet width (`geometry/_bvh.py`'s `PACKET`), the
 ratio of each median to the first width's, and the largest pixel difference from it. A render's
 rays come in pixel order, so a packet's rays are neighbours at every level.
 """
 
 import argparse
-import functools
 from pathlib import Path
 
 import jax
@@ -20,8 +19,7 @@ import numpy as np
 from _timing import first_and_median
 
 import raytrace_jax as rt
-from raytrace_jax import _intersect
-from raytrace_jax.geometry._bvh import bvh_closest
+from raytrace_jax.geometry import _bvh
 
 SBT = Path(__file__).resolve().parents[2] / "shared" / "scenes" / "sbt"
 
@@ -50,7 +48,7 @@ def main(size: int, least: int, packets: list[int], names: list[str] | None):
     for name, scene, count in mesh_scenes(size, least, names):
         cells, images, steady = [], [], []
         for packet in packets:
-            _intersect.bvh_closest = functools.partial(bvh_closest, packet=packet)
+            _bvh.PACKET = packet
             jax.clear_caches()  # a new program for each width
             image, first, seconds = first_and_median(lambda: rt.render(scene), repeats=5)
             cells.append(f"{first:.2f}, {seconds:.3f}")

@@ -21,7 +21,6 @@ libLLVM >= 17, e.g. `apt-get install libllvm19`: DRJIT_LIBLLVM_PATH, else the ne
 """
 
 import argparse
-import functools
 import math
 import os
 import sys
@@ -172,9 +171,8 @@ def convergence(size: int):
 def ray_casts(n: int, n_ours: int):
     import trimesh
 
-    from raytrace_jax import _intersect
     from raytrace_jax._intersect import build_groups, intersect
-    from raytrace_jax.geometry._bvh import bvh_closest
+    from raytrace_jax.geometry import _bvh
 
     mi = mitsuba()
     ball = trimesh.creation.uv_sphere(radius=1.0, count=[160, 160])
@@ -192,13 +190,13 @@ def ray_casts(n: int, n_ours: int):
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)
     groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
     oj, dj = jnp.asarray(o[:n_ours], jnp.float32), jnp.asarray(d[:n_ours], jnp.float32)
-    rows = []
+    rows, default = [], _bvh.PACKET
     for packet in (8, 1):  # the default, and a ray per pair (random rays share few nodes)
-        _intersect.bvh_closest = functools.partial(bvh_closest, packet=packet)
+        _bvh.PACKET = packet
         ours = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)
         seconds = median(lambda: jax.block_until_ready(ours(oj, dj))) * n / n_ours
         rows.append((f"raytrace_jax BVH, packets of {packet} (float32)", seconds, ours(oj, dj)))
-    _intersect.bvh_closest = bvh_closest
+    _bvh.PACKET = default
 
     mesh_mi = mi.Mesh("ball", len(ball.vertices), len(ball.faces))
     params = mi.traverse(mesh_mi)

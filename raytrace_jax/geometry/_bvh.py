@@ -42,6 +42,7 @@ INNER_STACK = 3  # pending inner pairs it holds per packet and 4-wide level (4 p
 # 16.7 pairs per packet against 12.8 per ray on an icosphere, and 1.7x to 1.9x less time; random
 # rays share few and take 2x longer (benchmarks/bvh_throughput.py, docs/speed.md)
 PACKET = 8
+CHUNK = 8192  # rays per chunk: one stack, one while loop (chunks of 4,096 to 32,768 measured alike)
 
 
 class BVHLayout(eqx.Module):
@@ -321,25 +322,17 @@ def _grandchildren(bvh: BVH) -> tuple[Int[Array, "n1 4"], Float[Array, "n1 24"]]
 
 
 def bvh_closest(
-    bvh: BVH,
-    item_t,
-    items,
-    o: Array,
-    d: Array,
-    tmin,
-    tmax=None,
-    chunk: int = 8192,
-    packet: int = PACKET,
+    bvh: BVH, item_t, items, o: Array, d: Array, tmin, tmax=None
 ) -> tuple[Array, Array]:
     """Nearest item hit beyond tmin of each ray: distance (n,) and the item index (n,) in the
     original order. `items` is a pytree of per-item data (leading axis: items, in the original
     order: triangles, or objects) and `item_t(one_item, o, d)` the hit distance of one ray (inf
     for none). No gradient flows through the search.
 
-    Wavefront traversal of packets of `packet` consecutive rays (nearby rays, in a render's
-    order, visit nearly the same nodes): each chunk of `chunk` rays shares one stack of
+    Wavefront traversal of packets of `PACKET` consecutive rays (nearby rays, in a render's
+    order, visit nearly the same nodes): each chunk of `CHUNK` rays shares one stack of
     (packet, node) pairs whose boxes a ray of the packet enters; every step pops up to
-    chunk / packet pairs, tests the leaves' items (lowering each ray's best t) and pushes the
+    CHUNK / PACKET pairs, tests the leaves' items (lowering each ray's best t) and pushes the
     four grandchildren of each inner node whose boxes a ray enters before its best t, the
     nearest on top. A step works on its pairs whatever packets they belong to, so no lane waits
     for the longest path (a loop per ray did: 227 steps for a mean of 36 on an 81,920-triangle
@@ -364,8 +357,8 @@ def bvh_closest(
         t = jax.vmap(jax.vmap(per_ray, (0, None, None)), (0, 0, 0))(block, o, d)
         return jnp.where(t > tmin, t, INF)
 
-    w = max(1, min(packet, chunk, n))
-    c = min(max(1, min(chunk, n + w - 1) // w), 2 ** (31 - kids.shape[0].bit_length()))
+    w = max(1, min(PACKET, CHUNK, n))
+    c = min(max(1, min(CHUNK, n + w - 1) // w), 2 ** (31 - kids.shape[0].bit_length()))
     extra = (-n) % (c * w)
     rays = jnp.concatenate([o, inv_d, d, far[:, None]], 1)
     rays = jnp.concatenate([rays, jnp.repeat(rays[-1:], extra, 0)]) if extra else rays

@@ -1,7 +1,5 @@
 """Triangle meshes: file loading through trimesh, the BVH against brute force and trimesh."""
 
-import functools
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -11,7 +9,6 @@ import trimesh
 from helpers import one_ray
 
 import raytrace_jax as rt
-from raytrace_jax import _intersect
 from raytrace_jax._intersect import build_groups, closest, intersect, scene_bvh
 from raytrace_jax.geometry import _bvh
 
@@ -128,8 +125,8 @@ def test_bvh_hits_in_chunks_and_narrow_steps(
     and 1 overran the leaves' stack and missed hits), hit what testing every triangle hits."""
     monkeypatch.setattr(_bvh, "LEAF_STACK", leaf_stack)
     monkeypatch.setattr(_bvh, "INNER_STACK", inner_stack)
-    closest = functools.partial(_bvh.bvh_closest, chunk=chunk, packet=packet)
-    monkeypatch.setattr(_intersect, "bvh_closest", closest)
+    monkeypatch.setattr(_bvh, "CHUNK", chunk)
+    monkeypatch.setattr(_bvh, "PACKET", packet)
     ball = trimesh.creation.icosphere(subdivisions=3)
     mesh = rt.TriangleMesh(ball.vertices, ball.faces)
     o, d = (jnp.asarray(x) for x in _random_rays(300, seed=1))
