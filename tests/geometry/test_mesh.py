@@ -119,10 +119,11 @@ def test_bvh_hits_in_chunks_and_narrow_steps(
 ):
     """300 random rays (packets of them share few nodes) in one chunk of packets of 8 or of 1,
     in chunks of 16 (two packets of 8, the last chunk padded with copies of the last ray; or
-    five packets of 3, 15 rays), of 7 (one packet; a step tests at most 3 leaves), of 1 with room for 4 pending
-    leaves only, and of 16, 2 and 1 with room for the roots and one path down the tree only
-    (every inner pop is the one that goes when none fits; without the path's room, chunks of 2
-    and 1 overran the leaves' stack and missed hits), hit what testing every triangle hits."""
+    five packets of 3, 15 rays), of 7 (one packet; a step tests at most 3 leaves), of 1 with
+    room for 4 pending leaves only, and of 16, 2 and 1 with room for the roots and one path
+    down the tree only (every inner pop is the one that goes when none fits; without the path's
+    room, chunks of 2 and 1 overran the leaves' stack and missed hits), hit what testing every
+    triangle hits."""
     monkeypatch.setattr(_bvh, "LEAF_STACK", leaf_stack)
     monkeypatch.setattr(_bvh, "INNER_STACK", inner_stack)
     monkeypatch.setattr(_bvh, "CHUNK", chunk)
