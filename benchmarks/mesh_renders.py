@@ -35,8 +35,9 @@ def mesh_scenes(size: int, least: int, names: list[str] | None):
             scene = rt.load_scene(path, width=size)
         except rt.SceneError:
             continue
-        if triangles(scene) >= least:
-            yield path.name, scene, triangles(scene)
+        count = triangles(scene)
+        if count >= least:
+            yield path.name, scene, count
 
 
 def main(size: int, least: int, packets: list[int], names: list[str] | None):

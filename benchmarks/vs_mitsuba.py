@@ -174,7 +174,6 @@ def ray_casts(n: int, n_ours: int):
     from raytrace_jax._intersect import build_groups, intersect
     from raytrace_jax.geometry import _bvh
 
-    mi = mitsuba()
     ball = trimesh.creation.uv_sphere(radius=1.0, count=[160, 160])
     rng = np.random.default_rng(0)
     o = rng.normal(size=(n, 3))
@@ -198,20 +197,10 @@ def ray_casts(n: int, n_ours: int):
         rows.append((f"raytrace_jax BVH, packets of {packet} (float32)", seconds, ours(oj, dj)))
     _bvh.PACKET = default
 
-    mesh_mi = mi.Mesh("ball", len(ball.vertices), len(ball.faces))
-    params = mi.traverse(mesh_mi)
-    params["vertex_positions"] = mi.Float(np.asarray(ball.vertices, np.float32).ravel())
-    params["faces"] = mi.UInt32(np.asarray(ball.faces, np.uint32).ravel())
-    params.update()
-    mscene = mi.load_dict({"type": "scene", "ball": mesh_mi})
-    rays = mi.Ray3f(mi.Point3f(*o.T.astype(np.float32)), mi.Vector3f(*d.T.astype(np.float32)))
+    from bvh_throughput import mitsuba_cast  # its mesh and rays in Mitsuba, median of 5
 
-    def cast():
-        si = mscene.ray_intersect(rays)
-        return np.asarray(si.is_valid())
-
-    mi_seconds = median(cast)
-    mi_hit = cast()
+    mi_seconds, mi_t, _ = mitsuba_cast(ball, o, d)
+    mi_hit = np.isfinite(mi_t)
     rows.append(("Mitsuba ray_intersect", mi_seconds, mi_hit))
     try:
         import embreex.rtcore_scene as rtcs
