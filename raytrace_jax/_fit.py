@@ -46,6 +46,7 @@ PROBE_RTOL = 1e-4
 # (in float32 a solver's own test on the step can fail to pass at a nonzero residual).
 STATIONARY_STEPS = 10
 
+GRADIENTS = ("auto", "plain", "edges", "differences")  # `fit`'s modes, the CLI's choices
 SOLVERS = {
     "levenberg-marquardt": optx.LevenbergMarquardt,
     "gauss-newton": optx.GaussNewton,
@@ -152,9 +153,10 @@ def fit(
 def _gradient_mode(gradients, params: tuple[Parameter, ...]):
     if isinstance(gradients, EdgeGradients):
         return gradients
-    modes = ("auto", "plain", "edges", "differences")
-    if not isinstance(gradients, str) or gradients not in modes:
-        raise ValueError(f"gradients must be one of {modes} or an EdgeGradients, got {gradients!r}")
+    if not isinstance(gradients, str) or gradients not in GRADIENTS:
+        raise ValueError(
+            f"gradients must be one of {GRADIENTS} or an EdgeGradients, got {gradients!r}"
+        )
     if gradients == "auto":
         return "differences" if any(p.moves_edges for p in params) else "plain"
     return gradients

@@ -23,7 +23,7 @@ import numpy as np
 
 from . import __version__
 from ._camera import Camera
-from ._fit import SOLVERS, fit
+from ._fit import GRADIENTS, SOLVERS, fit
 from ._lights import PointLight
 from ._materials import Material
 from ._scene import Scene
@@ -303,7 +303,7 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--space", choices=("linear", "srgb"), default="linear", help="loss space")
     f.add_argument(
         "--gradients",
-        choices=("auto", "plain", "edges", "differences"),
+        choices=GRADIENTS,
         default="auto",
         help="plain AD, central differences, the edge term (docs/edges.md), or auto: differences "
         "for values that move edges, AD for the others",
