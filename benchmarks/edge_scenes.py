@@ -20,7 +20,7 @@ light's direction) in x, the camera's fov. The target is the scene with each par
 - cosine: of each per-pixel derivative image with the differences' at the middle step.
 
     python benchmarks/edge_scenes.py [--size 24] [--spp 16] [--fd-spp 256] [--scenes glass ...]
-                                     [--steps 2e-2 1e-2 5e-3] [--fd-sampling rotated]
+                                     [--steps 2e-2 1e-2 5e-3] [--fd-sampling rotated] [--warp 6]
 """
 
 import argparse
@@ -89,10 +89,12 @@ def scenes(size, names):
         yield CORPUS_SCENE, scene, 3, mover(0, 1, axis=1)  # y: across the view
 
 
-def measure(scene, depth, move, spp, fd_spp, steps=STEPS, fd_sampling="rotated"):
+def measure(scene, depth, move, spp, fd_spp, steps=STEPS, fd_sampling="rotated", edges=None):
     """Per parameter: the differences at each step, edges' and plain AD's loss derivatives and
     the cosines of their per-pixel images with the differences'; and the seconds of each
-    method's derivative images (first call, which compiles, and a second)."""
+    method's derivative images (first call, which compiles, and a second). `edges`: the
+    edge-aware mode's settings (default `EdgeGradients()`)."""
+    modes = {"plain": "plain", "edges": edges or rt.EdgeGradients()}
     offset = jnp.asarray([OFFSET[p] for p in PARAMETERS])
     sampled = dataclasses.replace(scene.camera, sampling=fd_sampling)
     reference = eqx.tree_at(lambda s: s.camera, scene, sampled)  # the truth's samples
@@ -112,8 +114,8 @@ def measure(scene, depth, move, spp, fd_spp, steps=STEPS, fd_sampling="rotated")
             if rel == steps[len(steps) // 2]:
                 fd_images[p] = (up - down) / (2 * h[i])
     seconds = {}
-    for mode in ("plain", "edges"):
-        jac = lambda h, mode=mode: rt.render(move(scene, h), depth=depth, spp=spp, gradients=mode)
+    for mode, gradients in modes.items():
+        jac = lambda h, g=gradients: rt.render(move(scene, h), depth=depth, spp=spp, gradients=g)
         t = time.perf_counter()
         jacobian = jax.jacfwd(jac)(zero)  # (H, W, 3, 4)
         first = time.perf_counter() - t
@@ -128,10 +130,11 @@ def measure(scene, depth, move, spp, fd_spp, steps=STEPS, fd_sampling="rotated")
     return rows, seconds
 
 
-def main(size, spp, fd_spp, names, steps=STEPS, fd_sampling="rotated"):
+def main(size, spp, fd_spp, names, steps=STEPS, fd_sampling="rotated", warp=None):
+    edges = rt.EdgeGradients() if warp is None else rt.EdgeGradients(warp=warp)
     print(
         f"{size}x{size}, image spp {spp}, differences of {fd_spp}-spp renders "
-        f"({fd_sampling} samples), float64"
+        f"({fd_sampling} samples), float64, {edges}"
     )
     print(
         f"| scene | parameter | FD h = {' / '.join(f'{h:g}' for h in steps)} | edges | error | cosine "
@@ -139,7 +142,7 @@ def main(size, spp, fd_spp, names, steps=STEPS, fd_sampling="rotated"):
     )
     print("|---|---|---|---|---|---|---|---|---|")
     for name, scene, depth, move in scenes(size, names):
-        rows, seconds = measure(scene, depth, move, spp, fd_spp, steps, fd_sampling)
+        rows, seconds = measure(scene, depth, move, spp, fd_spp, steps, fd_sampling, edges)
         for p in PARAMETERS:
             r = rows[p]
             truth = r["fd"][-1]
@@ -165,5 +168,6 @@ if __name__ == "__main__":
     ap.add_argument("--scenes", nargs="+", default=["glass", "showcase", "corpus"])
     ap.add_argument("--steps", type=float, nargs="+", default=list(STEPS))
     ap.add_argument("--fd-sampling", default="rotated", choices=["rotated", "center"])
+    ap.add_argument("--warp", type=int, help="EdgeGradients.warp (0: the frame by the edges)")
     a = ap.parse_args()
-    main(a.size, a.spp, a.fd_spp, a.scenes, tuple(a.steps), a.fd_sampling)
+    main(a.size, a.spp, a.fd_spp, a.scenes, tuple(a.steps), a.fd_sampling, a.warp)

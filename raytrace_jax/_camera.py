@@ -126,18 +126,8 @@ class Camera(eqx.Module):
         return look, x * h * aspect, y * h
 
     def sample_offsets(self, spp: int) -> Float[Array, "spp 2"]:
-        """Deterministic stratified sub-pixel offsets in [0, 1)^2, one in each of s x s strata
-        (s^2 = spp), row by row."""
-        s = int(round(spp**0.5))
-        if spp < 1 or s * s != spp:
-            raise ValueError(f"spp must be a positive perfect square (1, 4, 9, ...), got {spp}")
-        i, j = jnp.meshgrid(jnp.arange(s), jnp.arange(s), indexing="xy")  # column, row
-        if self.sampling == "rotated":  # Chiu, Shirley & Wang 1994: x = (i + (j + 1/2) / s) / s
-            sx, sy = (i * s + j + 0.5) / spp, (j * s + i + 0.5) / spp
-        else:
-            shift = 0.5 if self.sampling == "center" else 0.0
-            sx, sy = (i + shift) / s, (j + shift) / s
-        return jnp.stack([sx.ravel(), sy.ravel()], axis=-1).astype(self.position.dtype)
+        """The sub-pixel offsets of this camera's `sampling` (`sample_offsets`)."""
+        return sample_offsets(spp, self.sampling).astype(self.position.dtype)
 
     def primary_rays(
         self, spp: int = 1
@@ -157,3 +147,18 @@ class Camera(eqx.Module):
         origins = jnp.broadcast_to(self.position, (n, 3))
         pixel = jnp.repeat(jnp.arange(H * W), spp)
         return origins, safe_normalize(d), pixel
+
+
+def sample_offsets(spp: int, sampling: str = "center") -> np.ndarray:
+    """Deterministic stratified sub-pixel offsets (spp, 2) in [0, 1)^2, one in each of s x s
+    strata (s^2 = spp), row by row, placed as `Camera.sampling` says."""
+    s = int(round(spp**0.5)) if spp >= 1 else 0
+    if s * s != spp:
+        raise ValueError(f"spp must be a positive perfect square (1, 4, 9, ...), got {spp}")
+    i, j = np.meshgrid(np.arange(s), np.arange(s), indexing="xy")  # column, row
+    if sampling == "rotated":  # Chiu, Shirley & Wang 1994: x = (i + (j + 1/2) / s) / s
+        sx, sy = (i * s + j + 0.5) / spp, (j * s + i + 0.5) / spp
+    else:
+        shift = 0.5 if sampling == "center" else 0.0
+        sx, sy = (i + shift) / s, (j + shift) / s
+    return np.stack([sx.ravel(), sy.ravel()], axis=-1)

@@ -65,6 +65,10 @@ class EdgeGradients(NamedTuple):
     - `crowded`: how many pixels are refined, per pixel of the image's width + height (the
       edges' length grows with the image's side, not its area): those with the most crossing
       segments. The default, 1, refines 32 pixels at 16x16 (1/8 of them), 128 at 64x64.
+    - `warp`: the camera frame's term (`_warp.py`) samples the image at warp^2 points on each
+      pixel side and warp^2 inside each pixel: the derivative in the fov, aspect, view and up
+      directions by the divergence theorem, from the image's values only. 0: the frame's
+      derivative comes from plain AD and the edges instead.
     """
 
     spp: int = 16
@@ -73,6 +77,7 @@ class EdgeGradients(NamedTuple):
     rounds: int = 2
     refine: int = 1024
     crowded: float = 1.0
+    warp: int = 6
 
 
 def _grid(camera, k: int) -> tuple[np.ndarray, tuple[int, int]]:

@@ -35,6 +35,7 @@ from ._scene import Features, Scene
 from ._search import Record
 from ._search import search as search_levels
 from ._validate import IdentityMemo, checked_scene, frozen
+from ._warp import frame_fixed, warp_term
 
 
 class TraceOptions(NamedTuple):
@@ -335,21 +336,26 @@ def render(
     )
     if edges is not None and is_dispersive(scene):
         raise ValueError("gradients='edges' does not handle dispersion (a Cauchy index) yet")
+    warp = edges is not None and edges.warp > 0 and bool(scene.objects)
+    # with the frame's term, the image and the edges see the camera's frame fixed (`_warp.py`)
+    inner = eqx.tree_at(lambda s: s.camera, scene, frame_fixed(scene.camera)) if warp else scene
     # one program: the search and the replay of its record (an overflow reruns it)
-    call = lambda options: _render(scene, _one_level(options), spp, mesh)
+    call = lambda options: _render(inner, _one_level(options), spp, mesh)
     image = run_with_retry(call, options, key)
     if edges is None or not scene.objects:  # no object: no edge
         return guard(image)
+    if warp:
+        image = image + _warp_term(scene, options, edges.warp)
     # under jit/vmap (leaves traced even without gradient) nothing can be retried: an overflow
     # raises; stop_gradient makes eager jax.grad's leaves concrete, where retries work
     traced = any(
         isinstance(jax.lax.stop_gradient(x), jax.core.Tracer) for x in jax.tree.leaves(scene)
     )
     while True:  # a crossing buffer that overflowed is retried, as the ray buffer is
-        term, count = _edge_term(scene, options, edges, strict=traced)
+        term, count = _edge_term(inner, options, edges, strict=traced)
         if isinstance(count, jax.core.Tracer):
             if not traced:  # a concrete scene closed over by jit: trace it again with the check
-                term = _edge_term(scene, options, edges, strict=True)[0]
+                term = _edge_term(inner, options, edges, strict=True)[0]
             break
         slots = crossing_slots(scene.camera, edges)
         if int(count) <= slots:
@@ -394,14 +400,15 @@ def _edge_settings(gradients) -> EdgeGradients | None:
         raise ValueError(
             f"EdgeGradients.crowded must be finite and >= 0, got {gradients.crowded!r}"
         )
-    for name in ("iterations", "rounds"):
+    for name, least in (("iterations", 1), ("rounds", 1), ("warp", 0)):
         value = getattr(gradients, name)
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"EdgeGradients.{name} must be an integer >= 1, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, int) or value < least:
+            raise ValueError(f"EdgeGradients.{name} must be an integer >= {least}, got {value!r}")
     return gradients
 
 
 _edge_term = jax.jit(edge_term, static_argnames=("options", "edges", "strict"))
+_warp_term = jax.jit(warp_term, static_argnames=("options", "points"))
 
 
 class _Prepared(NamedTuple):

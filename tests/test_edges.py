@@ -54,6 +54,67 @@ def test_a_moving_square_has_the_analytic_derivative(x64):
     assert abs(float(edges) / truth - 1) < 0.02, (float(edges), truth)
 
 
+def _fov_ramp_loss(fov, x=0.13):
+    """sum(RAMP * image) of `_moving_square(x)` as a function of the fov, from the square's
+    exact coverage of each pixel: the square spans columns N/2 + (x -+ WIDTH/2) k and rows
+    N/2 + (0.05 -+ WIDTH/2) k at k = N / (2 DIST tan(fov / 2)) pixels per unit."""
+    k = N / (DIST * 2 * jnp.tan(jnp.deg2rad(fov) / 2))
+    c = jnp.arange(N)
+    cover = lambda lo, hi: jnp.clip(jnp.minimum(hi, c + 1) - jnp.maximum(lo, c), 0, None)
+    cols = cover(N / 2 + (x - WIDTH / 2) * k, N / 2 + (x + WIDTH / 2) * k)
+    rows = cover(N / 2 + (0.05 - WIDTH / 2) * k, N / 2 + (0.05 + WIDTH / 2) * k)
+    return 3 * GLOW * jnp.sum(cols * c / N) * jnp.sum(rows)
+
+
+@pytest.mark.parametrize("warp", [EDGES, EDGES._replace(warp=0)])
+def test_the_field_of_view_has_the_analytic_derivative(x64, warp):
+    """The fov scales the square's image: by the frame's term (the divergence theorem on the
+    pixels' values, `_warp.py`) or, with warp=0, by plain AD and the edges, the derivative is
+    the exact coverage's (1.04 here) to the quadratures' error; plain AD's is 0."""
+    scene = _moving_square(0.13)
+    at = lambda fov: eqx.tree_at(lambda s: s.camera.fov, scene, fov)
+    loss = lambda g: lambda fov: jnp.sum(rt.render(at(fov), gradients=g) * RAMP)
+    fov = jnp.asarray(FOV)
+    truth = float(jax.grad(_fov_ramp_loss)(fov))
+    assert float(jax.grad(loss("plain"))(fov)) == 0.0
+    assert abs(float(jax.grad(loss(warp))(fov)) / truth - 1) < 0.01
+
+
+def test_the_frame_term_cancels_on_a_uniform_image(x64):
+    """An emissive wall fills the view: no pixel changes with the fov or a turn, and the frame's
+    side and area terms cancel in every pixel (the midpoint sums of a linear W are exact)."""
+    wall = rt.Square(rt.Material(emissive=GLOW), rt.scale(50.0, 50.0, 1.0))
+    scene = rt.Scene(rt.Camera((0, 0, DIST), width=6, height=5, fov=FOV), (wall,), ())
+    frame = lambda s: (s.camera.fov, s.camera.viewdir)
+    image = lambda fov, view: rt.render(eqx.tree_at(frame, scene, (fov, view)), gradients="edges")
+    tangents = (jnp.asarray(1.0), jnp.asarray([0.05, -0.02, 0.0]))
+    np.testing.assert_allclose(jax.jvp(image, frame(scene), tangents)[1], 0.0, atol=1e-12)
+
+
+def test_a_turned_camera_sees_the_scene_turned_back(x64):
+    """Turning the camera by phi about the vertical through its eye (the frame's term) equals
+    turning the square by -phi about the same axis (the edge term of the square's motion): two
+    independent estimates of one derivative."""
+    eye = jnp.asarray([0.0, 0.0, DIST])
+    square = _moving_square(0.13).objects[0]
+    about_eye = lambda phi: rt.translate(*eye) @ rt.rotate((0, 1, 0), phi) @ rt.translate(*-eye)
+
+    def turned_camera(phi):
+        camera = rt.Camera(
+            eye, viewdir=jnp.stack([-jnp.sin(phi), 0.0, -jnp.cos(phi)]), width=N, height=N, fov=FOV
+        )
+        return rt.Scene(camera, (square,), ())
+
+    def turned_square(phi):
+        moved = eqx.tree_at(lambda s: s.transform, square, about_eye(-phi) @ square.transform)
+        return rt.Scene(rt.Camera(eye, width=N, height=N, fov=FOV), (moved,), ())
+
+    loss = lambda scene_of: lambda phi: jnp.sum(rt.render(scene_of(phi), gradients=EDGES) * RAMP)
+    phi = jnp.asarray(0.0)
+    camera, scene = jax.grad(loss(turned_camera))(phi), jax.grad(loss(turned_square))(phi)
+    assert abs(float(camera) / float(scene) - 1) < 0.02, (float(camera), float(scene))
+
+
 @pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_an_edge_seen_in_a_mirror_moves_as_its_mirror_image(x64):
     """An emissive square out of the camera's view, seen in a plane mirror: its image is the
@@ -177,6 +238,7 @@ def test_the_image_is_the_plain_image():
         (rt.EdgeGradients(rounds=0), "rounds must be an integer >= 1"),
         (rt.EdgeGradients(refine=8), "refine must be a perfect square"),
         (rt.EdgeGradients(crowded=-0.5), "crowded must be finite and >= 0"),
+        (rt.EdgeGradients(warp=-1), "warp must be an integer >= 0"),
     ],
 )
 def test_bad_gradients_options_are_refused(gradients, message):
