@@ -1,14 +1,16 @@
 """Edge-aware gradients: speed against error, and the picture of docs/edges.md.
 
-For each problem, the derivative of a loss (the image weighed by a column ramp) by plain AD and by
-`gradients=EdgeGradients(...)` for a few settings of its lattices, against the truth: analytic for an
-emissive square (seen directly, and in a mirror), central finite differences of a 1,024-spp render
-for a glass sphere before a checkered wall (the index, and the sphere's x), at 4,096 spp. Times are medians of
-one run (float64, this machine): forward, plain gradient, edge gradient; compile = first - median.
+For each problem, the derivative of a loss (the image weighed by a column ramp) by plain AD and
+by `gradients=EdgeGradients(...)` for a few settings of its lattices, against the truth: analytic
+for an emissive square (seen directly, in a mirror, and under a change of the fov), central finite
+differences of 4,096-spp renders for a glass sphere before a checkered wall (the index, and the
+sphere's x). Times are medians of one run (float64, this machine): forward, plain gradient, edge
+gradient; compile = first - median.
 
-    python benchmarks/edges.py [--size 16] [--settings 16,1 16 64,1024] [--out docs]
+    python benchmarks/edges.py [--size 16] [--settings 16,1 16 64,1024 16,1024,1,0] [--out docs]
 
-A setting is `spp[,refine[,crowded]]` (EdgeGradients' fields; refine 1: no refinement).
+A setting is `spp[,refine[,crowded[,warp]]]` (EdgeGradients' fields; refine 1: no refinement;
+warp 0: the camera frame's derivative by the edges, not `_warp.py`'s divergence theorem).
 """
 
 import argparse
@@ -19,6 +21,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 from _timing import first_and_median  # noqa: E402
@@ -44,6 +47,8 @@ def problems(size):
     )
     yield "square x (analytic)", square, 0, 0.13, T._ramp_derivative(0.13, T.DIST), T.RAMP
     yield "mirror x (analytic)", mirror, 1, 1.0, T._ramp_derivative(1.0, T.DIST + 1.5), T.RAMP
+    fov = lambda v: eqx.tree_at(lambda s: s.camera.fov, T._moving_square(0.13), v)
+    yield "square fov (analytic)", fov, 0, T.FOV, float(jax.grad(T._fov_ramp_loss)(T.FOV)), T.RAMP
     for k, name in ((1, "glass index"), (0, "glass sphere x")):
         p0 = jnp.asarray([0.1, 1.5])
         at = lambda v, k=k, p0=p0: glass(p0.at[k].set(v), size)
@@ -54,8 +59,8 @@ def problems(size):
 
 
 def setting(text):
-    """The `EdgeGradients` of "spp[,refine[,crowded]]"."""
-    fields = zip(("spp", "refine", "crowded"), (int, int, float), text.split(","))
+    """The `EdgeGradients` of "spp[,refine[,crowded[,warp]]]"."""
+    fields = zip(("spp", "refine", "crowded", "warp"), (int, int, float, int), text.split(","))
     return rt.EdgeGradients(**{name: kind(value) for name, kind, value in fields})
 
 
@@ -73,10 +78,14 @@ def main(size, settings, out):
                 lambda v: jnp.sum(rt.render(scene_of(v), depth=depth, gradients=edges) * weight)
             )(x)
             g, first, median = first_and_median(fn)
-            label = f"edges {edges.spp}" + (
-                f", {edges.refine} in {edges.crowded:.3g} (w + h) pixels"
-                if edges.refine > edges.spp
-                else ""
+            label = (
+                f"edges {edges.spp}"
+                + (
+                    f", {edges.refine} in {edges.crowded:.3g} (w + h) pixels"
+                    if edges.refine > edges.spp
+                    else ""
+                )
+                + (f", warp {edges.warp}" if edges.warp != rt.EdgeGradients().warp else "")
             )
             rows.append((name, label, float(g), truth, median, forward, first - median))
     print("| problem | gradients | value | truth | error | gradient s | / forward | compile s |")
@@ -129,7 +138,9 @@ def picture(size, out):
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--size", type=int, default=16)
-    ap.add_argument("--settings", nargs="+", default=["16,1", "16", "64,1024"])
+    ap.add_argument(
+        "--settings", nargs="+", default=["16,1", "16", "64,1024", "16,1024,1,0", "16,1024,1,3"]
+    )
     ap.add_argument("--out", default="")
     a = ap.parse_args()
     main(a.size, [setting(t) for t in a.settings], a.out)

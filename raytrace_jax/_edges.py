@@ -21,6 +21,9 @@ meets (object and face) and whether each of its shadow rays is blocked. Here (do
    dI/dtheta += s (f+ - f-) (dh/dtheta) / (|dh/dx| + |dh/dy|): the curve's length per lattice
    crossing is s / (|n_x| + |n_y|) for spacing s and unit normal n = grad h / |grad h|, and its
    normal speed is (dh/dtheta) / |grad h| (`edge_term`).
+
+The camera's frame (fov, aspect, view and up directions) moves every edge at once and none
+against another: `_warp.py` differentiates it apart, by the divergence theorem.
 """
 
 import functools

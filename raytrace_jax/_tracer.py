@@ -322,8 +322,9 @@ def render(
     - `devices`: spread the image rows over these devices (e.g. `jax.devices()`); None: one device.
     - `gradients`: `"plain"`, AD of the samples (the image's derivative misses what edges that
       move contribute to the pixel integrals); `"edges"`, or an `EdgeGradients` with its
-      settings, adds the boundary term of edges seen directly or through mirrors and glass
-      (the image is the same; docs/edges.md).
+      settings, adds the boundary term of edges seen directly or through mirrors and glass,
+      and takes the camera frame's derivative by the divergence theorem (the image is the
+      same; docs/edges.md).
     - `wavelengths`: spectral samples of a scene with a dispersive (`Cauchy`) index: one image
       per sample, mixed by the CIE colour matching functions (`_dispersion.py`); else unused.
 

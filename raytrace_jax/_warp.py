@@ -29,7 +29,7 @@ from ._edges import _branches, _colours, camera_rays
 from ._level import world_of
 from ._math import cross, dot, safe_div
 
-# Side samples traced per call of the tracer, before the dense ray tree's B^depth factor
+# Rays per call of the tracer (`lax.map` over chunks): CHUNK / B^depth samples, B^depth rays each
 CHUNK = 1 << 16
 
 
@@ -64,8 +64,8 @@ def image_point(reference: Camera, camera: Camera, xy: Array) -> Array:
 
 def _sides(width: int, height: int, points: int):
     """Midpoints of `points` equal pieces of every pixel side: their image points (n, 2), the
-    axis of the side's normal (n,), and the pixels on its far (+normal: the normal points out of
-    them) and near sides (n,), H W where the side is the image's border."""
+    axis of the side's normal (n,: 0 for +x, 1 for +y), the pixel that normal points out of and
+    the one it points into (n,; H W where there is none, at the image's border)."""
     k = (np.arange(points) + 0.5) / points
     pixel = lambda col, row_up: np.where(
         (col >= 0) & (col < width) & (row_up >= 0) & (row_up < height),
@@ -73,9 +73,9 @@ def _sides(width: int, height: int, points: int):
         width * height,
     )
     i, j, s = np.meshgrid(np.arange(width + 1), np.arange(height), k, indexing="ij")
-    upright = (np.stack([i, j + s], -1).reshape(-1, 2), pixel(i - 1, j), pixel(i, j), 0)
+    upright = (np.stack([i, j + s], -1).reshape(-1, 2), pixel(i - 1, j), pixel(i, j))
     i, j, s = np.meshgrid(np.arange(width), np.arange(height + 1), k, indexing="ij")
-    level = (np.stack([i + s, j], -1).reshape(-1, 2), pixel(i, j - 1), pixel(i, j), 1)
+    level = (np.stack([i + s, j], -1).reshape(-1, 2), pixel(i, j - 1), pixel(i, j))
     xy = np.concatenate([upright[0], level[0]])
     axis = np.repeat([0, 1], [upright[0].shape[0], level[0].shape[0]])
     out = np.concatenate([upright[1].ravel(), level[1].ravel()])
@@ -107,7 +107,8 @@ def warp_term(scene, options, points: int) -> Array:
     points^2 inside each pixel."""
     cam, ref = scene.camera, jax.lax.stop_gradient(scene.camera)
     W, H, m = cam.width, cam.height, points * points
-    world = world_of(jax.lax.stop_gradient(scene), options.features, options.threshold, False)
+    fixed = jax.lax.stop_gradient(scene)
+    world = world_of(fixed, options.features, options.threshold, options.accelerate)
     xy, axis, out, into = _sides(W, H, m)
     n = xy.shape[0]
     xy = jnp.asarray(np.concatenate([xy, _area_samples(W, H, points)]), world.eps.dtype)
