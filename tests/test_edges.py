@@ -298,7 +298,7 @@ def test_check_gradients_samples_the_integral_as_the_camera_does_unless_told(x64
 def test_check_gradients_compares_edges_with_the_pixel_integral(x64, turn):
     """With gradients="edges", `check_gradients` differences the pixel integral (a 1,024-spp
     render, steps that move the edges past many samples): the field of view, which moves every
-    edge of the square, passes; plain AD (0 here) against the same differences fails. Upright
+    edge of the square, passes; plain AD is 0 where the differences are not. Upright
     (turn 0), the square's edges cross a sample every 1/1,024 px of the rotated samples (measured
     within 2.8% at every step; the grid's 32 columns were 6.5% to 29% off)."""
     scene = _moving_square(0.13, turn=turn)
@@ -309,16 +309,11 @@ def test_check_gradients_compares_edges_with_the_pixel_integral(x64, turn):
     )
     assert edges.passed and (turn == 0.0 or not edges.step_dependent), str(edges)
     assert edges.parameter == ".camera.fov"
-    (plain,) = rt.check_gradients(
-        scene,
-        lambda s: (s.camera.fov,),
-        loss=loss,
-        steps=edges.steps,
-        rtol=edges.rtol,
-        fd_spp=1024,
-        gradients="plain",
-    )
-    assert plain.ad == 0.0 and not plain.passed
+    # plain AD against the same differences (check_gradients refuses fd_spp for plain AD, whose
+    # own check is against the image as sampled)
+    at = lambda fov: eqx.tree_at(lambda s: s.camera.fov, scene, fov)
+    plain = jax.grad(lambda fov: loss(rt.render(at(fov))))(scene.camera.fov)
+    assert float(plain) == 0.0 and abs(edges.fd) > 0.1, (float(plain), edges.fd)
 
 
 @pytest.mark.slow  # ~55 s: four compilations of the same term

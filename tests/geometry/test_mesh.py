@@ -198,10 +198,11 @@ def _ball_scene(subdivisions=3, size=24):
 
 @pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
 def test_jitted_mesh_render_keeps_the_bvh(x64):
-    """With the scene as a jit argument the BVH is refitted inside the program (its layout was
-    built with the mesh), not dropped: the program traverses it, the image equals the eager one,
-    and the steady jitted render is not slower than the eager one by more than noise (dropping
-    the BVH made it 20x slower at 20,480 triangles)."""
+    """With the scene (or only its vertices) as a jit argument the BVH is refitted inside the
+    program (its layout was built with the mesh), not dropped: the program traverses it, the
+    image equals the eager one, and with the vertices traced the steady jitted render is not
+    slower than the eager one by more than noise (dropping the BVH made it 20x slower at 20,480
+    triangles)."""
     import time
 
     from helpers import jaxpr_scopes
@@ -221,7 +222,15 @@ def test_jitted_mesh_render_keeps_the_bvh(x64):
             times.append(time.perf_counter() - t0)
         return sorted(times)[1]
 
-    ratio = steady(lambda: render(scene)) / steady(lambda: rt.render(scene, depth=1))
+    # the same program as the eager one needs the materials concrete: traced, they may be
+    # reflective, and the jitted render traces a reflection level the eager one knows is empty
+    # (2x at 128x128, stop 32); only the vertices traced, the BVH is still refitted inside
+    vertices = scene.objects[0].vertices
+    moved = jax.jit(
+        lambda v: rt.render(eqx.tree_at(lambda s: s.objects[0].vertices, scene, v), depth=1)
+    )
+    assert "bvh" in jaxpr_scopes(jax.make_jaxpr(moved)(vertices).jaxpr)
+    ratio = steady(lambda: moved(vertices)) / steady(lambda: rt.render(scene, depth=1))
     assert ratio < 3.0, ratio
 
 
