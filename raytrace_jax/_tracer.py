@@ -337,7 +337,14 @@ def render(
     )
     if edges is not None and is_dispersive(scene):
         raise ValueError("gradients='edges' does not handle dispersion (a Cauchy index) yet")
-    warp = edges is not None and edges.warp > 0 and bool(scene.objects)
+    # the frame's term only where a frame leaf can carry a derivative (a tracer): concrete, as
+    # under eager jax.grad of another leaf, its derivative is 0 and its samples wasted
+    frame = (scene.camera.viewdir, scene.camera.look_at, scene.camera.updir)
+    frame_moves = any(
+        isinstance(x, jax.core.Tracer)
+        for x in jax.tree.leaves((*frame, scene.camera.fov, scene.camera.aspect))
+    )
+    warp = edges is not None and edges.warp > 0 and bool(scene.objects) and frame_moves
     # with the frame's term, the image and the edges see the camera's frame fixed (`_warp.py`)
     inner = eqx.tree_at(lambda s: s.camera, scene, frame_fixed(scene.camera)) if warp else scene
     # one program: the search and the replay of its record (an overflow reruns it)

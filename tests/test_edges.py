@@ -88,7 +88,26 @@ def test_the_frame_term_cancels_on_a_uniform_image(x64):
     frame = lambda s: (s.camera.fov, s.camera.viewdir)
     image = lambda fov, view: rt.render(eqx.tree_at(frame, scene, (fov, view)), gradients="edges")
     tangents = (jnp.asarray(1.0), jnp.asarray([0.05, -0.02, 0.0]))
-    np.testing.assert_allclose(jax.jvp(image, frame(scene), tangents)[1], 0.0, atol=1e-12)
+    value, derivative = jax.jvp(image, frame(scene), tangents)
+    np.testing.assert_allclose(derivative, 0.0, atol=1e-12)
+    np.testing.assert_array_equal(value, rt.render(scene))  # the term's value is 0
+
+
+def test_the_frame_term_runs_only_where_the_frame_can_move(x64, monkeypatch):
+    """Its samples cost 3 warp^2 rays a pixel: a gradient in another leaf (the frame concrete)
+    does not trace them; one in the fov does."""
+    import raytrace_jax._tracer as tracer
+
+    calls = []
+    real = tracer._warp_term
+    monkeypatch.setattr(tracer, "_warp_term", lambda *a: calls.append(a) or real(*a))
+    cheap = rt.EdgeGradients(spp=4, refine=1)
+    x = lambda v: jnp.sum(rt.render(_moving_square(v), gradients=cheap) * RAMP)
+    jax.grad(x)(jnp.asarray(0.13))
+    assert not calls
+    at = lambda fov: eqx.tree_at(lambda s: s.camera.fov, _moving_square(0.13), fov)
+    jax.grad(lambda fov: jnp.sum(rt.render(at(fov), gradients=cheap) * RAMP))(jnp.asarray(FOV))
+    assert len(calls) == 1
 
 
 def test_a_turned_camera_sees_the_scene_turned_back(x64):
