@@ -522,22 +522,40 @@ def transmittance(
         o, d, groups = jax.lax.stop_gradient((o, d, groups))
     opaque = shadows == "opaque"
     start = jnp.full(o.shape[0], -1, jnp.int32) if inside_of is None else inside_of
-    result = jnp.ones_like(o)
-    for g in groups:
-        if g.world_to_object is None:  # triangles: each mesh met attenuates once
-            # the nearest triangle of all meshes is enough when it blocks or there is one mesh
-            meshes = (None,) if opaque or len(g.members) == 1 else g.members
-            for m in meshes:
-                t, item = _closest_item(g, o, d, tmin, tmax, only=m)
-                kt = transmissive[g.object_id[item]]
-                if corner_transmissive is not None:
-                    bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
-                    kt = blend_corners(bary, corner_transmissive[item])
-                factor = jnp.zeros_like(kt) if opaque else kt
-                result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
+    rays = (o, d, tmax)
+    result = _through_meshes(groups, transmissive, rays, tmin, opaque, corner_transmissive)
     solids = tuple(g for g in groups if g.world_to_object is not None)
     if absorb:
         return result * _walk(solids, transmissive, o, d, tmax, tmin, start)
+    inside_only = inside_of is not None  # open surfaces attenuate only rays starting inside
+    return result * _through_solids(solids, transmissive, rays, tmin, start, opaque, inside_only)
+
+
+def _through_meshes(groups, transmissive, rays, tmin, opaque: bool, corner_transmissive):
+    """`transmittance`'s factor (n, 3) from the meshes: each mesh met multiplies by its k_t once
+    (or by 0 when `opaque`), at its nearest crossing."""
+    o, d, tmax = rays
+    result = jnp.ones_like(o)
+    for g in groups:
+        if g.world_to_object is not None:
+            continue
+        # the nearest triangle of all meshes is enough when it blocks or there is one mesh
+        for m in (None,) if opaque or len(g.members) == 1 else g.members:
+            t, item = _closest_item(g, o, d, tmin, tmax, only=m)
+            kt = transmissive[g.object_id[item]]
+            if corner_transmissive is not None:
+                bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
+                kt = blend_corners(bary, corner_transmissive[item])
+            factor = jnp.zeros_like(kt) if opaque else kt
+            result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
+    return result
+
+
+def _through_solids(solids, transmissive, rays, tmin, start, opaque: bool, inside_only: bool):
+    """`transmittance`'s factor (n, 3) from the analytic objects, without absorption: each object
+    crossed multiplies by its k_t (or 0 when `opaque`); with `inside_only`, an open surface only
+    where the ray starts on it (`start`, (n,))."""
+    o = rays[0]
 
     def per_item(group, params, w2o, extra, o, d, tmax, start_id):
         kt, object_id = extra
@@ -545,10 +563,11 @@ def transmittance(
         crossed = functools.reduce(
             jnp.logical_or, [(t[j] > tmin) & (t[j] < tmax) for j in range(t.shape[0])]
         )
-        if inside_of is not None and group.open_surface is not None:
+        if inside_only and group.open_surface is not None:
             crossed = jnp.where(group.open_surface(params), start_id == object_id, crossed)
         return jnp.where(crossed, jnp.zeros_like(kt) if opaque else kt, 1.0)
 
+    result = jnp.ones_like(o)
     for g in solids:
 
         def combine(carry, f, ids, k=g.size):
@@ -562,7 +581,7 @@ def transmittance(
             functools.partial(per_item, g),
             combine,
             result,
-            (o, d, tmax, start),
+            (*rays, start),
             extra=(transmissive[g.object_id], g.object_id),
         )
     return result

@@ -337,14 +337,7 @@ def render(
     )
     if edges is not None and is_dispersive(scene):
         raise ValueError("gradients='edges' does not handle dispersion (a Cauchy index) yet")
-    # the frame's term only where a frame leaf can carry a derivative (a tracer): concrete, as
-    # under eager jax.grad of another leaf, its derivative is 0 and its samples wasted
-    frame = (scene.camera.viewdir, scene.camera.look_at, scene.camera.updir)
-    frame_moves = any(
-        isinstance(x, jax.core.Tracer)
-        for x in jax.tree.leaves((*frame, scene.camera.fov, scene.camera.aspect))
-    )
-    warp = edges is not None and edges.warp > 0 and bool(scene.objects) and frame_moves
+    warp = edges is not None and edges.warp > 0 and bool(scene.objects) and _frame_moves(scene)
     # with the frame's term, the image and the edges see the camera's frame fixed (`_warp.py`)
     inner = eqx.tree_at(lambda s: s.camera, scene, frame_fixed(scene.camera)) if warp else scene
     # one program: the search and the replay of its record (an overflow reruns it)
@@ -354,22 +347,38 @@ def render(
         return guard(image)
     if warp:
         image = image + _warp_term(scene, options, edges.warp)
+    return guard(image + _edge_term_with_retry(scene, inner, options, edges))
+
+
+def _frame_moves(scene: Scene) -> bool:
+    """Whether a leaf of the camera's frame (view and up directions, fov, aspect) is traced, so
+    may carry a derivative: concrete, as under eager jax.grad of another leaf, the frame's term
+    has derivative 0 and its samples would be wasted."""
+    camera = scene.camera
+    frame = (camera.viewdir, camera.look_at, camera.updir, camera.fov, camera.aspect)
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(frame))
+
+
+def _edge_term_with_retry(
+    scene: Scene, inner: Scene, options: TraceOptions, edges: EdgeGradients
+) -> Array:
+    """The edge term (height, width, 3) of `inner` (`scene` with the frame fixed where the frame's
+    term runs); a crossing buffer that overflowed is retried larger, as the ray buffer is."""
     # under jit/vmap (leaves traced even without gradient) nothing can be retried: an overflow
     # raises; stop_gradient makes eager jax.grad's leaves concrete, where retries work
     traced = any(
         isinstance(jax.lax.stop_gradient(x), jax.core.Tracer) for x in jax.tree.leaves(scene)
     )
-    while True:  # a crossing buffer that overflowed is retried, as the ray buffer is
+    while True:
         term, count = _edge_term(inner, options, edges, strict=traced)
         if isinstance(count, jax.core.Tracer):
             if not traced:  # a concrete scene closed over by jit: trace it again with the check
                 term = _edge_term(inner, options, edges, strict=True)[0]
-            break
+            return term
         slots = crossing_slots(scene.camera, edges)
         if int(count) <= slots:
-            break
+            return term
         edges = edges._replace(capacity=2.0 * edges.capacity * int(count) / slots)
-    return guard(image + term)
 
 
 def remembered_capacity(scene: Scene, **render_options) -> float | None:
