@@ -443,51 +443,67 @@ def occluders(
     groups, o, d, tmax = jax.lax.stop_gradient((groups, o, d, tmax))
     n_slots = sum(s >= 0 for s in slots)
     n = o.shape[0]
-    blocked = jnp.zeros(n, bool)
-    crossed = jnp.full((n, n_slots), -1, jnp.int32)
+    carry = (jnp.zeros(n, bool), jnp.full((n, n_slots), -1, jnp.int32))  # blocked, crossed
     for g in groups:
-        if g.world_to_object is None:  # triangles
-            see_through = [m for m in g.members if slots[m] >= 0]
-            # one search over every triangle unless some mesh lets light through
-            for m in g.members if see_through else (None,):
-                t, item = _closest_item(g, o, d, tmin, tmax, only=m)
-                found = jnp.isfinite(t)
-                if m is not None and slots[m] >= 0:
-                    crossed = crossed.at[:, slots[m]].set(jnp.where(found, item, -1))
-                else:
-                    blocked = blocked | found
-            continue
-        slot_of = jnp.array([slots[i] for i in g.members] + [-1], jnp.int32)
-
-        def per_item(params, w2o, _, o, d, tmax, g=g):
-            t = _local(g, params, w2o, o, d)[0]
-            return functools.reduce(
-                jnp.logical_or, [(t[j] > tmin) & (t[j] < tmax) for j in range(t.shape[0])]
-            )
-
-        def combine(carry, hits, ids, slot_of=slot_of, k=g.size):
-            blocked, crossed = carry
-            # ids: (c,) shared by the rays, or (n, c) per ray (a light buffer's candidates)
-            slot = slot_of[jnp.minimum(ids, k)]  # padding items: slot -1, and never hit
-            hits = hits & (ids < k)
-            blocked = blocked | jnp.any(hits & (slot < 0), axis=1)
-            if n_slots:
-                columns = jnp.arange(n_slots)
-                into = jnp.any(hits[:, :, None] & (slot[..., None] == columns), axis=1)
-                crossed = jnp.where(into, 0, crossed)
-            return blocked, crossed
-
-        carry, rays = (blocked, crossed), (o, d, tmax)
-        if g.bvh is not None and all(slots[m] < 0 for m in g.members):  # any hit blocks
-            unsearched = lambda carry=carry, g=g: (
-                carry[0] | jnp.isfinite(_closest_item(g, o, d, tmin, tmax)[0]),
-                carry[1],
-            )
-        else:
-            unsearched = functools.partial(_fold, g, per_item, combine, carry, rays)
-        searched = functools.partial(_pencil_fold, g, pencil, per_item, combine, carry, rays, None)
-        blocked, crossed = _in_pencil(pencil, g, searched, unsearched)
+        search = _mesh_occluders if g.world_to_object is None else _solid_occluders
+        carry = search(g, slots, carry, (o, d, tmax), tmin, pencil)
+    blocked, crossed = carry
     return blocked, crossed if n_slots else None
+
+
+def _mesh_occluders(g: Group, slots, carry, rays, tmin, pencil) -> tuple[Array, Array]:
+    """`occluders`' (blocked, crossed) after a group of triangles: one search over every
+    triangle, unless some mesh lets light through (then one per mesh). No pencil: the light
+    buffers hold analytic objects."""
+    del pencil
+    blocked, crossed = carry
+    o, d, tmax = rays
+    see_through = [m for m in g.members if slots[m] >= 0]
+    for m in g.members if see_through else (None,):
+        t, item = _closest_item(g, o, d, tmin, tmax, only=m)
+        found = jnp.isfinite(t)
+        if m is not None and slots[m] >= 0:
+            crossed = crossed.at[:, slots[m]].set(jnp.where(found, item, -1))
+        else:
+            blocked = blocked | found
+    return blocked, crossed
+
+
+def _solid_occluders(g: Group, slots, carry, rays, tmin, pencil) -> tuple[Array, Array]:
+    """`occluders`' (blocked, crossed) after a group of analytic objects: every crossing, through
+    the group's BVH when nothing in it lets light through, through the light buffers where the
+    rays form a pencil."""
+    o, d, tmax = rays
+    n_slots = carry[1].shape[1]
+    slot_of = jnp.array([slots[i] for i in g.members] + [-1], jnp.int32)
+
+    def per_item(params, w2o, _, o, d, tmax):
+        t = _local(g, params, w2o, o, d)[0]
+        return functools.reduce(
+            jnp.logical_or, [(t[j] > tmin) & (t[j] < tmax) for j in range(t.shape[0])]
+        )
+
+    def combine(carry, hits, ids):
+        blocked, crossed = carry
+        # ids: (c,) shared by the rays, or (n, c) per ray (a light buffer's candidates)
+        slot = slot_of[jnp.minimum(ids, g.size)]  # padding items: slot -1, and never hit
+        hits = hits & (ids < g.size)
+        blocked = blocked | jnp.any(hits & (slot < 0), axis=1)
+        if n_slots:
+            columns = jnp.arange(n_slots)
+            into = jnp.any(hits[:, :, None] & (slot[..., None] == columns), axis=1)
+            crossed = jnp.where(into, 0, crossed)
+        return blocked, crossed
+
+    if g.bvh is not None and all(slots[m] < 0 for m in g.members):  # any hit blocks
+        unsearched = lambda: (
+            carry[0] | jnp.isfinite(_closest_item(g, o, d, tmin, tmax)[0]),
+            carry[1],
+        )
+    else:
+        unsearched = functools.partial(_fold, g, per_item, combine, carry, rays)
+    searched = functools.partial(_pencil_fold, g, pencil, per_item, combine, carry, rays, None)
+    return _in_pencil(pencil, g, searched, unsearched)
 
 
 def transmittance(
