@@ -91,7 +91,8 @@ if __name__ == "__main__":
     parser.add_argument(
         "--scenes", nargs="+", default=["showcase.ray", "glass_slab.ray", "mesh_and_quadrics.ray"]
     )
-    parser.add_argument("--devices", type=int, default=len(os.sched_getaffinity(0)))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    parser.add_argument("--devices", type=int, default=cores)
     args = parser.parse_args()
     jax.config.update("jax_num_cpu_devices", args.devices)  # before the backend starts
     print(f"{jax.device_count()} CPU devices ({jax.devices()[0].device_kind})")

@@ -445,17 +445,17 @@ def occluders(
     n = o.shape[0]
     carry = (jnp.zeros(n, bool), jnp.full((n, n_slots), -1, jnp.int32))  # blocked, crossed
     for g in groups:
-        search = _mesh_occluders if g.world_to_object is None else _solid_occluders
-        carry = search(g, slots, carry, (o, d, tmax), tmin, pencil)
+        if g.world_to_object is None:  # triangles: the light buffers hold analytic objects
+            carry = _mesh_occluders(g, slots, carry, (o, d, tmax), tmin)
+        else:
+            carry = _solid_occluders(g, slots, carry, (o, d, tmax), tmin, pencil)
     blocked, crossed = carry
     return blocked, crossed if n_slots else None
 
 
-def _mesh_occluders(g: Group, slots, carry, rays, tmin, pencil) -> tuple[Array, Array]:
+def _mesh_occluders(g: Group, slots, carry, rays, tmin) -> tuple[Array, Array]:
     """`occluders`' (blocked, crossed) after a group of triangles: one search over every
-    triangle, unless some mesh lets light through (then one per mesh). No pencil: the light
-    buffers hold analytic objects."""
-    del pencil
+    triangle, unless some mesh lets light through (then one per mesh)."""
     blocked, crossed = carry
     o, d, tmax = rays
     see_through = [m for m in g.members if slots[m] >= 0]
@@ -539,22 +539,21 @@ def transmittance(
     opaque = shadows == "opaque"
     start = jnp.full(o.shape[0], -1, jnp.int32) if inside_of is None else inside_of
     rays = (o, d, tmax)
-    result = _through_meshes(groups, transmissive, rays, tmin, opaque, corner_transmissive)
+    meshes = tuple(g for g in groups if g.world_to_object is None)
     solids = tuple(g for g in groups if g.world_to_object is not None)
+    result = _through_meshes(meshes, transmissive, rays, tmin, opaque, corner_transmissive)
     if absorb:
         return result * _walk(solids, transmissive, o, d, tmax, tmin, start)
     inside_only = inside_of is not None  # open surfaces attenuate only rays starting inside
     return result * _through_solids(solids, transmissive, rays, tmin, start, opaque, inside_only)
 
 
-def _through_meshes(groups, transmissive, rays, tmin, opaque: bool, corner_transmissive):
-    """`transmittance`'s factor (n, 3) from the meshes: each mesh met multiplies by its k_t once
-    (or by 0 when `opaque`), at its nearest crossing."""
+def _through_meshes(meshes, transmissive, rays, tmin, opaque: bool, corner_transmissive):
+    """`transmittance`'s factor (n, 3) from the groups of triangles: each mesh met multiplies by
+    its k_t once (or by 0 when `opaque`), at its nearest crossing."""
     o, d, tmax = rays
     result = jnp.ones_like(o)
-    for g in groups:
-        if g.world_to_object is not None:
-            continue
+    for g in meshes:
         # the nearest triangle of all meshes is enough when it blocks or there is one mesh
         for m in (None,) if opaque or len(g.members) == 1 else g.members:
             t, item = _closest_item(g, o, d, tmin, tmax, only=m)

@@ -347,7 +347,7 @@ def render(
         return guard(image)
     if warp:
         image = image + _warp_term(scene, options, edges.warp)
-    return guard(image + _edge_term_with_retry(scene, inner, options, edges))
+    return guard(image + _edge_term_with_retry(inner, options, edges))
 
 
 def _frame_moves(scene: Scene) -> bool:
@@ -359,21 +359,20 @@ def _frame_moves(scene: Scene) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(frame))
 
 
-def _edge_term_with_retry(
-    scene: Scene, inner: Scene, options: TraceOptions, edges: EdgeGradients
-) -> Array:
-    """The edge term (height, width, 3) of `inner` (`scene` with the frame fixed where the frame's
-    term runs); a crossing buffer that overflowed is retried larger, as the ray buffer is."""
+def _edge_term_with_retry(scene: Scene, options: TraceOptions, edges: EdgeGradients) -> Array:
+    """The edge term (height, width, 3) of `scene` (`render`'s, with the frame fixed where the
+    frame's term runs); a crossing buffer that overflowed is retried larger, as the ray buffer
+    is."""
     # under jit/vmap (leaves traced even without gradient) nothing can be retried: an overflow
     # raises; stop_gradient makes eager jax.grad's leaves concrete, where retries work
     traced = any(
         isinstance(jax.lax.stop_gradient(x), jax.core.Tracer) for x in jax.tree.leaves(scene)
     )
     while True:
-        term, count = _edge_term(inner, options, edges, strict=traced)
+        term, count = _edge_term(scene, options, edges, strict=traced)
         if isinstance(count, jax.core.Tracer):
             if not traced:  # a concrete scene closed over by jit: trace it again with the check
-                term = _edge_term(inner, options, edges, strict=True)[0]
+                term = _edge_term(scene, options, edges, strict=True)[0]
             return term
         slots = crossing_slots(scene.camera, edges)
         if int(count) <= slots:
