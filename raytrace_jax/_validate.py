@@ -9,6 +9,7 @@ import functools
 import math
 import typing
 import weakref
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -108,25 +109,83 @@ def check_non_negative(owner: str, field: str, x) -> None:
         raise ValueError(f"{owner}.{field} must be >= 0, got {a.tolist()}")
 
 
-# Fields whose values must be > 0 (beyond being finite), by field name.
-POSITIVE = {"index"}
-# Fields whose values must be >= 0.
-NON_NEGATIVE = {"constant", "linear", "quadratic", "absorption"}
+class Bound(NamedTuple):
+    """The values a float field admits beyond being finite: lo < x (lo <= x where `closed_lo`),
+    x < hi (x <= hi where `closed_hi`)."""
+
+    lo: float = -math.inf
+    hi: float = math.inf
+    closed_lo: bool = True
+    closed_hi: bool = True
+
+    def describe(self) -> str:
+        if self.hi == math.inf:
+            return (
+                "finite"
+                if self.lo == -math.inf
+                else f"finite and {'>=' if self.closed_lo else '>'} {self.lo:g}"
+            )
+        left, right = "[("[not self.closed_lo], "])"[not self.closed_hi]
+        return f"finite and in {left}{self.lo:g}, {self.hi:g}{right}"
+
+    def breaks(self, a, xp):
+        """Where a value of `a` breaks the bound (NumPy or jnp as `xp`)."""
+        below = (a < self.lo) if self.closed_lo else (a <= self.lo)
+        above = (a > self.hi) if self.closed_hi else (a >= self.hi)
+        return below | above | ~xp.isfinite(a)
 
 
-def _expected_shape(annotation) -> tuple[int, ...] | None:
-    """The fixed shape a jaxtyping annotation (or a union with one) names, e.g. (3,) for RGB."""
+FINITE = Bound()
+POSITIVE = Bound(0.0, closed_lo=False)
+NON_NEGATIVE = Bound(0.0)
+# What each float field admits, by (class, field) or by field name; finite elsewhere. The
+# constructors check the same bounds, so values set around them (`eqx.tree_at`) meet them too.
+BOUNDS = {
+    "index": POSITIVE,
+    "absorption": NON_NEGATIVE,
+    "constant": NON_NEGATIVE,
+    "linear": NON_NEGATIVE,
+    "quadratic": NON_NEGATIVE,
+    ("Camera", "fov"): Bound(0.0, 180.0, False, False),
+    ("Camera", "aspect"): POSITIVE,
+    ("SpotLight", "angle"): Bound(0.0, 180.0, False, True),
+    ("SpotLight", "blend"): Bound(0.0, 1.0),
+    ("SpotLight", "exponent"): NON_NEGATIVE,
+    ("SpotLight", "cutoff"): POSITIVE,
+    ("DiscLight", "radius"): POSITIVE,
+    ("SphereLight", "radius"): POSITIVE,
+    ("Cone", "height"): POSITIVE,
+    ("Cone", "bottom_radius"): NON_NEGATIVE,
+    ("Cone", "top_radius"): NON_NEGATIVE,
+}
+
+
+def bound_of(owner: str, field: str) -> Bound:
+    return BOUNDS.get((owner, field), BOUNDS.get(field, FINITE))
+
+
+class _Spec(NamedTuple):
+    """What a field's annotation says of its values: a fixed shape (None: any) and whether
+    they are floats."""
+
+    shape: tuple[int, ...] | None
+    is_float: bool
+
+
+def _spec(annotation) -> _Spec:
+    """The `_Spec` of a jaxtyping annotation (or of a union with one), e.g. (3,) for RGB."""
     for option in (annotation, *typing.get_args(annotation)):
         dims = getattr(option, "dim_str", None)
         if dims is not None:
             words = dims.split()
-            return tuple(int(w) for w in words) if all(w.isdigit() for w in words) else None
-    return None
+            shape = tuple(int(w) for w in words) if all(w.isdigit() for w in words) else None
+            return _Spec(shape, "float32" in getattr(option, "dtypes", ()))
+    return _Spec(None, False)
 
 
 @functools.cache
-def _field_shapes(cls: type) -> dict:
-    return {k: _expected_shape(v) for k, v in typing.get_type_hints(cls).items()}
+def _field_specs(cls: type) -> dict:
+    return {k: _spec(v) for k, v in typing.get_type_hints(cls).items()}
 
 
 @functools.cache
@@ -140,97 +199,142 @@ def _is_float(dtype) -> bool:
     return bool(jnp.issubdtype(dtype, jnp.floating))
 
 
-def _shapes(module: eqx.Module, path: str, batch: int, out: list, skip=frozenset()) -> None:
-    """(path, name, leaf, expected shape, leading axes) of every array field below `module`;
-    under a `vertex_materials` field each has one leading axis more (one row per vertex). The
-    modules in tuples whose ids are in `skip` are left out."""
-    shapes = _field_shapes(type(module))
+class _Leaf(NamedTuple):
+    """An array field below the scene: where it is (`path` for messages, `keys` to reach it),
+    its value, what it admits, and its leading axes (one per `vertex_materials` above it)."""
+
+    path: str
+    keys: tuple
+    value: object
+    bound: Bound
+    spec: _Spec
+    batch: int
+
+
+def _leaves(module, path: str, keys: tuple, batch: int, out: list, skip=frozenset()) -> None:
+    """Every array field below `module` as a `_Leaf` (in `out`); the modules in tuples whose
+    ids are in `skip` are left out."""
+    specs, owner = _field_specs(type(module)), type(module).__name__
     for name in _array_fields(type(module)):
         value = getattr(module, name)
-        where = f"{path}.{name}"
+        where, at = f"{path}.{name}", (*keys, name)
         extra = batch + (name == "vertex_materials")
         if isinstance(value, eqx.Module):
-            _shapes(value, where, extra, out)
-        elif isinstance(value, tuple):
+            _leaves(value, where, at, extra, out)
+        elif isinstance(value, tuple) and all(isinstance(v, eqx.Module) for v in value):
             for i, item in enumerate(value):
-                if isinstance(item, eqx.Module) and id(item) not in skip:
-                    _shapes(item, f"{where}[{i}]", extra, out)
-        elif value is not None and hasattr(value, "shape"):
-            out.append((where, name, value, shapes.get(name), extra))
+                if id(item) not in skip:
+                    _leaves(item, f"{where}[{i}]", (*at, i), extra, out)
+        elif value is not None:
+            spec = specs.get(name, _Spec(None, False))
+            out.append(_Leaf(where, at, value, bound_of(owner, name), spec, extra))
 
 
-# What each field's values must be, with the NumPy or jnp test of a bad value.
-_RULES = {
-    "finite": lambda a, xp: ~xp.isfinite(a),
-    "finite and > 0": lambda a, xp: ~(a > 0) | ~xp.isfinite(a),
-    "finite and >= 0": lambda a, xp: ~(a >= 0) | ~xp.isfinite(a),
-}
+def _as_array(leaf: _Leaf):
+    """The leaf's value as the constructors make it: a float field's Python or NumPy number,
+    int or list as an array of the default float dtype, a scalar broadcast to an (n,) shape.
+    ValueError naming the leaf for a value of another shape, or not a number."""
+    value, spec = leaf.value, leaf.spec
+    if not hasattr(value, "shape") or (spec.is_float and not _is_float(value.dtype)):
+        if not spec.is_float:
+            return value
+        try:
+            value = (
+                float_array(value)
+                if not _has_tracer(value)
+                else jnp.asarray(value, jnp.result_type(float))
+            )
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"{leaf.path} must be a number or an array of numbers, got {leaf.value!r}"
+            ) from None
+    shape = jnp.shape(value)[leaf.batch :]
+    if spec.shape is None or shape == spec.shape:
+        return value
+    scalar_ok = len(spec.shape) == 1 and not leaf.batch
+    if scalar_ok and shape == ():
+        return float_array(value, spec.shape)
+    allowed = f"{spec.shape}" + (" or ()" if scalar_ok else "")
+    axes = f" (after {leaf.batch} leading axis)" if leaf.batch else ""
+    raise ValueError(f"{leaf.path} must have shape {allowed}, got {shape}{axes}")
 
 
-def _rule(name: str) -> str:
-    if name in POSITIVE:
-        return "finite and > 0"
-    return "finite and >= 0" if name in NON_NEGATIVE else "finite"
+def _has_tracer(value) -> bool:
+    return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(value))
+
+
+def _get(tree, keys: tuple):
+    for key in keys:
+        tree = tree[key] if isinstance(key, int) else getattr(tree, key)
+    return tree
 
 
 @memo_by_identity
-def _breaks(value) -> tuple[bool, bool, bool]:
-    """Whether a concrete float array breaks each rule of `_RULES`, in order."""
+def _bad(value) -> np.ndarray:
+    """Whether a concrete float array breaks each bound of `BOUNDS`' order (by identity)."""
     a = np.asarray(value)
-    return tuple(bool(np.any(bad(a, np))) for bad in _RULES.values())
+    return {b: bool(np.any(b.breaks(a, np))) for b in set(BOUNDS.values()) | {FINITE}}
 
 
-def _check_concrete(where: str, rule: str, value) -> None:
-    """Raise ValueError when a concrete float `value` breaks its rule."""
-    if _breaks(value)[list(_RULES).index(rule)]:
-        raise ValueError(f"{where} must be {rule}, got {np.asarray(value).tolist()}")
+def _check_concrete(leaf: _Leaf, value) -> None:
+    """Raise ValueError when a concrete float `value` breaks its bound."""
+    if _bad(value)[leaf.bound]:
+        got = np.asarray(value).tolist()
+        raise ValueError(f"{leaf.path} must be {leaf.bound.describe()}, got {got}")
 
 
 _passed = IdentityMemo()  # the objects and lights found good by `checked_scene`
 
 
 def _flags(checks: list) -> tuple[jax.Array, list[str]]:
-    """Whether each traced leaf breaks its rule, (n,), and the messages in that order, for
-    `checks` of (value, rule, message): tested per (rule, shape, dtype) on the leaves stacked,
+    """Whether each traced leaf breaks its bound, (n,), and the messages in that order, for
+    `checks` of (value, bound, message): tested per (bound, shape, dtype) on the leaves stacked,
     a few operations per group instead of a few per leaf."""
     groups: dict[tuple, list] = {}
-    for value, rule, message in checks:
-        key = (rule, jnp.shape(value), jnp.result_type(value))
+    for value, bound, message in checks:
+        key = (bound, jnp.shape(value), jnp.result_type(value))
         groups.setdefault(key, []).append((value, message))
     flags, messages = [], []
-    for (rule, shape, _), members in groups.items():
-        bad = _RULES[rule](stack([v for v, _ in members]), jnp)
+    for (bound, shape, _), members in groups.items():
+        bad = bound.breaks(stack([v for v, _ in members]), jnp)
         flags.append(jnp.any(bad.reshape(len(members), math.prod(shape)), axis=1))
         messages += [m for _, m in members]
     return jnp.concatenate(flags), messages
 
 
 def checked_scene(scene) -> tuple:
-    """The scene, checked before tracing, and a `guard` for the outputs of programs that read it.
-    Every leaf that has a fixed shape has it (else ValueError naming the leaf's path); concrete
-    float leaves are finite, `index` > 0 and the attenuation coefficients >= 0 (ValueError).
-    Traced ones get the same checks in the program: `guard(outputs)` attaches them to the
-    outputs (one `eqx.branched_error_if`, naming the first bad leaf; the identity when no leaf
-    is traced), so they run wherever the outputs are computed. Catches values set around the
-    constructors, e.g. by `eqx.tree_at`."""
+    """The scene, checked and normalised before tracing, and a `guard` for the outputs of
+    programs that read it. Every float leaf is made what its constructor makes (a Python or
+    NumPy number, an int or a list becomes a float array; a scalar in an RGB or 3-vector field
+    broadcasts to (3,)); a leaf of another shape, or not a number, is a ValueError naming its
+    path. Concrete float leaves are checked against `BOUNDS` (finite, `index` > 0, ...:
+    ValueError). Traced ones get the same checks in the program: `guard(outputs)` attaches them
+    to the outputs (one `eqx.branched_error_if`, naming the first bad leaf; the identity when no
+    leaf is traced), so they run wherever the outputs are computed. Catches values set around
+    the constructors, e.g. by `eqx.tree_at`."""
     # the objects and lights that passed before (frozen: they still do) are not walked again
     parts = (*scene.objects, *scene.lights)
     passed = {id(x) for x in parts if _passed.get(x, False)}
     leaves: list = []
-    _shapes(scene, "Scene", 0, leaves, passed)
-    checks = []  # (value, rule, message) of each traced float leaf
-    for where, name, value, shape, batch in leaves:
-        if shape is not None and jnp.shape(value)[batch:] != shape:
-            raise ValueError(
-                f"{where} must have shape {shape}, got {tuple(jnp.shape(value)[batch:])}"
-                + (f" (after {batch} leading axis)" if batch else "")
-            )
-        if not _is_float(getattr(value, "dtype", None) or jnp.result_type(value)):
+    _leaves(scene, "Scene", (), 0, leaves, passed)
+    checks, changed = [], []  # (value, bound, message) of each traced float leaf; new leaves
+    for leaf in leaves:
+        value = _as_array(leaf)
+        if value is not leaf.value:
+            changed.append((leaf.keys, value))
+        if not leaf.spec.is_float and not _is_float(
+            getattr(value, "dtype", None) or jnp.result_type(value)
+        ):
             continue
         if not isinstance(value, jax.core.Tracer):  # on the host: jnp would stage the check
-            _check_concrete(where, _rule(name), value)
+            _check_concrete(leaf, value)
         else:
-            checks.append((value, _rule(name), f"{where} must be {_rule(name)}"))
+            checks.append((value, leaf.bound, f"{leaf.path} must be {leaf.bound.describe()}"))
+    if changed:
+        scene = eqx.tree_at(
+            lambda s: [_get(s, keys) for keys, _ in changed], scene, [v for _, v in changed]
+        )
+        parts = (*scene.objects, *scene.lights)
     if not checks:
         for x in parts:
             if id(x) not in passed:

@@ -97,8 +97,13 @@ def _glass():
         (lambda s: s.lights[0].quadratic, -0.5, r"lights\[0\]\.quadratic must be finite and >= 0"),
         (
             lambda s: s.objects[0].material.diffuse,
-            0.5,
-            r"objects\[0\]\.material\.diffuse must have shape \(3,\), got \(\)",
+            [0.5, 0.5],
+            r"objects\[0\]\.material\.diffuse must have shape \(3,\) or \(\), got \(2,\)",
+        ),
+        (
+            lambda s: s.objects[0].transform,
+            np.eye(3),
+            r"objects\[0\]\.transform must have shape \(4, 4\), got \(3, 3\)",
         ),
         (
             lambda s: s.camera.position,
@@ -115,6 +120,78 @@ def test_values_set_around_the_constructors_are_refused_by_path(where, value, me
         rt.render(scene, depth=1)
     with pytest.raises(ValueError, match=message):
         rt.trace_rays(scene, [[0, 0, 5]], [[0, 0, -1]], depth=1)
+
+
+@pytest.mark.parametrize(
+    "value", [0.0, -1.0, float("nan"), 0, np.array(0), np.float64(-2.0), jnp.asarray(0)]
+)
+def test_plain_numbers_and_ints_set_by_tree_at_are_checked(value):
+    scene = eqx.tree_at(lambda s: s.objects[1].material.index, _glass(), value)
+    with pytest.raises(
+        ValueError, match=r"Scene\.objects\[1\]\.material\.index must be finite and > 0, got"
+    ):
+        rt.render(scene, depth=1)
+
+
+@pytest.mark.parametrize(
+    "where, value, message",
+    [
+        (
+            lambda s: s.camera.fov,
+            180.0,
+            r"Scene\.camera\.fov must be finite and in \(0, 180\), got 180",
+        ),
+        (
+            lambda s: s.lights[0].constant,
+            -1,
+            r"Scene\.lights\[0\]\.constant must be finite and >= 0",
+        ),
+        (
+            lambda s: s.objects[1].material.index,
+            "glass",
+            r"index must be a number or an array of numbers",
+        ),
+    ],
+)
+def test_bounds_and_kinds_of_values_set_by_tree_at(where, value, message):
+    camera = rt.Camera((0, 0, 5), fov=45.0, width=4, height=4)
+    scene = eqx.tree_at(where, eqx.tree_at(lambda s: s.camera, _glass(), camera), value)
+    with pytest.raises(ValueError, match=message):
+        rt.render(scene, depth=1)
+
+
+def test_a_spot_light_cone_set_by_tree_at_is_checked():
+    scene = _glass()
+    spot = rt.SpotLight((0, 3, 3), direction=(0, -1, -1), angle=30.0)
+    scene = eqx.tree_at(lambda s: s.lights, scene, (spot,))
+    bad = eqx.tree_at(lambda s: s.lights[0].angle, scene, 200.0)
+    with pytest.raises(ValueError, match=r"lights\[0\]\.angle must be finite and in \(0, 180\]"):
+        rt.render(bad, depth=1)
+
+
+@pytest.mark.parametrize("value", [0.5, [0.5, 0.5, 0.5], np.float32(0.5), 1])
+def test_scalars_and_lists_set_by_tree_at_render_as_the_constructor_makes_them(value):
+    scene = _glass()
+    built = eqx.tree_at(
+        lambda s: s.objects[1].material,
+        scene,
+        rt.Material(transmissive=0.9, index=1.5, reflective=value),
+    )
+    set_ = eqx.tree_at(lambda s: s.objects[1].material.reflective, scene, value)
+    np.testing.assert_array_equal(rt.render(set_, depth=2), rt.render(built, depth=2))
+
+
+@pytest.mark.parametrize("jit", [eqx.filter_jit, jax.jit])
+def test_under_jit_a_traced_bad_value_is_named_on_a_line_of_its_own(jit):
+    """eqx.filter_jit surfaces the message as an EquinoxRuntimeError; under jax.jit it is the
+    last line of the runtime error's callback traceback."""
+    scene = _glass()
+    rt.render(scene, depth=1)  # sizes the ray buffer
+    bad = eqx.tree_at(lambda s: s.objects[1].material.index, scene, jnp.asarray(-1.0))
+    with pytest.raises((eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError)) as info:
+        jit(lambda s: rt.render(s, depth=1))(bad)
+    message = "Scene.objects[1].material.index must be finite and > 0"
+    assert any(line.endswith(f"RuntimeError: {message}") for line in str(info.value).splitlines())
 
 
 def test_traced_bad_values_raise_in_the_program():
@@ -171,7 +248,7 @@ def test_objects_that_passed_are_not_checked_again_and_a_changed_one_is(monkeypa
     checked = []
     check = _validate._check_concrete
     monkeypatch.setattr(
-        _validate, "_check_concrete", lambda where, *a: checked.append(where) or check(where, *a)
+        _validate, "_check_concrete", lambda leaf, *a: checked.append(leaf.path) or check(leaf, *a)
     )
     _validate.checked_scene(scene)
     assert any("objects[1]" in w for w in checked) and any("lights[0]" in w for w in checked)
