@@ -21,10 +21,14 @@ class GradientCheck:
     """One scalar parameter, named by its path in the scene: the `ad` derivative of the loss, the
     central finite differences `fds` at each of `steps`, and their relative `errors`.
 
-    Every step is reported, none is picked: `error` is the largest, `passed` says whether all are
-    within `rtol`, and `step_dependent` whether the finite differences themselves disagree by
-    more than `rtol` (the loss is not smooth at this scale: an edge crosses a sample, and the
-    derivative there is not what AD of the sampled image can give).
+    Central differences of a smooth loss err by c h^2 (plus rounding): a right `ad` is reached
+    as the step shrinks, a wrong one is not. So with two steps or more (and plain AD) each pair of
+    consecutive steps h1 > h2 gives a Richardson estimate, (h1^2 fd(h2) - h2^2 fd(h1)) /
+    (h1^2 - h2^2), free of the h^2 term: these are the `estimates` (else the `fds` themselves).
+    Every estimate is reported, none is picked: `error` is the largest relative error, `passed`
+    says whether all are within `rtol`, and `step_dependent` whether the estimates themselves
+    disagree by more than `rtol` (the loss is not smooth at this scale: an edge crosses a
+    sample, and the derivative there is not what AD of the sampled image can give).
     """
 
     parameter: str
@@ -33,15 +37,24 @@ class GradientCheck:
     fds: tuple[float, ...]
     errors: tuple[float, ...]
     rtol: float
+    extrapolated: tuple[float, ...] = ()  # Richardson estimates of consecutive steps
+
+    @property
+    def estimates(self) -> tuple[float, ...]:
+        return self.extrapolated or self.fds
+
+    @property
+    def estimate_errors(self) -> tuple[float, ...]:
+        return tuple(_relative(self.ad, e) for e in self.estimates)
 
     @property
     def error(self) -> float:
-        return max(self.errors)
+        return max(self.estimate_errors)
 
     @property
     def fd(self) -> float:
-        """The finite difference that agrees least (the one `error` refers to)."""
-        return self.fds[self.errors.index(self.error)]
+        """The estimate that agrees least (the one `error` refers to)."""
+        return self.estimates[self.estimate_errors.index(self.error)]
 
     @property
     def passed(self) -> bool:
@@ -49,8 +62,9 @@ class GradientCheck:
 
     @property
     def step_dependent(self) -> bool:
-        scale = max(max(abs(f) for f in self.fds), abs(self.ad), 1e-12)
-        return (max(self.fds) - min(self.fds)) > self.rtol * scale
+        estimates = self.estimates
+        scale = max(max(abs(f) for f in estimates), abs(self.ad), 1e-12)
+        return (max(estimates) - min(estimates)) > self.rtol * scale
 
     def __str__(self) -> str:
         verdict = "ok" if self.passed else "FAILED"
@@ -60,7 +74,23 @@ class GradientCheck:
             f"\n    h = {h:<8g} FD {fd: .9e}  rel. error {e:.2e}"
             for h, fd, e in zip(self.steps, self.fds, self.errors)
         )
+        rows += "".join(
+            f"\n    h = {a:g}, {b:g} extrapolated {x: .9e}  rel. error {e:.2e}"
+            for a, b, x, e in zip(
+                self.steps, self.steps[1:], self.extrapolated, self.estimate_errors
+            )
+        )
         return f"{self.parameter}: AD {self.ad: .9e} ({verdict}){rows}"
+
+
+def _relative(ad: float, fd: float) -> float:
+    return abs(ad - fd) / max(abs(fd), abs(ad), 1e-12)
+
+
+def richardson(steps: Sequence[float], fds: Sequence[float]) -> tuple[float, ...]:
+    """The h^2-free estimate of each pair of consecutive central differences (h1, h2)."""
+    pairs = zip(steps, steps[1:], fds, fds[1:])
+    return tuple((a * a * g - b * b * f) / (a * a - b * b) for a, b, f, g in pairs)
 
 
 def _leaf_names(scene: Scene, leaves: Sequence) -> list[str]:
@@ -85,14 +115,15 @@ def check_gradients(
     """Compare AD with central finite differences for every scalar in the leaves `where(scene)`.
 
     **Arguments:**
-    - `where`: selects the parameters, as for `eqx.tree_at`, e.g.
-      `lambda s: (s.objects[0].material.index, s.lights[0].color)`.
+    - `where`: selects the parameters, as for `eqx.tree_at`: one leaf, e.g.
+      `lambda s: s.objects[0].material.index`, or a tuple of them.
     - `loss`: image -> scalar (default: the sum of the image).
     - `rays`: `(origins, directions)` to check `trace_rays` along these rays instead of `render`.
-    - `steps`: finite-difference steps, relative to max(1, |x|); each one is reported
-      (default 1e-3 to 1e-6; with `gradients="edges"`, 2e-2 to 5e-3).
-    - `rtol`: the relative error each step must meet for `passed` (default 1e-4; 5e-2 with
-      edges).
+    - `steps`: finite-difference steps, relative to max(1, |x|), largest first; each one is
+      reported (default 1e-3 to 1e-6; with `gradients="edges"`, 2e-2 to 5e-3).
+    - `rtol`: the relative error each estimate must meet for `passed` (default 1e-4; 5e-2 with
+      edges): the Richardson estimate of each pair of consecutive steps for plain AD, each
+      step's difference with edges (`GradientCheck`).
     - `fd_spp`, `fd_sampling`: with `gradients="edges"` (or an `EdgeGradients`; an error
       otherwise), the finite differences are of the pixel integral, rendered at `fd_spp`
       (default 1024) samples per pixel placed as
@@ -127,12 +158,14 @@ def check_gradients(
         )
     fd_spp = 1024 if fd_spp is None else fd_spp
     integral = {**render_options, "gradients": "plain", "spp": fd_spp} if edges else render_options
-    selected = list(where(scene))
+    selected = where(scene)
+    single = not isinstance(selected, list | tuple)  # one leaf, as eqx.tree_at takes it
+    selected = [selected] if single else list(selected)
     names = _leaf_names(scene, selected)
-    leaves = [jnp.asarray(x) for x in selected]
+    leaves = [jnp.asarray(x, jnp.result_type(float)) for x in selected]
 
     def objective(values, options=render_options):
-        s = eqx.tree_at(where, scene, values)
+        s = eqx.tree_at(where, scene, values[0] if single else values)
         if options is integral and edges and fd_sampling is not None:
             placed = dataclasses.replace(s.camera, sampling=fd_sampling)
             s = eqx.tree_at(lambda s: s.camera, s, placed)
@@ -154,7 +187,9 @@ def check_gradients(
 
             hs = tuple(rel * max(1.0, abs(x)) for rel in steps)
             fds = tuple((at(x + h) - at(x - h)) / (2 * h) for h in hs)
-            errors = tuple(abs(ad - fd) / max(abs(fd), abs(ad), 1e-12) for fd in fds)
+            errors = tuple(_relative(ad, fd) for fd in fds)
             name = names[i] + (str(list(index)) if index else "")
-            results.append(GradientCheck(name, ad, hs, fds, errors, rtol))
+            # the pixel integral's differences are noisy, not c h^2: no extrapolation there
+            extrapolated = () if edges else richardson(hs, fds)
+            results.append(GradientCheck(name, ad, hs, fds, errors, rtol, extrapolated))
     return results

@@ -130,3 +130,40 @@ def test_check_gradients_refuses_integral_options_for_plain_ad(x64, option):
     )
     with pytest.raises(ValueError, match="gradients='edges'"):
         rt.check_gradients(scene, lambda s: (s.lights[0].color,), depth=0, **option)
+
+
+def _refracting_ray_scene():
+    floor = rt.Box(rt.Material(diffuse=0.8), center=(0, -2, 0), size=(40, 0.2, 40))
+    glass = rt.Sphere(rt.Material(transmissive=1.0, index=1.5), center=(0, 0, 0), radius=1.0)
+    light = rt.PointLight((0.0, 3.0, 0.0), 1.0, constant=1.0, quadratic=0.05)
+    scene = rt.Scene(rt.Camera((0, 0, 5), width=2, height=2), (floor, glass), (light,))
+    return scene, (np.array([[0.3, 1.4, 5.0]]), np.array([[0.0, -0.2, -1.0]]))
+
+
+@jax.custom_jvp
+def _sum_with_a_wrong_derivative(image):
+    return jnp.sum(image)
+
+
+@_sum_with_a_wrong_derivative.defjvp
+def _wrong(primals, tangents):
+    return jnp.sum(primals[0]), 1.001 * jnp.sum(tangents[0])  # 0.1% off
+
+
+def test_check_gradients_passes_an_error_that_falls_as_h2_and_fails_one_that_stays(x64):
+    """A large step's difference is off by c h^2 from a right derivative: the check extrapolates
+    pairs of steps (Richardson) instead of failing it; a derivative 0.1% off stays 0.1% off as
+    the step shrinks, and fails without being taken for an edge. A single leaf is a `where`."""
+    scene, rays = _refracting_ray_scene()
+    where = lambda s: s.objects[1].material.index
+    steps = (3e-2, 3e-3, 3e-4)
+    (right,) = rt.check_gradients(scene, where, rays=rays, depth=3, steps=steps)
+    assert right.errors[0] > right.rtol, str(right)  # the plain rule failed this one
+    assert right.errors[0] / right.errors[1] > 50, str(right)  # ~ (h1 / h2)^2 = 100
+    assert right.passed and not right.step_dependent, str(right)
+    assert right.parameter == ".objects[1].material.index"
+    (wrong,) = rt.check_gradients(
+        scene, where, rays=rays, depth=3, steps=steps, loss=_sum_with_a_wrong_derivative
+    )
+    assert not wrong.passed and not wrong.step_dependent, str(wrong)
+    assert abs(wrong.error - 1e-3) < 2e-4, str(wrong)
