@@ -17,6 +17,7 @@ from .._lights import DirectionalLight, PointLight, RectLight, SphereLight, Spot
 from .._materials import Material
 from .._scene import Scene
 from .._textures import Texture
+from .._validate import bound_of
 from ..geometry import Box, Cone, Cylinder, Sphere, Square, TriangleMesh, rotate, scale, translate
 from ._tokens import SceneError, Token, tokenize
 
@@ -595,7 +596,13 @@ class _Parser:
 
         def number(tok):
             self.assign()
-            attrs[tok.value] = self.number(f"{t.value} {tok.value}")
+            value = self.number(f"{t.value} {tok.value}")
+            bound = bound_of("Cone", tok.value)  # the constructor's bound, before the clamp
+            if bound.breaks(np.asarray(value), np):
+                raise self.error(
+                    f"{t.value} {tok.value} must be {bound.describe()}, got {value:g}", tok
+                )
+            attrs[tok.value] = value
             self.optional(";")
 
         def capped(tok):
@@ -769,7 +776,8 @@ class _Parser:
         if p.kind == "cylinder":
             return [Cylinder(material, transform, capped=p.attrs.get("capped", True))]
         if p.kind == "cone":
-            r0 = max(p.attrs.get("bottom_radius", 1.0), 1e-4)  # as the skeleton clamps them
+            # as the skeleton clamps them (negative radii are refused where they are read)
+            r0 = max(p.attrs.get("bottom_radius", 1.0), 1e-4)
             r1 = max(p.attrs.get("top_radius", 0.0), 1e-4)
             return [
                 Cone(

@@ -86,7 +86,7 @@ def test_kr_defaults_to_ks_switch_and_shininess_scale():
 def test_polymesh_fan_gennormals_and_cone_defaults():
     scene = parse("""
         polymesh { points = ((0,0,0), (1,0,0), (1,1,0), (0,1,0)); faces = ((0,1,2,3)); gennormals; }
-        cone { capped = false; top_radius = -1; }
+        cone { capped = false; top_radius = 0; }
     """)
     mesh, cone = scene.objects
     np.testing.assert_array_equal(np.asarray(mesh.faces), [[0, 1, 2], [0, 2, 3]])
@@ -151,6 +151,8 @@ def test_showcase_ray_matches_the_python_scene(x64):
         ("/* never closed", "2:1", "unterminated"),
         ("sphere { } / ", "2:12", "lone '/'"),
         ("camera { fov = 200; }", "2:1", "fov"),
+        ("cone { bottom_radius = -0.5; }", "2:8", "cone bottom_radius must be finite and >= 0"),
+        ("cone { height = 0; }", "2:8", "cone height must be finite and > 0, got 0"),
     ],
 )
 def test_errors_name_file_line_and_column(text, where, message):
