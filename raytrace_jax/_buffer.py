@@ -17,6 +17,19 @@ from ._custom_types import Array, Bool, Int
 from ._level import Rays, pad
 
 
+# Slots and counts are int32: a level's children (two a ray) and the out-of-range slots of the
+# dropped ones (`slots`) stay well below 2^31 for up to this many primary rays.
+MAX_RAYS = 2**31 // 8
+
+
+def check_ray_count(n: int, what: str) -> None:
+    """ValueError, before anything is traced, when `what` asks for more rays than `MAX_RAYS`."""
+    if n > MAX_RAYS:
+        raise ValueError(
+            f"{what} is {n:,} rays, more than the {MAX_RAYS:,} that the ray buffers index"
+        )
+
+
 def chunks(rays: Rays, cap: int) -> Rays:
     """The primary rays (n,) as ceil(n / cap) slices of `cap` (a leading axis), the last padded
     with inactive rays."""

@@ -56,7 +56,8 @@ SOLVERS = {
 
 
 class FitStep(NamedTuple):
-    """What a progress callback receives after each solver step."""
+    """What a progress callback receives after each solver step: its number, the `loss` at the
+    `values` it started from, and its time."""
 
     step: int
     loss: float
@@ -412,7 +413,7 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
     best, since = math.inf, 0
     try:
         while steps < max_steps:
-            t0 = time.perf_counter()
+            t0, at = time.perf_counter(), u  # a step's loss is that of the values it starts from
             try:
                 u, state, loss, done, result = _advance(solver, problem, buffer, u, state)
             except Exception as e:
@@ -431,7 +432,7 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
                 losses.append(float(loss))
             if progress:  # the values by name cost host round trips: only when reported
                 seconds = time.perf_counter() - t0
-                _report(progress, FitStep(steps, float(loss), problem.named(u), seconds))
+                _report(progress, FitStep(steps, float(loss), problem.named(at), seconds))
             best, since = (float(loss), 0) if loss < best * (1 - rtol) else (best, since + 1)
             if bool(done) or result != optx.RESULTS.successful or since == STATIONARY_STEPS:
                 break

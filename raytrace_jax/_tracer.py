@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
 
+from ._buffer import check_ray_count
 from ._custom_types import Array, Float, Image
 from ._devices import device_mesh, map_batch
 from ._dispersion import WAVELENGTHS, is_dispersive, spectral
@@ -442,6 +443,8 @@ class _Prepared(NamedTuple):
 def _prepared(scene, spp, devices, **trace) -> _Prepared:
     """`_Prepared` for a render of `scene` (`trace`: the arguments of `trace_options`)."""
     scene.camera.sample_offsets(spp)  # validates spp before tracing
+    cam = scene.camera
+    check_ray_count(cam.width * cam.height * spp, f"{cam.width} x {cam.height} pixels x {spp} spp")
     scene, guard = checked_scene(scene)
     options = trace_options(Features.of(scene), **trace)
     mesh = device_mesh(devices)
@@ -527,6 +530,7 @@ def trace_rays(
         raise ValueError(
             f"trace_rays: origins {origins.shape} and directions {directions.shape} differ in shape"
         )
+    check_ray_count(origins.shape[0], "trace_rays' batch")
     scene, guard = checked_scene(scene)
     options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
     directions = safe_normalize(directions)

@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 from . import __version__
+from ._buffer import check_ray_count
 from ._camera import Camera
 from ._fit import GRADIENTS, SOLVERS, fit
 from ._lights import PointLight
@@ -81,7 +82,16 @@ class UsageError(Exception):
 
 
 def _timed_render(scene, repeats: int, **options):
-    """Render once (timed: compile + run), then `repeats` more times; image, first s, runs s."""
+    """Render once (timed: compile + run), then `repeats` more times; image, first s, runs s.
+    An image larger than the ray buffers index is a UsageError before anything is traced."""
+    cam = scene.camera
+    try:
+        check_ray_count(
+            cam.width * cam.height * options["spp"],
+            f"--width {cam.width} x --height {cam.height} x --spp {options['spp']}",
+        )
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     t0 = time.perf_counter()
     image = jax.block_until_ready(render(scene, **options))
     first = time.perf_counter() - t0
@@ -166,14 +176,30 @@ def render_command(args) -> int:
     return 0
 
 
+def fit_outputs(args) -> tuple[Path, Path, Path]:
+    """The fit's files: the values (`--output`), the fitted render and the comparison image
+    (`--render`, `--compare`; by default beside the values: OUT.png, OUT-compare.png). Each
+    is refused if it exists, unless `--force`."""
+    values = Path(args.output)
+    image = Path(args.render) if args.render else values.with_suffix(".png")
+    compare = Path(args.compare) if args.compare else values.with_name(f"{values.stem}-compare.png")
+    if len({p.resolve() for p in (values, image, compare)}) < 3:
+        raise UsageError(f"-o {values}, --render {image} and --compare {compare} must differ")
+    for path in (values, image, compare):
+        if path.exists() and not args.force:
+            raise UsageError(f"{path}: exists (pass --force to replace it)")
+    return values, image, compare
+
+
 def fit_command(args) -> int:
     """Fit `--param`s of a `.ray` scene to a target image; write the values (JSON), the fitted
     render and target | fit | difference side by side."""
-    _check_common(args, images=(args.render, args.compare))
+    out, render_path, compare_path = fit_outputs(args)
+    _check_common(args, images=(render_path, compare_path))
     if args.max_steps < 1:
         raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
-    if not Path(args.output).resolve().parent.is_dir():
-        raise UsageError(f"{args.output}: the folder {Path(args.output).parent} does not exist")
+    if not out.resolve().parent.is_dir():
+        raise UsageError(f"{out}: the folder {out.parent} does not exist")
     scene_path, target_path = Path(args.scene), Path(args.target)
     for path, what in ((scene_path, "scene"), (target_path, "target image")):
         if not path.is_file():
@@ -203,8 +229,8 @@ def fit_command(args) -> int:
         raise UsageError(str(e)) from None
     image = np.asarray(render(result.scene, **options))
     difference = np.abs(image - target)
-    write_image(args.render, image)
-    write_image(args.compare, np.concatenate([target, image, difference], axis=1))
+    write_image(render_path, image)
+    write_image(compare_path, np.concatenate([target, image, difference], axis=1))
     values = {k: v.tolist() for k, v in result.values.items()}
     record = dict(
         values=values,
@@ -214,11 +240,11 @@ def fit_command(args) -> int:
         converged=result.converged,
         message=result.message,
     )
-    Path(args.output).write_text(json.dumps(record, indent=2) + "\n")
+    out.write_text(json.dumps(record, indent=2) + "\n")
     rmse = float(np.sqrt(np.mean(difference**2)))
     print(
         f"{scene_path.name} {width}x{height}: {result.message}; RMSE {rmse:.3g} -> "
-        f"{args.output}, {args.render}, {args.compare}"
+        f"{out}, {render_path}, {compare_path}"
     )
     return 0 if result.converged else 1
 
@@ -295,8 +321,15 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("-o", "--output", default="fitted.json", help="the fitted values (JSON)")
     f.add_argument("--depth", type=int, default=5, help="reflection/refraction levels")
     f.add_argument("--spp", type=int, default=1, help="samples per pixel (a perfect square)")
-    f.add_argument("--render", default="fitted.png", help="the fitted scene's render")
-    f.add_argument("--compare", default="fitted-compare.png", help="target | fit | difference")
+    f.add_argument(
+        "--render", default=None, help="the fitted scene's render (default: OUTPUT's name, .png)"
+    )
+    f.add_argument(
+        "--compare",
+        default=None,
+        help="target | fit | difference (default: OUTPUT's name with -compare.png)",
+    )
+    f.add_argument("--force", action="store_true", help="replace output files that exist")
     f.add_argument(
         "--solver", choices=sorted(SOLVERS), default="levenberg-marquardt", help="optimistix solver"
     )

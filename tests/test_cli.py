@@ -160,3 +160,48 @@ def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):
     _, log = render("third.png", "off")
     assert "cache hit" not in log and set(os.listdir(cache)) == entries
     assert not (tmp_path / "off").exists()
+
+
+def test_fit_writes_its_images_beside_its_output_and_replaces_nothing(capsys, tmp_path):
+    folder = tmp_path / "sub"
+    folder.mkdir()
+    args = cli.parser().parse_args(
+        ["fit", "s.ray", "t.exr", "--param", "a.index", "-o", str(folder / "res.json")]
+    )
+    assert cli.fit_outputs(args) == (
+        folder / "res.json",
+        folder / "res.png",
+        folder / "res-compare.png",
+    )
+    (folder / "res.png").write_text("mine")
+    target = tmp_path / "t.exr"
+    rt.write_image(target, np.zeros((4, 4, 3), np.float32))
+    argv = ["fit", SLAB, target, "--param", "objects[0].material.index", "-o", folder / "res.json"]
+    code, _, err = run(capsys, *argv)
+    assert (
+        code == 2
+        and err
+        == f"raytrace-jax: error: {folder / 'res.png'}: exists (pass --force to replace it)\n"
+    )
+    assert (folder / "res.png").read_text() == "mine" and not (folder / "res.json").exists()
+    args = cli.parser().parse_args([str(a) for a in argv] + ["--force"])
+    assert cli.fit_outputs(args)[1] == folder / "res.png"  # --force lets it be replaced
+
+
+@pytest.mark.skipif(
+    not os.path.isdir("/proc"), reason="needs /proc, a folder no file can be made in"
+)
+def test_an_output_folder_that_refuses_new_files_is_found_before_rendering(capsys, monkeypatch):
+    rendered = []
+    monkeypatch.setattr(cli, "render", lambda *a, **k: rendered.append(1))
+    code, _, err = run(capsys, "render", SLAB, "-o", "/proc/out.png")
+    assert code == 2 and not rendered and err.count("\n") == 1
+    assert err.startswith("raytrace-jax: error: /proc/out.png: cannot write in the folder /proc")
+
+
+def test_an_image_beyond_what_the_buffers_index_is_a_one_line_error(capsys, tmp_path, monkeypatch):
+    rendered = []
+    monkeypatch.setattr(cli, "render", lambda *a, **k: rendered.append(1))
+    code, _, err = run(capsys, "render", SLAB, "-o", tmp_path / "a.png", "--width", 99999)
+    assert code == 2 and not rendered and err.count("\n") == 1 and "Traceback" not in err
+    assert "rays, more than the 268,435,456 that the ray buffers index" in err

@@ -5,6 +5,7 @@ import math
 import warnings
 
 import colour
+import equinox as eqx
 import fit_mirror
 import jax
 import jax.numpy as jnp
@@ -406,3 +407,17 @@ def test_the_dogleg_step_ends_on_the_trust_regions_edge_in_float32(newton_to_cau
     np.testing.assert_allclose(step, state.newton)
     step, _ = descent.step(jnp.float32(0.5 / state.newton_norm), state)
     np.testing.assert_allclose(step, 0.5 * state.cauchy / state.cauchy_norm, rtol=1e-6)
+
+
+def test_each_progress_line_shows_the_loss_of_the_values_beside_it():
+    """A step's loss is measured at the values the step starts from: those are reported."""
+    target = rt.render(mirrors(size=8), depth=1)
+    steps = []
+    rt.fit(
+        mirrors(kr=(0.1, 0.4), size=8), target, fitted, depth=1, max_steps=4, progress=steps.append
+    )
+    for step in steps:
+        values = tuple(jnp.asarray(v) for v in step.values.values())
+        image = rt.render(eqx.tree_at(fitted, mirrors(kr=(0.1, 0.4), size=8), values), depth=1)
+        assert float(jnp.mean((image - target) ** 2)) == pytest.approx(step.loss, rel=1e-5)
+    assert len({s.loss for s in steps}) >= 3  # the values moved

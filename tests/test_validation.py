@@ -262,3 +262,11 @@ def test_objects_that_passed_are_not_checked_again_and_a_changed_one_is(monkeypa
     mirror = eqx.tree_at(lambda s: s.objects[0].material.reflective, scene, jnp.full(3, 0.5))
     assert Features.of(mirror).may_reflect == (True, False)
     assert Features.of(scene).may_reflect == (False, False)
+
+
+def test_an_image_beyond_what_the_ray_buffers_index_is_refused_before_tracing():
+    scene = eqx.tree_at(
+        lambda s: s.camera, _glass(), rt.Camera((0, 0, 5), width=20000, height=20000)
+    )
+    with pytest.raises(ValueError, match=r"20000 x 20000 pixels x 1 spp is 400,000,000 rays"):
+        rt.render(scene, depth=1)

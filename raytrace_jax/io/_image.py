@@ -52,6 +52,10 @@ def check_output_path(path: str | os.PathLike) -> Path:
         raise ValueError(f"{path}: the folder {folder} does not exist")
     if not os.access(folder, os.W_OK | os.X_OK):
         raise ValueError(f"{path}: the folder {folder} is not writable")
+    try:  # what the write will do: a new file beside the target (access() trusts root)
+        _new_file(target).unlink()
+    except OSError as e:
+        raise ValueError(f"{path}: cannot write in the folder {folder} ({e.strerror})") from None
     return target
 
 
