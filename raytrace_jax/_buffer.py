@@ -16,7 +16,6 @@ import jax.numpy as jnp
 from ._custom_types import Array, Bool, Int
 from ._level import Rays, pad
 
-
 # Slots and counts are int32: a level's children (two a ray) and the out-of-range slots of the
 # dropped ones (`slots`) stay well below 2^31 for up to this many primary rays.
 MAX_RAYS = 2**31 // 8

@@ -29,7 +29,7 @@ class AbstractLight(eqx.Module):
     axis of its sample count: `position` (k, 3), `direction` (k, 3, where a light at infinity
     travels; 0 for point samples), `color` (k, 3), `attenuation` (k, 3: constant, linear,
     quadratic) and `is_point` (k,); optionally `spot` (a dict of `axis` (k, 3), `cos_outer`,
-    `cos_inner`, `exponent` (k,)) and `emitter` (k, 3), the outward normal of an emitting surface
+    `cos_inner`, `exponent`, `cutoff` (k,)) and `emitter` (k, 3), the outward normal of an emitting surface
     whose samples are weighted by 4 max(0, n . l) (a uniformly bright sphere)."""
 
     @abc.abstractmethod
@@ -114,12 +114,14 @@ class DirectionalLight(AbstractLight):
 
 class SpotLight(AbstractLight):
     """A point light shining into a cone around `direction`: at angle a from the axis its light
-    is scaled by cos(a)^exponent (Warn's model) and by a smoothstep from 1 at angle
-    `angle` (1 - `blend`) down to 0 at `angle` (a hard edge for blend 0).
+    is scaled by cos(a)^exponent (Warn's model) and by a smoothstep (in cos a) from 1 at angle
+    `angle` (1 - `blend`) down to 0 at `angle` (a hard edge for blend 0). At distance d its
+    attenuation is `PointLight`'s times the window max(0, 1 - d / `cutoff`)^2, which reaches 0
+    at `cutoff` (1 everywhere for the default inf).
 
     **Attributes:** `position`, `direction` (where the light points), `color` (3,); `angle` the
     cone's half-angle in degrees, (0, 180]; `blend` in [0, 1]; `exponent` >= 0; attenuation
-    `constant`, `linear`, `quadratic` as `PointLight`'s.
+    `constant`, `linear`, `quadratic` as `PointLight`'s; `cutoff` > 0 or inf.
     """
 
     position: Vec3 = eqx.field(converter=_vec3)
@@ -131,9 +133,13 @@ class SpotLight(AbstractLight):
     constant: Scalar = eqx.field(converter=float_array, default=0.0)
     linear: Scalar = eqx.field(converter=float_array, default=0.0)
     quadratic: Scalar = eqx.field(converter=float_array, default=1.0)
+    cutoff: Scalar = eqx.field(converter=float_array, default=math.inf)
 
     def __check_init__(self):
         _check_attenuation("SpotLight", self, "position")
+        cutoff = concrete(self.cutoff)
+        if cutoff is not None and not cutoff > 0:
+            raise ValueError(f"SpotLight.cutoff must be > 0 or inf, got {float(cutoff)}")
         _check_nonzero("SpotLight", "direction", self.direction)
         for name, lo, hi, low_open in (
             ("angle", 0.0, 180.0, True),
@@ -154,6 +160,7 @@ class SpotLight(AbstractLight):
             "cos_outer": jnp.cos(outer)[None],
             "cos_inner": jnp.cos(outer * (1.0 - self.blend))[None],
             "exponent": self.exponent[None],
+            "cutoff": self.cutoff[None],
         }
         return rows
 

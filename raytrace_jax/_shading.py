@@ -76,6 +76,7 @@ class Spot(NamedTuple):
     cos_outer: Array
     cos_inner: Array
     exponent: Array
+    cutoff: Array  # the distance where the window max(0, 1 - d / cutoff)^2 reaches 0; inf: none
 
 
 _SHAPES = {f: (3,) if f in RGB_FIELDS else () for f in Materials._fields}
@@ -113,19 +114,25 @@ class Lights(NamedTuple):
         return cls(**table)
 
 
-_CONE = ("axis", "cos_outer", "cos_inner", "exponent")
-_NO_SPOT = lambda k: {"axis": jnp.zeros((k, 3)), **{c: jnp.zeros(k) for c in _CONE[1:]}}
+_CONE = ("axis", "cos_outer", "cos_inner", "exponent", "cutoff")
+_NO_SPOT = lambda k: {
+    "axis": jnp.zeros((k, 3)),
+    **{c: jnp.zeros(k) for c in _CONE[1:4]},
+    "cutoff": jnp.full(k, jnp.inf),
+}
 
 
-def spot_factor(spot: Spot, l_dir: Array) -> Array:
-    """A spot light's cone (n,) in the unit directions l_dir (n, 3) to it: cos(a)^exponent for
-    the angle a from its axis, times smoothstep(cos_outer, cos_inner, cos a) (a step at
-    cos_outer where the two are equal); 1 for the rows that are not spots."""
+def spot_factor(spot: Spot, l_dir: Array, dist: Array) -> Array:
+    """A spot light's cone (n,) in the unit directions l_dir (n, 3) to it at distances `dist`
+    (n,): cos(a)^exponent for the angle a from its axis, times smoothstep(cos_outer, cos_inner,
+    cos a) (a step at cos_outer where the two are equal), times the window
+    max(0, 1 - dist / cutoff)^2; 1 for the rows that are not spots."""
     cos_a = -dot(l_dir, spot.axis)
     width = spot.cos_inner - spot.cos_outer
     x = jnp.clip(safe_div(cos_a - spot.cos_outer, width), 0.0, 1.0)
     edge = jnp.where(width > 0, x * x * (3.0 - 2.0 * x), (cos_a >= spot.cos_outer).astype(x.dtype))
-    cone = edge * safe_pow(jnp.maximum(cos_a, 0.0), spot.exponent)
+    window = jnp.maximum(0.0, 1.0 - dist / spot.cutoff) ** 2  # d / inf = 0: no window
+    cone = edge * safe_pow(jnp.maximum(cos_a, 0.0), spot.exponent) * window
     return jnp.where(spot.is_spot, cone, 1.0)
 
 
@@ -181,7 +188,7 @@ def shade(
         falloff = jnp.where(light.is_point, falloff, 1.0)
         if light.spot is not None:
             with jax.named_scope("spot"):
-                falloff = falloff * spot_factor(light.spot, l_dir)
+                falloff = falloff * spot_factor(light.spot, l_dir, near)
         if light.emitter is not None:
             with jax.named_scope("emitter"):
                 falloff = falloff * emitter_factor(light.emitter, l_dir)

@@ -117,8 +117,11 @@ class Bound(NamedTuple):
     hi: float = math.inf
     closed_lo: bool = True
     closed_hi: bool = True
+    finite: bool = True  # False: +-inf admitted where the bounds admit it (never NaN)
 
     def describe(self) -> str:
+        if not self.finite:  # "finite and > 0" -> "> 0 or inf"
+            return Bound(*self[:4]).describe().removeprefix("finite and ") + " or inf"
         if self.hi == math.inf:
             return (
                 "finite"
@@ -132,7 +135,7 @@ class Bound(NamedTuple):
         """Where a value of `a` breaks the bound (NumPy or jnp as `xp`)."""
         below = (a < self.lo) if self.closed_lo else (a <= self.lo)
         above = (a > self.hi) if self.closed_hi else (a >= self.hi)
-        return below | above | ~xp.isfinite(a)
+        return below | above | (~xp.isfinite(a) if self.finite else xp.isnan(a))
 
 
 FINITE = Bound()
@@ -151,7 +154,7 @@ BOUNDS = {
     ("SpotLight", "angle"): Bound(0.0, 180.0, False, True),
     ("SpotLight", "blend"): Bound(0.0, 1.0),
     ("SpotLight", "exponent"): NON_NEGATIVE,
-    ("SpotLight", "cutoff"): POSITIVE,
+    ("SpotLight", "cutoff"): Bound(0.0, closed_lo=False, finite=False),
     ("DiscLight", "radius"): POSITIVE,
     ("SphereLight", "radius"): POSITIVE,
     ("Cone", "height"): POSITIVE,

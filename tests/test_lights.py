@@ -56,6 +56,18 @@ def test_spot_light_cone_smoothstep_and_exponent(x64):
     assert seen[5] > 0 and seen[6] == 0 and seen[7] == 0  # 39.9, 40.1 and 60 degrees
 
 
+def test_a_spot_lights_cutoff_window_falls_to_zero_at_the_cutoff(x64):
+    """Attenuation times max(0, 1 - d / cutoff)^2 (COMP4411-Team/Trace's `cutoff_distance`)."""
+    spot = rt.SpotLight((0, 4, 0), (0, -1, 0), angle=80.0, constant=1.0, quadratic=0.0, cutoff=6.0)
+    xs = np.array([0.0, 2.0, 4.0, 4.4, 5.0])
+    seen = _floor_values(_floor_scene(spot), xs)
+    for x, value in zip(xs, seen):
+        d = math.hypot(x, 4.0)
+        expected = KD * max(0.0, 4.0 / d) * max(0.0, 1.0 - d / 6.0) ** 2
+        np.testing.assert_allclose(value, expected, rtol=1e-10, atol=1e-15)
+    assert seen[-2] > 0 and seen[-1] == 0  # d = 5.94 and 6.40
+
+
 def test_hard_spot_edge_is_a_step(x64):
     spot = rt.SpotLight((0, 4, 0), (0, -1, 0), angle=30.0, exponent=2.0)  # blend 0
     xs = 4 * np.tan(np.radians([29.9, 30.1]))
@@ -209,6 +221,26 @@ square {{ material = {{ diffuse = (0.8, 0.8, 0.8); }} }}
             dict(angle=60.0, blend=0.0, exponent=6.0, constant=0.25),
         ),
         (
+            "spot_light { position = (0, 4, 0); direction = (0, -1, 0); angle = 20;"
+            " color = (1, 1, 1); }",
+            rt.SpotLight,
+            dict(angle=20.0, blend=0.0, exponent=0.0, cutoff=math.inf),
+        ),
+        (
+            "spot_light { position = (0, 4, 0); target = (0, 0, 1); cone_angle = 40;"
+            " penumbra = 10; cutoff_distance = 8; color = (1, 1, 1); }",
+            rt.SpotLight,
+            dict(
+                direction=(0, -4, 1),
+                angle=40.0,
+                blend=0.75,
+                cutoff=8.0,
+                constant=1.0,
+                linear=0.0,
+                quadratic=0.0,
+            ),
+        ),
+        (
             "area_light { position = (0, 0, -4); u = (-1, 0, 0); v = (0, 1, 0);"
             " color = (1, 1, 1); }",
             rt.RectLight,
@@ -220,7 +252,14 @@ square {{ material = {{ diffuse = (0.8, 0.8, 0.8); }} }}
             dict(center=(0, 3, 2), radius=1.5),
         ),
     ],
-    ids=["spot-size-blend", "spot-coneangle", "area-rect", "area-sphere"],
+    ids=[
+        "spot-size-blend",
+        "spot-coneangle",
+        "spot-angle",
+        "spot-cone-angle-cutoff",
+        "area-rect",
+        "area-sphere",
+    ],
 )
 def test_ray_file_light_dialects(block, kind, fields):
     scene = rt.parse_scene(SPOT_RAY.format(light=block))
@@ -241,6 +280,15 @@ def test_ray_file_light_dialects(block, kind, fields):
             "spot_light { position = (0,4,0); direction = (0,-1,0); color = (1,1,1); size = 30;"
             " coneangle = 20; }",
             "not both",
+        ),
+        (
+            "spot_light { position = (0,4,0); target = (0,0,0); color = (1,1,1);"
+            " cone_angle = 20; penumbra = 30; }",
+            "penumbra 30 must be in \\[0, cone_angle 20\\]",
+        ),
+        (
+            "spot_light { position = (0,4,0); direction = (0,-1,0); color = (1,1,1); }",
+            "needs a cone: 'size' or 'coneangle' or 'angle' or 'cone_angle'",
         ),
         (
             "area_light { position = (0, 4, 0); color = (1, 1, 1); u = (1, 0, 0); }",

@@ -76,6 +76,7 @@ EXTENSIONS = {
     "time",
     "motion",
     "torus",
+    "glossiness",
 }
 MAX_NESTING = 200
 # Why some extensions are not read, where the reason is not only "not yet".
@@ -83,6 +84,8 @@ WHY_NOT = {
     "bump_mapping": "the format does not pin down a bump map's height scale or which "
     "derivative perturbs the normal",
     "metaball": "an implicit surface, not one of the format's primitives",
+    "glossiness": "glossy reflection averages mirror rays perturbed at random (distribution ray "
+    "tracing, as COMP4411-Team/Trace does); a Whitted tracer reflects one mirror ray",
 }
 
 # The light blocks, and the keys each accepts: key -> (field, "vector" | "number").
@@ -94,32 +97,87 @@ _ATTENUATION = {
 
 
 # The light's field a block key becomes, where the two names differ (for errors at the key).
-_LIGHT_FIELD = {"size": "angle", "coneangle": "angle", "focus_constraint": "exponent"}
+_LIGHT_FIELD = {
+    "size": "angle",
+    "coneangle": "angle",
+    "cone_angle": "angle",
+    "focus_constraint": "exponent",
+    "penumbra": "blend",
+    "cutoff_distance": "cutoff",
+}
+
+# The cone of a `spot_light` in each course dialect of the corpus, by the key that names it:
+# its keys, and how they become `SpotLight` fields (angles in degrees, read as each course's
+# parser and shading code read them).
+SPOT_DIALECTS = {
+    # danvim/COMP4411-Trace: `size` the full cone angle, `blend` the smoothstep's share of it
+    "size": ("size", "blend"),
+    # JiantengChen/HKUST-COMP4411-Trace: the half-angle and Warn's exponent, a hard edge
+    "coneangle": ("coneangle", "focus_constraint"),
+    # xvjiarui/comp4411-Tracer, WisdomStoneWorshiper/COMP4411-RayTracer: the half-angle, a hard
+    # edge (cos a < cos angle is dark)
+    "angle": ("angle",),
+    # COMP4411-Team/Trace: aimed at `target`; full light within `penumbra`, a smoothstep in cos a
+    # out to `cone_angle` (half-angles, defaults 30 and 60), and the window (1 - d / cutoff)^2
+    # in place of the attenuation coefficients (`cutoff_distance`, default 50)
+    "cone_angle": ("cone_angle", "penumbra", "cutoff_distance", "target"),
+}
 
 
 def light_block_fields(keyword: str) -> dict:
-    """The keys of a light block. `spot_light` comes in two dialects: `size` (the full cone
-    angle, degrees) with `blend` (danvim/COMP4411-Trace), or `coneangle` (the half-angle) with
-    `focus_constraint` (the exponent; JiantengChen/HKUST-COMP4411-Trace). `area_light` gives a
-    rectangle by a corner `position` and edges `u`, `v` (COMP4411-Team/Trace), or a sphere by its
-    centre `position` and `light_radius` (chipbuster/p2-raytracer)."""
+    """The keys of a light block. `spot_light` comes in the dialects of `SPOT_DIALECTS`;
+    `area_light` gives a rectangle by a corner `position` and edges `u`, `v`
+    (COMP4411-Team/Trace), or a sphere by its centre `position` and `light_radius`
+    (chipbuster/p2-raytracer)."""
     keys = dict(_COLOUR)
     if keyword != "directional_light":
         keys |= {"position": ("position", "vector"), **_ATTENUATION}
     if keyword in ("directional_light", "spot_light"):
         keys["direction"] = ("direction", "vector")
     if keyword == "spot_light":
-        for key in ("size", "blend", "coneangle", "focus_constraint"):
-            keys[key] = (key, "number")
+        for key in {k for dialect in SPOT_DIALECTS.values() for k in dialect}:
+            keys[key] = (key, "vector" if key == "target" else "number")
     if keyword == "area_light":
         keys |= {"u": ("u", "vector"), "v": ("v", "vector"), "light_radius": ("radius", "number")}
     return keys
 
 
+def _spot_light(fields: dict) -> SpotLight:
+    """The `SpotLight` of a `spot_light` block's fields, in the one dialect its keys name."""
+    dialects = [d for d, keys in SPOT_DIALECTS.items() if set(keys) & fields.keys()]
+    if len(dialects) != 1:
+        names = " or ".join(f"'{k}'" for k in SPOT_DIALECTS)
+        if not dialects:
+            raise ValueError(f"needs a cone: {names}")
+        raise ValueError(f"give the keys of one dialect's cone ({names}), not both")
+    dialect = dialects[0]
+    if dialect == "size":
+        cone = dict(angle=fields.pop("size") / 2, blend=fields.pop("blend", 0.0))
+    elif dialect == "coneangle":
+        cone = dict(angle=fields.pop("coneangle"), exponent=fields.pop("focus_constraint", 0.0))
+    elif dialect == "angle":
+        cone = dict(angle=fields.pop("angle"))
+    else:
+        if ("target" in fields) == ("direction" in fields):
+            raise ValueError("needs a 'target' (or a 'direction'), not both")
+        if "target" in fields:
+            fields["direction"] = np.subtract(fields.pop("target"), fields["position"])
+        outer, inner = fields.pop("cone_angle", 60.0), fields.pop("penumbra", 30.0)
+        if not 0 <= inner <= outer:
+            raise ValueError(f"penumbra {inner:g} must be in [0, cone_angle {outer:g}]")
+        cone = dict(
+            angle=outer, blend=1.0 - inner / outer, cutoff=fields.pop("cutoff_distance", 50.0)
+        )
+        fields = dict(constant=1.0, linear=0.0, quadratic=0.0) | fields
+    if "direction" not in fields:
+        raise ValueError("needs a 'direction'")
+    return SpotLight(**cone, **fields)
+
+
 def make_light(keyword: str, fields: dict):
     """The light of a parsed block (ValueError for a missing or contradictory field)."""
     required = ("direction", "color") if keyword == "directional_light" else ("position", "color")
-    for name in required + (("direction",) if keyword == "spot_light" else ()):
+    for name in required:
         if name not in fields:
             raise ValueError(f"needs a '{name}'")
     if keyword == "point_light":
@@ -127,22 +185,7 @@ def make_light(keyword: str, fields: dict):
     if keyword == "directional_light":
         return DirectionalLight(**fields)
     if keyword == "spot_light":
-        sizes, cones = (
-            {"size", "blend"} & fields.keys(),
-            {"coneangle", "focus_constraint"} & fields.keys(),
-        )
-        if sizes and cones:
-            raise ValueError("give 'size'/'blend' or 'coneangle'/'focus_constraint', not both")
-        if "size" in fields:
-            angle = fields.pop("size") / 2
-        elif "coneangle" in fields:
-            angle = fields.pop("coneangle")
-        else:
-            raise ValueError(
-                "needs a 'size' (with 'blend') or a 'coneangle' (with 'focus_constraint')"
-            )
-        exponent = fields.pop("focus_constraint", 0.0)
-        return SpotLight(angle=angle, blend=fields.pop("blend", 0.0), exponent=exponent, **fields)
+        return _spot_light(fields)
     position = fields.pop("position")
     if "radius" in fields:
         if {"u", "v"} & fields.keys():

@@ -152,6 +152,11 @@ def test_showcase_ray_matches_the_python_scene(x64):
         ("sphere { } / ", "2:12", "lone '/'"),
         ("camera { fov = 200; }", "2:1", "fov"),
         ("cone { bottom_radius = -0.5; }", "2:8", "cone bottom_radius must be finite and >= 0"),
+        (
+            "sphere { material = { glossiness = 0.2; } }",
+            "2:23",
+            "'glossiness' is an extension .* distribution ray tracing",
+        ),
         ("cone { height = 0; }", "2:8", "cone height must be finite and > 0, got 0"),
     ],
 )
