@@ -155,7 +155,7 @@ def test_showcase_ray_matches_the_python_scene(x64):
         (
             "sphere { material = { glossiness = 0.2; } }",
             "2:23",
-            "'glossiness' is an extension .* distribution ray tracing",
+            "'glossiness' is an extension .*distribution ray tracing",
         ),
         ("cone { height = 0; }", "2:8", "cone height must be finite and > 0, got 0"),
     ],
