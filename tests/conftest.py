@@ -8,12 +8,17 @@ import pytest
 import raytrace_jax  # noqa: F401  (selects the recommended XLA:CPU flags before any work)
 
 jax.config.update("jax_debug_nans", True)
+ROOT = Path(__file__).resolve().parent.parent
+# compiled programs kept on disk, shared by the xdist workers and by the next run (in the
+# checkout, safe to delete; RAYTRACE_JAX_TEST_CACHE=off for none)
+if os.environ.get("RAYTRACE_JAX_TEST_CACHE") != "off":
+    jax.config.update("jax_compilation_cache_dir", str(ROOT / ".cache" / "jax"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 # the CLI's compile cache stays off in-process (tests/test_cli.py turns it on in subprocesses)
 os.environ["RAYTRACE_JAX_CACHE"] = "off"
 # four host devices, as XLA_FLAGS=--xla_force_host_platform_device_count=4, for the sharding tests
 jax.config.update("jax_num_cpu_devices", 4)
 
-ROOT = Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared"
 sys.path.insert(0, str(ROOT / "examples"))
 sys.path.insert(0, str(ROOT / "tests"))

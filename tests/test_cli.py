@@ -60,11 +60,16 @@ def test_a_cache_folder_that_cannot_be_written_is_a_one_line_error(capsys, tmp_p
     monkeypatch.setattr(cli, "render", lambda *a, **k: rendered.append(1))
     taken = tmp_path / "a file"
     taken.write_text("mine")
-    for folder in (taken, taken / "below"):
-        code, _, err = run(capsys, "render", SLAB, "-o", tmp_path / "a.png", "--cache", folder)
-        assert code == 2 and not rendered and err.count("\n") == 1
-        assert err.startswith(f"raytrace-jax: error: --cache {folder}: cannot keep")
-    assert taken.read_text() == "mine" and not jax.config.jax_compilation_cache_dir
+    tests_cache = jax.config.jax_compilation_cache_dir  # conftest's: a cache JAX was given
+    jax.config.update("jax_compilation_cache_dir", None)
+    try:
+        for folder in (taken, taken / "below"):
+            code, _, err = run(capsys, "render", SLAB, "-o", tmp_path / "a.png", "--cache", folder)
+            assert code == 2 and not rendered and err.count("\n") == 1
+            assert err.startswith(f"raytrace-jax: error: --cache {folder}: cannot keep")
+        assert taken.read_text() == "mine" and not jax.config.jax_compilation_cache_dir
+    finally:
+        jax.config.update("jax_compilation_cache_dir", tests_cache)
 
 
 def test_missing_and_malformed_scene_files(capsys, tmp_path):
