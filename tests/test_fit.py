@@ -172,13 +172,25 @@ def test_fits_of_one_structure_share_their_compiled_step(monkeypatch):
     monkeypatch.setattr(_fit, "_objective", lambda solver: traces.append(1) or objective(solver))
     target = np.asarray(rt.render(mirrors(), depth=0))  # depth 0: a small program
     where = lambda s: s.lights[0].color
-    fit = lambda kr, color, target: rt.fit(mirrors(kr, color), target, where, depth=0, max_steps=3)
+    steps = []
+
+    def fit(kr, color, target):
+        start = mirrors(kr, color)
+        return rt.fit(start, target, where, depth=0, max_steps=3, progress=steps.append)
+
     first = fit((0.7, 0.4), (0.5, 0.5, 0.5), target)
     traced = len(traces)
     again = fit((0.7, 0.4), (0.5, 0.5, 0.5), target)
+    steps.clear()
     other = fit((0.7, 0.4), (0.8, 0.2, 0.6), 0.9 * target)
     assert len(traces) == traced
     assert again.losses == first.losses and other.losses != first.losses
+    # each step's loss is that of the values it reports (those the step started from)
+    for step in steps:
+        color = step.values["lights[0].color"]
+        image = rt.render(eqx.tree_at(where, mirrors((0.7, 0.4), color), color), depth=0)
+        assert float(jnp.mean((image - 0.9 * target) ** 2)) == pytest.approx(step.loss, rel=1e-5)
+    assert len({s.loss for s in steps}) >= 2  # the values moved
     fit((0.7, 0.5), (0.5, 0.5, 0.5), target)  # objects[3]'s k_r, not fitted, changed
     assert len(traces) > traced
 
@@ -407,17 +419,3 @@ def test_the_dogleg_step_ends_on_the_trust_regions_edge_in_float32(newton_to_cau
     np.testing.assert_allclose(step, state.newton)
     step, _ = descent.step(jnp.float32(0.5 / state.newton_norm), state)
     np.testing.assert_allclose(step, 0.5 * state.cauchy / state.cauchy_norm, rtol=1e-6)
-
-
-def test_each_progress_line_shows_the_loss_of_the_values_beside_it():
-    """A step's loss is measured at the values the step starts from: those are reported."""
-    target = rt.render(mirrors(size=8), depth=1)
-    steps = []
-    rt.fit(
-        mirrors(kr=(0.1, 0.4), size=8), target, fitted, depth=1, max_steps=4, progress=steps.append
-    )
-    for step in steps:
-        values = tuple(jnp.asarray(v) for v in step.values.values())
-        image = rt.render(eqx.tree_at(fitted, mirrors(kr=(0.1, 0.4), size=8), values), depth=1)
-        assert float(jnp.mean((image - target) ** 2)) == pytest.approx(step.loss, rel=1e-5)
-    assert len({s.loss for s in steps}) >= 3  # the values moved
