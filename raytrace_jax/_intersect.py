@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from ._custom_types import Array, Float, Int
 from ._math import (
+    dot,
     safe_normalize,
     safe_pow,
     transform_normal,
@@ -518,6 +519,7 @@ def transmittance(
     absorb: bool,
     inside_of: Array | None = None,
     corner_transmissive: Array | None = None,
+    clear_meshes: bool = True,
 ) -> Array:
     """Fraction (n, 3) of light let through along the shadow rays o + t d, tmin < t < tmax.
 
@@ -533,6 +535,9 @@ def transmittance(
     never leaves them: only a ray that starts inside, on the object `inside_of` (the shaded one,
     when its light is behind the normal; -1 for none), is attenuated, over the length to its next
     crossing (or to the light). Without `inside_of` every crossing blocks or attenuates.
+
+    With `absorb`, meshes are walked too, crossing by crossing (`_mesh_crossings`), where
+    `clear_meshes` says that some mesh may let light through; else a mesh blocks where met.
     """
     if not absorb:
         o, d, groups = jax.lax.stop_gradient((o, d, groups))
@@ -541,9 +546,13 @@ def transmittance(
     rays = (o, d, tmax)
     meshes = tuple(g for g in groups if g.world_to_object is None)
     solids = tuple(g for g in groups if g.world_to_object is not None)
-    result = _through_meshes(meshes, transmissive, rays, tmin, opaque, corner_transmissive)
     if absorb:
-        return result * _walk(solids, transmissive, o, d, tmax, tmin, start)
+        if not (meshes and clear_meshes and not opaque):
+            blocked = _through_meshes(meshes, transmissive, rays, tmin, True, None)
+            return blocked * _walk(solids, transmissive, o, d, tmax, tmin, start)
+        crossed = _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive)
+        return _walk(solids, transmissive, o, d, tmax, tmin, start, crossed)
+    result = _through_meshes(meshes, transmissive, rays, tmin, opaque, corner_transmissive)
     inside_only = inside_of is not None  # open surfaces attenuate only rays starting inside
     return result * _through_solids(solids, transmissive, rays, tmin, start, opaque, inside_only)
 
@@ -602,14 +611,53 @@ def _through_solids(solids, transmissive, rays, tmin, start, opaque: bool, insid
     return result
 
 
-def _walk(groups, transmissive, o, d, tmax, tmin, start) -> Array:
+# The crossings of a mesh group that a UT 2026 shadow ray is walked through, at most: a closed
+# convex mesh takes 2, a light behind two glass meshes 4; crossings past these are not seen.
+MESH_CROSSINGS = 6
+
+
+def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tuple:
+    """The first `MESH_CROSSINGS` crossings of the mesh groups by each shadow ray, for `_walk`:
+    their distances `hits` (n, c) (-inf: none), the distances of those that leave a mesh
+    `exits` (n, c) (inf: none), each crossing's k_t (n, c, 3) and the factor (n, 3) that is 0
+    where a triangle of k_t 0 is crossed. A crossing leaves where the ray runs along the
+    triangle's normal (dot(d, N) > 0, N blended from its corners as for the rays, so the
+    winding decides), as the UT 2026 reference decides entering and leaving per hit. Which
+    triangles are crossed carries no gradient; their distances do."""
+    o, d, tmax = rays
+    hits, exits, kts, factor = [], [], [], jnp.ones_like(o)
+    for g in meshes:
+
+        def crossing(carry, _, g=g):
+            walked, factor = carry  # the distance walked to the last crossing
+            start = o + walked[:, None] * d
+            nearest, item = _closest_item(g, start, d, tmin, tmax - walked)
+            t, normal, bary = _hit_on_triangle(g, item, start, d, tmin)
+            found = jnp.isfinite(nearest) & jnp.isfinite(t)  # t: the same, differentiable
+            at = walked + jnp.where(found, t, 0.0)
+            kt = transmissive[g.object_id[item]]
+            if corner_transmissive is not None:
+                kt = blend_corners(bary, corner_transmissive[item])
+            leaves = found & (dot(d, normal) > 0)
+            factor = factor * jnp.where((found & jnp.all(kt == 0, axis=1))[:, None], 0.0, 1.0)
+            return (at, factor), (jnp.where(found, at, -INF), jnp.where(leaves, at, INF), kt)
+
+        walked = jnp.zeros(o.shape[0], o.dtype)
+        (_, factor), (h, e, k) = jax.lax.scan(crossing, (walked, factor), None, MESH_CROSSINGS)
+        hits, exits, kts = [*hits, h.T], [*exits, e.T], [*kts, jnp.swapaxes(k, 0, 1)]
+    cat = functools.partial(jnp.concatenate, axis=1)
+    return cat(hits), cat(exits), cat(kts), factor
+
+
+def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:
     """k_t^s attenuation (n, 3) of shadow rays as the UT 2026 reference walks them from hit to
     hit: a hit that leaves a closed object multiplies by its k_t^s, s the distance from the hit
     before it on the ray (of any object), or from the start (`sbt-ray-format.md` 3.3). Where
     objects do not overlap this is the length inside each; where they do, each stretch counts
     once, for the object that the ray leaves at its end (which matches sphere_box exactly).
-    Open surfaces are never left (see `transmittance`). Tests every object against every ray."""
-    if not groups:  # nothing closed to walk through (e.g. only meshes)
+    Open surfaces are never left (see `transmittance`). Tests every object against every ray;
+    the meshes' crossings come `crossed` (`_mesh_crossings`)."""
+    if not groups and crossed is None:  # nothing closed to walk through
         return jnp.ones_like(o)
     hits, exits, kts, factor = [], [], [], 1.0
     for g in groups:
@@ -640,13 +688,20 @@ def _walk(groups, transmissive, o, d, tmax, tmin, start) -> Array:
         kts.append(kt_g)
         if own is not None:
             factor = factor * jnp.prod(own, axis=1)
+    columns = []  # the k_t (n, c, 3) of each column of exits
+    if kts:
+        solid = jnp.concatenate(kts)
+        columns.append(jnp.broadcast_to(solid[None], (o.shape[0], *solid.shape)))
+    if crossed is not None:
+        hits, exits, columns = [*hits, crossed[0]], [*exits, crossed[1]], [*columns, crossed[2]]
+        factor = factor * crossed[3]
     hits = jnp.sort(jnp.concatenate(hits, axis=1), axis=1)
     exits = jnp.concatenate(exits, axis=1)
     before = jax.vmap(functools.partial(jnp.searchsorted, side="left"))(hits, exits)
     previous = jnp.take_along_axis(hits, jnp.maximum(before - 1, 0), axis=1)
     previous = jnp.where(before > 0, jnp.maximum(previous, 0.0), 0.0)
     length = jnp.where(jnp.isfinite(exits), exits - previous, 0.0)
-    return factor * jnp.prod(safe_pow(jnp.concatenate(kts)[None], length[..., None]), axis=1)
+    return factor * jnp.prod(safe_pow(jnp.concatenate(columns, axis=1), length[..., None]), axis=1)
 
 
 def _open_inside(t: Array, tmin, tmax) -> Array:

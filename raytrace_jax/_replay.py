@@ -47,6 +47,8 @@ def _walked(world: World, light: Lights, s: Surface, object_id: Array) -> Array:
     has gradients in the lengths, so the replay computes them whole."""
     o, d, tmax = shadow_ray(light, s.p, s.normal, world.eps)
     refraction = world.features.refraction
+    mesh = next((g for g in world.groups if g.world_to_object is None), None)
+    clear = mesh is not None and any(world.features.may_transmit[i] for i in mesh.members)
     return transmittance(
         world.groups,
         world.materials.transmissive,
@@ -58,6 +60,7 @@ def _walked(world: World, light: Lights, s: Surface, object_id: Array) -> Array:
         absorb=refraction,
         inside_of=jnp.where(dot(s.normal, d) < 0, object_id, -1),
         corner_transmissive=None if world.corners is None else world.corners.transmissive,
+        clear_meshes=clear,
     )
 
 

@@ -252,3 +252,34 @@ def test_gradient_through_a_refitted_bvh_equals_brute_force(x64):
     np.testing.assert_allclose(eager, fast, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(fast, slow, rtol=1e-9, atol=1e-12)
     assert np.abs(np.asarray(fast)).max() > 0
+
+
+def _glass_cube_scene(as_mesh: bool) -> rt.Scene:
+    """A glass box on an opaque floor under UT 2026 conventions (k_t^length inside, shadow rays
+    walked from hit to hit), as an analytic `Box` or as the 12 triangles of the same box."""
+    glass = rt.Material(diffuse=(0.2, 0.3, 0.2), transmissive=(0.6, 0.7, 0.8), index=1.4)
+    place = rt.translate(0.1, 0.2, 0.0) @ rt.rotate((0, 1, 0), 0.5)
+    if as_mesh:
+        box = trimesh.creation.box(extents=(1.2, 1.0, 0.8))  # wound outwards
+        cube = rt.TriangleMesh(box.vertices, box.faces, material=glass, transform=place)
+    else:
+        cube = rt.Box(glass, place @ rt.scale(1.2, 1.0, 0.8))
+    floor = rt.Box(rt.Material(diffuse=0.7, ambient=0.2), center=(0, -0.5, 0), size=(8, 0.2, 8))
+    cam = rt.Camera((2.2, 2.0, 3.5), look_at=(0, 0.2, 0), fov=40, width=20, height=16)
+    lights = (
+        rt.PointLight((0.5, 3.0, 0.4), 1.0, constant=0.25, linear=0.003, quadratic=5e-5),
+        rt.DirectionalLight((-0.3, -1.0, -0.2), 0.5),
+    )
+    return rt.Scene(cam, (cube, floor), lights, ambient=0.2, conventions=rt.UT2026)
+
+
+def test_a_glass_mesh_shadows_as_the_same_analytic_solid_under_ut2026(x64):
+    """Shadow rays are walked through a mesh's triangles crossing by crossing, entering or
+    leaving by each triangle's normal: the glass box of triangles casts the k_t^length shadow of
+    the analytic box (its floor and its inside lit through it), with the same derivatives."""
+    kt = lambda s: s.objects[0].material.transmissive
+    loss = lambda s: jnp.sum(rt.render(s, depth=2) ** 2)
+    mesh, solid = _glass_cube_scene(True), _glass_cube_scene(False)
+    np.testing.assert_allclose(rt.render(mesh, depth=2), rt.render(solid, depth=2), atol=1e-12)
+    grad = lambda s: jax.grad(lambda k: loss(eqx.tree_at(kt, s, k)))(kt(s))
+    np.testing.assert_allclose(grad(mesh), grad(solid), rtol=1e-9)
