@@ -92,8 +92,13 @@ def test_render_writes_one_image_with_one_render(capsys, tmp_path, monkeypatch):
     image = rt.read_image(out)
     expected = rt.render(rt.load_scene(SLAB, width=24), depth=2)
     np.testing.assert_allclose(image, expected, rtol=0, atol=1e-6)
+    # a new structure: the first render sizes the ray buffer, whose program compiles apart
+    # from the timed runs (so that `--time 1` times a steady render)
     code, text, _ = run(capsys, "render", SLAB, "-o", out, "--width", 8, "--time", 2)
-    assert code == 0 and len(calls) == 4 and "median of 2" in text
+    assert code == 0 and len(calls) == 5 and "median of 2" in text
+    assert "compile at the sized ray buffer" in text
+    code, text, _ = run(capsys, "render", SLAB, "-o", out, "--width", 8, "--time", 1)
+    assert code == 0 and len(calls) == 7 and "sized" not in text  # remembered: no compile
 
 
 def test_version_and_help_show_defaults(capsys):
