@@ -324,3 +324,24 @@ def test_buffer_overflow_is_counted_retried_and_raised_under_jit(x64):
     np.testing.assert_array_equal(rt.render(scene, depth=4, capacity=0.1), full)  # retried
     with pytest.raises(Exception, match="ray buffer overflow"):
         jax.block_until_ready(jax.jit(lambda s: rt.render(s, depth=4, capacity=0.1))(scene))
+
+
+def test_under_jit_what_is_closed_over_stays_pruned():
+    """The documented way to say which coefficients stay zero under `jax.jit`: pass only what
+    varies (`eqx.partition`), close over the rest. A jitted mesh render with the whole scene as
+    its argument compiles reflection and refraction (traced k_r, k_t may become nonzero); with
+    only the vertices traced it models what the eager render does."""
+    import trimesh
+
+    blob = trimesh.creation.icosphere(subdivisions=1)
+    mesh = rt.TriangleMesh(blob.vertices, blob.faces, material=rt.Material(diffuse=0.5))
+    scene = rt.Scene(
+        rt.Camera((0, 0, 5), width=4, height=4), (mesh,), (rt.PointLight((2, 3, 4), 1.0),)
+    )
+    render = lambda s: rt.render(s, depth=3, capacity=1.0)
+    whole = jaxpr_scopes(jax.make_jaxpr(render)(scene).jaxpr)
+    assert {"reflection", "refraction"} <= whole
+    spec = eqx.tree_at(lambda s: s.objects[0].vertices, jax.tree.map(lambda _: False, scene), True)
+    varying, fixed = eqx.partition(scene, spec)
+    closed = jaxpr_scopes(jax.make_jaxpr(lambda v: render(eqx.combine(v, fixed)))(varying).jaxpr)
+    assert "TriangleMesh" in closed and not closed & {"reflection", "refraction"}
