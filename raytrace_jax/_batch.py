@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._buffer import check_ray_count
 from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
 from ._scene import Features, Scene
@@ -121,7 +122,12 @@ def render_batch(
     if not scenes or not all(isinstance(s, Scene) for s in scenes):
         raise ValueError("render_batch: give a non-empty sequence of Scene, or a stacked Scene")
     check_options(depth, capacity, threshold)
-    scenes[0].camera.sample_offsets(spp)
+    cam = scenes[0].camera
+    cam.sample_offsets(spp)
+    check_ray_count(
+        len(scenes) * cam.width * cam.height * spp,
+        f"{len(scenes)} scenes x {cam.width} x {cam.height} pixels x {spp} spp",
+    )
     scenes, guards = zip(*map(checked_scene, scenes))
     scenes = list(scenes)
     batched, shared, stacked, treedef = _split(scenes)

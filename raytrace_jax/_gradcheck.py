@@ -148,6 +148,8 @@ def check_gradients(
     if steps is None:
         steps = (2e-2, 1e-2, 5e-3) if edges else (1e-3, 1e-4, 1e-5, 1e-6)
     rtol = (5e-2 if edges else 1e-4) if rtol is None else rtol
+    if len(set(steps)) < len(steps) or any(not h > 0 for h in steps):
+        raise ValueError(f"check_gradients: steps must be distinct and > 0, got {tuple(steps)}")
     if edges and rays is not None:
         raise ValueError("check_gradients: gradients='edges' is for images, not `rays`")
     if not edges and (fd_spp, fd_sampling) != (None, None):

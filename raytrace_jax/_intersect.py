@@ -612,7 +612,7 @@ def _through_solids(solids, transmissive, rays, tmin, start, opaque: bool, insid
 
 
 # The crossings of a mesh group that a UT 2026 shadow ray is walked through, at most: a closed
-# convex mesh takes 2, a light behind two glass meshes 4; crossings past these are not seen.
+# convex mesh takes 2, a light behind two glass meshes 4; a ray with more is taken as blocked.
 MESH_CROSSINGS = 6
 
 
@@ -620,10 +620,10 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
     """The first `MESH_CROSSINGS` crossings of the mesh groups by each shadow ray, for `_walk`:
     their distances `hits` (n, c) (-inf: none), the distances of those that leave a mesh
     `exits` (n, c) (inf: none), each crossing's k_t (n, c, 3) and the factor (n, 3) that is 0
-    where a triangle of k_t 0 is crossed. A crossing leaves where the ray runs along the
-    triangle's normal (dot(d, N) > 0, N blended from its corners as for the rays, so the
-    winding decides), as the UT 2026 reference decides entering and leaving per hit. Which
-    triangles are crossed carries no gradient; their distances do."""
+    where a triangle of k_t 0 is crossed or more triangles than these are. A crossing leaves
+    where the ray runs along the triangle's normal (dot(d, N) > 0, N blended from its corners
+    as for the rays, so the winding decides), as the UT 2026 reference decides entering and
+    leaving per hit. Which triangles are crossed carries no gradient; their distances do."""
     o, d, tmax = rays
     hits, exits, kts, factor = [], [], [], jnp.ones_like(o)
     for g in meshes:
@@ -643,7 +643,9 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
             return (at, factor), (jnp.where(found, at, -INF), jnp.where(leaves, at, INF), kt)
 
         walked = jnp.zeros(o.shape[0], o.dtype)
-        (_, factor), (h, e, k) = jax.lax.scan(crossing, (walked, factor), None, MESH_CROSSINGS)
+        (walked, factor), (h, e, k) = jax.lax.scan(crossing, (walked, factor), None, MESH_CROSSINGS)
+        beyond = _closest_item(g, o + walked[:, None] * d, d, tmin, tmax - walked)[0]
+        factor = jnp.where(jnp.isfinite(beyond)[:, None], 0.0, factor)  # more crossings: dark
         hits, exits, kts = [*hits, h.T], [*exits, e.T], [*kts, jnp.swapaxes(k, 0, 1)]
     cat = functools.partial(jnp.concatenate, axis=1)
     return cat(hits), cat(exits), cat(kts), factor

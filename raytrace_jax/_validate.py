@@ -155,8 +155,8 @@ BOUNDS = {
     ("SpotLight", "blend"): Bound(0.0, 1.0),
     ("SpotLight", "exponent"): NON_NEGATIVE,
     ("SpotLight", "cutoff"): Bound(0.0, closed_lo=False, finite=False),
-    ("DiscLight", "radius"): POSITIVE,
-    ("SphereLight", "radius"): POSITIVE,
+    ("DiscLight", "radius"): NON_NEGATIVE,
+    ("SphereLight", "radius"): NON_NEGATIVE,
     ("Cone", "height"): POSITIVE,
     ("Cone", "bottom_radius"): NON_NEGATIVE,
     ("Cone", "top_radius"): NON_NEGATIVE,
@@ -238,9 +238,8 @@ def _as_array(leaf: _Leaf):
     int or list as an array of the default float dtype, a scalar broadcast to an (n,) shape.
     ValueError naming the leaf for a value of another shape, or not a number."""
     value, spec = leaf.value, leaf.spec
-    if not hasattr(value, "shape") or (spec.is_float and not _is_float(value.dtype)):
-        if not spec.is_float:
-            return value
+    is_jax = isinstance(value, jax.Array | jax.core.Tracer)
+    if spec.is_float and not (is_jax and value.dtype == jnp.result_type(float)):
         try:
             value = (
                 float_array(value)
@@ -266,22 +265,50 @@ def _has_tracer(value) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(value))
 
 
+def _with_leaves(scene, changed: list):
+    """The scene with the leaf at each `keys` of `changed` (keys, value) replaced; an object or
+    light none of whose leaves changed keeps its identity (what is remembered of it, by it)."""
+    parts = {"objects": list(scene.objects), "lights": list(scene.lights)}
+    inner: dict[tuple, list] = {}  # (part, index) -> [(keys within it, value)]
+    own = []  # the scene's own leaves and its camera's
+    for keys, value in changed:
+        if keys[0] in parts:
+            inner.setdefault(keys[:2], []).append((keys[2:], value))
+        else:
+            own.append((keys, value))
+    for (part, i), items in inner.items():
+        where = lambda x, items=items: [_get(x, keys) for keys, _ in items]
+        parts[part][i] = eqx.tree_at(where, parts[part][i], [v for _, v in items])
+    if own:
+        scene = eqx.tree_at(lambda s: [_get(s, k) for k, _ in own], scene, [v for _, v in own])
+    return dataclasses.replace(
+        scene, objects=tuple(parts["objects"]), lights=tuple(parts["lights"])
+    )
+
+
 def _get(tree, keys: tuple):
     for key in keys:
         tree = tree[key] if isinstance(key, int) else getattr(tree, key)
     return tree
 
 
-@memo_by_identity
-def _bad(value) -> np.ndarray:
-    """Whether a concrete float array breaks each bound of `BOUNDS`' order (by identity)."""
-    a = np.asarray(value)
-    return {b: bool(np.any(b.breaks(a, np))) for b in set(BOUNDS.values()) | {FINITE}}
+_verdicts = IdentityMemo()  # per frozen array: {bound: whether it breaks it}
+
+
+def _breaks(value, bound: Bound) -> bool:
+    """Whether a concrete float array breaks `bound` (remembered per frozen array)."""
+    verdicts = _verdicts.get(value)
+    if verdicts is None:
+        verdicts = {}
+        _verdicts.put(value, verdicts)
+    if bound not in verdicts:
+        verdicts[bound] = bool(np.any(bound.breaks(np.asarray(value), np)))
+    return verdicts[bound]
 
 
 def _check_concrete(leaf: _Leaf, value) -> None:
     """Raise ValueError when a concrete float `value` breaks its bound."""
-    if _bad(value)[leaf.bound]:
+    if _breaks(value, leaf.bound):
         got = np.asarray(value).tolist()
         raise ValueError(f"{leaf.path} must be {leaf.bound.describe()}, got {got}")
 
@@ -334,9 +361,7 @@ def checked_scene(scene) -> tuple:
         else:
             checks.append((value, leaf.bound, f"{leaf.path} must be {leaf.bound.describe()}"))
     if changed:
-        scene = eqx.tree_at(
-            lambda s: [_get(s, keys) for keys, _ in changed], scene, [v for _, v in changed]
-        )
+        scene = _with_leaves(scene, changed)
         parts = (*scene.objects, *scene.lights)
     if not checks:
         for x in parts:

@@ -167,3 +167,5 @@ def test_check_gradients_passes_an_error_that_falls_as_h2_and_fails_one_that_sta
     )
     assert not wrong.passed and not wrong.step_dependent, str(wrong)
     assert abs(wrong.error - 1e-3) < 2e-4, str(wrong)
+    with pytest.raises(ValueError, match="steps must be distinct and > 0"):
+        rt.check_gradients(scene, where, rays=rays, steps=(1e-3, 1e-3))

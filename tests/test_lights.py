@@ -291,6 +291,14 @@ def test_ray_file_light_dialects(block, kind, fields):
             "needs a cone: 'size' or 'coneangle' or 'angle' or 'cone_angle'",
         ),
         (
+            "spot_light { position = (0,4,0); direction = (0,-1,0); color = (1,1,1); blend = 1; }",
+            "needs a 'size' \\(with 'blend'\\)",
+        ),
+        (
+            "spot_light { position = (0,4,0); target = (0,0,0); color = (1,1,1); cone_angle = 0; }",
+            "cone_angle must be > 0",
+        ),
+        (
             "area_light { position = (0, 4, 0); color = (1, 1, 1); u = (1, 0, 0); }",
             "needs 'u' and 'v'",
         ),

@@ -270,3 +270,25 @@ def test_an_image_beyond_what_the_ray_buffers_index_is_refused_before_tracing():
     )
     with pytest.raises(ValueError, match=r"20000 x 20000 pixels x 1 spp is 400,000,000 rays"):
         rt.render(scene, depth=1)
+
+
+def test_numpy_floats_set_by_tree_at_run_the_constructed_scenes_program():
+    """A NumPy float64 (as np.linspace gives) becomes the default float dtype, so the scene
+    keys the ray buffer remembered for the constructed scene; the objects whose leaves did not
+    change keep their identity (what is remembered of them)."""
+    from raytrace_jax._tracer import remembered_capacity
+
+    scene = _glass()
+    rt.render(scene, depth=1)
+    swept = eqx.tree_at(lambda s: s.objects[1].material.index, scene, np.float64(1.6))
+    assert remembered_capacity(swept, depth=1) == remembered_capacity(scene, depth=1) is not None
+    checked = _validate.checked_scene(swept)[0]
+    assert checked.objects[1].material.index.dtype == jnp.result_type(float)
+    assert checked.objects[0] is swept.objects[0] and checked.lights[0] is swept.lights[0]
+
+
+def test_a_point_like_area_light_of_radius_zero_passes_as_its_constructor_lets_it():
+    scene = eqx.tree_at(lambda s: s.lights, _glass(), (rt.SphereLight((0, 3, 3), 0.0),))
+    _validate.checked_scene(scene)
+    with pytest.raises(ValueError, match=r"lights\[0\]\.radius must be finite and >= 0"):
+        _validate.checked_scene(eqx.tree_at(lambda s: s.lights[0].radius, scene, -1.0))

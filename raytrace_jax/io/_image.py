@@ -55,7 +55,9 @@ def check_output_path(path: str | os.PathLike) -> Path:
     try:  # what the write will do: a new file beside the target (access() trusts root)
         _new_file(target).unlink()
     except OSError as e:
-        raise ValueError(f"{path}: cannot write in the folder {folder} ({e.strerror})") from None
+        raise ValueError(
+            f"{path}: cannot write in the folder {folder} ({e.strerror or e})"
+        ) from None
     return target
 
 

@@ -151,6 +151,8 @@ def _spot_light(fields: dict) -> SpotLight:
             raise ValueError(f"needs a cone: {names}")
         raise ValueError(f"give the keys of one dialect's cone ({names}), not both")
     dialect = dialects[0]
+    if dialect in ("size", "coneangle") and dialect not in fields:  # no default cone
+        raise ValueError(f"needs a '{dialect}' (with '{SPOT_DIALECTS[dialect][1]}')")
     if dialect == "size":
         cone = dict(angle=fields.pop("size") / 2, blend=fields.pop("blend", 0.0))
     elif dialect == "coneangle":
@@ -163,6 +165,8 @@ def _spot_light(fields: dict) -> SpotLight:
         if "target" in fields:
             fields["direction"] = np.subtract(fields.pop("target"), fields["position"])
         outer, inner = fields.pop("cone_angle", 60.0), fields.pop("penumbra", 30.0)
+        if not outer > 0:
+            raise ValueError(f"cone_angle must be > 0, got {outer:g}")
         if not 0 <= inner <= outer:
             raise ValueError(f"penumbra {inner:g} must be in [0, cone_angle {outer:g}]")
         cone = dict(
