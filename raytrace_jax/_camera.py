@@ -8,7 +8,7 @@ import numpy as np
 
 from ._custom_types import Array, ArrayLike, Float, Int, Scalar, Vec3
 from ._math import cross, safe_normalize
-from ._validate import check_finite, concrete, float_array
+from ._validate import check_bound, check_finite, concrete, float_array
 
 _vec3 = lambda x: float_array(x, (3,))
 
@@ -98,12 +98,9 @@ class Camera(eqx.Module):
             raise ValueError(
                 f"Camera.updir {up.tolist()} is zero or parallel to the view direction"
             )
-        fov = None if self.fov is None else concrete(self.fov)
-        if fov is not None and not 0 < fov < 180:
-            raise ValueError(f"Camera.fov must be in (0, 180) degrees, got {float(fov)}")
-        aspect = None if self.aspect is None else concrete(self.aspect)
-        if aspect is not None and not aspect > 0:
-            raise ValueError(f"Camera.aspect must be > 0, got {float(aspect)}")
+        for name in ("fov", "aspect"):
+            if getattr(self, name) is not None:
+                check_bound("Camera", name, getattr(self, name))
 
     def forward(self) -> Vec3:
         """The view direction as given (not normalised)."""

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import RGB, Array, Scalar, Vec3
-from ._validate import check_finite, concrete, float_array
+from ._validate import check_bound, check_finite, concrete, float_array
 
 _vec3 = lambda x: float_array(x, (3,))
 
@@ -137,20 +137,9 @@ class SpotLight(AbstractLight):
 
     def __check_init__(self):
         _check_attenuation("SpotLight", self, "position")
-        cutoff = concrete(self.cutoff)
-        if cutoff is not None and not cutoff > 0:
-            raise ValueError(f"SpotLight.cutoff must be > 0 or inf, got {float(cutoff)}")
         _check_nonzero("SpotLight", "direction", self.direction)
-        for name, lo, hi, low_open in (
-            ("angle", 0.0, 180.0, True),
-            ("blend", 0.0, 1.0, False),
-            ("exponent", 0.0, math.inf, False),
-        ):
-            check_finite("SpotLight", name, getattr(self, name))
-            a = concrete(getattr(self, name))
-            if a is not None and not ((a > lo if low_open else a >= lo) and a <= hi):
-                bounds = f"{'(' if low_open else '['}{lo:g}, {hi:g}]"
-                raise ValueError(f"SpotLight.{name} must be in {bounds}, got {float(a)}")
+        for name in ("angle", "blend", "exponent", "cutoff"):
+            check_bound("SpotLight", name, getattr(self, name))
 
     def rows(self) -> dict:
         rows = _points(self, self.position[None])
@@ -294,7 +283,4 @@ class SphereLight(AbstractLight):
 
 
 def _check_radius(owner: str, radius) -> None:
-    check_finite(owner, "radius", radius)
-    a = concrete(radius)
-    if a is not None and not a >= 0:
-        raise ValueError(f"{owner}.radius must be >= 0, got {float(a)}")
+    check_bound(owner, "radius", radius)

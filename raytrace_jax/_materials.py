@@ -7,7 +7,7 @@ import equinox as eqx
 from ._custom_types import RGB, Scalar
 from ._dispersion import Cauchy
 from ._textures import Texture
-from ._validate import check_finite, check_non_negative, check_positive, float_array
+from ._validate import check_bound, check_finite, float_array
 
 _rgb = lambda x: x if isinstance(x, Texture) else float_array(x, (3,))
 _scalar = lambda x: x if isinstance(x, Texture) else float_array(x)
@@ -51,8 +51,8 @@ class Material(eqx.Module):
         if not isinstance(self.shininess, Texture):
             check_finite("Material", "shininess", self.shininess)
         if not isinstance(self.index, (Texture, Cauchy)):
-            check_positive("Material", "index", self.index)
-        check_non_negative("Material", "absorption", self.absorption)
+            check_bound("Material", "index", self.index)
+        check_bound("Material", "absorption", self.absorption)
         if not isinstance(self.fresnel, bool):
             raise ValueError(f"Material.fresnel must be True or False, got {self.fresnel!r}")
 

@@ -93,22 +93,6 @@ def check_finite(owner: str, field: str, x) -> None:
         raise ValueError(f"{owner}.{field} must be finite, got {a.tolist()}")
 
 
-def check_positive(owner: str, field: str, x) -> None:
-    """Raise ValueError when a concrete `x` is not finite or not > 0."""
-    check_finite(owner, field, x)
-    a = concrete(x)
-    if a is not None and not np.all(a > 0):
-        raise ValueError(f"{owner}.{field} must be > 0, got {a.tolist()}")
-
-
-def check_non_negative(owner: str, field: str, x) -> None:
-    """Raise ValueError when a concrete `x` is not finite or not >= 0."""
-    check_finite(owner, field, x)
-    a = concrete(x)
-    if a is not None and not np.all(a >= 0):
-        raise ValueError(f"{owner}.{field} must be >= 0, got {a.tolist()}")
-
-
 class Bound(NamedTuple):
     """The values a float field admits beyond being finite: lo < x (lo <= x where `closed_lo`),
     x < hi (x <= hi where `closed_hi`)."""
@@ -158,6 +142,8 @@ BOUNDS = {
     ("DiscLight", "radius"): NON_NEGATIVE,
     ("SphereLight", "radius"): NON_NEGATIVE,
     ("Cone", "height"): POSITIVE,
+    ("Sphere", "radius"): POSITIVE,  # constructor arguments, kept in the transform
+    ("Box", "size"): POSITIVE,
     ("Cone", "bottom_radius"): NON_NEGATIVE,
     ("Cone", "top_radius"): NON_NEGATIVE,
 }
@@ -165,6 +151,15 @@ BOUNDS = {
 
 def bound_of(owner: str, field: str) -> Bound:
     return BOUNDS.get((owner, field), BOUNDS.get(field, FINITE))
+
+
+def check_bound(owner: str, field: str, x) -> None:
+    """Raise ValueError when a concrete `x` breaks the bound of `owner.field` (`BOUNDS`): the
+    constructors' check, the same as `checked_scene`'s of values set around them."""
+    a = concrete(x)
+    bound = bound_of(owner, field)
+    if a is not None and np.any(bound.breaks(a, np)):
+        raise ValueError(f"{owner}.{field} must be {bound.describe()}, got {a.tolist()}")
 
 
 class _Spec(NamedTuple):

@@ -158,7 +158,7 @@ def test_program_has_fresnel_and_absorption_only_where_used():
 
 
 def test_fresnel_and_absorption_refuse_bad_values():
-    with pytest.raises(ValueError, match="Material.absorption must be >= 0"):
+    with pytest.raises(ValueError, match="Material.absorption must be finite and >= 0"):
         rt.Material(absorption=-0.1)
     with pytest.raises(ValueError, match="Material.fresnel must be True or False"):
         rt.Material(fresnel=1)

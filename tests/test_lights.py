@@ -176,11 +176,11 @@ def test_program_has_spot_and_emitter_code_only_where_used():
     [
         (
             lambda: rt.SpotLight((0, 1, 0), (0, -1, 0), angle=0.0),
-            r"SpotLight.angle must be in \(0, 180\]",
+            r"SpotLight.angle must be finite and in \(0, 180\]",
         ),
         (
             lambda: rt.SpotLight((0, 1, 0), (0, -1, 0), blend=1.5),
-            r"SpotLight.blend must be in \[0, 1\]",
+            r"SpotLight.blend must be finite and in \[0, 1\]",
         ),
         (lambda: rt.SpotLight((0, 1, 0), (0, 0, 0)), "SpotLight.direction must be a non-zero"),
         (
@@ -188,7 +188,10 @@ def test_program_has_spot_and_emitter_code_only_where_used():
             "exponent must be finite",
         ),
         (lambda: rt.RectLight((0, 1, 0), (1, 0, 0), (0, 0, 1), samples=10), "perfect square"),
-        (lambda: rt.DiscLight((0, 1, 0), (0, -1, 0), -1.0), "DiscLight.radius must be >= 0"),
+        (
+            lambda: rt.DiscLight((0, 1, 0), (0, -1, 0), -1.0),
+            "DiscLight.radius must be finite and >= 0",
+        ),
         (lambda: rt.SphereLight((0, 1, 0), 1.0, samples=0), "integer >= 1"),
         (lambda: rt.SphereLight((0, 1, 0), 1.0, constant=0, quadratic=0), "not all 0"),
     ],
@@ -304,7 +307,7 @@ def test_ray_file_light_dialects(block, kind, fields):
         ),
         (
             "area_light { position = (0, 4, 0); color = (1, 1, 1); light_radius = -1; }",
-            "radius must be >= 0",
+            "radius must be finite and >= 0",
         ),
         (
             "spot_light { position = (0, 4, 0); color = (1, 1, 1); cone = 3; }",

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
 from .._math import safe_div
-from .._validate import check_positive, concrete, float_array
+from .._validate import check_bound, concrete, float_array
 from ._shape import INF, AbstractShape, first_valid, init_shape
 from ._transform import scale, translate
 
@@ -29,7 +29,7 @@ class Box(AbstractShape):
                 raise ValueError("Box: give either transform or center/size, not both")
             s = float_array(1.0 if size is None else size, (3,))
             if concrete(s) is not None:
-                check_positive("Box", "size", s)
+                check_bound("Box", "size", s)
             c = float_array((0.0, 0.0, 0.0) if center is None else center, (3,))
             transform = translate(c[0], c[1], c[2]) @ scale(s[0], s[1], s[2])
         init_shape(self, material, transform)

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from .._custom_types import ArrayLike, Matrix4, Scalar
 from .._materials import Material
 from .._math import safe_atan2, safe_div, safe_sqrt
-from .._validate import check_positive, concrete, float_array
+from .._validate import check_bound, concrete, float_array
 from ._shape import INF, AbstractShape, first_valid, init_shape
 
 
@@ -183,11 +183,8 @@ class Cone(AbstractShape):
         self.bottom_radius = float_array(bottom_radius)
         self.top_radius = float_array(top_radius)
         self.capped = bool(capped)
-        check_positive("Cone", "height", self.height)
-        for name in ("bottom_radius", "top_radius"):
-            r = concrete(getattr(self, name))
-            if r is not None and not (r >= 0):
-                raise ValueError(f"Cone.{name} must be >= 0, got {float(r)}")
+        for name in ("height", "bottom_radius", "top_radius"):
+            check_bound("Cone", name, getattr(self, name))
         r0, r1 = concrete(self.bottom_radius), concrete(self.top_radius)
         if r0 is not None and r1 is not None and r0 == 0 and r1 == 0:
             raise ValueError("Cone: bottom_radius and top_radius cannot both be 0")

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
 from .._math import dot, safe_atan2, safe_div, safe_sqrt
-from .._validate import check_positive, concrete, float_array
+from .._validate import check_bound, concrete, float_array
 from ._shape import INF, AbstractShape, first_valid, init_shape
 from ._transform import scale, translate
 
@@ -29,7 +29,7 @@ class Sphere(AbstractShape):
                 raise ValueError("Sphere: give either transform or center/radius, not both")
             r = float_array(1.0 if radius is None else radius)
             if concrete(r) is not None:
-                check_positive("Sphere", "radius", r)
+                check_bound("Sphere", "radius", r)
             c = float_array((0.0, 0.0, 0.0) if center is None else center, (3,))
             transform = translate(c[0], c[1], c[2]) @ scale(r)
         init_shape(self, material, transform)
