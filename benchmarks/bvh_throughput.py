@@ -4,7 +4,7 @@
         [--packets 8 1]
 
 Random rays (origins on a sphere of radius 3, aimed near the centre) against a trimesh icosphere
-(subdivisions 6: 81,920 triangles, as in ../shared/docs/measurements.md); with `--coherent`, a
+(subdivisions 6: 81,920 triangles); with `--coherent`, a
 pinhole camera's rays instead (one eye at distance 3, a square grid of sqrt(rays) x sqrt(rays)
 pixels in scanline order over a 45-degree field, 57% of which the sphere covers). Prints build time,
 Mrays/s (median of 5, float32, this machine) for each packet width (`geometry/_bvh.py`'s `PACKET`: 8,

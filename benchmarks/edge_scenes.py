@@ -1,5 +1,5 @@
-"""The edges issue's measure: d(whole-image L2 loss)/d(parameter) on three scenes, edge-aware
-gradients and plain AD against central finite differences of the pixel integral.
+"""d(whole-image L2 loss)/d(parameter) on three scenes: edge-aware gradients and plain AD
+against central finite differences of the pixel integral.
 
 Scenes: a glass sphere before a checkered wall (`benchmarks/edges.py`'s), the showcase, and the
 corpus's `aashish-sheshadri_sphere_refract.ray` (a glass lens before two cylinders; skipped
@@ -13,7 +13,7 @@ light's direction) in x, the camera's fov. The target is the scene with each par
   are the camera's `sampling="rotated"` (`--fd-sampling`): no two share a column or a row, so an
   edge along the image's axes crosses one every 1/fd-spp px (on the "center" grid, every
   1/sqrt(fd-spp) px: a step that moves an edge by less crosses no sample and misses its boundary
-  term, as the corpus scene's fov did, docs/edges.md);
+  term, as the corpus scene's fov does there, docs/edges.md);
 - edge-aware gradients and plain AD: `jax.jacfwd` of the image (spp `--spp`) over all four
   parameters at once; their loss derivative is sum(2 r dI) / n with r the residual of the
   `--fd-spp` image, which is what the differences differentiate;

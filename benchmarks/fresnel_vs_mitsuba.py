@@ -10,7 +10,7 @@ chooses reflection or refraction with probability F and stops at the first diffu
 next-event estimation (a full `path` integrator would add diffuse interreflection, which a
 Whitted model has not). Shadow rays are blocked by the glass in both (`shadows="opaque"`).
 
-Conventions that make the two equal (docs/materials.md): Mitsuba's diffuse BSDF is rho / pi,
+Conventions that make the two equal (docs/extensions.md): Mitsuba's diffuse BSDF is rho / pi,
 our k_d is rho, so our point light's colour is Mitsuba's intensity / pi, with quadratic
 attenuation 1 / d^2; Mitsuba's rectangles span [-1, 1]^2, ours [-0.5, 0.5]^2.
 

@@ -4,8 +4,7 @@
 
 Showcase renders (float32, median of 3 after compilation), in one run:
 1. `dot` written x, y, z out (ours) against `jnp.sum(a * b, axis=-1)` over the size-3 axis,
-   patched into every module that uses it (../shared/docs/measurements.md: 56x on a bare sphere
-   test in the prototype);
+   patched into every module that uses it;
 2. the program compiled for what the scene needs against one with every branch compiled (as
    under `jit`/`grad`, where every coefficient may become non-zero), for the showcase with every
    k_t set to 0 (no refraction needed) and for the showcase itself. With every branch compiled,

@@ -9,9 +9,9 @@ are small. For each count: first render (compile and run) and the steady median 
 `rt.render` as the library does by default (the primary rays and the point light's shadow rays
 through light buffers from `--buffer-from` objects of a kind, the other rays through the BVH from
 `--bvh-from`: the library's `LIGHT_BUFFER_MIN_OBJECTS` and `BVH_MIN_OBJECTS`), without light
-buffers (the BVH only: the default before them), and with `accelerate=False` (every ray and
-shadow ray tests every sphere); the largest pixel difference from the last, and each time's ratio
-to the 10-sphere scene's of the same run. (In float32 the programs may round a shadow ray's
+buffers (the BVH only), and with `accelerate=False` (every ray and shadow ray tests every
+sphere); the largest pixel difference from the last, and each time's ratio to the 10-sphere
+scene's of the same run. (In float32 the programs may round a shadow ray's
 origin differently, which flips a few grazing shadow rays: see the pixel count.)
 """
 

@@ -1,4 +1,4 @@
-"""Where the speed targets of issue #4 stand, measured in one run on this machine.
+"""The showcase's headline speed figures, measured in one run on this machine.
 
     python benchmarks/targets.py [--size 512] [--depth 5]
 

@@ -4,10 +4,10 @@
 
 Three configurations, each in its own process (XLA_FLAGS is read when the backend starts):
 - `library`: a script that imports raytrace_jax with no XLA_FLAGS set (the import selects
-  XLA:CPU's classic fusion emitters, as the CLI always did);
+  XLA:CPU's classic fusion emitters, as the CLI does);
 - `CLI`: `raytrace-jax render SCENE --time 5` (its printed median);
-- `XLA default emitters`: the library with XLA_FLAGS=--xla_cpu_use_fusion_emitters=true, what a
-  library user got before the import set the flag.
+- `XLA default emitters`: the library with XLA_FLAGS=--xla_cpu_use_fusion_emitters=true, XLA's
+  default, which the import leaves as it is when the flag is set.
 Scenes: examples/scenes/showcase.ray at 512x512 and examples/scenes/mesh_and_quadrics.ray at
 256x256, depth 5. Prints the median of 5 renders after a warm-up and the largest difference of
 each image from the library's.

@@ -7,8 +7,7 @@ summed over the runtime's threads, from a `jax.profiler` trace.
 `bvh`: closest hits of `benchmarks/bvh_throughput.py`'s random rays on its 81,920-triangle
 icosphere. `render`: `rt.render` of a scene file. Prints thread-milliseconds per call, each
 thunk's share and how often it ran per call; names are those of the optimised HLO (print it
-with `jax.jit(f).lower(...).compile().as_text()` to see what a fusion computes). Stop 28 found
-the BVH traversal's recomputed slab tests and stack copies this way (docs/speed.md).
+with `jax.jit(f).lower(...).compile().as_text()` to see what a fusion computes).
 """
 
 import argparse

@@ -1,4 +1,4 @@
-"""The SBT pinhole camera (`sbt-ray-format.md` 3.1) and its primary rays."""
+"""The SBT pinhole camera and its primary rays."""
 
 from typing import Literal
 
@@ -17,6 +17,7 @@ class Camera(eqx.Module):
     """A pinhole camera.
 
     **Arguments:**
+
     - `position`: the eye, (3,).
     - `viewdir` or `look_at`: the view direction, or a point to look at (give one; default -z).
     - `updir`: the up vector, (3,).

@@ -1,6 +1,6 @@
-"""Rendering conventions: where SBT ray tracers and the lecture notes differ
-(`sbt-ray-format.md` 3.2-3.4 and 5), one switch per difference. A `Scene` carries its conventions
-as static structure, so a loaded file renders as its own tracer would."""
+"""Rendering conventions: where SBT ray tracers and the lecture notes differ, one switch per
+difference. A `Scene` carries its conventions as static structure, so a loaded file renders as
+its own tracer would."""
 
 import dataclasses
 from typing import Literal
@@ -9,6 +9,7 @@ from typing import Literal
 @dataclasses.dataclass(frozen=True)
 class Conventions:
     """**Attributes:**
+
     - `diffuse`: `"one_sided"` uses max(0, N.L) (lecture); `"two_sided"` uses |N.L| (UT 2026).
     - `specular`: `"phong"` uses (R.V)^n; `"blinn"` uses (N.H)^n.
     - `transmission`: `"surface"` weights a refracted ray by k_t at the surface (lecture);

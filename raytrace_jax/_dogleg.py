@@ -20,7 +20,7 @@ class StableDoglegDescent(optx.DoglegDescent):
     / a (Press et al., Numerical Recipes, 5.6). Its discriminant is a sum of non-negative terms.
     optimistix solves for t = 1 + s: in float32, where |N| is thousands of times |C| (a
     near-singular J^T J, as plain AD's d/d(index) makes it), its b^2 - 4ac cancels to rounding
-    error, and the step missed the edge by up to 67% (`test_fit.py`'s cases), or was NaN on
+    error, and the step misses the edge by up to 67% (`test_fit.py`'s cases), or is NaN on
     the glass fit."""
 
     def step(self, step_size, state):

@@ -108,6 +108,7 @@ def fit(
     """Fit the parameters `where` selects so that `scene` renders as `targets`.
 
     **Arguments:**
+
     - `targets`: a linear RGB image (height, width, 3), a stack (views, height, width, 3), or an
       image file (`read_image`: EXR as stored, 8-bit sRGB decoded).
     - `where`: a function of the scene returning the fitted leaves (as `eqx.tree_at` takes it),

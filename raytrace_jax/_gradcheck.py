@@ -115,6 +115,7 @@ def check_gradients(
     """Compare AD with central finite differences for every scalar in the leaves `where(scene)`.
 
     **Arguments:**
+
     - `where`: selects the parameters, as for `eqx.tree_at`: one leaf, e.g.
       `lambda s: s.objects[0].material.index`, or a tuple of them.
     - `loss`: image -> scalar (default: the sum of the image).

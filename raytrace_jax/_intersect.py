@@ -177,8 +177,8 @@ def _local(group: Group, params, w2o, o, d):
 def _nearest(t: Array, tmin) -> tuple[Array, Array]:
     """Smallest candidate beyond tmin over the last (small) axis, inf if none, and its position.
 
-    Unrolled over the candidates: on XLA:CPU a reduction over a tiny trailing axis does not fuse
-    (`../shared/docs/measurements.md`), elementwise minima do."""
+    Unrolled over the candidates: on XLA:CPU a reduction over a tiny trailing axis does not fuse,
+    elementwise minima do."""
     best = jnp.full(t.shape[:-1], INF, t.dtype)
     which = jnp.zeros(t.shape[:-1], jnp.int32)
     for j in range(t.shape[-1]):
@@ -654,7 +654,7 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
 def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:
     """k_t^s attenuation (n, 3) of shadow rays as the UT 2026 reference walks them from hit to
     hit: a hit that leaves a closed object multiplies by its k_t^s, s the distance from the hit
-    before it on the ray (of any object), or from the start (`sbt-ray-format.md` 3.3). Where
+    before it on the ray (of any object), or from the start. Where
     objects do not overlap this is the length inside each; where they do, each stretch counts
     once, for the object that the ray leaves at its end (which matches sphere_box exactly).
     Open surfaces are never left (see `transmittance`). Tests every object against every ray;

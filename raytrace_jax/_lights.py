@@ -1,4 +1,4 @@
-"""Light sources (`sbt-ray-format.md` 3.3 and the course's extensions): point, directional and
+"""Light sources (the SBT format's and the course's extensions): point, directional and
 spot lights, and area lights (rectangle, disc, sphere) as fixed stratified sets of point samples.
 
 Every light is an `AbstractLight`: its `rows()` are the rows it adds to the tracer's light

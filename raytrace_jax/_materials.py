@@ -1,4 +1,4 @@
-"""Phong/Whitted materials with the fields of the SBT format (`sbt-ray-format.md` 2.3)."""
+"""Phong/Whitted materials with the fields of the SBT format."""
 
 import dataclasses
 
@@ -19,6 +19,7 @@ class Material(eqx.Module):
     any field but `absorption` accepts a `Texture` (a map over the surface, `_textures.py`).
 
     **Attributes:**
+
     - `emissive` k_e, `ambient` k_a, `diffuse` k_d, `specular` k_s: Phong terms, shape (3,).
     - `reflective` k_r: weight of the mirror ray, shape (3,).
     - `transmissive` k_t: weight of the refracted ray and of light through shadows, shape (3,).

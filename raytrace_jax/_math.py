@@ -1,11 +1,11 @@
 """NaN-safe vector maths: the only place where guarded square roots, divisions and normalisations live.
 
 Vectors are arrays whose last axis has size 3. Every product over that axis is written out
-component-wise: on XLA:CPU a reduction over a size-3 axis does not fuse and was measured 56x slower
-(`../shared/docs/measurements.md`).
+component-wise: on XLA:CPU a reduction over a size-3 axis does not fuse and is much slower
+(`benchmarks/kernels.py` measures it on whole renders).
 
 Guards follow the double-`where` rule: the risky operation only ever sees a harmless input on the lanes
-that are not used, so the unused branch has a finite gradient (equinox `docs/api/debug.md`).
+that are not used, so the unused branch has a finite gradient (equinox's debugging documentation).
 """
 
 import jax

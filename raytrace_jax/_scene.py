@@ -22,6 +22,7 @@ class Scene(eqx.Module):
     """Everything a render needs. Float leaves are differentiable; structure is static.
 
     **Attributes:**
+
     - `camera`: a `Camera`.
     - `objects`: a tuple of primitives (`Sphere`, `Box`, `Square`, `Cylinder`, `Cone`,
       `TriangleMesh`), each with its own `Material`.

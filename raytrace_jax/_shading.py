@@ -1,4 +1,4 @@
-"""Local illumination at hit points: the Phong model of the lecture notes (`sbt-ray-format.md` 3.2),
+"""Local illumination at hit points: the Phong model of the lecture notes,
 
     I = k_e + k_a I_a + sum_lights f(d) S (k_d max(0, N.L) + k_s max(0, R.V)^n) I_light,
 

@@ -2,10 +2,11 @@
 
 `Material(diffuse=Texture.read("wood.png"))` makes k_d vary over the surface; any field can be
 mapped (an RGB field takes the texel's colour, a scalar field its luminance 0.299 R + 0.587 G +
-0.114 B, `sbt-ray-format.md` 2.3). The lookup is bilinear between texel centres, differentiable in
-the texels (a texture can be fitted) and in uv. uv conventions, per primitive, are the `uv`
-functions of `geometry` (the square's is the format's: (x + 0.5, y + 0.5)); v = 0 is the image's
-bottom row, so an image shows upright on a square (as the SBT skeletons read BMPs, bottom-up).
+0.114 B, as the SBT format reads a map). The lookup is bilinear between texel centres,
+differentiable in the texels (a texture can be fitted) and in uv. uv conventions, per primitive,
+are the `uv` functions of `geometry` (the square's is the format's: (x + 0.5, y + 0.5)); v = 0 is
+the image's bottom row, so an image shows upright on a square (as the SBT skeletons read BMPs,
+bottom-up).
 
 The program has texture code only where a scene maps a field (`Features.textured`).
 """

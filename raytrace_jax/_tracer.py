@@ -310,6 +310,7 @@ def render(
     record (`search` and `replay` run the two halves apart).
 
     **Arguments:**
+
     - `depth`: reflection/refraction levels after the primary hit (0: local shading only).
     - `spp`: samples per pixel on a deterministic stratified grid (a perfect square), box filter.
     - `capacity`: ray buffer size per level as a fraction of the primary rays; `inf` traces the

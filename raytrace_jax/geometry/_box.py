@@ -1,4 +1,4 @@
-"""The axis-aligned cube [-0.5, 0.5]^3 (`sbt-ray-format.md` 2.2), placed by its transform."""
+"""The axis-aligned cube [-0.5, 0.5]^3 (the SBT format's), placed by its transform."""
 
 import jax.numpy as jnp
 

@@ -27,7 +27,7 @@ LEAF_SIZE = 4
 BVH_MIN_TRIANGLES = 64  # below this, testing every triangle is cheaper than traversal
 # the same for analytic objects, whose kernels are cheaper still; their primary and shadow rays go
 # through light buffers from 64. For the other rays, at 100 and 300 small spheres (256x256, depth
-# 3) the BVH did not pay (`benchmarks/many_spheres.py --bvh-from 64`, stop 29); at 1,000 every
+# 3) the BVH did not pay (`benchmarks/many_spheres.py --bvh-from 64`); at 1,000 every
 # ray through it is 2.8x faster than every ray testing every sphere
 BVH_MIN_OBJECTS = 1000
 MORTON_BITS = 10  # per axis: 30-bit codes

@@ -1,4 +1,4 @@
-"""Cylinders and truncated cones about the z axis, z in [0, height] (`sbt-ray-format.md` 2.2).
+"""Cylinders and truncated cones about the z axis, z in [0, height] (the SBT format's).
 
 Both share one kernel: the surface x^2 + y^2 = r(z)^2 with r(z) = r0 + (r1 - r0) z / h, plus the
 optional caps z = 0 (radius r0) and z = h (radius r1). The cylinder is r0 = r1 = 1, h = 1.

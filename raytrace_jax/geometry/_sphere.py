@@ -1,4 +1,4 @@
-"""The unit sphere at the origin (`sbt-ray-format.md` 2.2), placed by its transform."""
+"""The unit sphere at the origin (the SBT format's), placed by its transform."""
 
 import jax.numpy as jnp
 

@@ -1,4 +1,4 @@
-"""The square x, y in [-0.5, 0.5] in the plane z = 0 (`sbt-ray-format.md` 2.2); two-sided."""
+"""The square x, y in [-0.5, 0.5] in the plane z = 0 (the SBT format's); two-sided."""
 
 import jax.numpy as jnp
 
@@ -32,7 +32,7 @@ class Square(AbstractShape):
 
     @staticmethod
     def uv(params: tuple, p):
-        """The format's (x + 0.5, y + 0.5) (`sbt-ray-format.md` 2.2)."""
+        """The SBT format's (x + 0.5, y + 0.5)."""
         return jnp.stack([p[0] + 0.5, p[1] + 0.5])
 
     @staticmethod

@@ -1,4 +1,4 @@
-"""Affine 4x4 transforms acting on column vectors (`sbt-ray-format.md` 2.4): compose with `@`,
+"""Affine 4x4 transforms acting on column vectors (as in the SBT format): compose with `@`,
 the outermost transform on the left, e.g. `translate(0, 0, -2) @ scale(15, 15, 1)`."""
 
 import jax.numpy as jnp

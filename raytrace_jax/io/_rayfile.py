@@ -1,4 +1,4 @@
-"""The SBT-raytracer `.ray` scene format (`sbt-ray-format.md`): a recursive-descent parser that
+"""The SBT-raytracer `.ray` scene format: a recursive-descent parser that
 builds a `Scene`, with `file:line:col` on every error.
 
 Everything is checked on the host before anything is traced: an unknown keyword, a bad value or a
@@ -24,9 +24,10 @@ from ._tokens import SceneError, Token, tokenize
 
 @dataclasses.dataclass(frozen=True)
 class Compat:
-    """How a `.ray` file is read (the version switches of `sbt-ray-format.md` section 4).
+    """How a `.ray` file is read (the switches where the format's versions differ).
 
     **Attributes:**
+
     - `kr_defaults_to_ks`: a material's k_r copies k_s when `specular` is parsed (OLD, UW13, UT13).
     - `shininess_scale`: the Phong exponent is `shininess * shininess_scale` (OLD files: 128).
     - `orthogonalize_updir`: build an orthonormal camera frame; False uses the vectors as written.
@@ -47,7 +48,7 @@ class Compat:
 PRESETS = {
     # Lecture semantics, orthonormal camera, pixel centres: the documented default.
     "default": Compat(),
-    # Reproduces the UT CS354 2026 reference binary (`sbt-ray-format.md` section 5).
+    # Reproduces the UT CS354 2026 reference binary.
     "ut2026": Compat(
         orthogonalize_updir=False, sampling="corner", cone_normal="sbt", conventions=UT2026
     ),
@@ -223,6 +224,7 @@ def load_scene(
     """Read an SBT `.ray` file into a `Scene`.
 
     **Arguments:**
+
     - `compat`: a preset name (`"default"`, `"ut2026"`, `"uw13"`) or a `Compat`.
     - `width`, `height`: image size; `height` defaults to `int(width / aspectratio + 0.5)`.
     """
@@ -527,7 +529,7 @@ class _Parser:
 
     def texture(self, key: Token) -> Texture | None:
         """`map("file")`, or a bare quoted file name, as a material field's value: the image,
-        read now (relative to the scene file's folder; `sbt-ray-format.md` 2.3). A mapped
+        read now (relative to the scene file's folder). A mapped
         shininess is scaled by 128. None where the value is not a map."""
         t = self.peek()
         if self.at("map", "word"):

@@ -1,4 +1,4 @@
-"""The SBT `.ray` tokenizer (`sbt-ray-format.md` section 1), with line and column on every token."""
+"""The SBT `.ray` tokenizer, with line and column on every token."""
 
 import dataclasses
 import re

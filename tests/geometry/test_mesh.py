@@ -278,8 +278,9 @@ def test_a_glass_mesh_shadows_as_the_same_analytic_solid_under_ut2026(x64):
     leaving by each triangle's normal: the glass box of triangles casts the k_t^length shadow of
     the analytic box (its floor and its inside lit through it), with the same derivatives."""
     kt = lambda s: s.objects[0].material.transmissive
-    loss = lambda s: jnp.sum(rt.render(s, depth=2) ** 2)
+    loss = lambda s: jnp.sum(rt.render(s, depth=2, capacity=1.0) ** 2)
     mesh, solid = _glass_cube_scene(True), _glass_cube_scene(False)
-    np.testing.assert_allclose(rt.render(mesh, depth=2), rt.render(solid, depth=2), atol=1e-12)
+    render = lambda s: rt.render(s, depth=2, capacity=1.0)
+    np.testing.assert_allclose(render(mesh), render(solid), atol=1e-12)
     grad = lambda s: jax.grad(lambda k: loss(eqx.tree_at(kt, s, k)))(kt(s))
     np.testing.assert_allclose(grad(mesh), grad(solid), rtol=1e-9)
