@@ -1,5 +1,7 @@
 """raytrace_jax: a differentiable, jit-compiled Whitted ray tracer in pure JAX."""
 
+from importlib import metadata as _metadata
+
 from . import _xla_flags  # noqa: F401  (first: selects XLA:CPU's fast emitters; see the module)
 from ._batch import render_batch as render_batch
 from ._camera import Camera as Camera
@@ -21,7 +23,6 @@ from ._lights import RectLight as RectLight
 from ._lights import SphereLight as SphereLight
 from ._lights import SpotLight as SpotLight
 from ._materials import Material as Material
-from ._scene import Features as Features
 from ._scene import Scene as Scene
 from ._showcase import showcase_scene as showcase_scene
 from ._textures import Texture as Texture
@@ -31,6 +32,7 @@ from ._tracer import render as render
 from ._tracer import replay as replay
 from ._tracer import search as search
 from ._tracer import trace_rays as trace_rays
+from .geometry import AbstractShape as AbstractShape
 from .geometry import Box as Box
 from .geometry import Cone as Cone
 from .geometry import Cylinder as Cylinder
@@ -48,4 +50,7 @@ from .io import parse_scene as parse_scene
 from .io import read_image as read_image
 from .io import write_image as write_image
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("raytrace_jax")
+except _metadata.PackageNotFoundError:  # run from a source tree that was never installed
+    __version__ = "0+unknown"

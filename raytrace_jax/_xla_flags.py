@@ -14,11 +14,12 @@ _FLAG = "xla_cpu_use_fusion_emitters"
 
 
 def _backends_started() -> bool:
+    """Whether JAX has started a backend (JAX has no public query that does not start one)."""
     try:
-        from jax._src import xla_bridge
-    except ImportError:  # pragma: no cover - a JAX without the module: assume not started
+        from jax._src.xla_bridge import backends_are_initialized
+    except ImportError:  # pragma: no cover - a JAX without it: assume not started
         return False
-    return bool(getattr(xla_bridge, "_backends", {}))
+    return backends_are_initialized()
 
 
 def use_recommended_cpu_flags() -> None:

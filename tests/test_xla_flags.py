@@ -32,3 +32,11 @@ def test_warns_when_the_backend_started_first():
     result = _python("import jax; jax.devices(); import raytrace_jax")
     assert result.returncode != 0 and "RuntimeWarning" in result.stderr
     assert "Import raytrace_jax first" in result.stderr
+
+
+def test_the_version_is_the_installed_distributions():
+    from importlib import metadata
+
+    import raytrace_jax as rt
+
+    assert rt.__version__ == metadata.version("raytrace_jax")
