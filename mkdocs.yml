@@ -60,6 +60,7 @@ nav:
       - Check gradients: howto/check-gradients.md
       - Beyond the lecture (extensions): extensions.md
   - Explanations:
+      - How it is built: architecture.md
       - Gradients of a ray tracer: gradients.md
       - Edge-aware gradients: edges.md
       - Fitting, solvers and their cost: fitting.md

@@ -17,8 +17,8 @@ from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
 from ._scene import Features, Scene
 from ._tracer import (
-    _one_level,
     check_options,
+    one_level,
     render_image,
     run_with_retry,
     structure_key,
@@ -136,7 +136,7 @@ def render_batch(
 
     def call(options):
         size = len(scenes)
-        return _compiled(batched, shared, stacked, treedef, size, _one_level(options), spp, mesh)
+        return _compiled(batched, shared, stacked, treedef, size, one_level(options), spp, mesh)
 
     options = trace_options(features, depth, capacity, threshold, accelerate)
     key = structure_key(

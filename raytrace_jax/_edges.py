@@ -40,8 +40,7 @@ from ._intersect import closest, hit_on, object_space_hit
 from ._level import Rays, World, primary, relative_index, spawn, surface, world_of
 from ._math import safe_div, safe_normalize, snell_discriminant, transform_point, transform_vector
 from ._replay import replay
-from ._search import Level, search
-from ._search import _level as search_level
+from ._search import Level, search, search_level
 from ._shading import shadow_ray
 
 # What an edge function measures (the columns of `_edge_values`)
@@ -289,7 +288,7 @@ def _crossings(nodes: list[Node], seg_a, seg_b, differences, branches: int, capa
     )
 
 
-def _branches(world: World) -> int:
+def dense_branches(world: World) -> int:
     """Children per ray in the dense tree: one per branch the scene compiles (at least 1)."""
     return max(1, int(world.features.reflection) + int(world.features.refraction))
 
@@ -302,7 +301,7 @@ def _chain(world: World, camera, xy: Array, cr: Crossings, levels: int):
     C = o.shape[0]
     ones = jnp.ones_like(o)
     rays = Rays(o, d, ones, ones, jnp.zeros(C, jnp.int32), jnp.ones(C, bool))
-    B = _branches(world)
+    B = dense_branches(world)
     power = B ** jnp.arange(levels)
     branch = (cr.node[None] % (power * B)[:, None]) // power[:, None]  # (levels, C)
 
@@ -459,13 +458,13 @@ def _root(h, h_lo, h_hi, iterations: int) -> Array:
     return jnp.where(jnp.isfinite(root), jnp.clip(root, lo, hi), 0.5 * (lo + hi))
 
 
-def _colours(world: World, camera, xy: Array, depth: int) -> Array:
+def colours_at(world: World, camera, xy: Array, depth: int) -> Array:
     """The colours (n, 3) of the samples at image points xy (n, 2), no gradient."""
     o, d = camera_rays(camera, xy)
     rays = primary(o, d, jnp.arange(xy.shape[0]), None)
     # a buffer of B^depth rays per primary one holds the dense tree's deepest level: none is
     # dropped, and the levels are one scan body (the dense tree unrolls them)
-    capacity = float(_branches(world) ** depth)
+    capacity = float(dense_branches(world) ** depth)
     record = search(world, rays, depth, capacity, camera.position)  # rays leave the eye
     return replay(world, rays, record, xy.shape[0])
 
@@ -532,7 +531,7 @@ def find_edges(scene, options, edges: EdgeGradients) -> Edges:
     scene = jax.lax.stop_gradient(scene)
     cam = scene.camera
     world = world_of(scene, options.features, options.threshold, options.accelerate)
-    B, C = _branches(world), crossing_slots(cam, edges)
+    B, C = dense_branches(world), crossing_slots(cam, edges)
 
     def signatures(xy):
         o, d = camera_rays(cam, xy)
@@ -576,7 +575,7 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     nodes = signatures(xy)
     n, n_pixels, count = xy.shape[0], cam.width * cam.height, refined_pixels(cam, edges)
     spacing, owner = jnp.full(n, 1.0 / k, xy.dtype), jnp.full(n, -1, jnp.int32)
-    B = _branches(world)
+    B = dense_branches(world)
     masks, meta = _first_differences(nodes, jnp.asarray(seg_a), jnp.asarray(seg_b), B)
     if not count:
         lat = Lattice(xy, nodes, spacing, owner, jnp.zeros(n_pixels, bool))
@@ -652,7 +651,7 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     # the colours either side, SIDE of the segment away: the bracket's ends are as close to the
     # edge as rounding allows, where the renderer's own tests may fall either way
     sides = [along(jnp.maximum(root - SIDE, 0.0)), along(jnp.minimum(root + SIDE, 1.0))]
-    colours = _colours(world, cam, jnp.concatenate(sides), depth)
+    colours = colours_at(world, cam, jnp.concatenate(sides), depth)
     jump = colours[:capacity] - colours[capacity:]  # f+ - f-: a's side is h > 0
     x = along(root)
     tangent = lambda e: jnp.broadcast_to(e, x.shape)

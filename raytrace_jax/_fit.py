@@ -32,6 +32,7 @@ from ._camera import Camera
 from ._colour import srgb_encode
 from ._dogleg import dogleg
 from ._edges import EdgeGradients
+from ._image_files import read_image
 from ._parameters import Parameter, from_free, inside, select, to_free
 from ._scene import Scene
 from ._tracer import remembered_capacity, render
@@ -348,7 +349,6 @@ def _with_differences(image_of: Callable, moves_edges: tuple[bool, ...]) -> Call
 
 
 def _targets(targets) -> np.ndarray:
-    from .io import read_image
 
     if isinstance(targets, str) or hasattr(targets, "__fspath__"):
         targets = read_image(targets)

@@ -21,7 +21,7 @@ from ._materials import RGB_FIELDS
 from ._math import dot, face_forward, fresnel_dielectric, reflect, refract, safe_pow
 from ._scene import Features, Scene
 from ._shading import Lights, Materials
-from ._textures import MappedField, apply_textures, mapped_fields, mesh_corner_uv
+from ._texture_mapping import MappedField, apply_textures, mapped_fields, mesh_corner_uv
 
 
 class Rays(NamedTuple):

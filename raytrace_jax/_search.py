@@ -83,7 +83,7 @@ def _eye_pencil(world: World, eye: Array | None) -> Pencil | None:
         return Pencil(eye, True, 0.0, None, False, _buffers_about(world, eye, 0.0))
 
 
-def _level(
+def search_level(
     world: World, rays: Rays, tmin, eye: Pencil | None = None, towards=None
 ) -> tuple[Level, Rays | None, Array | None]:
     """Search one level: its record (with `next` unset), its children and which are spare. The
@@ -135,7 +135,7 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
         for l in range(depth + 1):
             tmin = world.eps if l else 0.0
             eye = None if pencil is None else pencil._replace(holds=l == 0)
-            record, children, spare = _level(world, rays, tmin, eye, towards)
+            record, children, spare = search_level(world, rays, tmin, eye, towards)
             head.append(record)
             if l < depth:
                 rays = children._replace(active=children.active | spare)
@@ -152,7 +152,7 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
         rays = buffer.step_rays(first, step, ahead)
         tmin = jnp.where(primary, 0.0, world.eps)  # primary rays start at the eye
         eye = None if pencil is None else pencil._replace(holds=primary)
-        record, children, spare = _level(world, rays, tmin, eye, towards)
+        record, children, spare = search_level(world, rays, tmin, eye, towards)
         traced = step < steps - 1  # the deepest level's children are not traced
         dest, filled, spared = buffer.slots(
             children.active & traced, spare & traced, filled, spared, cap

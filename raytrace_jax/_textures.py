@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from jax.scipy.ndimage import map_coordinates
 
 from ._custom_types import Array, Float
-from ._math import transform_point
+from ._image_files import read_image
 from ._validate import check_finite, float_array
 
 LUMINANCE = (0.299, 0.587, 0.114)
@@ -45,8 +45,6 @@ class Texture(eqx.Module):
     def read(cls, path: str | os.PathLike, encoding: str = "raw") -> "Texture":
         """An image file through OpenImageIO. 8-bit values are taken as stored, v / 255
         (`encoding="raw"`, what the SBT skeletons do), or decoded from sRGB (`"srgb"`)."""
-        from .io import read_image
-
         return cls(read_image(path, encoding=encoding))
 
     def lookup(self, uv: Array) -> Array:
@@ -68,18 +66,6 @@ class Texture(eqx.Module):
         return v[:, 0] * LUMINANCE[0] + v[:, 1] * LUMINANCE[1] + v[:, 2] * LUMINANCE[2]
 
 
-class MappedField(eqx.Module):
-    """One mapped material field of one object, as the tracer applies it: the texture, the
-    object's world-to-object transform (None for a mesh) and kernel parameters."""
-
-    texture: Texture
-    world_to_object: Array | None
-    params: tuple
-    object_id: int = eqx.field(static=True)
-    field: str = eqx.field(static=True)
-    uv: object = eqx.field(static=True)  # the kind's `uv(params, p) -> (2,)`; None for a mesh
-
-
 def textured_fields(objects: tuple) -> tuple[tuple[int, str], ...]:
     """(object index, field) of every material field of a scene that is a `Texture`."""
     return tuple(
@@ -88,59 +74,3 @@ def textured_fields(objects: tuple) -> tuple[tuple[int, str], ...]:
         for f in o.material.__dataclass_fields__
         if isinstance(vars(o.material).get(f), Texture)  # not getattr: 20 fields x objects
     )
-
-
-def mapped_fields(objects: tuple) -> tuple[MappedField, ...]:
-    """The `MappedField` of every (object, field) of `textured_fields`."""
-    from .geometry import TriangleMesh
-
-    out = []
-    for i, field in textured_fields(objects):
-        o = objects[i]
-        texture = getattr(o.material, field)
-        if isinstance(o, TriangleMesh):
-            out.append(MappedField(texture, None, (), i, field, None))
-        elif type(o).uv is None:
-            raise ValueError(f"Scene.objects[{i}]: a {type(o).__name__} has no uv to map {field}")
-        else:
-            w2o = jnp.linalg.inv(o.transform)
-            out.append(MappedField(texture, w2o, o.params(), i, field, type(o).uv))
-    return tuple(out)
-
-
-def mesh_corner_uv(objects: tuple) -> Array | None:
-    """The uv (triangles, 3, 2) of every mesh triangle's corners, in the mesh group's order
-    (0 for meshes without uv); None when no mesh is mapped."""
-    from .geometry import TriangleMesh
-
-    if not any(isinstance(objects[i], TriangleMesh) for i, _ in textured_fields(objects)):
-        return None
-    meshes = [o for o in objects if isinstance(o, TriangleMesh)]
-    rows = []
-    for m in meshes:
-        uv = jnp.zeros((m.vertices.shape[0], 2)) if m.uv is None else m.uv
-        rows.append(uv[jnp.asarray(m.faces)])
-    return jnp.concatenate(rows)
-
-
-def apply_textures(fields, materials, hit, p: Array, corner_uv: Array | None, rgb: tuple):
-    """`materials` (per ray) with each mapped field's texture value where a ray hit its object;
-    p (n, 3) the world hit points; `rgb` the names of the RGB fields. The uv of an object is
-    computed once, however many of its fields are mapped."""
-    from .geometry._mesh import blend_corners
-
-    uv_of = {}
-    for f in fields:
-        with jax.named_scope("texture"):
-            if f.object_id not in uv_of:
-                if f.uv is None:  # a mesh: the corners' uv, blended at the hit
-                    uv_of[f.object_id] = blend_corners(hit.bary, corner_uv[hit.triangle])
-                else:
-                    local = transform_point(f.world_to_object, p)
-                    uv_of[f.object_id] = jax.vmap(lambda q, f=f: f.uv(f.params, q))(local)
-            value = f.texture.value(uv_of[f.object_id], f.field in rgb)
-            on = hit.object_id == f.object_id
-            old = getattr(materials, f.field)
-            new = jnp.where(on.reshape(-1, *[1] * (old.ndim - 1)), value, old)
-            materials = materials._replace(**{f.field: new})
-    return materials

@@ -289,7 +289,7 @@ def trace_options(
     return TraceOptions(features, depth, capacity, threshold, accelerate, wavelengths)
 
 
-def _one_level(options: TraceOptions) -> TraceOptions:
+def one_level(options: TraceOptions) -> TraceOptions:
     """At depth 0 the capacity changes nothing: one value, so that no capacity recompiles it."""
     return options if options.depth else options._replace(capacity=1.0)
 
@@ -343,7 +343,7 @@ def render(
     # with the frame's term, the image and the edges see the camera's frame fixed (`_warp.py`)
     inner = eqx.tree_at(lambda s: s.camera, scene, frame_fixed(scene.camera)) if warp else scene
     # one program: the search and the replay of its record (an overflow reruns it)
-    call = lambda options: _render(inner, _one_level(options), spp, mesh)
+    call = lambda options: _render(inner, one_level(options), spp, mesh)
     image = run_with_retry(call, options, key)
     if edges is None or not scene.objects:  # no object: no edge
         return guard(image)
@@ -489,7 +489,7 @@ def search(
     fixed = jax.lax.stop_gradient(scene)  # integers out: concrete even under eager grad
 
     def call(options):
-        record = _search_image(fixed, _one_level(options), spp, mesh)
+        record = _search_image(fixed, one_level(options), spp, mesh)
         return record, record
 
     record = guard(run_with_retry(call, options, key))
@@ -536,7 +536,7 @@ def trace_rays(
     options = trace_options(Features.of(scene), depth, capacity, threshold, accelerate)
     directions = safe_normalize(directions)
     key = structure_key((scene, origins), options._replace(depth=depth), "trace_rays")
-    call = lambda options: _trace_rays(scene, origins, directions, _one_level(options))
+    call = lambda options: _trace_rays(scene, origins, directions, one_level(options))
     return guard(run_with_retry(call, options, key))
 
 

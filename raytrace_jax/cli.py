@@ -25,13 +25,13 @@ from . import __version__
 from ._buffer import check_ray_count
 from ._camera import Camera
 from ._fit import GRADIENTS, SOLVERS, fit
+from ._image_files import check_output_path
 from ._lights import PointLight
 from ._materials import Material
 from ._scene import Scene
 from ._showcase import showcase_scene
 from ._tracer import remembered_capacity, render
 from .io import PRESETS, SceneError, load_mesh, load_scene, read_image, write_image
-from .io._image import check_output_path
 
 MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb"}
 CACHE_ENV = "RAYTRACE_JAX_CACHE"  # the compile cache's folder, or "off"

@@ -19,6 +19,7 @@ from .._scene import Scene
 from .._textures import Texture
 from .._validate import bound_of
 from ..geometry import Box, Cone, Cylinder, Sphere, Square, TriangleMesh, rotate, scale, translate
+from ._meshes import load_mesh, vertex_normals
 from ._tokens import SceneError, Token, tokenize
 
 
@@ -842,8 +843,6 @@ class _Parser:
         return self.build_mesh(p, material)
 
     def build_mesh(self, p: _Primitive, material: Material) -> list:
-        from ._meshes import load_mesh, vertex_normals
-
         if "objfile" in p.attrs:
             name, tok = p.attrs["objfile"]
             path = Path(self.source).parent / name
