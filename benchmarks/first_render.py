@@ -4,7 +4,7 @@ measured in a fresh process, with XLA's compile split into trace, lowering and b
     python benchmarks/first_render.py [--sizes 64 512] [--processes 3] [--depth 5]
 
 The first render searches at capacity 1.0 and remembers the buffer the scene needs; the second
-compiles the program at that capacity (`_tracer.run_with_retry`); later ones reuse it. The error
+compiles the program at that capacity (`_sizing.run_with_retry`); later ones reuse it. The error
 figure beside the times: the largest difference between the later renders' image (the third's,
 of the second's program) and the dense tree's (`capacity=inf`, which drops no ray). Medians
 over the processes.

@@ -29,8 +29,8 @@ from _timing import first_and_median  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 from raytrace_jax import _math, _shading, _tracer  # noqa: E402
+from raytrace_jax._programs import TraceOptions, render_program  # noqa: E402
 from raytrace_jax._scene import Features  # noqa: E402
-from raytrace_jax._tracer import TraceOptions, _render  # noqa: E402
 from raytrace_jax.geometry import _mesh, _sphere  # noqa: E402
 
 USERS = (_math, _shading, _tracer, _mesh, _sphere)
@@ -44,14 +44,14 @@ def steady(fn):
 
 def render(scene, depth, features=None, capacity=1.0):
     options = TraceOptions(features or Features.of(scene), depth, capacity, 0.0)
-    return _render(scene, options, 1, None)[0]
+    return render_program(scene, options, 1, None)[0]
 
 
 def fitting_capacity(scene, depth, features) -> float:
     """The capacity `render`'s retries would settle on (doubling from 1.0)."""
     capacity = 1.0
     options = lambda c: TraceOptions(features, depth, c, 0.0)
-    while int(_render(scene, options(capacity), 1, None)[1].dropped) > 0:
+    while int(render_program(scene, options(capacity), 1, None)[1].dropped) > 0:
         capacity *= 2
     return capacity
 

@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from _timing import first_and_median  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
-from raytrace_jax import _tracer  # noqa: E402
+from raytrace_jax import _programs, _sizing  # noqa: E402
 from raytrace_jax._scene import Features  # noqa: E402
 
 CAPACITIES = (0.25, 0.5, 1.0, 2.0)
@@ -35,10 +35,10 @@ CAPACITIES = (0.25, 0.5, 1.0, 2.0)
 
 def capacities(name: str, scene: rt.Scene):
     """Rows of part 1 for one scene."""
-    _tracer._needed.clear()
+    _sizing.needed_capacity.clear()
     rt.render(scene)  # sizes the buffer, as a user's first call does
     default, _, t_default = first_and_median(lambda: rt.render(scene))
-    chosen = next(iter(_tracer._needed.values()))
+    chosen = next(iter(_sizing.needed_capacity.values()))
     rows = [(f"default (chose {chosen:g})", t_default, 0.0)]
     for c in CAPACITIES:
         image, _, t = first_and_median(lambda c=c: rt.render(scene, capacity=c))
@@ -50,14 +50,14 @@ def capacities(name: str, scene: rt.Scene):
 
 def per_depth(scene: rt.Scene, depth: int, capacity: float) -> tuple[float, float, float]:
     """Steady seconds of the search, the replay, and the replay's gradient at `depth`."""
-    options = _tracer.trace_options(Features.of(scene), depth, capacity, 0.0, True)
-    search = jax.jit(lambda s: _tracer.search_image(s, options, 1))
+    options = _programs.trace_options(Features.of(scene), depth, capacity, 0.0, True)
+    search = jax.jit(lambda s: _programs.search_image(s, options, 1))
     record, _, t_search = first_and_median(lambda: search(scene))
     params, static = eqx.partition(scene, eqx.is_inexact_array)
-    replay = jax.jit(lambda p: _tracer.replay_image(eqx.combine(p, static), record, options, 1))
+    replay = jax.jit(lambda p: _programs.replay_image(eqx.combine(p, static), record, options, 1))
     image, _, t_replay = first_and_median(lambda: replay(params))
     loss = lambda p: jnp.sum(
-        (_tracer.replay_image(eqx.combine(p, static), record, options, 1) - 0.9 * image) ** 2
+        (_programs.replay_image(eqx.combine(p, static), record, options, 1) - 0.9 * image) ** 2
     )
     grad = jax.jit(jax.grad(loss))
     _, _, t_grad = first_and_median(lambda: grad(params))
@@ -65,9 +65,9 @@ def per_depth(scene: rt.Scene, depth: int, capacity: float) -> tuple[float, floa
 
 
 def levels(scene: rt.Scene, out: Path, max_depth: int = 5):
-    _tracer._needed.clear()
+    _sizing.needed_capacity.clear()
     rt.render(scene, depth=max_depth)
-    capacity = next(iter(_tracer._needed.values()))
+    capacity = next(iter(_sizing.needed_capacity.values()))
     totals = np.array([per_depth(scene, d, capacity) for d in range(max_depth + 1)])
     per_level = np.diff(totals, axis=0, prepend=0.0)
     print("| level | search s | replay forward s | replay backward s |")

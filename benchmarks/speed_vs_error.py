@@ -29,8 +29,8 @@ import colour  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
+from raytrace_jax._programs import TraceOptions, render_program  # noqa: E402
 from raytrace_jax._scene import Features  # noqa: E402
-from raytrace_jax._tracer import TraceOptions, _render  # noqa: E402
 
 DEFAULT = dict(depth=5, spp=1, precision="float32", capacity=1.0, bvh=True)
 SWEEP = [
@@ -104,7 +104,7 @@ def run(build, setting):
             Features.of(scene), setting["depth"], setting["capacity"], 0.0, setting["bvh"]
         )
         t0 = time.perf_counter()
-        compiled = _render.lower(scene, options, setting["spp"], None).compile()
+        compiled = render_program.lower(scene, options, setting["spp"], None).compile()
         compile_s = time.perf_counter() - t0
         mem = compiled.memory_analysis()
         mb = (

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from _timing import compiled_mb, first_and_median  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
-from raytrace_jax import _tracer  # noqa: E402
+from raytrace_jax import _sizing  # noqa: E402
 
 
 def megabytes(fn, *args) -> float:
@@ -34,14 +34,14 @@ def megabytes(fn, *args) -> float:
 
 
 def measure(name, scene):
-    _tracer._needed.clear()
+    _sizing.needed_capacity.clear()
     warnings.simplefilter("ignore", rt.DenseTreeWarning)
     render = lambda s: rt.render(s)
     cold_mb = megabytes(render, scene)
     cold = jax.jit(render)
     cold_img, cold_first, cold_s = first_and_median(lambda: cold(scene))
     eager_img, eager_first, eager_s = first_and_median(lambda: rt.render(scene))
-    capacity = next(iter(_tracer._needed.values()))
+    capacity = next(iter(_sizing.needed_capacity.values()))
     render = lambda s: rt.render(s)  # a new function: jit would reuse the trace of the old one
     warm_mb = megabytes(render, scene)
     warm = jax.jit(render)

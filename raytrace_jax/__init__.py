@@ -25,8 +25,8 @@ from ._lights import SpotLight as SpotLight
 from ._materials import Material as Material
 from ._scene import Scene as Scene
 from ._showcase import showcase_scene as showcase_scene
+from ._sizing import DenseTreeWarning as DenseTreeWarning
 from ._textures import Texture as Texture
-from ._tracer import DenseTreeWarning as DenseTreeWarning
 from ._tracer import Paths as Paths
 from ._tracer import render as render
 from ._tracer import replay as replay

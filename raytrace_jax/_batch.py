@@ -15,15 +15,9 @@ import numpy as np
 from ._buffer import check_ray_count
 from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
+from ._programs import check_options, one_level, render_image, trace_options
 from ._scene import Features, Scene
-from ._tracer import (
-    check_options,
-    one_level,
-    render_image,
-    run_with_retry,
-    structure_key,
-    trace_options,
-)
+from ._sizing import run_with_retry, structure_key
 from ._validate import checked_scene
 
 

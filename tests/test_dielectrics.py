@@ -14,8 +14,8 @@ from helpers import jaxpr_scopes, one_ray
 
 import raytrace_jax as rt
 from raytrace_jax._math import fresnel_dielectric
+from raytrace_jax._programs import trace
 from raytrace_jax._scene import Features
-from raytrace_jax._tracer import trace
 
 
 def _fresnel_by_angles(theta_i: float, n_i: float, n_t: float) -> float:

@@ -13,8 +13,8 @@ from test_textures import _ramp
 
 import raytrace_jax as rt
 from raytrace_jax._dispersion import spectrum
+from raytrace_jax._programs import TraceOptions, render_image
 from raytrace_jax._scene import Features
-from raytrace_jax._tracer import TraceOptions, render_image
 
 
 def test_spectral_weights_are_the_colour_matching_functions_normalised():
@@ -69,7 +69,7 @@ def test_each_wavelength_refracts_by_its_own_index(x64):
     expected = seen_k @ w  # (3,) per channel
     options = TraceOptions(Features.of(scene), 3, 1.0, 0.0)
     from raytrace_jax._dispersion import spectral
-    from raytrace_jax._tracer import trace
+    from raytrace_jax._programs import trace
 
     def one(s):
         return trace(s, o, d, jnp.arange(1), None, 1, **options._asdict())

@@ -99,8 +99,8 @@ def test_the_frame_term_runs_only_where_the_frame_can_move(x64, monkeypatch):
     import raytrace_jax._tracer as tracer
 
     calls = []
-    real = tracer._warp_term
-    monkeypatch.setattr(tracer, "_warp_term", lambda *a: calls.append(a) or real(*a))
+    real = tracer.warp_term_program
+    monkeypatch.setattr(tracer, "warp_term_program", lambda *a: calls.append(a) or real(*a))
     cheap = rt.EdgeGradients(spp=4, refine=1)
     x = lambda v: jnp.sum(rt.render(_moving_square(v), gradients=cheap) * RAMP)
     jax.grad(x)(jnp.asarray(0.13))

@@ -12,8 +12,8 @@ from helpers import jaxpr_scopes
 
 import raytrace_jax as rt
 from raytrace_jax._lights import fibonacci_sphere
+from raytrace_jax._programs import trace
 from raytrace_jax._scene import Features
-from raytrace_jax._tracer import trace
 
 KD = 0.8
 

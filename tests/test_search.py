@@ -10,7 +10,7 @@ import trimesh
 from helpers import equations
 
 import raytrace_jax as rt
-from raytrace_jax._tracer import search_image
+from raytrace_jax._programs import search_image
 
 
 def _spheres(width=12):

@@ -7,9 +7,9 @@ import pytest
 from helpers import equations, look_down_z
 
 import raytrace_jax as rt
+from raytrace_jax._programs import render_image, trace_options
 from raytrace_jax._scene import Features
 from raytrace_jax._stacking import FAN_IN, stack
-from raytrace_jax._tracer import render_image, trace_options
 
 
 @pytest.mark.parametrize("count", [1, FAN_IN, FAN_IN + 1, 1000])

@@ -11,8 +11,8 @@ import pytest
 from helpers import jaxpr_scopes
 
 import raytrace_jax as rt
+from raytrace_jax._programs import trace
 from raytrace_jax._scene import Features
-from raytrace_jax._tracer import trace
 
 RAMP = 9  # texels per side of the ramp textures
 

@@ -11,8 +11,8 @@ from helpers import equations, jaxpr_scopes, look_down_z, one_ray, rmse
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import scene_bvh
+from raytrace_jax._programs import trace
 from raytrace_jax._scene import Features
-from raytrace_jax._tracer import trace
 
 
 def test_lambert_pixel_matches_hand_computation(x64):
@@ -311,12 +311,12 @@ def test_program_models_only_what_the_scene_needs():
 def test_buffer_overflow_is_counted_retried_and_raised_under_jit(x64):
     from showcase import showcase_scene
 
-    from raytrace_jax._tracer import TraceOptions, _render
+    from raytrace_jax._programs import TraceOptions, render_program
 
     scene = showcase_scene(24, 24)
     features = Features.of(scene)
     dropped = lambda capacity: int(
-        _render(scene, TraceOptions(features, 4, capacity, 0.0), 1, None)[1].dropped
+        render_program(scene, TraceOptions(features, 4, capacity, 0.0), 1, None)[1].dropped
     )
     assert dropped(1.0) == 0  # the default buffer holds the showcase's rays
     assert dropped(0.1) > 0  # the count is reported, not hidden

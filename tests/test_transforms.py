@@ -11,7 +11,7 @@ from helpers import look_down_z
 from showcase import showcase_scene
 
 import raytrace_jax as rt
-from raytrace_jax import _tracer
+from raytrace_jax import _sizing
 
 SIZE = (20, 16)
 
@@ -35,11 +35,11 @@ def _glass_scene(width=16, height=16):
 @pytest.fixture(autouse=True)
 def fresh_capacity_memory():
     """Each test starts as a new process would: no capacity remembered from other renders."""
-    saved = dict(_tracer._needed)
-    _tracer._needed.clear()
+    saved = dict(_sizing.needed_capacity)
+    _sizing.needed_capacity.clear()
     yield
-    _tracer._needed.clear()
-    _tracer._needed.update(saved)
+    _sizing.needed_capacity.clear()
+    _sizing.needed_capacity.update(saved)
 
 
 def _compiled(scene):
@@ -68,7 +68,7 @@ def test_jit_at_default_options_before_and_after_an_eager_render(x64, make):
 def test_glass_needs_a_retry_and_jit_remembers_it(x64):
     scene = _glass_scene()
     eager = rt.render(scene)
-    (needed,) = _tracer._needed.values()
+    (needed,) = _sizing.needed_capacity.values()
     assert needed > 1.0  # retried: two children per primary hit
     np.testing.assert_allclose(jax.jit(rt.render)(scene), eager, rtol=0, atol=1e-12)
 

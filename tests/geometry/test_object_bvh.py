@@ -9,7 +9,7 @@ from helpers import jaxpr_scopes
 
 import raytrace_jax as rt
 from raytrace_jax import _intersect
-from raytrace_jax._tracer import search_image
+from raytrace_jax._programs import search_image
 from raytrace_jax.geometry._bvh import _morton, box_layout, refit
 
 MANY = 64  # the BVH threshold in these tests (the default, 1,000 objects, compiles for minutes)
