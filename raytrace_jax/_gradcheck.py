@@ -144,21 +144,9 @@ def check_gradients(
             "check_gradients needs float64: wrap it in `with jax.enable_x64(True):` "
             "and build the scene inside"
         )
-    loss = (lambda image: jnp.sum(image)) if loss is None else loss
     edges = render_options.get("gradients", "plain") != "plain"
-    if steps is None:
-        steps = (2e-2, 1e-2, 5e-3) if edges else (1e-3, 1e-4, 1e-5, 1e-6)
-    rtol = (5e-2 if edges else 1e-4) if rtol is None else rtol
-    if len(set(steps)) < len(steps) or any(not h > 0 for h in steps):
-        raise ValueError(f"check_gradients: steps must be distinct and > 0, got {tuple(steps)}")
-    if edges and rays is not None:
-        raise ValueError("check_gradients: gradients='edges' is for images, not `rays`")
-    if not edges and (fd_spp, fd_sampling) != (None, None):
-        raise ValueError(
-            "check_gradients: fd_spp and fd_sampling place the samples of the pixel integral "
-            "that gradients='edges' is checked against; plain AD is checked against the image "
-            "as sampled (render_options' spp and the camera's sampling)"
-        )
+    steps, rtol = _checked_steps(steps, rtol, edges, rays, fd_spp, fd_sampling)
+    # with edges, the finite differences are of the pixel integral: plain renders at fd_spp
     fd_spp = 1024 if fd_spp is None else fd_spp
     integral = {**render_options, "gradients": "plain", "spp": fd_spp} if edges else render_options
     selected = where(scene)
@@ -166,6 +154,7 @@ def check_gradients(
     selected = [selected] if single else list(selected)
     names = _leaf_names(scene, selected)
     leaves = [jnp.asarray(x, jnp.result_type(float)) for x in selected]
+    loss = (lambda image: jnp.sum(image)) if loss is None else loss
 
     def objective(values, options=render_options):
         s = eqx.tree_at(where, scene, values[0] if single else values)
@@ -180,19 +169,43 @@ def check_gradients(
     results = []
     for i, (leaf, grad) in enumerate(zip(leaves, grads)):
         for index in np.ndindex(leaf.shape):
-            x = float(leaf[index])
-            ad = float(grad[index])
 
-            def at(value):
+            def at(value, i=i, leaf=leaf, index=index):
                 values = list(leaves)
                 values[i] = leaf.at[index].set(value)
                 return float(objective(values, integral))
 
-            hs = tuple(rel * max(1.0, abs(x)) for rel in steps)
-            fds = tuple((at(x + h) - at(x - h)) / (2 * h) for h in hs)
-            errors = tuple(_relative(ad, fd) for fd in fds)
             name = names[i] + (str(list(index)) if index else "")
-            # the pixel integral's differences are noisy, not c h^2: no extrapolation there
-            extrapolated = () if edges else richardson(hs, fds)
-            results.append(GradientCheck(name, ad, hs, fds, errors, rtol, extrapolated))
+            x, ad = float(leaf[index]), float(grad[index])
+            results.append(_compared(name, ad, x, at, steps, rtol, extrapolate=not edges))
     return results
+
+
+def _checked_steps(steps, rtol, edges: bool, rays, fd_spp, fd_sampling) -> tuple:
+    """`check_gradients`' steps and rtol, their defaults filled in, after the checks of what
+    goes with what."""
+    if steps is None:
+        steps = (2e-2, 1e-2, 5e-3) if edges else (1e-3, 1e-4, 1e-5, 1e-6)
+    rtol = (5e-2 if edges else 1e-4) if rtol is None else rtol
+    if len(set(steps)) < len(steps) or any(not h > 0 for h in steps):
+        raise ValueError(f"check_gradients: steps must be distinct and > 0, got {tuple(steps)}")
+    if edges and rays is not None:
+        raise ValueError("check_gradients: gradients='edges' is for images, not `rays`")
+    if not edges and (fd_spp, fd_sampling) != (None, None):
+        raise ValueError(
+            "check_gradients: fd_spp and fd_sampling place the samples of the pixel integral "
+            "that gradients='edges' is checked against; plain AD is checked against the image "
+            "as sampled (render_options' spp and the camera's sampling)"
+        )
+    return tuple(steps), rtol
+
+
+def _compared(name: str, ad: float, x: float, at, steps, rtol: float, extrapolate: bool):
+    """The `GradientCheck` of one scalar at `x`: central differences of `at(value) -> loss` at
+    each step (relative to max(1, |x|)) against `ad`; Richardson estimates where `extrapolate`
+    (the pixel integral's differences are noisy, not c h^2: none there)."""
+    hs = tuple(rel * max(1.0, abs(x)) for rel in steps)
+    fds = tuple((at(x + h) - at(x - h)) / (2 * h) for h in hs)
+    errors = tuple(_relative(ad, fd) for fd in fds)
+    extrapolated = richardson(hs, fds) if extrapolate else ()
+    return GradientCheck(name, ad, hs, fds, errors, rtol, extrapolated)
