@@ -146,10 +146,10 @@ def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):
     miss = "PERSISTENT COMPILATION CACHE MISS for 'jit_render_image'"
     command = [sys.executable, "-m", "raytrace_jax.cli", "render", SLAB, "--width", "24"]
 
-    def render(output, cache):
+    def render(output, cache, *options):
         out = tmp_path / output
         done = subprocess.run(
-            [*command, "-o", out, "--cache", cache],
+            [*command, "-o", out, "--cache", cache, *options],
             cwd=tmp_path,
             env=env,
             capture_output=True,
@@ -167,7 +167,7 @@ def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):
     assert "cache hit for 'jit_render_image'" in log
     assert miss not in log
     np.testing.assert_array_equal(first, second)
-    _, log = render("third.png", "off")
+    _, log = render("third.png", "off", "--depth", "0")  # a small program to compile
     assert "cache hit" not in log and set(os.listdir(cache)) == entries
     assert not (tmp_path / "off").exists()
 

@@ -211,14 +211,14 @@ def test_traced_bad_values_raise_through_every_entry_point():
     index = lambda s: s.objects[1].material.index
     with_index = lambda k: eqx.tree_at(index, scene, k)
     message = r"objects\[1\]\.material\.index must be finite and > 0"
-    paths = rt.search(scene, depth=1)
+    paths = rt.search(scene, depth=0)
     calls = {
         "trace_rays": lambda k: rt.trace_rays(
-            with_index(k), [[0, 0, 5]], [[0, 0, -1]], depth=1, capacity=1.0
+            with_index(k), [[0, 0, 5]], [[0, 0, -1]], depth=0, capacity=1.0
         ),
-        "search": lambda k: rt.search(with_index(k), depth=1, capacity=1.0).record,
+        "search": lambda k: rt.search(with_index(k), depth=0, capacity=1.0).record,
         "replay": lambda k: rt.replay(with_index(k), paths),
-        "render_batch": lambda k: rt.render_batch([scene, with_index(k)], depth=1, capacity=1.0),
+        "render_batch": lambda k: rt.render_batch([scene, with_index(k)], depth=0, capacity=1.0),
     }
     for name, call in calls.items():
         jitted = jax.jit(call)

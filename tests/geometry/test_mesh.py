@@ -273,14 +273,22 @@ def _glass_cube_scene(as_mesh: bool) -> rt.Scene:
     return rt.Scene(cam, (cube, floor), lights, ambient=0.2, conventions=rt.UT2026)
 
 
+def _cube_render(scene):
+    return rt.render(scene, depth=2, capacity=1.0)
+
+
 def test_a_glass_mesh_shadows_as_the_same_analytic_solid_under_ut2026(x64):
     """Shadow rays are walked through a mesh's triangles crossing by crossing, entering or
     leaving by each triangle's normal: the glass box of triangles casts the k_t^length shadow of
-    the analytic box (its floor and its inside lit through it), with the same derivatives."""
-    kt = lambda s: s.objects[0].material.transmissive
-    loss = lambda s: jnp.sum(rt.render(s, depth=2, capacity=1.0) ** 2)
+    the analytic box (its floor and its inside lit through it)."""
     mesh, solid = _glass_cube_scene(True), _glass_cube_scene(False)
-    render = lambda s: rt.render(s, depth=2, capacity=1.0)
-    np.testing.assert_allclose(render(mesh), render(solid), atol=1e-12)
+    np.testing.assert_allclose(_cube_render(mesh), _cube_render(solid), atol=1e-12)
+
+
+@pytest.mark.slow  # two gradient programs: 25 s of compiling on 2 cores
+def test_a_glass_mesh_has_the_same_analytic_solids_derivatives_under_ut2026(x64):
+    kt = lambda s: s.objects[0].material.transmissive
+    loss = lambda s: jnp.sum(_cube_render(s) ** 2)
     grad = lambda s: jax.grad(lambda k: loss(eqx.tree_at(kt, s, k)))(kt(s))
+    mesh, solid = _glass_cube_scene(True), _glass_cube_scene(False)
     np.testing.assert_allclose(grad(mesh), grad(solid), rtol=1e-9)
