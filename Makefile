@@ -15,9 +15,9 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/raytrace-jax demo -o showcase.png
 
-# one worker per core (at most 4: each holds its own compiled programs); tests go to whichever
-# worker is free (the compilation cache in .cache/jax shares their programs across workers)
-XDIST := -n auto --maxprocesses 4 --dist worksteal
+# one worker per core (at most 4: each holds its own compiled programs), a test file per worker
+# (its tests share compiled programs: --dist worksteal took 485 s against 482 s on 2 cores)
+XDIST := -n auto --maxprocesses 4 --dist loadfile
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST)

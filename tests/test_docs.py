@@ -1,5 +1,6 @@
 """The documentation site: it builds with `mkdocs build --strict` (every link, anchor and API
-reference resolves), and the tutorial runs as written, its results what it says."""
+reference resolves), and the tutorial runs as written, its results what it says (`make
+test-slow`: it compiles every kind of program the library has)."""
 
 import re
 import shutil
@@ -48,6 +49,7 @@ def _run_tutorial(sections: int, tmp_path, monkeypatch) -> dict:
     return ns
 
 
+@pytest.mark.slow  # 35-40 s of compiling on 2 cores (render, jit, batch, grad, fit programs)
 def test_tutorial_runs_as_written(tmp_path, monkeypatch):
     ns = _run_tutorial(4, tmp_path, monkeypatch)
     image = np.asarray(ns["image"])
