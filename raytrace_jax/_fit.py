@@ -417,17 +417,18 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
             t0, at = time.perf_counter(), u  # a step's loss is that of the values it starts from
             try:
                 u, state, loss, done, result = _advance(solver, problem, buffer, u, state)
-            except Exception as e:
-                if "must be finite" in str(e):  # the render refused the step's values
-                    stop = "non-finite"
-                    break
-                # the values moved past the remembered ray buffer: grow it
-                if "ray buffer overflow" not in str(e) or grown == 3:
-                    raise
+            except eqx.EquinoxRuntimeError:
+                # a check inside the step failed: the values moved past the remembered ray
+                # buffer (a concrete render at them grows it), else it is the user's to see
                 problem.each(problem.values(u))
-                buffer = remembered_capacity(problem.start, **problem.options)
+                before, buffer = buffer, remembered_capacity(problem.start, **problem.options)
+                if buffer == before or grown == 3:
+                    raise
                 grown += 1
                 continue
+            if not bool(_all_finite(problem.values(u))):  # the solver stepped there anyway
+                u, stop = at, "non-finite"
+                break
             steps += 1
             if not losses or float(loss) != losses[-1]:  # a rejected step repeats the loss
                 losses.append(float(loss))
@@ -450,10 +451,21 @@ def _objective(solver) -> Callable:
     minimiser = isinstance(solver, optx.AbstractMinimiser)
 
     def fn(u, problem: _Problem):
-        r = problem.residual(problem.images(problem.values(u)))
+        # a trial point with a non-finite value is rendered at the start values (the render
+        # refuses non-finite values) and given an infinite residual: the solver rejects it, or,
+        # if it steps there anyway, `_solve` stops at the last accepted point
+        values = problem.values(u)
+        finite = _all_finite(values)
+        starts = tuple(p.get(problem.start) for p in problem.params)
+        safe = tuple(jnp.where(finite, v, jnp.asarray(s, v.dtype)) for v, s in zip(values, starts))
+        r = jnp.where(finite, problem.residual(problem.images(safe)), jnp.inf)
         return (0.5 * jnp.sum(r**2) if minimiser else r), problem.loss(r)
 
     return fn
+
+
+def _all_finite(values: tuple) -> jax.Array:
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in values]))
 
 
 def _solver_options(solver) -> dict:

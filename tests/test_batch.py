@@ -52,13 +52,14 @@ def test_batch_equals_one_render_per_scene(x64):
 def test_vmap_of_render_equals_render_batch(x64):
     scenes, base = _variants([0.3, 0.9])
 
-    def one(f):
-        return rt.render(eqx.tree_at(mirror_kr, base, mirror_kr(base) * f), depth=DEPTH)
+    def one(f):  # the buffer is not under test here: an explicit capacity, no sizing render
+        scene = eqx.tree_at(mirror_kr, base, mirror_kr(base) * f)
+        return rt.render(scene, depth=DEPTH, capacity=1.0)
 
-    rt.render(base, depth=DEPTH)  # sizes the ray buffer (under vmap first: the dense tree)
     mapped = jax.vmap(one)(jnp.array([0.3, 0.9]))
     kr_only = [eqx.tree_at(mirror_kr, base, mirror_kr(base) * f) for f in (0.3, 0.9)]
-    np.testing.assert_allclose(mapped, rt.render_batch(kr_only, depth=DEPTH), atol=1e-12)
+    batch = rt.render_batch(kr_only, depth=DEPTH, capacity=1.0)
+    np.testing.assert_allclose(mapped, batch, atol=1e-12)
 
 
 def test_sharded_batch_equals_unsharded(x64):

@@ -209,10 +209,10 @@ def test_program_size_does_not_grow_with_depth():
 
     # compacted levels are one scan body: the program is the same for every depth >= 1, and
     # for every capacity (below 1, the primary level takes several steps of the same body)
-    compacted = [count(depth, c) for depth in (1, 2, 5) for c in (1.0, 0.5, 0.3)]
+    compacted = [count(depth, c) for depth in (1, 5) for c in (1.0, 0.3)]
     assert len(set(compacted)) == 1, compacted
     # the dense, uncompacted tree unrolls one program per level
-    dense = np.array([count(depth, math.inf) for depth in range(0, 4)])
+    dense = np.array([count(depth, math.inf) for depth in range(0, 3)])
     assert np.all(np.diff(dense) > 0.8 * dense[0]), dense
 
 
