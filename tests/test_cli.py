@@ -144,12 +144,13 @@ def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):
     logs = {"JAX_LOG_COMPILES": "1", "JAX_EXPLAIN_CACHE_MISSES": "1"}
     env = {**os.environ, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", **logs}
     miss = "PERSISTENT COMPILATION CACHE MISS for 'jit_render_image'"
-    command = [sys.executable, "-m", "raytrace_jax.cli", "render", SLAB, "--width", "24"]
+    size = ["--width", "24", "--depth", "1"]
+    command = [sys.executable, "-m", "raytrace_jax.cli", "render", SLAB, *size]
 
-    def render(output, cache, *options):
+    def render(output, cache):
         out = tmp_path / output
         done = subprocess.run(
-            [*command, "-o", out, "--cache", cache, *options],
+            [*command, "-o", out, "--cache", cache],
             cwd=tmp_path,
             env=env,
             capture_output=True,
@@ -167,7 +168,7 @@ def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):
     assert "cache hit for 'jit_render_image'" in log
     assert miss not in log
     np.testing.assert_array_equal(first, second)
-    _, log = render("third.png", "off", "--depth", "0")  # a small program to compile
+    _, log = render("third.png", "off")
     assert "cache hit" not in log and set(os.listdir(cache)) == entries
     assert not (tmp_path / "off").exists()
 

@@ -66,7 +66,9 @@ def _fov_ramp_loss(fov, x=0.13):
     return 3 * GLOW * jnp.sum(cols * c / N) * jnp.sum(rows)
 
 
-@pytest.mark.parametrize("warp", [EDGES, EDGES._replace(warp=0)])
+@pytest.mark.parametrize(
+    "warp", [EDGES, pytest.param(EDGES._replace(warp=0), marks=pytest.mark.slow)]
+)
 def test_the_field_of_view_has_the_analytic_derivative(x64, warp):
     """The fov scales the square's image: by the frame's term (the divergence theorem on the
     pixels' values, `_warp.py`) or, with warp=0, by plain AD and the edges, the derivative is
@@ -80,6 +82,7 @@ def test_the_field_of_view_has_the_analytic_derivative(x64, warp):
     assert abs(float(jax.grad(loss(warp))(fov)) / truth - 1) < 0.01
 
 
+@pytest.mark.slow  # 13 s on 2 cores; the field of view's analytic derivative stays in the default
 def test_the_frame_term_cancels_on_a_uniform_image(x64):
     """An emissive wall fills the view: no pixel changes with the fov or a turn, and the frame's
     side and area terms cancel in every pixel (the midpoint sums of a linear W are exact)."""
@@ -110,6 +113,7 @@ def test_the_frame_term_runs_only_where_the_frame_can_move(x64, monkeypatch):
     assert len(calls) == 1
 
 
+@pytest.mark.slow  # 12-15 s on 2 cores; the field of view's analytic derivative stays
 def test_a_turned_camera_sees_the_scene_turned_back(x64):
     """Turning the camera by phi about the vertical through its eye (the frame's term) equals
     turning the square by -phi about the same axis (the edge term of the square's motion): two

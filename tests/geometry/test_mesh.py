@@ -139,6 +139,7 @@ def test_bvh_hits_in_chunks_and_narrow_steps(
     np.testing.assert_array_equal(fast.normal, slow.normal)
 
 
+@pytest.mark.slow  # 11-14 s on 2 cores; the BVH's hits against brute force stay in the default
 def test_accelerated_render_equals_brute_force():
     ball = trimesh.creation.icosphere(subdivisions=2)
     mesh = rt.TriangleMesh(
