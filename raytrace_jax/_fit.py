@@ -416,22 +416,23 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
         while steps < max_steps:
             t0, at = time.perf_counter(), u  # a step's loss is that of the values it starts from
             try:
-                u, state, loss, done, result = _advance(solver, problem, buffer, u, state)
+                u, state, loss, done, result, finite = _advance(solver, problem, buffer, u, state)
             except eqx.EquinoxRuntimeError:
-                # a check inside the step failed: the values moved past the remembered ray
-                # buffer (a concrete render at them grows it), else it is the user's to see
-                problem.each(problem.values(u))
+                # a check inside the step failed: its trial point (or the current one) needs
+                # more rays than the remembered buffer (a concrete render there grows it), else
+                # the error is the user's to see
+                _size_buffer_at(problem, (u, getattr(state, "y_eval", u)))
                 before, buffer = buffer, remembered_capacity(problem.start, **problem.options)
                 if buffer == before or grown == 3:
                     raise
                 grown += 1
                 continue
-            if not bool(_all_finite(problem.values(u))):  # the solver stepped there anyway
+            if not losses or float(loss) != losses[-1]:  # a rejected step repeats the loss
+                losses.append(float(loss))  # the loss at `at`, where the step started
+            if not bool(finite):  # the solver stepped to a non-finite value anyway
                 u, stop = at, "non-finite"
                 break
             steps += 1
-            if not losses or float(loss) != losses[-1]:  # a rejected step repeats the loss
-                losses.append(float(loss))
             if progress:  # the values by name cost host round trips: only when reported
                 seconds = time.perf_counter() - t0
                 _report(progress, FitStep(steps, float(loss), problem.named(at), seconds))
@@ -494,7 +495,16 @@ def _advance(solver, problem: _Problem, buffer, u, state):
     fn, options, tags = _objective(solver), _solver_options(solver), frozenset()
     u, state, loss = solver.step(fn, u, problem, options, state, tags)
     done, result = solver.terminate(fn, u, problem, options, state, tags)
-    return u, state, loss, done, result
+    return u, state, loss, done, result, _all_finite(problem.values(u))
+
+
+def _size_buffer_at(problem: _Problem, points: tuple) -> None:
+    """Concrete renders at each of the free `points` whose values are finite: an overflow of
+    the remembered ray buffer there is retried larger and remembered (`render`)."""
+    for u in points:
+        values = problem.values(u)
+        if bool(_all_finite(values)):
+            problem.each(values)
 
 
 def _report(progress, step: FitStep) -> None:

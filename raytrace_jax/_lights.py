@@ -41,9 +41,11 @@ def _check_attenuation(owner: str, light, *points: str) -> None:
     """The colour, the attenuation coefficients and the point fields `points` of a light."""
     for name in (*points, "color", "constant", "linear", "quadratic"):
         check_finite(owner, name, getattr(light, name))
+    for name in ("constant", "linear", "quadratic"):
+        check_bound(owner, name, getattr(light, name))  # >= 0, as values set around them
     coeffs = [concrete(getattr(light, n)) for n in ("constant", "linear", "quadratic")]
     if all(c is not None for c in coeffs):
-        if any(c < 0 for c in coeffs) or not any(c > 0 for c in coeffs):
+        if not any(c > 0 for c in coeffs):
             raise ValueError(
                 f"{owner} attenuation coefficients must be >= 0 and not all 0, got "
                 f"constant={float(coeffs[0])}, linear={float(coeffs[1])}, "
