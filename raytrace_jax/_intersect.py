@@ -635,8 +635,9 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
             t, normal, bary = _hit_on_triangle(g, item, start, d, tmin)
             found = jnp.isfinite(nearest) & jnp.isfinite(t)  # t: the same, differentiable
             at = walked + jnp.where(found, t, 0.0)
-            kt = transmissive[g.object_id[item]]
-            if corner_transmissive is not None:
+            if corner_transmissive is None:
+                kt = transmissive[g.object_id[item]]
+            else:
                 kt = blend_corners(bary, corner_transmissive[item])
             leaves = found & (dot(d, normal) > 0)
             factor = factor * jnp.where((found & jnp.all(kt == 0, axis=1))[:, None], 0.0, 1.0)
@@ -690,10 +691,12 @@ def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:
         kts.append(kt_g)
         if own is not None:
             factor = factor * jnp.prod(own, axis=1)
-    columns = []  # the k_t (n, c, 3) of each column of exits
+    columns = []  # the k_t (n or 1, c, 3) of each column of exits
     if kts:
-        solid = jnp.concatenate(kts)
-        columns.append(jnp.broadcast_to(solid[None], (o.shape[0], *solid.shape)))
+        solid = jnp.concatenate(kts)[None]  # the same for every ray
+        if crossed is not None:  # beside the meshes' per-ray columns
+            solid = jnp.broadcast_to(solid, (o.shape[0], *solid.shape[1:]))
+        columns.append(solid)
     if crossed is not None:
         hits, exits, columns = [*hits, crossed[0]], [*exits, crossed[1]], [*columns, crossed[2]]
         factor = factor * crossed[3]
