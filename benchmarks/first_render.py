@@ -3,11 +3,10 @@ measured in a fresh process, with XLA's compile split into trace, lowering and b
 
     python benchmarks/first_render.py [--sizes 64 512] [--processes 3] [--depth 5]
 
-The first render searches at capacity 1.0 and remembers the buffer the scene needs; the second
-compiles the program at that capacity (`_sizing.run_with_retry`); later ones reuse it. The error
-figure beside the times: the largest difference between the later renders' image (the third's,
-of the second's program) and the dense tree's (`capacity=inf`, which drops no ray). Medians
-over the processes.
+The first render compiles the program at the default buffer (`_sizing.run_with_retry`; one
+that overflows is grown inside the first call); later ones reuse it. The error figure beside
+the times: the largest difference between the third render's image and the dense tree's
+(`capacity=inf`, which drops no ray). Medians over the processes.
 """
 
 import argparse

@@ -8,7 +8,7 @@
    retried (doubled) on every call, so its time includes the retries.
 2. Time per level, from the difference of consecutive depths (showcase): the search, the replay's
    forward pass, and its backward pass (gradient of a squared-error loss with respect to every
-   float leaf, minus the forward), each jitted alone at the capacity the default render chose.
+   float leaf, minus the forward), each jitted alone at the capacity the default render used.
    Writes search_replay.png.
 """
 
@@ -29,6 +29,7 @@ from _timing import first_and_median  # noqa: E402
 import raytrace_jax as rt  # noqa: E402
 from raytrace_jax import _programs, _sizing  # noqa: E402
 from raytrace_jax._scene import Features  # noqa: E402
+from raytrace_jax._tracer import remembered_capacity  # noqa: E402
 
 CAPACITIES = (0.25, 0.5, 1.0, 2.0)
 
@@ -36,9 +37,8 @@ CAPACITIES = (0.25, 0.5, 1.0, 2.0)
 def capacities(name: str, scene: rt.Scene):
     """Rows of part 1 for one scene."""
     _sizing.needed_capacity.clear()
-    rt.render(scene)  # sizes the buffer, as a user's first call does
     default, _, t_default = first_and_median(lambda: rt.render(scene))
-    chosen = next(iter(_sizing.needed_capacity.values()))
+    chosen = remembered_capacity(scene)
     rows = [(f"default (chose {chosen:g})", t_default, 0.0)]
     for c in CAPACITIES:
         image, _, t = first_and_median(lambda c=c: rt.render(scene, capacity=c))
@@ -67,7 +67,7 @@ def per_depth(scene: rt.Scene, depth: int, capacity: float) -> tuple[float, floa
 def levels(scene: rt.Scene, out: Path, max_depth: int = 5):
     _sizing.needed_capacity.clear()
     rt.render(scene, depth=max_depth)
-    capacity = next(iter(_sizing.needed_capacity.values()))
+    capacity = remembered_capacity(scene, depth=max_depth)
     totals = np.array([per_depth(scene, d, capacity) for d in range(max_depth + 1)])
     per_level = np.diff(totals, axis=0, prepend=0.0)
     print("| level | search s | replay forward s | replay backward s |")

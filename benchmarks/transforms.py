@@ -3,16 +3,17 @@ structure, against the eager render, with the compiled program's memory and the 
 
     python benchmarks/transforms.py [--size 512]
 
-Per scene (float32, depth 5): eager default (first call and steady median), `jax.jit(render)`
-before any concrete render of the structure (the dense tree, which holds every ray of any scene),
-`jax.jit(render)` after one (the remembered capacity), and `eqx.filter_grad` of a whole-image
-loss over the whole scene. Memory: XLA's compiled buffers (arguments, outputs, temporaries).
-Error: the largest difference from the eager image (0 means the same image).
+Per scene (float32, depth 5), in one process: `jax.jit(render)` of the whole scene before any
+eager render of its structure (first call and steady median), the eager default (first call,
+second call and steady median), `jax.jit(render)` with only the camera traced (the eager
+program's features: materials concrete), and `eqx.filter_grad` of a whole-image loss over
+the whole scene. Memory: XLA's compiled buffers (arguments, outputs, temporaries) of the
+jitted program. Error: the largest difference from the eager image (0 means the same image).
 """
 
 import argparse
 import sys
-import warnings
+import time
 from pathlib import Path
 
 import equinox as eqx
@@ -27,6 +28,7 @@ from _timing import compiled_mb, first_and_median  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
 from raytrace_jax import _sizing  # noqa: E402
+from raytrace_jax._tracer import remembered_capacity  # noqa: E402
 
 
 def megabytes(fn, *args) -> float:
@@ -35,30 +37,35 @@ def megabytes(fn, *args) -> float:
 
 def measure(name, scene):
     _sizing.needed_capacity.clear()
-    warnings.simplefilter("ignore", rt.DenseTreeWarning)
     render = lambda s: rt.render(s)
     cold_mb = megabytes(render, scene)
     cold = jax.jit(render)
     cold_img, cold_first, cold_s = first_and_median(lambda: cold(scene))
-    eager_img, eager_first, eager_s = first_and_median(lambda: rt.render(scene))
-    capacity = next(iter(_sizing.needed_capacity.values()))
-    render = lambda s: rt.render(s)  # a new function: jit would reuse the trace of the old one
-    warm_mb = megabytes(render, scene)
-    warm = jax.jit(render)
-    warm_img, warm_first, warm_s = first_and_median(lambda: warm(scene))
+    t0 = time.perf_counter()
+    eager_img = jax.block_until_ready(rt.render(scene))
+    eager_first = time.perf_counter() - t0
+    _, eager_second, eager_s = first_and_median(lambda: rt.render(scene))
+    place = lambda c: rt.render(eqx.tree_at(lambda s: s.camera, scene, c))
+    camera_mb = megabytes(place, scene.camera)
+    camera = jax.jit(place)
+    camera_img, camera_first, camera_s = first_and_median(lambda: camera(scene.camera))
     grad = eqx.filter_jit(eqx.filter_grad(lambda s: jnp.sum(rt.render(s) ** 2)))
     _, grad_first, grad_s = first_and_median(lambda: grad(scene))
     err = lambda a: float(np.abs(np.asarray(a) - np.asarray(eager_img)).max())
+    capacity = remembered_capacity(scene)
     rows = [
-        ("eager, default", eager_first, eager_s, float("nan"), 0.0),
-        ("jit before a concrete render (dense)", cold_first, cold_s, cold_mb, err(cold_img)),
-        (f"jit after one (capacity {capacity:g})", warm_first, warm_s, warm_mb, err(warm_img)),
-        ("filter_jit(filter_grad) of the whole scene", grad_first, grad_s, float("nan"), 0.0),
-    ]
-    for label, first, steady, mb, e in rows:
+        (f"eager (capacity {capacity:g}): first / second call", eager_first, eager_second,
+         eager_s, float("nan"), 0.0),
+        ("jit, whole scene traced, before any eager render", cold_first, float("nan"), cold_s,
+         cold_mb, err(cold_img)),
+        ("jit, camera traced", camera_first, float("nan"), camera_s, camera_mb, err(camera_img)),
+        ("filter_jit(filter_grad), whole scene", grad_first, float("nan"), grad_s,
+         float("nan"), 0.0),
+    ]  # fmt: skip
+    for label, first, second, steady, mb, e in rows:
         print(
-            f"| {name} | {label} | {first:.2f} | {steady:.3f} | {steady / eager_s:.2f} | "
-            f"{mb:.0f} | {e:.1e} |"
+            f"| {name} | {label} | {first:.2f} | {second:.3f} | {steady:.3f} | "
+            f"{steady / eager_s:.2f} | {mb:.0f} | {e:.1e} |"
         )
 
 
@@ -74,7 +81,7 @@ if __name__ == "__main__":
         ),
     }
     print(f"jax {jax.__version__}, {jax.devices()[0].platform}, {size}x{size} (mesh scene: half)")
-    print("| scene | call | first s | steady s | steady / eager | MB | max diff |")
-    print("|---|---|---|---|---|---|---|")
+    print("| scene | call | first s | second s | steady s | steady / eager | MB | max diff |")
+    print("|---|---|---|---|---|---|---|---|")
     for name, scene in scenes.items():
         measure(name, scene)

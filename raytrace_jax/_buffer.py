@@ -1,17 +1,23 @@
 """The ray buffer between levels, as both the search and the replay walk it.
 
-Every step of the levels' `lax.scan` traces `cap` rays: the primary level takes ceil(n / cap)
-steps, one per slice (`chunks`) of the n primary rays, and each later level one step, on the
-buffer the level before filled. So whatever the capacity, every step is the same program.
+Every level's rays are cut into *chunks* of `size` rays, and the levels' `lax.scan` takes one
+step per chunk: ceil(n / size) for the n primary rays (`primary_chunks`), then `per_level` for
+each later level, on the buffer of `per_level x size` slots the level before filled. A step
+whose chunk holds no ray is skipped (`lax.cond`), so the work follows the rays that exist, not
+the buffer's size, and whatever the capacity, every step is the same program (`Schedule`).
 
 A step writes its children into the next level's buffer at their `slots`, filling it from both
 ends: the children that count from the front, in order, and the spare ones (weight 0) from the
-back, where the counted ones leave room. A counted child of a later step of the primary level
+back, within the last chunk, where the counted ones leave room. A counted child of a later step
 may take the slot of an earlier spare one: spare rays never take a slot from a ray that counts.
 """
 
+import math
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._custom_types import Array, Bool, Int
 from ._level import Rays, pad
@@ -19,6 +25,12 @@ from ._level import Rays, pad
 # Slots and counts are int32: a level's children (two a ray) and the out-of-range slots of the
 # dropped ones (`slots`) stay well below 2^31 for up to this many primary rays.
 MAX_RAYS = 2**31 // 8
+
+# A level's buffer is cut into at most MAX_CHUNKS chunks of at least MIN_CHUNK rays: fine enough
+# that a level a quarter full costs about a quarter of a full one, coarse enough that each step
+# amortises its fixed cost.
+MAX_CHUNKS = 8
+MIN_CHUNK = 2048
 
 
 def check_ray_count(n: int, what: str) -> None:
@@ -29,49 +41,98 @@ def check_ray_count(n: int, what: str) -> None:
         )
 
 
-def chunks(rays: Rays, cap: int) -> Rays:
-    """The primary rays (n,) as ceil(n / cap) slices of `cap` (a leading axis), the last padded
-    with inactive rays."""
-    k = -(-rays.active.shape[0] // cap)
-    return jax.tree.map(lambda x: x.reshape(k, cap, *x.shape[1:]), pad(rays, k * cap))
+class Schedule(NamedTuple):
+    """The steps of the levels' scan for n primary rays, a buffer of `slots` (per_level x size)
+    and `depth` levels after the primary one: per step, its `level`, the `chunk` of that level's
+    rays it traces, whether it `ends` its level and whether its children are `traced` (not at
+    the deepest level); each an int or bool array (steps,)."""
+
+    size: int
+    per_level: int
+    level: np.ndarray
+    chunk: np.ndarray
+    ends: np.ndarray
+    traced: np.ndarray
+
+    @property
+    def slots(self) -> int:
+        return self.per_level * self.size
+
+    @classmethod
+    def of(cls, n: int, cap: int, depth: int) -> "Schedule":
+        """The schedule for a buffer of at least `cap` slots (rounded up to whole chunks)."""
+        per_level = min(MAX_CHUNKS, math.ceil(cap / MIN_CHUNK))
+        return cls.of_chunks(n, math.ceil(cap / per_level), per_level, depth)
+
+    @classmethod
+    def of_chunks(cls, n: int, size: int, per_level: int, depth: int) -> "Schedule":
+        """The schedule for chunks of `size` rays, `per_level` a level after the primary one."""
+        counts = [math.ceil(n / size)] + [per_level] * depth
+        level = np.repeat(np.arange(depth + 1), counts)
+        chunk = np.concatenate([np.arange(c) for c in counts])
+        ends = np.concatenate([np.arange(c) == c - 1 for c in counts])
+        return cls(size, per_level, level, chunk, ends, level < depth)
+
+    def xs(self) -> tuple[Array, ...]:
+        """The per-step arrays, as the scan's `xs`."""
+        return tuple(jnp.asarray(x) for x in (self.level, self.chunk, self.ends, self.traced))
 
 
-def step_rays(primary: Rays, step: Array, buffer: Rays) -> Rays:
-    """The rays (cap,) that `step` traces: its slice of the `primary` chunks while there are,
-    else the `buffer` that the level before filled."""
-    own = jax.tree.map(lambda x: jax.lax.dynamic_index_in_dim(x, step, keepdims=False), primary)
+def primary_chunks(rays: Rays, size: int) -> Rays:
+    """The primary rays (n,) as ceil(n / size) chunks of `size` (a leading axis), the last
+    padded with inactive rays."""
+    k = -(-rays.active.shape[0] // size)
+    return jax.tree.map(lambda x: x.reshape(k, size, *x.shape[1:]), pad(rays, k * size))
+
+
+def step_rays(primary: Rays, level: Array, chunk: Array, buffers: Rays, size: int) -> Rays:
+    """The rays (size,) that a step traces: chunk `chunk` of the `primary` chunks at level 0,
+    else of the level's buffer in `buffers` (two, a leading axis: level l is in l % 2, the
+    level after it fills the other). Their `active` mask is the stored one: at level l > 0,
+    set it with `held`."""
     k = primary.active.shape[0]
-    return jax.tree.map(lambda x, y: jnp.where(step < k, x, y), own, buffer)
+    own = jax.tree.map(lambda x: x[jnp.minimum(chunk, k - 1)], primary)
+    at = lambda x: jax.lax.dynamic_slice_in_dim(x[level % 2], _start(chunk, size), size)
+    kept = jax.tree.map(at, buffers)
+    return jax.tree.map(lambda x, y: jnp.where(level == 0, x, y), own, kept)
 
 
-def slots(counted: Array, spare: Array, filled: Array, spared: Array, cap: int):
+def _start(chunk: Array, size: int) -> Array:
+    return jnp.asarray(chunk * size, jnp.int32)
+
+
+def held(chunk: Array, size: int, cap: int, filled: Array, spared: Array) -> Bool[Array, " size"]:
+    """Which slots of chunk `chunk` of a buffer (cap,) hold a ray, for the counts `filled` and
+    `spared` of its level (`slots`; the other slots keep rays of earlier levels)."""
+    slot = _start(chunk, size) + jnp.arange(size, dtype=jnp.int32)
+    return (slot < filled) | (slot >= cap - spared)
+
+
+def slots(counted: Array, spare: Array, filled: Array, spared: Array, cap: int, room: int):
     """Where in the next buffer (cap,) each child (m,) of a step goes, and the new counts of
     counted children (`filled`: those past cap are dropped) and of spare ones kept (`spared`).
-    The counted from slot `filled` up, the spare from slot cap - 1 - `spared` down while above
-    the counted; cap + its index (distinct, out of range: not kept) for the others."""
+    The counted from slot `filled` up, the spare from slot cap - 1 - `spared` down, within the
+    last `room` slots and above the counted; cap + its index (distinct, out of range: not kept)
+    for the others."""
     m = counted.shape[0]
     to_front = filled + jnp.cumsum(counted, dtype=jnp.int32) - 1
     filled = filled + jnp.sum(counted, dtype=jnp.int32)
     to_back = cap - spared - jnp.cumsum(spare, dtype=jnp.int32)
-    kept = spare & (to_back >= filled)
+    kept = spare & (to_back >= filled) & (to_back >= cap - room)
     gone = cap + jnp.arange(m, dtype=jnp.int32)
     dest = jnp.where(counted & (to_front < cap), to_front, jnp.where(kept, to_back, gone))
     return dest, filled, spared + jnp.sum(kept, dtype=jnp.int32)
 
 
-def put(buffer: Rays, dest: Int[Array, " m"], children: Rays) -> Rays:
-    """The buffer with the `children` (m,) written to their slots `dest` (distinct; out of
-    range: dropped)."""
-    write = lambda b, c: b.at[dest].set(c, mode="drop", unique_indices=True)
-    return jax.tree.map(write, buffer, children)
+def put(buffers: Rays, level: Array, dest: Int[Array, " m"], children: Rays) -> Rays:
+    """The `buffers` with the `children` (m,) of a level-`level` step written to their slots
+    `dest` (distinct; out of range: dropped) of the next level's buffer ((level + 1) % 2)."""
+    side = (level + 1) % 2
+    write = lambda b, c: b.at[side, dest].set(c, mode="drop", unique_indices=True)
+    return jax.tree.map(write, buffers, children)
 
 
-def occupied(cap: int, filled: Array, spared: Array) -> Bool[Array, " cap"]:
-    """The slots of a buffer that hold a ray: the first `filled`, the last `spared`."""
-    slot = jnp.arange(cap, dtype=jnp.int32)
-    return (slot < filled) | (slot >= cap - spared)
-
-
-def empty(like: Rays, size: int) -> Rays:
-    """A batch of `size` inactive rays shaped like `like`'s (zeros everywhere)."""
-    return jax.tree.map(lambda x: jnp.zeros((size, *x.shape[1:]), x.dtype), like)
+def empty(like: Rays, size: int, *lead: int) -> Rays:
+    """A batch of `size` inactive rays shaped like `like`'s (zeros everywhere), with leading
+    axes `lead`."""
+    return jax.tree.map(lambda x: jnp.zeros((*lead, size, *x.shape[1:]), x.dtype), like)

@@ -111,18 +111,26 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
             rays = children
     if record.body is None:
         return image
-    first = buffer.chunks(rays, record.body.active.shape[1])
-    k = first.active.shape[0]  # the primary level's steps
+    plan = record.schedule()
+    first = buffer.primary_chunks(rays, plan.size)
+    # the backward recomputes a level's values from its rays (cheap: no search in it); the
+    # buffers, which only move rays, are no input of it, so it stores a chunk a step
+    traced_level = jax.checkpoint(lambda *args: _level(world, *args))
 
-    @jax.checkpoint  # the backward recomputes a step from its rays (cheap: no search in it)
+    def skipped_level(*args):  # a chunk with no ray: no colour, no child
+        shapes = jax.eval_shape(traced_level, *args)
+        return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+
     def one_step(carry, xs):
-        image, ahead = carry  # `ahead`: the next level's buffer
-        level, step = xs
-        rays = buffer.step_rays(first, step, ahead)
-        colour, children = _level(world, rays, level, jnp.where(step < k, 0.0, world.eps))
+        image, buffers = carry  # `buffers`: this level's and the next one's
+        level_record, (level, chunk, _, _) = xs
+        rays = buffer.step_rays(first, level, chunk, buffers, plan.size)
+        tmin = jnp.where(level == 0, 0.0, world.eps)
+        colour, children = jax.lax.cond(
+            jnp.any(level_record.active), traced_level, skipped_level, rays, level_record, tmin
+        )
         image = image.at[rays.pixel].add(colour)
-        return (image, buffer.put(ahead, level.next, children)), None
+        return (image, buffer.put(buffers, level, level_record.next, children)), None
 
-    ahead = buffer.empty(rays, first.active.shape[1])
-    steps = jnp.arange(record.body.active.shape[0])
-    return jax.lax.scan(one_step, (image, ahead), (record.body, steps))[0][0]
+    init = (image, buffer.empty(rays, plan.slots, 2))
+    return jax.lax.scan(one_step, init, (record.body, plan.xs()))[0][0]

@@ -43,13 +43,22 @@ class Record(eqx.Module):
     tree, replayed one by one; or the `body`, the steps of the buffer (`_buffer.py`) stacked
     along a leading axis (one `lax.scan` in the replay; None if none); `dropped`, the counted
     rays that did not fit a buffer, and `needed`, the most counted rays any level's buffer was
-    asked to hold (needed / size: the capacity that suffices)."""
+    asked to hold (needed / size: the capacity that suffices); the body's steps trace chunks
+    of its second axis' rays, `per_level` of them a level after the primary one."""
 
     head: tuple[Level, ...]
     body: Level | None
     dropped: Int[Array, ""]
     needed: Int[Array, ""]
     size: int = eqx.field(static=True)
+    per_level: int = eqx.field(static=True, default=0)
+
+    def schedule(self) -> buffer.Schedule:
+        """The steps of the `body` (`_buffer.Schedule`)."""
+        steps, size = self.body.active.shape[-2:]
+        primary = -(-self.size // size)
+        depth = (steps - primary) // self.per_level
+        return buffer.Schedule.of_chunks(self.size, size, self.per_level, depth)
 
 
 def _buffers_about(world: World, point: Array, slack) -> dict:
@@ -141,31 +150,45 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
                 rays = children._replace(active=children.active | spare)
         return Record(tuple(head), None, zero, zero, n)
 
-    cap = buffer_size(capacity, n)
-    first = buffer.chunks(rays, cap)
-    k = first.active.shape[0]  # the primary level's steps
-    steps = k + depth
+    plan = buffer.Schedule.of(n, buffer_size(capacity, n), depth)
+    cap, size = plan.slots, plan.size
+    first = buffer.primary_chunks(rays, size)
 
-    def one_step(carry, step):
-        ahead, filled, spared, dropped, needed = carry  # `ahead`: the next level's buffer
-        primary = step < k
-        rays = buffer.step_rays(first, step, ahead)
-        tmin = jnp.where(primary, 0.0, world.eps)  # primary rays start at the eye
-        eye = None if pencil is None else pencil._replace(holds=primary)
+    def traced_step(rays, filled, spared, level, traced):
+        tmin = jnp.where(level == 0, 0.0, world.eps)  # primary rays start at the eye
+        eye = None if pencil is None else pencil._replace(holds=level == 0)
         record, children, spare = search_level(world, rays, tmin, eye, towards)
-        traced = step < steps - 1  # the deepest level's children are not traced
         dest, filled, spared = buffer.slots(
-            children.active & traced, spare & traced, filled, spared, cap
+            children.active & traced, spare & traced, filled, spared, cap, size
         )
-        ahead = buffer.put(ahead, dest, children)
-        ahead = ahead._replace(active=buffer.occupied(cap, filled, spared))
         record = eqx.tree_at(lambda r: r.next, record, dest, is_leaf=lambda x: x is None)
-        ends = step >= k - 1  # a level's last step: the next level starts counting
+        return record, children, filled, spared
+
+    def skipped_step(rays, filled, spared, level, traced):  # a chunk with no ray
+        shapes = jax.eval_shape(traced_step, rays, filled, spared, level, traced)
+        record, children = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes[:2])
+        if record.crossed is not None:
+            record = eqx.tree_at(lambda r: r.crossed, record, record.crossed - 1)
+        gone = cap + jnp.arange(record.next.shape[0], dtype=jnp.int32)  # written nowhere
+        return eqx.tree_at(lambda r: r.next, record, gone), children, filled, spared
+
+    def one_step(carry, xs):
+        # `buffers`: this level's and the next one's; `held`: the counts of this level's
+        buffers, filled, spared, held, dropped, needed = carry
+        level, chunk, ends, traced = xs
+        rays = buffer.step_rays(first, level, chunk, buffers, size)
+        active = jnp.where(level == 0, rays.active, buffer.held(chunk, size, cap, *held))
+        rays = rays._replace(active=active)
+        record, children, filled, spared = jax.lax.cond(
+            jnp.any(active), traced_step, skipped_step, rays, filled, spared, level, traced
+        )
+        buffers = buffer.put(buffers, level, record.next, children)
         dropped = dropped + jnp.where(ends, jnp.maximum(filled - cap, 0), 0)
         needed = jnp.where(ends, jnp.maximum(needed, filled), needed)
+        held = tuple(jnp.where(ends, x, y) for x, y in zip((filled, spared), held))
         filled, spared = (jnp.where(ends, 0, x) for x in (filled, spared))
-        return (ahead, filled, spared, dropped, needed), record
+        return (buffers, filled, spared, held, dropped, needed), record
 
-    init = (buffer.empty(rays, cap), zero, zero, zero, zero)
-    (_, _, _, dropped, needed), body = jax.lax.scan(one_step, init, jnp.arange(steps))
-    return Record((), body, dropped, needed, n)
+    init = (buffer.empty(rays, cap, 2), zero, zero, (zero, zero), zero, zero)
+    (*_, dropped, needed), body = jax.lax.scan(one_step, init, plan.xs())
+    return Record((), body, dropped, needed, n, plan.per_level)

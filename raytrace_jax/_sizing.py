@@ -1,11 +1,9 @@
-"""The ray buffer's size: what the first concrete render of each scene structure needed,
-remembered by `structure_key`, and the rule that runs a compiled program with it, retrying a
-larger buffer on overflow (`run_with_retry`), or, under jit and vmap where nothing can be
-retried, the remembered size or the dense tree. The edge term's crossing buffer is retried
-the same way (`edge_term_with_retry`)."""
+"""The ray buffer's size: a default that suffices for most scenes, the rule that runs a compiled
+program with it and retries a larger buffer on overflow, remembered by `structure_key`
+(`run_with_retry`); under jit and vmap, where nothing can be retried, an overflow raises. The
+edge term's crossing buffer is retried the same way (`edge_term_with_retry`)."""
 
 import math
-import warnings
 
 import equinox as eqx
 import jax
@@ -13,7 +11,6 @@ import jax.numpy as jnp
 
 from ._custom_types import Array
 from ._edges import EdgeGradients, crossing_slots
-from ._level import buffer_size
 from ._programs import TraceOptions, edge_term_program
 from ._scene import Scene
 from ._search import Record
@@ -21,18 +18,17 @@ from ._validate import IdentityMemo, frozen
 
 
 class DenseTreeWarning(UserWarning):
-    """A render under jit or vmap fell back to the dense tree (see `run_with_retry`)."""
+    """Kept for code that filters it: no render warns it (under jit and vmap the default
+    buffer is traced, as outside them)."""
 
 
-DENSE_WARNING = (
-    "render under jit/vmap before any render of this scene structure outside them: the ray "
-    "buffer cannot be sized, so the dense tree is traced (it never overflows, but ran 15x "
-    "slower in 23x the memory on the showcase at 512x512). Render the scene once outside jit first (the "
-    "buffer it needs is remembered; re-jit afterwards, as a jitted function keeps what it "
-    "traced), or pass `capacity=`."
-)
+# The buffer of a render with `capacity=None`: the primary rays' count a level. A level that
+# holds fewer rays skips the chunks it leaves empty (`_buffer.py`), so a larger buffer costs
+# memory, not time; a scene that needs more is retried larger, and that size remembered.
+DEFAULT_CAPACITY = 1.0
 
-# The capacity that the last concrete run of each scene structure needed, by `structure_key`.
+# The capacity that an overflowing concrete run of each scene structure grew to, by
+# `structure_key`.
 needed_capacity: dict[tuple, float] = {}
 
 
@@ -61,74 +57,49 @@ def _signature(x) -> tuple:
         return jnp.shape(x), jnp.result_type(x)
 
 
-# The remembered capacity: what the last concrete run needed, with room for parameters that move a
-# few rays (a fit), in steps of GRAIN of the primary rays (a few distinct programs per structure).
+# A grown buffer: what the overflowing run asked for, with room for parameters that move a few
+# rays (a fit), in steps of GRAIN of the primary rays, and at least twice the one that overflowed.
 HEADROOM = 1.25
 GRAIN = 1 / 64
 
 
-def _sufficient(record: Record, depth: int) -> float:
-    """The capacity a structure is remembered with after a run that produced `record` (of
-    `depth` levels): `HEADROOM` times what it needed, c, or 1/floor(1/c) where that traces fewer
-    slots in all. Each step traces a buffer, and the primary level takes ceil(1/c) steps, the
-    last part empty, at c, or floor(1/c) full ones at 1/floor(1/c) (`_buffer.py`)."""
+def _grown(record: Record, capacity: float) -> float:
+    """The capacity to retry with after a run at `capacity` that produced `record` overflowed."""
     fraction = float(jnp.max(record.needed)) / record.size
-    c = max(GRAIN, math.ceil(fraction * HEADROOM / GRAIN) * GRAIN)
-    if c >= 1:
-        return c
-    n = record.size
+    return max(2.0 * capacity, math.ceil(fraction * HEADROOM / GRAIN) * GRAIN)
 
-    def slots(capacity):  # (primary steps + depth) x the buffer
-        cap = buffer_size(capacity, n)
-        return (-(-n // cap) + depth) * cap
 
-    return min((c, 1 / math.floor(1 / c)), key=slots)
+OVERFLOW = (
+    "ray buffer overflow under a transformation: pass a larger `capacity` (e.g. 2.0), or "
+    "render the scene once outside jit (the size it needs is remembered)"
+)
 
 
 def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
     """`call(options) -> (result, record)` with the buffer rule of `render`'s `capacity`.
 
-    `options.capacity` None is automatic: the first concrete run of a structure (`key`) searches
-    with capacity 1.0 and remembers `HEADROOM` times what its largest level needed; later runs
-    use that (a second compile, not a second search in the first call: the first render is what
-    a command-line user waits for). Different buffer sizes compile to different programs, whose
-    images may differ in the last bit. Where the count of dropped rays can be read (concrete
+    `options.capacity` None is automatic: `DEFAULT_CAPACITY`, or what an earlier overflow of
+    the same structure (`key`) grew it to, so that a second render, or one with other values,
+    runs the program the first compiled. Where the count of dropped rays can be read (concrete
     values) an overflow is retried with a buffer that holds what the failed run asked for, at
-    least twice as large, and remembered. Under jit or vmap it cannot be read:
-    the remembered capacity is used when there is one, else the dense tree (`capacity=inf`),
-    which holds every ray of any scene; a capacity that overflows there raises (`eqx.error_if`).
+    least twice as large, and remembered. Under jit or vmap it cannot be read: an overflow
+    raises (`eqx.error_if`).
     """
     auto = options.capacity is None
     if auto:
-        options = options._replace(capacity=needed_capacity.get(key, 1.0))
-    grown = False
+        options = options._replace(capacity=needed_capacity.get(key, DEFAULT_CAPACITY))
     while True:
         result, record = call(options)
         dropped = jnp.max(record.dropped)
         if isinstance(dropped, jax.core.Tracer):
-            if auto and key not in needed_capacity and options.depth > 0:
-                warnings.warn(DENSE_WARNING, DenseTreeWarning, stacklevel=4)
-                return call(options._replace(capacity=math.inf))[0]
-            return eqx.error_if(
-                result,
-                dropped > 0,
-                "ray buffer overflow under a transformation: pass a larger `capacity`, or "
-                "capacity=math.inf (the dense tree, which never overflows)",
-            )
-        if int(dropped) > 0:
-            grown = True
-            options = options._replace(
-                capacity=max(2.0 * options.capacity, _sufficient(record, options.depth))
-            )
-            continue
+            return eqx.error_if(result, dropped > 0, OVERFLOW)
+        if int(dropped) == 0:
+            return result
+        options = options._replace(capacity=_grown(record, options.capacity))
         if auto:
-            if key not in needed_capacity:  # the first run of this structure sizes its buffer
-                if len(needed_capacity) > 256:  # many structures (a sweep over sizes): start afresh
-                    needed_capacity.clear()
-                needed_capacity[key] = _sufficient(record, options.depth)
-            elif grown:
-                needed_capacity[key] = options.capacity
-        return result
+            if len(needed_capacity) > 256:  # many structures (a sweep over sizes): start afresh
+                needed_capacity.clear()
+            needed_capacity[key] = options.capacity
 
 
 def edge_term_with_retry(scene: Scene, options: TraceOptions, edges: EdgeGradients) -> Array:

@@ -43,7 +43,13 @@ from ._programs import (
 )
 from ._scene import Features, Scene
 from ._search import Record
-from ._sizing import edge_term_with_retry, needed_capacity, run_with_retry, structure_key
+from ._sizing import (
+    DEFAULT_CAPACITY,
+    edge_term_with_retry,
+    needed_capacity,
+    run_with_retry,
+    structure_key,
+)
 from ._validate import checked_scene
 from ._warp import frame_fixed
 
@@ -67,11 +73,12 @@ def render(
 
     - `depth`: reflection/refraction levels after the primary hit (0: local shading only).
     - `spp`: samples per pixel on a deterministic stratified grid (a perfect square), box filter.
-    - `capacity`: ray buffer size per level as a fraction of the primary rays; `inf` traces the
-      dense tree. An overflow is retried with a larger buffer, never silently dropped. None
-      (default): automatic, sized from the earlier concrete renders of the same structure
-      (1.0 at first); under jit or vmap with no such render yet, the dense tree
-      (see `run_with_retry` and docs/speed.md).
+    - `capacity`: ray buffer size per level as a fraction of the primary rays (its chunks
+      that no ray fills are skipped: a larger buffer costs memory, not time); `inf` traces
+      the dense tree. An overflow is retried with a larger buffer, never silently dropped;
+      under jit or vmap, where it cannot be retried, it raises. None (default): 1.0, or what
+      an overflow of a concrete render of the same structure grew it to (`run_with_retry`
+      and docs/speed.md).
     - `threshold`: rays whose path weight falls below it (all channels) are not traced.
     - `accelerate`: use a BVH for meshes with many triangles and for kinds with many objects
       (else every triangle and object is tested).
@@ -115,9 +122,9 @@ def _frame_moves(scene: Scene) -> bool:
     return any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(frame))
 
 
-def remembered_capacity(scene: Scene, **render_options) -> float | None:
+def remembered_capacity(scene: Scene, **render_options) -> float:
     """The ray buffer `render(scene, **render_options)` would trace with: the given `capacity`,
-    else what the concrete renders of the scene's structure needed (None before any)."""
+    else the default, or what an overflow of a concrete render of the structure grew it to."""
     bound = inspect.signature(render).bind(scene, **render_options)
     bound.apply_defaults()
     given = bound.arguments
@@ -127,7 +134,7 @@ def remembered_capacity(scene: Scene, **render_options) -> float | None:
     key = _prepared(
         scene, given["spp"], given["devices"], wavelengths=given["wavelengths"], **trace
     ).key
-    return needed_capacity.get(key)
+    return needed_capacity.get(key, DEFAULT_CAPACITY)
 
 
 def _edge_settings(gradients) -> EdgeGradients | None:

@@ -230,11 +230,14 @@ def _leaves(module, path: str, keys: tuple, batch: int, out: list, skip=frozense
 
 def _as_array(leaf: _Leaf):
     """The leaf's value as the constructors make it: a float field's Python or NumPy number,
-    int or list as an array of the default float dtype, a scalar broadcast to an (n,) shape.
+    int, list or weakly typed array as an array of the default float dtype, a scalar broadcast
+    to an (n,) shape.
     ValueError naming the leaf for a value of another shape, or not a number."""
     value, spec = leaf.value, leaf.spec
     is_jax = isinstance(value, jax.Array | jax.core.Tracer)
-    if spec.is_float and not (is_jax and value.dtype == jnp.result_type(float)):
+    # a weakly typed array (`jnp.full(3, 0.3)`) is made strong: it would compile apart
+    as_built = is_jax and value.dtype == jnp.result_type(float) and not jax.typeof(value).weak_type
+    if spec.is_float and not as_built:
         try:
             value = (
                 float_array(value)

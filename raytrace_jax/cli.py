@@ -30,7 +30,7 @@ from ._lights import PointLight
 from ._materials import Material
 from ._scene import Scene
 from ._showcase import showcase_scene
-from ._tracer import remembered_capacity, render
+from ._tracer import render
 from .io import PRESETS, SceneError, load_mesh, load_scene, read_image, write_image
 
 MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb"}
@@ -83,9 +83,9 @@ class UsageError(Exception):
 
 def _timed_render(scene, repeats: int, **options):
     """Render once (timed: compile + run), then `repeats` more times; the image, the first
-    call's seconds, the seconds of the compile at the buffer the first render sized (None when
-    it sized none, or no repeat is asked for) and those of each repeat. An image larger than the
-    ray buffers index is a UsageError before anything is traced."""
+    call's seconds and those of each repeat (the first call's program: a buffer that overflowed
+    was grown inside it). An image larger than the ray buffers index is a UsageError before
+    anything is traced."""
     cam = scene.camera
     spp = options["spp"]
     try:
@@ -95,26 +95,19 @@ def _timed_render(scene, repeats: int, **options):
         )
     except ValueError as e:
         raise UsageError(str(e)) from None
-    sized = remembered_capacity(scene, **options)
     t0 = time.perf_counter()
     image = jax.block_until_ready(render(scene, **options))
-    first, resized = time.perf_counter() - t0, None
-    if repeats and remembered_capacity(scene, **options) != sized:  # its program compiles now
-        t0 = time.perf_counter()
-        jax.block_until_ready(render(scene, **options))
-        resized = time.perf_counter() - t0
+    first = time.perf_counter() - t0
     runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         image = jax.block_until_ready(render(scene, **options))
         runs.append(time.perf_counter() - t0)
-    return image, first, resized, runs
+    return image, first, runs
 
 
-def _timing(first: float, resized: float | None, runs: list[float]) -> str:
+def _timing(first: float, runs: list[float]) -> str:
     text = f"compile + render {first:.2f} s"
-    if resized is not None:
-        text += f", compile at the sized ray buffer + render {resized:.2f} s"
     if runs:
         text += f", median of {len(runs)} more {sorted(runs)[len(runs) // 2]:.3f} s"
     return text
@@ -143,11 +136,11 @@ def _check_common(args, images: tuple = ()) -> None:
 def demo(args) -> int:
     _check_common(args)
     scene = showcase_scene(args.width, args.height)
-    image, first, resized, runs = _timed_render(scene, args.time, depth=args.depth, spp=args.spp)
+    image, first, runs = _timed_render(scene, args.time, depth=args.depth, spp=args.spp)
     path = write_image(args.output, image)
     print(
         f"showcase {args.width}x{args.height} depth {args.depth} spp {args.spp} on "
-        f"{jax.devices()[0].platform}: {_timing(first, resized, runs)} -> {path}"
+        f"{jax.devices()[0].platform}: {_timing(first, runs)} -> {path}"
     )
     return 0
 
@@ -177,11 +170,11 @@ def render_command(args) -> int:
     else:
         scene = load_scene(path, compat=args.compat, width=args.width, height=args.height)
     raw = args.compat == "ut2026" if args.encoding is None else args.encoding == "raw"
-    image, first, resized, runs = _timed_render(scene, args.time, depth=args.depth, spp=args.spp)
+    image, first, runs = _timed_render(scene, args.time, depth=args.depth, spp=args.spp)
     write_image(args.output, image, encoding="raw" if raw else "srgb")
     print(
         f"{path.name} {scene.camera.width}x{scene.camera.height} depth {args.depth} spp "
-        f"{args.spp} {precision}: {_timing(first, resized, runs)} -> {args.output}"
+        f"{args.spp} {precision}: {_timing(first, runs)} -> {args.output}"
     )
     return 0
 

@@ -17,22 +17,49 @@ T, F = True, False
 def test_counted_children_fill_from_the_front_and_spare_ones_from_the_back():
     cap, zero = 4, jnp.int32(0)
     dest, filled, spared = _buffer.slots(
-        jnp.array([T, F, T, F]), jnp.array([F, T, F, T]), zero, zero, cap
+        jnp.array([T, F, T, F]), jnp.array([F, T, F, T]), zero, zero, cap, cap
     )
     np.testing.assert_array_equal(dest, [0, 3, 1, 2])
     assert (int(filled), int(spared)) == (2, 2)
     # a later step of the same level: its counted children take the spare ones' slots, its
     # spare child finds no room (out of range: cap + its index)
     dest, filled, spared = _buffer.slots(
-        jnp.array([T, T, F, F]), jnp.array([F, F, T, F]), filled, spared, cap
+        jnp.array([T, T, F, F]), jnp.array([F, F, T, F]), filled, spared, cap, cap
     )
     np.testing.assert_array_equal(dest, [2, 3, 4 + 2, 4 + 3])
     assert (int(filled), int(spared)) == (4, 2)
-    np.testing.assert_array_equal(_buffer.occupied(cap, filled, spared), [T, T, T, T])
+    np.testing.assert_array_equal(_buffer.held(0, cap, cap, filled, spared), [T, T, T, T])
     # past cap, counted children are counted (the overflow) but have no slot
-    dest, filled, _ = _buffer.slots(jnp.array([T, T]), jnp.array([F, F]), filled, zero, cap)
+    dest, filled, _ = _buffer.slots(jnp.array([T, T]), jnp.array([F, F]), filled, zero, cap, cap)
     np.testing.assert_array_equal(dest, [4, 5])
     assert int(filled) == 6
+
+
+def test_spare_children_stay_within_the_last_chunk():
+    """Spare children take the back slots only within `room` (the buffer's last chunk)."""
+    dest, filled, spared = _buffer.slots(
+        jnp.array([T, F, F, F]), jnp.array([F, T, T, T]), jnp.int32(0), jnp.int32(0), 6, 2
+    )
+    np.testing.assert_array_equal(dest, [0, 5, 4, 6 + 3])
+    assert (int(filled), int(spared)) == (1, 2)
+
+
+def test_a_level_is_traced_in_chunks_and_empty_chunks_are_skipped(x64):
+    """A 64 x 64 image of two mirrors: the buffer (1.0, 4,096 slots) is two chunks of
+    MIN_CHUNK; half the primary rays reflect, filling level 1's first chunk; its second
+    chunk and level 2 (the wall reflects nothing) record no ray. The image is the dense
+    tree's."""
+    scene = _two_mirrors()
+    camera = rt.Camera((0, 0, 2), look_at=(0, 0, 0), width=64, height=64)
+    scene = eqx.tree_at(lambda s: s.camera, scene, camera)
+    paths = rt.search(scene, depth=2, capacity=1.0)
+    plan = paths.record.schedule()
+    assert (plan.per_level, plan.size) == (2, _buffer.MIN_CHUNK)
+    active = np.asarray(paths.record.body.active).sum(axis=1)
+    np.testing.assert_array_equal(plan.level, [0, 0, 1, 1, 2, 2])
+    np.testing.assert_array_equal(active, [2048, 2048, 2048, 0, 0, 0])
+    dense = rt.render(scene, depth=2, capacity=math.inf)
+    np.testing.assert_allclose(rt.replay(scene, paths), dense, rtol=0, atol=1e-12)
 
 
 def _two_mirrors():

@@ -12,6 +12,7 @@ import pytest
 
 import raytrace_jax as rt
 from raytrace_jax import cli
+from raytrace_jax._programs import render_program
 
 ROOT = Path(__file__).resolve().parent.parent
 SLAB = ROOT / "examples" / "scenes" / "glass_slab.ray"
@@ -92,13 +93,11 @@ def test_render_writes_one_image_with_one_render(capsys, tmp_path, monkeypatch):
     image = rt.read_image(out)
     expected = rt.render(rt.load_scene(SLAB, width=24), depth=2)
     np.testing.assert_allclose(image, expected, rtol=0, atol=1e-6)
-    # a new structure: the first render sizes the ray buffer, whose program compiles apart
-    # from the timed runs (so that `--time 1` times a steady render)
+    # a new structure: only its first render compiles, so `--time 1` times a steady render
+    programs = render_program._cache_size()
     code, text, _ = run(capsys, "render", SLAB, "-o", out, "--width", 8, "--time", 2)
-    assert code == 0 and len(calls) == 5 and "median of 2" in text
-    assert "compile at the sized ray buffer" in text
-    code, text, _ = run(capsys, "render", SLAB, "-o", out, "--width", 8, "--time", 1)
-    assert code == 0 and len(calls) == 7 and "sized" not in text  # remembered: no compile
+    assert code == 0 and len(calls) == 4 and "median of 2" in text
+    assert render_program._cache_size() == programs + 1
 
 
 def test_version_and_help_show_defaults(capsys):

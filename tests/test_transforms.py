@@ -2,6 +2,8 @@
 too), grad and their compositions of `render`, `render_batch` and `trace_rays`, with no buffer
 overflow and no recompilation per call, on scenes whose traced coefficients spawn children."""
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -12,6 +14,7 @@ from showcase import showcase_scene
 
 import raytrace_jax as rt
 from raytrace_jax import _sizing
+from raytrace_jax._programs import render_program
 
 SIZE = (20, 16)
 
@@ -49,20 +52,45 @@ def _compiled(scene):
 
 
 @pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
-@pytest.mark.parametrize("make", [lambda: showcase_scene(*SIZE), _glass_scene])
-def test_jit_at_default_options_before_and_after_an_eager_render(x64, make):
-    """Under jit with no concrete render of the structure yet: the dense tree (never overflows;
-    a warning says how to get the compacted one). After one: the compacted program, with the
-    capacity that render needed, in less than half the memory. All equal the eager image."""
+@pytest.mark.parametrize(
+    "make, fits", [(lambda: showcase_scene(*SIZE), True), (_glass_scene, False)]
+)
+def test_jit_before_an_eager_render_traces_the_eager_program(x64, make, fits):
+    """Under jit with no concrete render of the structure yet: no warning, and the eager
+    program (the same memory, the same image) where the default buffer holds the scene's rays;
+    where it does not (the glass), one clear error until a concrete render has grown it."""
     scene = make()
-    with pytest.warns(rt.DenseTreeWarning, match="Render the scene once outside jit"):
-        dense, dense_bytes = _compiled(scene)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        before, before_bytes = _compiled(scene)
+    if not fits:
+        with pytest.raises(Exception, match="overflow under a transformation"):  # jax.jit: wrapped
+            before(scene).block_until_ready()
     eager = rt.render(scene)
-    compacted, compacted_bytes = _compiled(scene)
-    assert compacted_bytes < dense_bytes / 2
-    np.testing.assert_allclose(dense(scene), eager, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(compacted(scene), eager, rtol=0, atol=1e-12)
+    after, after_bytes = _compiled(scene)
+    np.testing.assert_allclose(after(scene), eager, rtol=0, atol=1e-12)
     np.testing.assert_allclose(eqx.filter_jit(lambda s: rt.render(s))(scene), eager, atol=1e-12)
+    assert (after_bytes == before_bytes) == fits
+    if fits:
+        np.testing.assert_allclose(before(scene), eager, rtol=0, atol=1e-12)
+
+
+def test_one_compile_for_a_structure_whatever_its_values(x64):
+    """The second render of a structure and renders at other values (an eager sweep of the
+    index, k_t and a position) run the program the first compiled."""
+    scene = showcase_scene(*SIZE)
+    glass = lambda s: s.objects[3]
+    changes = [
+        (lambda s: glass(s).material.index, 1.2),
+        (lambda s: glass(s).material.transmissive, jnp.full(3, 0.3)),
+        (lambda s: s.lights[0].position, jnp.array([1.0, 6.0, 2.0])),
+    ]
+    before = render_program._cache_size()
+    images = [rt.render(scene), rt.render(scene)]
+    images += [rt.render(eqx.tree_at(where, scene, value)) for where, value in changes]
+    assert render_program._cache_size() == before + 1
+    np.testing.assert_array_equal(images[0], images[1])
+    assert all(np.abs(np.asarray(a) - images[0]).max() > 1e-3 for a in images[2:])
 
 
 def test_glass_needs_a_retry_and_jit_remembers_it(x64):

@@ -228,7 +228,8 @@ def test_traced_bad_values_raise_through_every_entry_point():
 
 
 def test_the_checks_of_traced_leaves_branch_over_the_outputs_not_the_leaves():
-    # a branch carrying every traced leaf (10 per sphere) doubled the compile of many objects
+    # a branch carrying every traced leaf (10 per sphere, 500) doubled the compile of many
+    # objects; the tracer's branches carry the stacked tables (a few leaves a kind)
     from helpers import equations
 
     spheres = tuple(
@@ -238,7 +239,7 @@ def test_the_checks_of_traced_leaves_branch_over_the_outputs_not_the_leaves():
     rt.render(scene, depth=1)
     jaxpr = jax.make_jaxpr(lambda s: rt.render(s, depth=1))(scene).jaxpr
     branches = [e for e in equations(jaxpr) if e.primitive.name == "cond"]
-    assert branches and max(len(e.invars) for e in branches) < 20
+    assert branches and max(len(e.invars) for e in branches) < len(spheres)
 
 
 def test_objects_that_passed_are_not_checked_again_and_a_changed_one_is(monkeypatch):
