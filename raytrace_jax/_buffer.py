@@ -30,7 +30,7 @@ MAX_RAYS = 2**31 // 8
 # that a level a quarter full costs about a quarter of a full one, coarse enough that each step
 # amortises its fixed cost.
 MAX_CHUNKS = 8
-MIN_CHUNK = 2048
+MIN_CHUNK = 8192
 
 
 def check_ray_count(n: int, what: str) -> None:
@@ -72,6 +72,36 @@ class Schedule(NamedTuple):
         chunk = np.concatenate([np.arange(c) for c in counts])
         ends = np.concatenate([np.arange(c) == c - 1 for c in counts])
         return cls(size, per_level, level, chunk, ends, level < depth)
+
+    def level_start(self, level: Array, held: tuple[Array, Array]) -> Array:
+        """The first step of `level` that holds a ray, for its counts `held` (filled, spared),
+        or the number of steps (none: the search ends)."""
+        steps = len(self.level)
+        filled, spared = held
+        first = self.chunks(0) + (level - 1) * self.per_level  # a level > 0's chunk 0
+        start = jnp.where(filled > 0, first, first + self.per_level - 1)
+        empty = (filled <= 0) & (spared <= 0)
+        return jnp.where(empty | (level > self.level[-1]), steps, start).astype(jnp.int32)
+
+    def next_step(self, step: Array, held: tuple[Array, Array]) -> Array:
+        """The step after `step` within its level that holds a ray, for the level's counts
+        `held` (filled, spared: the counted rays from chunk 0, the spare ones in the last),
+        or the number of steps where the level has no more."""
+        steps, k = len(self.level), self.chunks(0)
+        filled, spared = held
+        chunk = jnp.asarray(self.chunk)[step] + 1
+        primary = jnp.asarray(self.level)[step] == 0
+        last = self.per_level - 1
+        counted = (chunk * self.size < filled) & (chunk <= last)
+        spare_next = (spared > 0) & (chunk <= last)
+        later = jnp.where(counted, chunk, last)
+        within = jnp.where(primary, chunk < k, counted | spare_next)
+        at = jnp.where(primary, chunk, step - jnp.asarray(self.chunk)[step] + later)
+        return jnp.where(within, at, steps).astype(jnp.int32)
+
+    def chunks(self, level: int) -> int:
+        """The steps of a level (the primary one: ceil(n / size))."""
+        return int(np.sum(self.level == level))
 
     def xs(self) -> tuple[Array, ...]:
         """The per-step arrays, as the scan's `xs`."""

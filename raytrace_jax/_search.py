@@ -153,42 +153,46 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
     plan = buffer.Schedule.of(n, buffer_size(capacity, n), depth)
     cap, size = plan.slots, plan.size
     first = buffer.primary_chunks(rays, size)
+    steps = len(plan.level)
 
-    def traced_step(rays, filled, spared, level, traced):
+    def traced_step(buffers, filled, spared, held, step):
+        level, chunk = jnp.asarray(plan.level)[step], jnp.asarray(plan.chunk)[step]
+        rays = buffer.step_rays(first, level, chunk, buffers, size)
+        active = jnp.where(level == 0, rays.active, buffer.held(chunk, size, cap, *held))
+        rays = rays._replace(active=active)
         tmin = jnp.where(level == 0, 0.0, world.eps)  # primary rays start at the eye
         eye = None if pencil is None else pencil._replace(holds=level == 0)
         record, children, spare = search_level(world, rays, tmin, eye, towards)
+        traced = level < depth  # the deepest level's children are not traced
         dest, filled, spared = buffer.slots(
             children.active & traced, spare & traced, filled, spared, cap, size
         )
         record = eqx.tree_at(lambda r: r.next, record, dest, is_leaf=lambda x: x is None)
-        return record, children, filled, spared
+        return record, buffer.put(buffers, level, dest, children), filled, spared
 
-    def skipped_step(rays, filled, spared, level, traced):  # a chunk with no ray
-        shapes = jax.eval_shape(traced_step, rays, filled, spared, level, traced)
-        record, children = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes[:2])
-        if record.crossed is not None:
-            record = eqx.tree_at(lambda r: r.crossed, record, record.crossed - 1)
-        gone = cap + jnp.arange(record.next.shape[0], dtype=jnp.int32)  # written nowhere
-        return eqx.tree_at(lambda r: r.next, record, gone), children, filled, spared
-
-    def one_step(carry, xs):
+    def one_step(carry):
         # `buffers`: this level's and the next one's; `held`: the counts of this level's
-        buffers, filled, spared, held, dropped, needed = carry
-        level, chunk, ends, traced = xs
-        rays = buffer.step_rays(first, level, chunk, buffers, size)
-        active = jnp.where(level == 0, rays.active, buffer.held(chunk, size, cap, *held))
-        rays = rays._replace(active=active)
-        record, children, filled, spared = jax.lax.cond(
-            jnp.any(active), traced_step, skipped_step, rays, filled, spared, level, traced
-        )
-        buffers = buffer.put(buffers, level, record.next, children)
+        step, buffers, filled, spared, held, dropped, needed, body = carry
+        record, buffers, filled, spared = traced_step(buffers, filled, spared, held, step)
+        body = jax.tree.map(lambda b, r: b.at[step].set(r), body, record)
+        after = plan.next_step(step, held)
+        ends = (after >= steps) | (jnp.asarray(plan.level)[jnp.minimum(after, steps - 1)]
+                                   != jnp.asarray(plan.level)[step])  # fmt: skip
         dropped = dropped + jnp.where(ends, jnp.maximum(filled - cap, 0), 0)
         needed = jnp.where(ends, jnp.maximum(needed, filled), needed)
         held = tuple(jnp.where(ends, x, y) for x, y in zip((filled, spared), held))
         filled, spared = (jnp.where(ends, 0, x) for x in (filled, spared))
-        return (buffers, filled, spared, held, dropped, needed), record
+        after = jnp.where(ends, plan.level_start(jnp.asarray(plan.level)[step] + 1, held), after)
+        return after, buffers, filled, spared, held, dropped, needed, body
 
-    init = (buffer.empty(rays, cap, 2), zero, zero, (zero, zero), zero, zero)
-    (*_, dropped, needed), body = jax.lax.scan(one_step, init, plan.xs())
+    buffers = buffer.empty(rays, cap, 2)
+    shapes = jax.eval_shape(traced_step, buffers, zero, zero, (zero, zero), zero)[0]
+    body = jax.tree.map(lambda x: jnp.zeros((steps, *x.shape), x.dtype), shapes)
+    if body.crossed is not None:  # a step never visited: no ray, nothing crossed, no child
+        body = eqx.tree_at(lambda r: r.crossed, body, body.crossed - 1)
+    gone = cap + jnp.arange(body.next.shape[1], dtype=jnp.int32)  # written nowhere
+    body = eqx.tree_at(lambda r: r.next, body, jnp.broadcast_to(gone, body.next.shape))
+    init = (zero, buffers, zero, zero, (zero, zero), zero, zero, body)
+    carry = jax.lax.while_loop(lambda c: c[0] < steps, one_step, init)
+    dropped, needed, body = carry[-3:]
     return Record((), body, dropped, needed, n, plan.per_level)

@@ -45,19 +45,18 @@ def test_spare_children_stay_within_the_last_chunk():
 
 
 def test_a_level_is_traced_in_chunks_and_empty_chunks_are_skipped(x64):
-    """A 64 x 64 image of two mirrors: the buffer (1.0, 4,096 slots) is two chunks of
-    MIN_CHUNK; half the primary rays reflect, filling level 1's first chunk; its second
-    chunk and level 2 (the wall reflects nothing) record no ray. The image is the dense
-    tree's."""
+    """A 64 x 64 image of two mirrors with a buffer of two chunks of MIN_CHUNK: half the
+    primary rays reflect, into level 1's first chunk; its second chunk and level 2 (the wall
+    reflects nothing) record no ray. The image is the dense tree's."""
     scene = _two_mirrors()
     camera = rt.Camera((0, 0, 2), look_at=(0, 0, 0), width=64, height=64)
     scene = eqx.tree_at(lambda s: s.camera, scene, camera)
-    paths = rt.search(scene, depth=2, capacity=1.0)
+    paths = rt.search(scene, depth=2, capacity=2 * _buffer.MIN_CHUNK / 64**2)
     plan = paths.record.schedule()
     assert (plan.per_level, plan.size) == (2, _buffer.MIN_CHUNK)
     active = np.asarray(paths.record.body.active).sum(axis=1)
-    np.testing.assert_array_equal(plan.level, [0, 0, 1, 1, 2, 2])
-    np.testing.assert_array_equal(active, [2048, 2048, 2048, 0, 0, 0])
+    np.testing.assert_array_equal(plan.level, [0, 1, 1, 2, 2])
+    np.testing.assert_array_equal(active, [4096, 2048, 0, 0, 0])
     dense = rt.render(scene, depth=2, capacity=math.inf)
     np.testing.assert_allclose(rt.replay(scene, paths), dense, rtol=0, atol=1e-12)
 

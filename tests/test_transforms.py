@@ -78,7 +78,7 @@ def test_jit_before_an_eager_render_traces_the_eager_program(x64, make, fits):
 def test_one_compile_for_a_structure_whatever_its_values(x64):
     """The second render of a structure and renders at other values (an eager sweep of the
     index, k_t and a position) run the program the first compiled."""
-    scene = showcase_scene(*SIZE)
+    scene = showcase_scene(19, 13)  # a size no other test renders: its program is new
     glass = lambda s: s.objects[3]
     changes = [
         (lambda s: glass(s).material.index, 1.2),
