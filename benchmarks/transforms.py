@@ -8,7 +8,7 @@ eager render of its structure (first call and steady median), the eager default 
 second call and steady median), `jax.jit(render)` with only the camera traced (the eager
 program's features: materials concrete), and `eqx.filter_grad` of a whole-image loss over
 the whole scene. Memory: XLA's compiled buffers (arguments, outputs, temporaries) of the
-jitted program. Error: the largest difference from the eager image (0 means the same image).
+jitted program. A jitted call's first time includes its compile. Error: the largest difference from the eager image (0 means the same image).
 """
 
 import argparse
@@ -38,17 +38,23 @@ def megabytes(fn, *args) -> float:
 def measure(name, scene):
     _sizing.needed_capacity.clear()
     render = lambda s: rt.render(s)
-    cold_mb = megabytes(render, scene)
+    t0 = time.perf_counter()
+    cold_mb = megabytes(render, scene)  # the compile: the jitted call below reuses it
+    compile_s = time.perf_counter() - t0
     cold = jax.jit(render)
     cold_img, cold_first, cold_s = first_and_median(lambda: cold(scene))
+    cold_first += compile_s
     t0 = time.perf_counter()
     eager_img = jax.block_until_ready(rt.render(scene))
     eager_first = time.perf_counter() - t0
     _, eager_second, eager_s = first_and_median(lambda: rt.render(scene))
     place = lambda c: rt.render(eqx.tree_at(lambda s: s.camera, scene, c))
+    t0 = time.perf_counter()
     camera_mb = megabytes(place, scene.camera)
+    compile_s = time.perf_counter() - t0
     camera = jax.jit(place)
     camera_img, camera_first, camera_s = first_and_median(lambda: camera(scene.camera))
+    camera_first += compile_s
     grad = eqx.filter_jit(eqx.filter_grad(lambda s: jnp.sum(rt.render(s) ** 2)))
     _, grad_first, grad_s = first_and_median(lambda: grad(scene))
     err = lambda a: float(np.abs(np.asarray(a) - np.asarray(eager_img)).max())
