@@ -7,8 +7,9 @@ Per scene (float32, depth 5), in one process: `jax.jit(render)` of the whole sce
 eager render of its structure (first call and steady median), the eager default (first call,
 second call and steady median), `jax.jit(render)` with only the camera traced (the eager
 program's features: materials concrete), and `eqx.filter_grad` of a whole-image loss over
-the whole scene. Memory: XLA's compiled buffers (arguments, outputs, temporaries) of the
-jitted program. A jitted call's first time includes its compile. Error: the largest difference from the eager image (0 means the same image).
+the whole scene. Memory: XLA's compiled buffers (arguments, outputs, temporaries) of the jitted
+program. A jitted call's first time includes its compile. Error: the largest difference from the
+eager image (0 means the same image).
 """
 
 import argparse
