@@ -117,22 +117,22 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
     # buffers, which only move rays, are no input of it, so it stores a chunk a step
     traced_level = jax.checkpoint(lambda *args: _level(world, *args))
 
-    def traced_step(image, buffers, level_record, level, chunk):
-        rays = buffer.step_rays(first, level, chunk, buffers, plan.size)
-        tmin = jnp.where(level == 0, 0.0, world.eps)
-        colour, children = traced_level(rays, level_record, tmin)
-        image = image.at[rays.pixel].add(colour)
-        return image, buffer.put(buffers, level, level_record.next, children)
+    def skipped_level(*args):  # a chunk with no ray: no colour, no child
+        shapes = jax.eval_shape(traced_level, *args)
+        return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
 
     def one_step(carry, xs):
         image, buffers = carry  # `buffers`: this level's and the next one's
         level_record, (level, chunk, _, _) = xs
-        skipped = lambda image, buffers, *_: (image, buffers)  # a chunk with no ray
-        carry = jax.lax.cond(
-            jnp.any(level_record.active), traced_step, skipped,
-            image, buffers, level_record, level, chunk,
-        )  # fmt: skip
-        return carry, None
+        rays = buffer.step_rays(first, level, chunk, buffers, plan.size)
+        tmin = jnp.where(level == 0, 0.0, world.eps)
+        # the branch returns a chunk's values, not the buffers: passing those through a
+        # branch copies them
+        colour, children = jax.lax.cond(
+            jnp.any(level_record.active), traced_level, skipped_level, rays, level_record, tmin
+        )
+        image = image.at[rays.pixel].add(colour)
+        return (image, buffer.put(buffers, level, level_record.next, children)), None
 
     init = (image, buffer.empty(rays, plan.slots, 2))
     return jax.lax.scan(one_step, init, (record.body, plan.xs()))[0][0]
