@@ -122,7 +122,12 @@ def step_rays(primary: Rays, level: Array, chunk: Array, buffers: Rays, size: in
     set it with `held`."""
     k = primary.active.shape[0]
     own = jax.tree.map(lambda x: x[jnp.minimum(chunk, k - 1)], primary)
-    at = lambda x: jax.lax.dynamic_slice_in_dim(x[level % 2], _start(chunk, size), size)
+
+    def at(x):  # one dynamic slice of both axes
+        zero = jnp.zeros((), jnp.int32)
+        corner = (jnp.asarray(level % 2, jnp.int32), _start(chunk, size)) + (zero,) * (x.ndim - 2)
+        return jax.lax.dynamic_slice(x, corner, (1, size, *x.shape[2:]))[0]
+
     kept = jax.tree.map(at, buffers)
     return jax.tree.map(lambda x, y: jnp.where(level == 0, x, y), own, kept)
 

@@ -74,7 +74,7 @@ def render(
     - `depth`: reflection/refraction levels after the primary hit (0: local shading only).
     - `spp`: samples per pixel on a deterministic stratified grid (a perfect square), box filter.
     - `capacity`: ray buffer size per level as a fraction of the primary rays (its chunks
-      that no ray fills are skipped: a larger buffer costs memory, not time); `inf` traces
+      that no ray fills are skipped: a larger buffer costs memory, little time); `inf` traces
       the dense tree. An overflow is retried with a larger buffer, never silently dropped;
       under jit or vmap, where it cannot be retried, it raises. None (default): 1.0, or what
       an overflow of a concrete render of the same structure grew it to (`run_with_retry`
