@@ -1,10 +1,12 @@
 """The ray buffer between levels, as both the search and the replay walk it.
 
-Every level's rays are cut into *chunks* of `size` rays, and the levels' `lax.scan` takes one
-step per chunk: ceil(n / size) for the n primary rays (`primary_chunks`), then `per_level` for
-each later level, on the buffer of `per_level x size` slots the level before filled. A step
-whose chunk holds no ray is skipped (`lax.cond`), so the work follows the rays that exist, not
-the buffer's size, and whatever the capacity, every step is the same program (`Schedule`).
+Every level's rays are cut into *chunks* of `size` rays, one step per chunk: ceil(n / size) for
+the n primary rays (`primary_chunks`), then `per_level` for each later level, on the buffer of
+`per_level x size` slots the level before filled (`Schedule`). The search's `lax.while_loop`
+visits only the steps whose chunk holds rays (`Schedule.next_step`); the replay's `lax.scan`
+takes every step and skips the empty ones' work (`lax.cond`). So the work follows the rays that
+exist, and whatever the capacity, every step is the same program. Each step's write into the
+buffer still copies it on XLA:CPU, so a buffer much larger than a scene needs costs some time.
 
 A step writes its children into the next level's buffer at their `slots`, filling it from both
 ends: the children that count from the front, in order, and the spare ones (weight 0) from the
@@ -43,16 +45,13 @@ def check_ray_count(n: int, what: str) -> None:
 
 class Schedule(NamedTuple):
     """The steps of the levels' scan for n primary rays, a buffer of `slots` (per_level x size)
-    and `depth` levels after the primary one: per step, its `level`, the `chunk` of that level's
-    rays it traces, whether it `ends` its level and whether its children are `traced` (not at
-    the deepest level); each an int or bool array (steps,)."""
+    and `depth` levels after the primary one: per step, its `level` and the `chunk` of that
+    level's rays it traces (int arrays (steps,))."""
 
     size: int
     per_level: int
     level: np.ndarray
     chunk: np.ndarray
-    ends: np.ndarray
-    traced: np.ndarray
 
     @property
     def slots(self) -> int:
@@ -70,8 +69,7 @@ class Schedule(NamedTuple):
         counts = [math.ceil(n / size)] + [per_level] * depth
         level = np.repeat(np.arange(depth + 1), counts)
         chunk = np.concatenate([np.arange(c) for c in counts])
-        ends = np.concatenate([np.arange(c) == c - 1 for c in counts])
-        return cls(size, per_level, level, chunk, ends, level < depth)
+        return cls(size, per_level, level, chunk)
 
     def level_start(self, level: Array, held: tuple[Array, Array]) -> Array:
         """The first step of `level` that holds a ray, for its counts `held` (filled, spared),
@@ -103,9 +101,9 @@ class Schedule(NamedTuple):
         """The steps of a level (the primary one: ceil(n / size))."""
         return int(np.sum(self.level == level))
 
-    def xs(self) -> tuple[Array, ...]:
-        """The per-step arrays, as the scan's `xs`."""
-        return tuple(jnp.asarray(x) for x in (self.level, self.chunk, self.ends, self.traced))
+    def xs(self) -> tuple[Array, Array]:
+        """The per-step arrays (level, chunk), as the scan's `xs`."""
+        return jnp.asarray(self.level), jnp.asarray(self.chunk)
 
 
 def primary_chunks(rays: Rays, size: int) -> Rays:

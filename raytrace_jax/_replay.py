@@ -123,7 +123,7 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
 
     def one_step(carry, xs):
         image, buffers = carry  # `buffers`: this level's and the next one's
-        level_record, (level, chunk, _, _) = xs
+        level_record, (level, chunk) = xs
         rays = buffer.step_rays(first, level, chunk, buffers, plan.size)
         tmin = jnp.where(level == 0, 0.0, world.eps)
         # the branch returns a chunk's values, not the buffers: passing those through a

@@ -176,8 +176,7 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
         record, buffers, filled, spared = traced_step(buffers, filled, spared, held, step)
         body = jax.tree.map(lambda b, r: b.at[step].set(r), body, record)
         after = plan.next_step(step, held)
-        ends = (after >= steps) | (jnp.asarray(plan.level)[jnp.minimum(after, steps - 1)]
-                                   != jnp.asarray(plan.level)[step])  # fmt: skip
+        ends = after >= steps  # no later step of this level holds a ray
         dropped = dropped + jnp.where(ends, jnp.maximum(filled - cap, 0), 0)
         needed = jnp.where(ends, jnp.maximum(needed, filled), needed)
         held = tuple(jnp.where(ends, x, y) for x, y in zip((filled, spared), held))
