@@ -1,17 +1,17 @@
 """The ray buffer between levels, as both the search and the replay walk it.
 
 Every level's rays are cut into *chunks* of `size` rays, one step per chunk: ceil(n / size) for
-the n primary rays (`primary_chunks`), then `per_level` for each later level, on the buffer of
-`per_level x size` slots the level before filled (`Schedule`). The search's `lax.while_loop`
-visits only the steps whose chunk holds rays (`Schedule.next_step`); the replay's `lax.scan`
-takes every step and skips the empty ones' work (`lax.cond`). So the work follows the rays that
-exist, and whatever the capacity, every step is the same program. Each step's write into the
-buffer still copies it on XLA:CPU, so a buffer much larger than a scene needs costs some time.
+the n primary rays (`primary_chunks`), then, for each later level, `per_level` chunks of
+counted rays and one of spare rays (weight 0: a traced coefficient that is 0), on the buffer
+the level before filled (`Schedule`). The search's `lax.while_loop` visits only the steps whose
+chunk holds rays (`Schedule.next_step`); the replay's `lax.scan` takes every step and skips the
+empty ones (`lax.cond`). So the work follows the rays that exist, and whatever the capacity,
+every step is the same program.
 
-A step writes its children into the next level's buffer at their `slots`, filling it from both
-ends: the children that count from the front, in order, and the spare ones (weight 0) from the
-back, within the last chunk, where the counted ones leave room. A counted child of a later step
-may take the slot of an earlier spare one: spare rays never take a slot from a ray that counts.
+A step writes its children into the next level's buffer at their `slots`: the counted ones in
+order from the front of the `per_level x size` counted slots, the spare ones from the back of
+the spare chunk down, so that spare rays never take a slot from a ray that counts. Each of the
+two runs is written as one window of slots (`put`), which XLA does in place.
 """
 
 import math
@@ -28,10 +28,10 @@ from ._level import Rays, pad
 # dropped ones (`slots`) stay well below 2^31 for up to this many primary rays.
 MAX_RAYS = 2**31 // 8
 
-# A level's buffer is cut into at most MAX_CHUNKS chunks of at least MIN_CHUNK rays: fine enough
-# that a level a quarter full costs about a quarter of a full one, coarse enough that each step
-# amortises its fixed cost.
-MAX_CHUNKS = 8
+# A level's counted rays are cut into at most MAX_CHUNKS chunks of at least MIN_CHUNK rays: fine
+# enough that a level a quarter full costs about a quarter of a full one, coarse enough that
+# each step amortises its fixed cost.
+MAX_CHUNKS = 16
 MIN_CHUNK = 8192
 
 
@@ -44,9 +44,10 @@ def check_ray_count(n: int, what: str) -> None:
 
 
 class Schedule(NamedTuple):
-    """The steps of the levels' scan for n primary rays, a buffer of `slots` (per_level x size)
-    and `depth` levels after the primary one: per step, its `level` and the `chunk` of that
-    level's rays it traces (int arrays (steps,))."""
+    """The steps of the levels' scan for n primary rays, with `per_level` chunks of `size`
+    counted rays and one spare chunk a level after the primary one: per step, its `level` and
+    the `chunk` of that level's rays it traces (int arrays (steps,); chunk `per_level` is the
+    spare one)."""
 
     size: int
     per_level: int
@@ -55,18 +56,26 @@ class Schedule(NamedTuple):
 
     @property
     def slots(self) -> int:
+        """The counted rays a level holds."""
         return self.per_level * self.size
+
+    @property
+    def spare_start(self) -> int:
+        """Where the spare chunk starts in a level's buffer: past the counted slots and two
+        chunks of room that `put`'s windows may reach into."""
+        return self.slots + 2 * self.size
 
     @classmethod
     def of(cls, n: int, cap: int, depth: int) -> "Schedule":
-        """The schedule for a buffer of at least `cap` slots (rounded up to whole chunks)."""
+        """The schedule for at least `cap` counted slots (rounded up to whole chunks)."""
         per_level = min(MAX_CHUNKS, math.ceil(cap / MIN_CHUNK))
         return cls.of_chunks(n, math.ceil(cap / per_level), per_level, depth)
 
     @classmethod
     def of_chunks(cls, n: int, size: int, per_level: int, depth: int) -> "Schedule":
-        """The schedule for chunks of `size` rays, `per_level` a level after the primary one."""
-        counts = [math.ceil(n / size)] + [per_level] * depth
+        """The schedule for chunks of `size` rays, `per_level` counted ones a level after the
+        primary one."""
+        counts = [math.ceil(n / size)] + [per_level + 1] * depth
         level = np.repeat(np.arange(depth + 1), counts)
         chunk = np.concatenate([np.arange(c) for c in counts])
         return cls(size, per_level, level, chunk)
@@ -76,23 +85,21 @@ class Schedule(NamedTuple):
         or the number of steps (none: the search ends)."""
         steps = len(self.level)
         filled, spared = held
-        first = self.chunks(0) + (level - 1) * self.per_level  # a level > 0's chunk 0
-        start = jnp.where(filled > 0, first, first + self.per_level - 1)
+        first = self.chunks(0) + (level - 1) * (self.per_level + 1)  # a level > 0's chunk 0
+        start = jnp.where(filled > 0, first, first + self.per_level)
         empty = (filled <= 0) & (spared <= 0)
         return jnp.where(empty | (level > self.level[-1]), steps, start).astype(jnp.int32)
 
     def next_step(self, step: Array, held: tuple[Array, Array]) -> Array:
         """The step after `step` within its level that holds a ray, for the level's counts
-        `held` (filled, spared: the counted rays from chunk 0, the spare ones in the last),
-        or the number of steps where the level has no more."""
+        `held` (filled, spared), or the number of steps where the level has no more."""
         steps, k = len(self.level), self.chunks(0)
         filled, spared = held
         chunk = jnp.asarray(self.chunk)[step] + 1
         primary = jnp.asarray(self.level)[step] == 0
-        last = self.per_level - 1
-        counted = (chunk * self.size < filled) & (chunk <= last)
-        spare_next = (spared > 0) & (chunk <= last)
-        later = jnp.where(counted, chunk, last)
+        counted = (chunk * self.size < filled) & (chunk < self.per_level)
+        spare_next = (spared > 0) & (chunk <= self.per_level)
+        later = jnp.where(counted, chunk, self.per_level)
         within = jnp.where(primary, chunk < k, counted | spare_next)
         at = jnp.where(primary, chunk, step - jnp.asarray(self.chunk)[step] + later)
         return jnp.where(within, at, steps).astype(jnp.int32)
@@ -105,6 +112,11 @@ class Schedule(NamedTuple):
         """The per-step arrays (level, chunk), as the scan's `xs`."""
         return jnp.asarray(self.level), jnp.asarray(self.chunk)
 
+    def start(self, chunk: Array) -> Array:
+        """Where chunk `chunk` of a level after the primary one starts in its buffer."""
+        chunk = jnp.asarray(chunk, jnp.int32)
+        return jnp.where(chunk < self.per_level, chunk * self.size, self.spare_start)
+
 
 def primary_chunks(rays: Rays, size: int) -> Rays:
     """The primary rays (n,) as ceil(n / size) chunks of `size` (a leading axis), the last
@@ -113,55 +125,84 @@ def primary_chunks(rays: Rays, size: int) -> Rays:
     return jax.tree.map(lambda x: x.reshape(k, size, *x.shape[1:]), pad(rays, k * size))
 
 
-def step_rays(primary: Rays, level: Array, chunk: Array, buffers: Rays, size: int) -> Rays:
+def step_rays(primary: Rays, plan: Schedule, level: Array, chunk: Array, buffers: Rays) -> Rays:
     """The rays (size,) that a step traces: chunk `chunk` of the `primary` chunks at level 0,
     else of the level's buffer in `buffers` (two, a leading axis: level l is in l % 2, the
     level after it fills the other). Their `active` mask is the stored one: at level l > 0,
-    set it with `held`."""
+    set it with `held`. Read them at the end of the step before, after its `put`: a read of
+    the buffers before a write to them makes XLA copy them for the reader."""
     k = primary.active.shape[0]
     own = jax.tree.map(lambda x: x[jnp.minimum(chunk, k - 1)], primary)
 
     def at(x):  # one dynamic slice of both axes
         zero = jnp.zeros((), jnp.int32)
-        corner = (jnp.asarray(level % 2, jnp.int32), _start(chunk, size)) + (zero,) * (x.ndim - 2)
-        return jax.lax.dynamic_slice(x, corner, (1, size, *x.shape[2:]))[0]
+        corner = (jnp.asarray(level % 2, jnp.int32), plan.start(chunk)) + (zero,) * (x.ndim - 2)
+        return jax.lax.dynamic_slice(x, corner, (1, plan.size, *x.shape[2:]))[0]
 
     kept = jax.tree.map(at, buffers)
     return jax.tree.map(lambda x, y: jnp.where(level == 0, x, y), own, kept)
 
 
-def _start(chunk: Array, size: int) -> Array:
-    return jnp.asarray(chunk * size, jnp.int32)
+def held(plan: Schedule, chunk: Array, filled: Array, spared: Array) -> Bool[Array, " size"]:
+    """Which slots of chunk `chunk` of a level's buffer hold a ray, for the level's counts
+    `filled` and `spared` (`slots`; the other slots keep rays of earlier levels)."""
+    j = jnp.arange(plan.size, dtype=jnp.int32)
+    spare = jnp.asarray(chunk) >= plan.per_level
+    return jnp.where(spare, j >= plan.size - spared, chunk * plan.size + j < filled)
 
 
-def held(chunk: Array, size: int, cap: int, filled: Array, spared: Array) -> Bool[Array, " size"]:
-    """Which slots of chunk `chunk` of a buffer (cap,) hold a ray, for the counts `filled` and
-    `spared` of its level (`slots`; the other slots keep rays of earlier levels)."""
-    slot = _start(chunk, size) + jnp.arange(size, dtype=jnp.int32)
-    return (slot < filled) | (slot >= cap - spared)
+class Placement(NamedTuple):
+    """Where a step's children (m,) go in the next level's buffer (`slots`, `put`): gathered
+    in `order` (m,), the counted ones first and the spare ones last in reverse, then written
+    as two windows of m slots, one from the counted slot `low` up, one ending at the slot
+    `high` of the spare chunk (each also covers free slots, which get any child)."""
+
+    order: Int[Array, " m"]
+    low: Int[Array, ""]
+    high: Int[Array, ""]
+
+    @classmethod
+    def nowhere(cls, plan: Schedule, m: int, *lead: int) -> "Placement":
+        """The placement of a step that keeps no child (windows in the room between the
+        counted slots and the spare chunk), with leading axes `lead`."""
+        full = lambda x, *shape: jnp.full((*lead, *shape), x, jnp.int32)
+        order = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), (*lead, m))
+        return cls(order, full(plan.slots), full(plan.spare_start - 1))
 
 
-def slots(counted: Array, spare: Array, filled: Array, spared: Array, cap: int, room: int):
-    """Where in the next buffer (cap,) each child (m,) of a step goes, and the new counts of
-    counted children (`filled`: those past cap are dropped) and of spare ones kept (`spared`).
-    The counted from slot `filled` up, the spare from slot cap - 1 - `spared` down, within the
-    last `room` slots and above the counted; cap + its index (distinct, out of range: not kept)
-    for the others."""
-    m = counted.shape[0]
-    to_front = filled + jnp.cumsum(counted, dtype=jnp.int32) - 1
+def slots(counted: Array, spare: Array, filled: Array, spared: Array, plan: Schedule):
+    """Where in the next level's buffer the children (m,) of a step go (a `Placement`), and the
+    new counts of counted children (`filled`: those past the counted slots are dropped) and of
+    spare ones kept (`spared`): the counted from slot `filled` up, the spare ones from the
+    back of the spare chunk down, while there is room."""
+    m, cap = counted.shape[0], plan.slots
+    rank = lambda x: jnp.cumsum(x, dtype=jnp.int32) - 1
+    front = counted & (filled + rank(counted) < cap)
+    to_back = plan.size - 1 - spared - rank(spare)
+    back = spare & (to_back >= 0)
+    gone = ~front & ~back
+    n_front = jnp.sum(front, dtype=jnp.int32)
+    at = jnp.where(front, rank(front), jnp.where(back, m - 1 - rank(back), n_front + rank(gone)))
+    order = jnp.zeros(m, jnp.int32).at[at].set(jnp.arange(m, dtype=jnp.int32), unique_indices=True)
+    high = plan.spare_start + plan.size - 1 - spared
+    placement = Placement(order, jnp.minimum(filled, cap), high)
     filled = filled + jnp.sum(counted, dtype=jnp.int32)
-    to_back = cap - spared - jnp.cumsum(spare, dtype=jnp.int32)
-    kept = spare & (to_back >= filled) & (to_back >= cap - room)
-    gone = cap + jnp.arange(m, dtype=jnp.int32)
-    dest = jnp.where(counted & (to_front < cap), to_front, jnp.where(kept, to_back, gone))
-    return dest, filled, spared + jnp.sum(kept, dtype=jnp.int32)
+    return placement, filled, spared + jnp.sum(back, dtype=jnp.int32)
 
 
-def put(buffers: Rays, level: Array, dest: Int[Array, " m"], children: Rays) -> Rays:
-    """The `buffers` with the `children` (m,) of a level-`level` step written to their slots
-    `dest` (distinct; out of range: dropped) of the next level's buffer ((level + 1) % 2)."""
-    side = (level + 1) % 2
-    write = lambda b, c: b.at[side, dest].set(c, mode="drop", unique_indices=True)
+def put(buffers: Rays, plan: Schedule, level: Array, placement: Placement, children: Rays):
+    """The `buffers` (`empty_buffers`) with the `children` (m,) of a level-`level` step written
+    where `slots` placed them in the next level's buffer ((level + 1) % 2): two windows written
+    in place (a scatter to the slots made XLA copy the buffers every step)."""
+    side = jnp.asarray((level + 1) % 2, jnp.int32)
+    m = placement.order.shape[0]
+
+    def write(b, c):
+        zeros = (jnp.zeros((), jnp.int32),) * (b.ndim - 2)
+        c = c[placement.order][None]
+        b = jax.lax.dynamic_update_slice(b, c, (side, placement.low, *zeros))
+        return jax.lax.dynamic_update_slice(b, c, (side, placement.high + 1 - m, *zeros))
+
     return jax.tree.map(write, buffers, children)
 
 
@@ -169,3 +210,9 @@ def empty(like: Rays, size: int, *lead: int) -> Rays:
     """A batch of `size` inactive rays shaped like `like`'s (zeros everywhere), with leading
     axes `lead`."""
     return jax.tree.map(lambda x: jnp.zeros((*lead, size, *x.shape[1:]), x.dtype), like)
+
+
+def empty_buffers(like: Rays, plan: Schedule) -> Rays:
+    """The two levels' buffers of a schedule (2, the counted slots, two chunks of room for
+    `put`'s windows, the spare chunk), of inactive rays shaped like `like`'s."""
+    return empty(like, plan.spare_start + plan.size, 2)

@@ -117,22 +117,35 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
     # buffers, which only move rays, are no input of it, so it stores a chunk a step
     traced_level = jax.checkpoint(lambda *args: _level(world, *args))
 
-    def skipped_level(*args):  # a chunk with no ray: no colour, no child
-        shapes = jax.eval_shape(traced_level, *args)
-        return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
+    def traced_step(image, buffers, rays, level_record, level, tmin):
+        colour, children = traced_level(rays, level_record, tmin)
+        image = image.at[rays.pixel].add(colour)
+        return image, buffer.put(buffers, plan, level, level_record.next, children)
+
+    def skipped_step(image, buffers, *_):  # a chunk with no ray: no colour, no child
+        return image, buffers
 
     def one_step(carry, xs):
-        image, buffers = carry  # `buffers`: this level's and the next one's
-        level_record, (level, chunk) = xs
-        rays = buffer.step_rays(first, level, chunk, buffers, plan.size)
+        image, buffers, rays = carry  # `buffers`: this level's and the next one's
+        level_record, (level, _), after = xs
         tmin = jnp.where(level == 0, 0.0, world.eps)
-        # the branch returns a chunk's values, not the buffers: passing those through a
-        # branch copies them
-        colour, children = jax.lax.cond(
-            jnp.any(level_record.active), traced_level, skipped_level, rays, level_record, tmin
+        image, buffers = jax.lax.cond(
+            jnp.any(level_record.active),
+            traced_step,
+            skipped_step,
+            image,
+            buffers,
+            rays,
+            level_record,
+            level,
+            tmin,
         )
-        image = image.at[rays.pixel].add(colour)
-        return (image, buffer.put(buffers, level, level_record.next, children)), None
+        # the next step's rays, read after this step's write (`buffer.step_rays`)
+        return (image, buffers, buffer.step_rays(first, plan, *after, buffers)), None
 
-    init = (image, buffer.empty(rays, plan.slots, 2))
-    return jax.lax.scan(one_step, init, (record.body, plan.xs()))[0][0]
+    buffers = buffer.empty_buffers(rays, plan)
+    level, chunk = plan.xs()
+    rays = buffer.step_rays(first, plan, level[0], chunk[0], buffers)
+    after = (jnp.roll(level, -1), jnp.roll(chunk, -1))
+    init = (image, buffers, rays)
+    return jax.lax.scan(one_step, init, (record.body, (level, chunk), after))[0][0]

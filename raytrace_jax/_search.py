@@ -25,8 +25,8 @@ class Level(eqx.Module):
     """What the search found for one level's rays (m,): which are `active` (counted or spare);
     whether each `hit` something, in which `group` and on which `item`; per light, whether its
     shadow ray is `blocked` (lights, m) and which see-through objects it `crossed` (lights, m, T:
-    the item, or -1; see `occluders`); and `next` (m',), the slot of each child (in `spawn`
-    order) in the next level's buffer (`_buffer.slots`; None: in the dense tree, where every
+    the item, or -1; see `occluders`); and `next`, where its children (m', in `spawn` order)
+    go in the next level's buffer (`_buffer.Placement`; None: in the dense tree, where every
     child is traced in order, or with no next level)."""
 
     active: Bool[Array, " m"]
@@ -35,7 +35,7 @@ class Level(eqx.Module):
     item: Int[Array, " m"]
     blocked: Bool[Array, "lights m"] | None
     crossed: Int[Array, "lights m T"] | None
-    next: Int[Array, " m2"] | None
+    next: buffer.Placement | None
 
 
 class Record(eqx.Module):
@@ -57,7 +57,7 @@ class Record(eqx.Module):
         """The steps of the `body` (`_buffer.Schedule`)."""
         steps, size = self.body.active.shape[-2:]
         primary = -(-self.size // size)
-        depth = (steps - primary) // self.per_level
+        depth = (steps - primary) // (self.per_level + 1)
         return buffer.Schedule.of_chunks(self.size, size, self.per_level, depth)
 
 
@@ -155,25 +155,29 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
     first = buffer.primary_chunks(rays, size)
     steps = len(plan.level)
 
-    def traced_step(buffers, filled, spared, held, step):
+    def rays_of(step, buffers):  # read after the step before wrote (`buffer.step_rays`)
+        step = jnp.minimum(step, steps - 1)
         level, chunk = jnp.asarray(plan.level)[step], jnp.asarray(plan.chunk)[step]
-        rays = buffer.step_rays(first, level, chunk, buffers, size)
-        active = jnp.where(level == 0, rays.active, buffer.held(chunk, size, cap, *held))
+        return buffer.step_rays(first, plan, level, chunk, buffers)
+
+    def traced_step(buffers, rays, filled, spared, held, step):
+        level, chunk = jnp.asarray(plan.level)[step], jnp.asarray(plan.chunk)[step]
+        active = jnp.where(level == 0, rays.active, buffer.held(plan, chunk, *held))
         rays = rays._replace(active=active)
         tmin = jnp.where(level == 0, 0.0, world.eps)  # primary rays start at the eye
         eye = None if pencil is None else pencil._replace(holds=level == 0)
         record, children, spare = search_level(world, rays, tmin, eye, towards)
         traced = level < depth  # the deepest level's children are not traced
-        dest, filled, spared = buffer.slots(
-            children.active & traced, spare & traced, filled, spared, cap, size
+        placed, filled, spared = buffer.slots(
+            children.active & traced, spare & traced, filled, spared, plan
         )
-        record = eqx.tree_at(lambda r: r.next, record, dest, is_leaf=lambda x: x is None)
-        return record, buffer.put(buffers, level, dest, children), filled, spared
+        record = eqx.tree_at(lambda r: r.next, record, placed, is_leaf=lambda x: x is None)
+        return record, buffer.put(buffers, plan, level, placed, children), filled, spared
 
     def one_step(carry):
         # `buffers`: this level's and the next one's; `held`: the counts of this level's
-        step, buffers, filled, spared, held, dropped, needed, body = carry
-        record, buffers, filled, spared = traced_step(buffers, filled, spared, held, step)
+        step, (buffers, rays), filled, spared, held, dropped, needed, body = carry
+        record, buffers, filled, spared = traced_step(buffers, rays, filled, spared, held, step)
         body = jax.tree.map(lambda b, r: b.at[step].set(r), body, record)
         after = plan.next_step(step, held)
         ends = after >= steps  # no later step of this level holds a ray
@@ -182,16 +186,27 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
         held = tuple(jnp.where(ends, x, y) for x, y in zip((filled, spared), held))
         filled, spared = (jnp.where(ends, 0, x) for x in (filled, spared))
         after = jnp.where(ends, plan.level_start(jnp.asarray(plan.level)[step] + 1, held), after)
-        return after, buffers, filled, spared, held, dropped, needed, body
+        return (
+            after,
+            (buffers, rays_of(after, buffers)),
+            filled,
+            spared,
+            held,
+            dropped,
+            needed,
+            body,
+        )
 
-    buffers = buffer.empty(rays, cap, 2)
-    shapes = jax.eval_shape(traced_step, buffers, zero, zero, (zero, zero), zero)[0]
-    body = jax.tree.map(lambda x: jnp.zeros((steps, *x.shape), x.dtype), shapes)
+    buffers = buffer.empty_buffers(rays, plan)
+    step_args = (buffers, rays_of(zero, buffers), zero, zero, (zero, zero), zero)
+    body = jax.tree.map(
+        lambda x: jnp.zeros((steps, *x.shape), x.dtype), jax.eval_shape(traced_step, *step_args)[0]
+    )
     if body.crossed is not None:  # a step never visited: no ray, nothing crossed, no child
         body = eqx.tree_at(lambda r: r.crossed, body, body.crossed - 1)
-    gone = cap + jnp.arange(body.next.shape[1], dtype=jnp.int32)  # written nowhere
-    body = eqx.tree_at(lambda r: r.next, body, jnp.broadcast_to(gone, body.next.shape))
-    init = (zero, buffers, zero, zero, (zero, zero), zero, zero, body)
+    nowhere = buffer.Placement.nowhere(plan, body.next.order.shape[1], steps)
+    body = eqx.tree_at(lambda r: r.next, body, nowhere)
+    init = (zero, step_args[:2], zero, zero, (zero, zero), zero, zero, body)
     carry = jax.lax.while_loop(lambda c: c[0] < steps, one_step, init)
     dropped, needed, body = carry[-3:]
     return Record((), body, dropped, needed, n, plan.per_level)

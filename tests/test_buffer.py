@@ -1,5 +1,6 @@
-"""The ray buffer between levels (`_buffer.py`): slots filled from both ends, the primary level
-in several steps, spare children only in the slots the counted ones leave."""
+"""The ray buffer between levels (`_buffer.py`): counted slots filled from the front and the spare
+chunk from the back, each step's runs written where the next level reads them, the primary
+level in several steps, spare children only within their chunk."""
 
 import math
 
@@ -14,40 +15,60 @@ from raytrace_jax import _buffer
 T, F = True, False
 
 
-def test_counted_children_fill_from_the_front_and_spare_ones_from_the_back():
-    cap, zero = 4, jnp.int32(0)
-    dest, filled, spared = _buffer.slots(
-        jnp.array([T, F, T, F]), jnp.array([F, T, F, T]), zero, zero, cap, cap
-    )
-    np.testing.assert_array_equal(dest, [0, 3, 1, 2])
-    assert (int(filled), int(spared)) == (2, 2)
-    # a later step of the same level: its counted children take the spare ones' slots, its
-    # spare child finds no room (out of range: cap + its index)
-    dest, filled, spared = _buffer.slots(
-        jnp.array([T, T, F, F]), jnp.array([F, F, T, F]), filled, spared, cap, cap
-    )
-    np.testing.assert_array_equal(dest, [2, 3, 4 + 2, 4 + 3])
-    assert (int(filled), int(spared)) == (4, 2)
-    np.testing.assert_array_equal(_buffer.held(0, cap, cap, filled, spared), [T, T, T, T])
-    # past cap, counted children are counted (the overflow) but have no slot
-    dest, filled, _ = _buffer.slots(jnp.array([T, T]), jnp.array([F, F]), filled, zero, cap, cap)
-    np.testing.assert_array_equal(dest, [4, 5])
-    assert int(filled) == 6
+def _plan(size: int, per_level: int) -> _buffer.Schedule:
+    return _buffer.Schedule.of_chunks(size, size, per_level, 1)
 
 
-def test_spare_children_stay_within_the_last_chunk():
-    """Spare children take the back slots only within `room` (the buffer's last chunk)."""
-    dest, filled, spared = _buffer.slots(
-        jnp.array([T, F, F, F]), jnp.array([F, T, T, T]), jnp.int32(0), jnp.int32(0), 6, 2
-    )
-    np.testing.assert_array_equal(dest, [0, 5, 4, 6 + 3])
-    assert (int(filled), int(spared)) == (1, 2)
+def _put(plan, steps):
+    """The two levels' buffers after level-0 steps of (counted, spare) children, and the
+    next level's counts (filled, spared); child i of step k has pixel 10 k + i."""
+    like = rt._level.primary(jnp.zeros((4, 3)), jnp.ones((4, 3)), jnp.arange(4), None)
+    buffers, filled, spared = _buffer.empty_buffers(like, plan), jnp.int32(0), jnp.int32(0)
+    for k, (counted, spare) in enumerate(steps):
+        children = like._replace(pixel=10 * k + jnp.arange(len(counted)))
+        placed, filled, spared = _buffer.slots(
+            jnp.array(counted), jnp.array(spare), filled, spared, plan
+        )
+        buffers = _buffer.put(buffers, plan, jnp.int32(0), placed, children)
+    return buffers, like, int(filled), int(spared)
+
+
+def _level_one(plan, buffers, like, filled, spared) -> list:
+    """The pixels of level 1's held rays, chunk by chunk (-1: a free slot)."""
+    primary = _buffer.primary_chunks(like, plan.size)
+    chunks = []
+    for c in range(plan.per_level + 1):
+        pixel = _buffer.step_rays(primary, plan, 1, c, buffers).pixel
+        chunks.append(np.where(_buffer.held(plan, c, filled, spared), pixel, -1).tolist())
+    return chunks
+
+
+def test_counted_children_fill_from_the_front_and_spare_ones_their_chunk_from_the_back():
+    plan = _buffer.Schedule.of_chunks(4, 4, 1, 1)  # 4 counted slots and a spare chunk of 4
+    steps = [([T, F, T, F], [F, T, F, T]), ([T, T, F, F], [F, F, T, F])]
+    buffers, like, filled, spared = _put(plan, steps)
+    assert (filled, spared) == (4, 3)
+    # the next level reads the counted in order, the spare ones from the back down
+    assert _level_one(plan, buffers, like, filled, spared) == [[0, 2, 10, 11], [-1, 12, 3, 1]]
+    # past the counted slots, counted children are counted (the overflow), not kept
+    buffers, like, filled, spared = _put(plan, [*steps, ([T, T, F, F], [F] * 4)])
+    assert (filled, spared) == (6, 3)
+    assert _level_one(plan, buffers, like, filled, spared) == [[0, 2, 10, 11], [-1, 12, 3, 1]]
+
+
+def test_spare_children_stay_within_the_spare_chunk():
+    plan = _buffer.Schedule.of_chunks(4, 2, 3, 1)  # 6 counted slots and a spare chunk of 2
+    buffers, like, filled, spared = _put(plan, [([T, F, F, F], [F, T, T, T])])
+    assert (filled, spared) == (1, 2)
+    chunks = _level_one(plan, buffers, like, filled, spared)
+    assert chunks == [[0, -1], [-1, -1], [-1, -1], [2, 1]]
 
 
 def test_a_level_is_traced_in_chunks_and_empty_chunks_are_skipped(x64):
     """A 64 x 64 image of two mirrors with a buffer of two chunks of MIN_CHUNK: half the
-    primary rays reflect, into level 1's first chunk; its second chunk and level 2 (the wall
-    reflects nothing) record no ray. The image is the dense tree's."""
+    primary rays reflect, into level 1's first chunk; its second chunk, its spare chunk (the
+    k_r = 0 mirror is concrete: no spare ray) and level 2 (the wall reflects nothing) record
+    no ray. The image is the dense tree's."""
     scene = _two_mirrors()
     camera = rt.Camera((0, 0, 2), look_at=(0, 0, 0), width=64, height=64)
     scene = eqx.tree_at(lambda s: s.camera, scene, camera)
@@ -55,8 +76,8 @@ def test_a_level_is_traced_in_chunks_and_empty_chunks_are_skipped(x64):
     plan = paths.record.schedule()
     assert (plan.per_level, plan.size) == (2, _buffer.MIN_CHUNK)
     active = np.asarray(paths.record.body.active).sum(axis=1)
-    np.testing.assert_array_equal(plan.level, [0, 1, 1, 2, 2])
-    np.testing.assert_array_equal(active, [4096, 2048, 0, 0, 0])
+    np.testing.assert_array_equal(plan.level, [0, 1, 1, 1, 2, 2, 2])  # and a spare chunk
+    np.testing.assert_array_equal(active, [4096, 2048, 0, 0, 0, 0, 0])
     dense = rt.render(scene, depth=2, capacity=math.inf)
     np.testing.assert_allclose(rt.replay(scene, paths), dense, rtol=0, atol=1e-12)
 
@@ -70,12 +91,13 @@ def _two_mirrors():
     return rt.Scene(camera, (off, on, wall), (rt.DirectionalLight((0, 0, -1), 1.0),))
 
 
-def test_spare_children_take_only_the_slots_the_counted_ones_leave(x64):
-    """Eight rays, four on each mirror; capacity 0.75 (6 slots): the primary level takes two
-    steps. The four counted children all fit, with the image of the dense tree; two of the four
-    spare ones fit, so d(sum)/d(k_r) at k_r = 0 sees two reflections of the wall."""
+def test_spare_children_fill_only_their_own_chunk(x64):
+    """Eight rays, two on the k_r = 0.5 mirror and six on the k_r = 0 one; capacity 0.25 (two
+    counted slots and a spare chunk of two): the primary level takes four steps. The two
+    counted children fit, with the image of the dense tree; two of the six spare ones fit, so
+    d(sum)/d(k_r) at k_r = 0 sees two reflections of the wall."""
     scene = _two_mirrors()
-    x = np.array([-1, -2, 1, 2, -3, -4, 3, 4], float)  # off, off, on, on, off, off, on, on
+    x = np.array([-1, -2, 1, 2, -3, -4, -5, -6], float)  # off, off, on, on, then off
     origins = np.stack([x, np.zeros(8), np.ones(8)], 1)
     directions = np.tile([0.0, 0.0, -1.0], (8, 1))
     kr = lambda s: s.objects[0].material.reflective
@@ -86,11 +108,11 @@ def test_spare_children_take_only_the_slots_the_counted_ones_leave(x64):
         return jnp.sum(colours), colours
 
     grads, colours = {}, {}
-    for capacity in (0.75, math.inf):
+    for capacity in (0.25, math.inf):
         grads[capacity], colours[capacity] = jax.grad(total, has_aux=True)(jnp.zeros(3), capacity)
     wall = np.array([0.2, 0.5, 0.7])
-    np.testing.assert_allclose(grads[math.inf], 4 * wall, rtol=1e-12)  # every spare child
-    np.testing.assert_allclose(grads[0.75], 2 * wall, rtol=1e-12)  # the two that fit
-    np.testing.assert_allclose(colours[0.75], colours[math.inf], atol=1e-12)
-    lit = np.asarray(colours[0.75])
-    assert np.all(lit[[2, 3, 6, 7]] > lit[[0, 1, 4, 5]])  # the counted reflections are in
+    np.testing.assert_allclose(grads[math.inf], 6 * wall, rtol=1e-12)  # every spare child
+    np.testing.assert_allclose(grads[0.25], 2 * wall, rtol=1e-12)  # the two that fit
+    np.testing.assert_allclose(colours[0.25], colours[math.inf], atol=1e-12)
+    lit = np.asarray(colours[0.25])
+    assert np.all(lit[[2, 3]] > lit[[0, 1, 4, 5, 6, 7]][:, None])  # the counted reflections are in
