@@ -53,7 +53,8 @@ def main(size: int, depth: int):
         ]
         print(f"| {d} | " + " | ".join(f"{s:.3f}" for s in row) + " |" * (4 - len(row)), flush=True)
 
-    t_f, t_g, m_f, m_g = forward_and_gradient(scene, depth)
+    cost = forward_and_gradient(scene, depth)
+    (t_f, _, m_f), (t_g, _, m_g) = cost["forward"], cost["gradient"]
     print(
         f"\ngradient: {t_g:.3f} s vs forward {t_f:.3f} s ({t_g / t_f:.2f}x); compiled "
         f"buffers {m_g:.0f} MB vs {m_f:.0f} MB ({m_g / m_f:.2f}x)"

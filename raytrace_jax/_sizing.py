@@ -23,9 +23,9 @@ class DenseTreeWarning(UserWarning):
 
 
 # The buffer of a render with `capacity=None`: the primary rays' count a level. A level that
-# holds fewer rays skips the chunks it leaves empty (`_buffer.py`), but each step's write into
-# the buffer copies it on XLA:CPU, so a larger buffer is slower (docs/speed.md, "Compaction and
-# depth"); a scene that needs more is retried larger, and that size remembered.
+# holds fewer rays skips the chunks it leaves empty (`_buffer.py`), so a larger buffer costs
+# memory, little time (docs/speed.md, "Compaction and depth"); a scene that needs more is
+# retried larger, and that size remembered.
 DEFAULT_CAPACITY = 1.0
 
 # The capacity that an overflowing concrete run of each scene structure grew to, by
