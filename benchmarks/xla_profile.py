@@ -2,7 +2,7 @@
 summed over the runtime's threads, from a `jax.profiler` trace.
 
     python benchmarks/xla_profile.py bvh [--rays 65536] [--top 25]
-    python benchmarks/xla_profile.py render SCENE.ray [--width 512] [--depth 5] [--top 25]
+    python benchmarks/xla_profile.py render SCENE.ray [--width 512] [--depth 5] [--compat C] [--top 25]
 
 `bvh`: closest hits of `benchmarks/bvh_throughput.py`'s random rays on its 81,920-triangle
 icosphere. `render`: `rt.render` of a scene file. Prints thread-milliseconds per call, each
@@ -36,8 +36,8 @@ def bvh_call(rays: int):
     return caster(rt.TriangleMesh(ball.vertices, ball.faces)), args
 
 
-def render_call(path: str, width: int, depth: int):
-    scene = rt.load_scene(path, width=width)
+def render_call(path: str, width: int, depth: int, compat: str = "default"):
+    scene = rt.load_scene(path, compat=compat, width=width)
     return (lambda s: rt.render(s, depth=depth)), (scene,)
 
 
@@ -72,6 +72,7 @@ def main(argv=None):
     parser.add_argument("--rays", type=int, default=65536)
     parser.add_argument("--width", type=int, default=512)
     parser.add_argument("--depth", type=int, default=5)
+    parser.add_argument("--compat", default="default", help="the scene file's dialect")
     parser.add_argument("--top", type=int, default=25)
     args = parser.parse_args(argv)
     if args.what == "render" and not args.scene:
@@ -79,7 +80,7 @@ def main(argv=None):
     fn, fn_args = (
         bvh_call(args.rays)
         if args.what == "bvh"
-        else render_call(args.scene, args.width, args.depth)
+        else render_call(args.scene, args.width, args.depth, args.compat)
     )
     ns, count = thunk_times(fn, fn_args)
     total = sum(ns.values())

@@ -629,9 +629,10 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
     for g in meshes:
 
         def crossing(carry, _, g=g):
-            walked, factor = carry  # the distance walked to the last crossing
+            walked, factor, more = carry  # the distance walked to the last crossing
             start = o + walked[:, None] * d
-            nearest, item = _closest_item(g, start, d, tmin, tmax - walked)
+            # a ray that found no crossing last time finds none now: it searches nothing
+            nearest, item = _closest_item(g, start, d, tmin, jnp.where(more, tmax - walked, -INF))
             t, normal, bary = _hit_on_triangle(g, item, start, d, tmin)
             found = jnp.isfinite(nearest) & jnp.isfinite(t)  # t: the same, differentiable
             at = walked + jnp.where(found, t, 0.0)
@@ -641,11 +642,12 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
                 kt = blend_corners(bary, corner_transmissive[item])
             leaves = found & (dot(d, normal) > 0)
             factor = factor * jnp.where((found & jnp.all(kt == 0, axis=1))[:, None], 0.0, 1.0)
-            return (at, factor), (jnp.where(found, at, -INF), jnp.where(leaves, at, INF), kt)
+            return (at, factor, found), (jnp.where(found, at, -INF), jnp.where(leaves, at, INF), kt)
 
-        walked = jnp.zeros(o.shape[0], o.dtype)
-        (walked, factor), (h, e, k) = jax.lax.scan(crossing, (walked, factor), None, MESH_CROSSINGS)
-        beyond = _closest_item(g, o + walked[:, None] * d, d, tmin, tmax - walked)[0]
+        init = (jnp.zeros(o.shape[0], o.dtype), factor, jnp.ones(o.shape[0], bool))
+        (walked, factor, more), (h, e, k) = jax.lax.scan(crossing, init, None, MESH_CROSSINGS)
+        far = jnp.where(more, tmax - walked, -INF)
+        beyond = _closest_item(g, o + walked[:, None] * d, d, tmin, far)[0]
         factor = jnp.where(jnp.isfinite(beyond)[:, None], 0.0, factor)  # more crossings: dark
         hits, exits, kts = [*hits, h.T], [*exits, e.T], [*kts, jnp.swapaxes(k, 0, 1)]
     cat = functools.partial(jnp.concatenate, axis=1)
@@ -700,13 +702,28 @@ def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:
     if crossed is not None:
         hits, exits, columns = [*hits, crossed[0]], [*exits, crossed[1]], [*columns, crossed[2]]
         factor = factor * crossed[3]
-    hits = jnp.sort(jnp.concatenate(hits, axis=1), axis=1)
     exits = jnp.concatenate(exits, axis=1)
+    length = jnp.where(jnp.isfinite(exits), exits - _last_before(hits, exits), 0.0)
+    return factor * jnp.prod(safe_pow(jnp.concatenate(columns, axis=1), length[..., None]), axis=1)
+
+
+# Hits (n, h) and exits (n, e) per ray up to this h x e are compared all with all in
+# `_last_before`; more are sorted (XLA:CPU sorts rows one by one: a third of a UT 2026 render
+# of a few objects was this sort).
+ALL_PAIRS = 4096
+
+
+def _last_before(hits: list, exits: Array) -> Array:
+    """The largest of the `hits` (columns (n, h_i), -inf: none) below each of the `exits`
+    (n, e), or 0 (the ray's start) where none is."""
+    hits = jnp.concatenate(hits, axis=1)
+    if hits.shape[1] * exits.shape[1] <= ALL_PAIRS:
+        below = hits[:, None, :] < exits[:, :, None]
+        return jnp.max(jnp.where(below, hits[:, None, :], 0.0), axis=2, initial=0.0)
+    hits = jnp.sort(hits, axis=1)
     before = jax.vmap(functools.partial(jnp.searchsorted, side="left"))(hits, exits)
     previous = jnp.take_along_axis(hits, jnp.maximum(before - 1, 0), axis=1)
-    previous = jnp.where(before > 0, jnp.maximum(previous, 0.0), 0.0)
-    length = jnp.where(jnp.isfinite(exits), exits - previous, 0.0)
-    return factor * jnp.prod(safe_pow(jnp.concatenate(columns, axis=1), length[..., None]), axis=1)
+    return jnp.where(before > 0, jnp.maximum(previous, 0.0), 0.0)
 
 
 def _open_inside(t: Array, tmin, tmax) -> Array:

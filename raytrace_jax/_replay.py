@@ -46,6 +46,7 @@ def _walked(world: World, light: Lights, s: Surface, object_id: Array) -> Array:
     """The UT 2026 shadows (`transmittance` with `inside_of`), searched here: their k_t^length
     has gradients in the lengths, so the replay computes them whole."""
     o, d, tmax = shadow_ray(light, s.p, s.normal, world.eps)
+    tmax = jnp.where(s.live, tmax, -jnp.inf)  # no hit, no shadow ray: nothing to walk through
     refraction = world.features.refraction
     mesh = next((g for g in world.groups if g.world_to_object is None), None)
     clear = mesh is not None and any(world.features.may_transmit[i] for i in mesh.members)

@@ -78,6 +78,28 @@ def test_absorbing_shadow_walks_from_hit_to_hit(x64, spans, expected):
     np.testing.assert_allclose(colour, 0.8 * expected, rtol=1e-9)
 
 
+def test_the_last_hit_before_each_exit_by_pairs_and_by_sorting(x64, monkeypatch):
+    """The UT 2026 walk's stretch before an exit ends at the last hit before it (or the start):
+    compared all with all for a few objects, sorted for many; both the same, ties (an exit
+    that is a hit) and rays that miss everything included."""
+    from raytrace_jax import _intersect
+
+    rng = np.random.default_rng(3)
+    hits = np.round(rng.uniform(-1, 5, (64, 9)), 1)
+    hits[hits < 0] = -np.inf  # no hit
+    exits = np.where(rng.uniform(size=(64, 4)) < 0.3, np.inf, hits[:, :4])  # exits are hits
+    hits[0], exits[0] = -np.inf, np.inf  # a ray that meets nothing
+    cols = [jnp.asarray(hits[:, :5]), jnp.asarray(hits[:, 5:])]
+    pairs = _intersect._last_before(cols, jnp.asarray(exits))
+    monkeypatch.setattr(_intersect, "ALL_PAIRS", 0)
+    sorted_ = _intersect._last_before(cols, jnp.asarray(exits))
+    expected = [
+        [max([0.0, *(h for h in row if h < e)]) for e in ex] for row, ex in zip(hits, exits)
+    ]
+    np.testing.assert_array_equal(pairs, expected)
+    np.testing.assert_array_equal(sorted_, expected)
+
+
 def test_opaque_shadow_mode_ignores_transmission(x64):
     scene = _shadow_scene((0.3, 0.5, 0.7))
     opaque = rt.Scene(
