@@ -140,17 +140,32 @@ def search(world: World, rays: Rays, depth: int, capacity: float, eye=None) -> R
         depth = 0
     towards, pencil = _light_buffers(world), _eye_pencil(world, eye)
     if math.isinf(capacity) or depth == 0:  # every child is traced, spare ones included
-        head = []
-        for l in range(depth + 1):
-            tmin = world.eps if l else 0.0
-            eye = None if pencil is None else pencil._replace(holds=l == 0)
-            record, children, spare = search_level(world, rays, tmin, eye, towards)
-            head.append(record)
-            if l < depth:
-                rays = children._replace(active=children.active | spare)
-        return Record(tuple(head), None, zero, zero, n)
-
+        return _dense(world, rays, depth, pencil, towards)
     plan = buffer.Schedule.of(n, buffer_size(capacity, n), depth)
+    return _buffered(world, rays, plan, depth, pencil, towards)
+
+
+def _dense(world: World, rays: Rays, depth: int, pencil, towards) -> Record:
+    """`search` level by level, every child traced in order: the record's `head`."""
+    n, head = rays.active.shape[0], []
+    for l in range(depth + 1):
+        tmin = world.eps if l else 0.0
+        eye = None if pencil is None else pencil._replace(holds=l == 0)
+        record, children, spare = search_level(world, rays, tmin, eye, towards)
+        head.append(record)
+        if l < depth:
+            rays = children._replace(active=children.active | spare)
+    zero = jnp.zeros((), jnp.int32)
+    return Record(tuple(head), None, zero, zero, n)
+
+
+def _buffered(
+    world: World, rays: Rays, plan: buffer.Schedule, depth: int, pencil, towards
+) -> Record:
+    """`search` through the ray buffer of `plan`, visiting only the steps whose chunk holds
+    rays: the record's `body`."""
+    n = rays.active.shape[0]
+    zero = jnp.zeros((), jnp.int32)
     cap, size = plan.slots, plan.size
     first = buffer.primary_chunks(rays, size)
     steps = len(plan.level)
