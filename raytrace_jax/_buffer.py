@@ -154,8 +154,8 @@ def held(plan: Schedule, chunk: Array, filled: Array, spared: Array) -> Bool[Arr
 class Placement(NamedTuple):
     """Where a step's children (m,) go in the next level's buffer (`slots`, `put`): gathered
     in `order` (m,), the counted ones first and the spare ones last in reverse, then written
-    as two windows of m slots, one from the counted slot `low` up, one ending at the slot
-    `high` of the spare chunk (each also covers free slots, which get any child)."""
+    as two windows, the whole order from the counted slot `low` up and its last chunk ending at
+    the slot `high` of the spare chunk (each also covers free slots, which get any child)."""
 
     order: Int[Array, " m"]
     low: Int[Array, ""]
@@ -195,13 +195,14 @@ def put(buffers: Rays, plan: Schedule, level: Array, placement: Placement, child
     where `slots` placed them in the next level's buffer ((level + 1) % 2): two windows written
     in place (a scatter to the slots made XLA copy the buffers every step)."""
     side = jnp.asarray((level + 1) % 2, jnp.int32)
-    m = placement.order.shape[0]
+    size = plan.size  # at most a chunk of spare children: the order's last `size`
 
     def write(b, c):
         zeros = (jnp.zeros((), jnp.int32),) * (b.ndim - 2)
         c = c[placement.order][None]
         b = jax.lax.dynamic_update_slice(b, c, (side, placement.low, *zeros))
-        return jax.lax.dynamic_update_slice(b, c, (side, placement.high + 1 - m, *zeros))
+        spare = c[:, c.shape[1] - size :]
+        return jax.lax.dynamic_update_slice(b, spare, (side, placement.high + 1 - size, *zeros))
 
     return jax.tree.map(write, buffers, children)
 

@@ -708,9 +708,9 @@ def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:
 
 
 # Hits (n, h) and exits (n, e) per ray up to this h x e are compared all with all in
-# `_last_before`; more are sorted (XLA:CPU sorts rows one by one: a third of a UT 2026 render
-# of a few objects was this sort).
-ALL_PAIRS = 4096
+# `_last_before` (n x h x e values: a bound on that memory); more are sorted (XLA:CPU sorts
+# rows one by one: a third of a UT 2026 render of a few objects was this sort).
+ALL_PAIRS = 512
 
 
 def _last_before(hits: list, exits: Array) -> Array:

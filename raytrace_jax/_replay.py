@@ -118,29 +118,21 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
     # buffers, which only move rays, are no input of it, so it stores a chunk a step
     traced_level = jax.checkpoint(lambda *args: _level(world, *args))
 
-    def traced_step(image, buffers, rays, level_record, level, tmin):
-        colour, children = traced_level(rays, level_record, tmin)
-        image = image.at[rays.pixel].add(colour)
-        return image, buffer.put(buffers, plan, level, level_record.next, children)
-
-    def skipped_step(image, buffers, *_):  # a chunk with no ray: no colour, no child
-        return image, buffers
+    def skipped_level(*args):  # a chunk with no ray: no colour, no child
+        shapes = jax.eval_shape(traced_level, *args)
+        return jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
 
     def one_step(carry, xs):
         image, buffers, rays = carry  # `buffers`: this level's and the next one's
         level_record, (level, _), after = xs
         tmin = jnp.where(level == 0, 0.0, world.eps)
-        image, buffers = jax.lax.cond(
-            jnp.any(level_record.active),
-            traced_step,
-            skipped_step,
-            image,
-            buffers,
-            rays,
-            level_record,
-            level,
-            tmin,
+        # the branch returns a chunk's values: under vmap both branches run and are selected,
+        # which for the image and the buffers would copy them every step
+        colour, children = jax.lax.cond(
+            jnp.any(level_record.active), traced_level, skipped_level, rays, level_record, tmin
         )
+        image = image.at[rays.pixel].add(colour)
+        buffers = buffer.put(buffers, plan, level, level_record.next, children)
         # the next step's rays, read after this step's write (`buffer.step_rays`)
         return (image, buffers, buffer.step_rays(first, plan, *after, buffers)), None
 
