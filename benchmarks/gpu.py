@@ -39,7 +39,8 @@ def main(size: int, depth: int):
     rows.append(("render float32", first, steady, f"RMSE vs float64 {err:.1e}"))
     rows.append(("render float64", first64, steady64, ""))
 
-    t_f, t_g, m_f, m_g = forward_and_gradient(scene, depth)
+    measured = forward_and_gradient(scene, depth)  # name -> (median s, compile s, MB)
+    (t_f, _, m_f), (t_g, _, m_g) = measured["forward"], measured["gradient"]
     rows.append(
         ("gradient (every leaf)", math.nan, t_g, f"{t_g / t_f:.1f}x, {m_g:.0f} MB vs {m_f:.0f} MB")
     )

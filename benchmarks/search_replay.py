@@ -50,7 +50,9 @@ def capacities(name: str, scene: rt.Scene):
 
 def per_depth(scene: rt.Scene, depth: int, capacity: float) -> tuple[float, float, float]:
     """Steady seconds of the search, the replay, and the replay's gradient at `depth`."""
-    options = _programs.trace_options(Features.of(scene), depth, capacity, 0.0, True)
+    options = _programs.trace_options(
+        Features.of(scene), rt.RenderOptions(depth=depth, capacity=capacity)
+    )
     search = jax.jit(lambda s: _programs.search_image(s, options, 1))
     record, _, t_search = first_and_median(lambda: search(scene))
     params, static = eqx.partition(scene, eqx.is_inexact_array)

@@ -1,7 +1,7 @@
 """Fit one material (diffuse colour and specular weight of a sphere) from three views at once.
 
 The three target images are rendered from cameras around the scene; `rt.fit(..., cameras=)`
-renders every view in one vmapped program per step.
+renders every view in one program per step.
 
     python examples/fit_multiview.py [--size 64]
 """

@@ -1,4 +1,4 @@
-"""Batch rendering: the showcase seen from a ring of cameras, as one vmapped program sharded over
+"""Batch rendering: the showcase seen from a ring of cameras, as one program sharded over
 every device, written as one contact sheet.
 
     python examples/orbit_views.py [--views 8] [--size 192] [-o orbit.png]

@@ -23,6 +23,7 @@ from ._lights import RectLight as RectLight
 from ._lights import SphereLight as SphereLight
 from ._lights import SpotLight as SpotLight
 from ._materials import Material as Material
+from ._options import RenderOptions as RenderOptions
 from ._scene import Scene as Scene
 from ._showcase import showcase_scene as showcase_scene
 from ._sizing import DenseTreeWarning as DenseTreeWarning

@@ -1,4 +1,4 @@
-"""Many variants of one scene in one program: `render_batch`, vmapped and sharded over devices.
+"""Many variants of one scene in one program: `render_batch`, mapped and sharded over devices.
 
 The scenes must share their structure (the same kinds of objects and lights in the same order,
 camera size and conventions); their float leaves may differ. Leaves equal in every scene are
@@ -15,7 +15,8 @@ import numpy as np
 from ._buffer import check_ray_count
 from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
-from ._programs import check_options, one_level, render_image, trace_options
+from ._options import RenderOptions, options_of
+from ._programs import one_level, render_image, trace_options
 from ._scene import Features, Scene
 from ._sizing import run_with_retry, structure_key
 from ._validate import checked_scene
@@ -93,31 +94,25 @@ _compiled = jax.jit(
 
 
 def render_batch(
-    scenes: Sequence[Scene] | Scene,
-    *,
-    depth: int = 5,
-    spp: int = 1,
-    capacity: float | None = None,
-    threshold: float = 0.0,
-    accelerate: bool = True,
-    devices: Sequence[jax.Device] | None = None,
+    scenes: Sequence[Scene] | Scene, options: RenderOptions | None = None, **settings
 ) -> Float[Array, "batch height width 3"]:
-    """Render scenes of one structure as one vmapped XLA program, (batch, height, width, 3).
+    """Render scenes of one structure as one XLA program, (batch, height, width, 3).
 
     `scenes` is a sequence of scenes, or one Scene whose leaves are stacked along a leading axis
-    (e.g. `jax.tree.map(lambda *x: jnp.stack(x), *scenes)`). Options as for `render`; `devices`
-    (e.g. `jax.devices()`) shards the batch over them, each device rendering its share of the
-    scenes (the batch is padded to a multiple of their number).
-    Differentiable like `render`: the scenes may be built from traced parameters.
+    (e.g. `jax.tree.map(lambda *x: jnp.stack(x), *scenes)`). `options` and `settings` as for
+    `render` (its gradients are plain AD); `devices` (e.g. `jax.devices()`) shards the batch
+    over them, each device rendering its share of the scenes (the batch is padded to a multiple
+    of their number). Differentiable like `render`: the scenes may be built from traced
+    parameters.
     """
+    options = options_of("render_batch", options, settings)
+    options.refuse("render_batch", {"gradients": "render each scene with `render`"})
     if isinstance(scenes, Scene):  # one Scene whose leaves are stacked along a leading axis
         scenes = _unstack(scenes)
     scenes = list(scenes)
     if not scenes or not all(isinstance(s, Scene) for s in scenes):
         raise ValueError("render_batch: give a non-empty sequence of Scene, or a stacked Scene")
-    check_options(depth, capacity, threshold)
-    cam = scenes[0].camera
-    cam.sample_offsets(spp)
+    cam, spp = scenes[0].camera, options.spp
     check_ray_count(
         len(scenes) * cam.width * cam.height * spp,
         f"{len(scenes)} scenes x {cam.width} x {cam.height} pixels x {spp} spp",
@@ -125,18 +120,17 @@ def render_batch(
     scenes, guards = zip(*map(checked_scene, scenes))
     scenes = list(scenes)
     batched, shared, stacked, treedef = _split(scenes)
-    features = _union([Features.of(s) for s in scenes])
-    mesh = device_mesh(devices)
+    trace = trace_options(_union([Features.of(s) for s in scenes]), options)
+    mesh = device_mesh(options.devices)
 
-    def call(options):
+    def call(trace):
         size = len(scenes)
-        return _compiled(batched, shared, stacked, treedef, size, one_level(options), spp, mesh)
+        return _compiled(batched, shared, stacked, treedef, size, one_level(trace), spp, mesh)
 
-    options = trace_options(features, depth, capacity, threshold, accelerate)
     key = structure_key(
-        (batched, shared), options._replace(depth=depth), "batch", stacked, spp, mesh
+        (batched, shared), trace._replace(depth=options.depth), "batch", stacked, spp, mesh
     )
-    images = run_with_retry(call, options, key)
+    images = run_with_retry(call, trace, key)
     for guard in guards:
         images = guard(images)
     return images

@@ -1,9 +1,12 @@
-"""Spreading a batch over devices: a vmap whose leading axis is sharded with `jax.shard_map`.
+"""Spreading a batch over devices: a map whose leading axis is sharded with `jax.shard_map`.
 
 Every batch element (a scene of `render_batch`, a block of image rows of `render`) is independent,
-so each device runs the vmapped program on its own slice of the batch and nothing is communicated
-until the results are gathered. Multi-host: call `jax.distributed.initialize()` in every process
-first; `jax.devices()` then lists the devices of all hosts and the same code runs unchanged.
+so each device runs the program on its own slice of the batch, one element after another, and
+nothing is communicated until the results are gathered. The elements run in turn (`lax.map`), not
+vmapped: a vmapped tracer would run every buffer step of every element, since `lax.cond` becomes
+a select, and write its buffers by scatter instead of in place. Multi-host: call
+`jax.distributed.initialize()` in every process first; `jax.devices()` then lists the devices
+of all hosts and the same code runs unchanged.
 """
 
 from collections.abc import Callable, Sequence
@@ -17,21 +20,29 @@ AXIS = "batch"
 
 
 def device_mesh(devices: Sequence[jax.Device] | None) -> Mesh | None:
-    """A one-axis mesh over `devices` (None or a single device: no sharding)."""
-    if devices is None:
+    """A one-axis mesh over the distinct `devices` (None or a single device: no sharding)."""
+    if devices is None or len(devices) == 1:
         return None
-    devices = list(devices)
-    if not devices or not all(isinstance(d, jax.Device) for d in devices):
-        raise ValueError(f"devices must be a non-empty sequence of jax devices, got {devices!r}")
-    if len(set(devices)) != len(devices):
-        raise ValueError("devices: each device may be given once")
-    return None if len(devices) == 1 else Mesh(np.array(devices), (AXIS,))
+    return Mesh(np.array(devices), (AXIS,))
 
 
 def _pad_to(x, size: int):
     """Repeat the last element along the leading axis to reach `size` (results are cut off)."""
     extra = size - x.shape[0]
     return x if extra == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], extra, axis=0)])
+
+
+def _each(fn: Callable, size: int) -> Callable:
+    """`(batched, shared) -> vmap(fn, in_axes=(0, None))(batched, shared)`, computed as a
+    `lax.map` over the `size` elements."""
+
+    def mapped(batched, shared):
+        if not jax.tree.leaves(batched):  # nothing stacked: every element is the same
+            one = fn(batched, shared)
+            return jax.tree.map(lambda y: jnp.broadcast_to(y, (size, *jnp.shape(y))), one)
+        return jax.lax.map(lambda one: fn(one, shared), batched)
+
+    return mapped
 
 
 def map_batch(fn: Callable, batched, shared, size: int, mesh: Mesh | None):
@@ -43,12 +54,12 @@ def map_batch(fn: Callable, batched, shared, size: int, mesh: Mesh | None):
     count and cut back after.
     """
     if mesh is None:
-        return jax.vmap(fn, in_axes=(0, None), axis_size=size)(batched, shared)
+        return _each(fn, size)(batched, shared)
     devices = mesh.devices.size
     local = -(-size // devices)
     padded = jax.tree.map(lambda x: _pad_to(x, local * devices), batched)
     sharded = jax.shard_map(
-        jax.vmap(fn, in_axes=(0, None), axis_size=local),
+        _each(fn, local),
         mesh=mesh,
         in_specs=(PartitionSpec(AXIS), PartitionSpec()),
         out_specs=PartitionSpec(AXIS),

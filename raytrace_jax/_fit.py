@@ -33,6 +33,7 @@ from ._colour import srgb_encode
 from ._dogleg import dogleg
 from ._edges import EdgeGradients
 from ._image_files import read_image
+from ._options import RenderOptions, options_of
 from ._parameters import Parameter, from_free, inside, select, to_free
 from ._scene import Scene
 from ._tracer import remembered_capacity, render
@@ -104,7 +105,8 @@ def fit(
     rtol: float = 1e-6,
     atol: float = 1e-8,
     progress: bool | Callable[[FitStep], None] | None = None,
-    **render_options,
+    options: RenderOptions | None = None,
+    **settings,
 ) -> FitResult:
     """Fit the parameters `where` selects so that `scene` renders as `targets`.
 
@@ -127,8 +129,11 @@ def fit(
       (see the module docstring).
     - `max_steps`, `rtol`, `atol`: the solver's budget and tolerances.
     - `progress`: True prints each step; a function is called with a `FitStep`.
-    - `render_options`: passed to `render` (`depth`, `spp`, ...).
+    - `options`, `settings`: the renders' `RenderOptions` and fields over them, as for
+      `render` (`depth`, `spp`, ...); the gradient is chosen by `gradients` above.
     """
+    render_options = options_of("fit", options, settings)
+    render_options.refuse("fit", {"gradients": "fit chooses the gradient with `gradients=`"})
     start = time.perf_counter()
     params = select(scene, where, bounds)
     problem = _Problem.build(
@@ -194,21 +199,17 @@ class _Problem(eqx.Module):
     params: tuple[Parameter, ...] = eqx.field(static=True)
     space: str = eqx.field(static=True)
     gradients: Any = eqx.field(static=True)  # "plain", "differences" or render's `gradients`
-    settings: tuple = eqx.field(static=True)  # render's keyword arguments, (name, value) pairs
+    options: RenderOptions = eqx.field(static=True)  # the renders' options
 
     @property
     def start(self) -> Scene:
         return self.frozen.scene
 
-    @property
-    def options(self) -> dict:
-        return dict(self.settings)
-
     @classmethod
     def build(
         cls, scene, targets, params, *, cameras, mask, weights, space, loss, gradients, options
     ):
-        """The checked problem: `gradients` the fit's mode, `options` render's arguments."""
+        """The checked problem: `gradients` the fit's mode, `options` the renders' options."""
         if loss != "l2":
             raise ValueError(f"loss must be 'l2', got {loss!r}")
         if space not in ("linear", "srgb"):
@@ -235,7 +236,7 @@ class _Problem(eqx.Module):
             params,
             space,
             gradients,
-            tuple(sorted((k, _hashable(v)) for k, v in options.items())),
+            options,
         )
 
     def free(self) -> tuple:
@@ -252,11 +253,11 @@ class _Problem(eqx.Module):
 
     def render(self, scene: Scene, gradients="plain") -> jax.Array:
         """The images of every view, (views, height, width, 3)."""
-        one = lambda s: render(s, gradients=gradients, **self.options)
+        one = lambda s: render(s, self.options, gradients=gradients)
         if self.views is None:
             return one(scene)[None]
         at = lambda camera: one(eqx.tree_at(lambda s: s.camera, scene, camera))
-        return jax.vmap(at)(self.views)
+        return jax.lax.map(at, self.views)  # in turn: a vmapped tracer runs every step
 
     def images(self, values: tuple) -> jax.Array:
         """The images at `values` with the gradient mode of the fit."""
@@ -278,9 +279,9 @@ class _Problem(eqx.Module):
         sizes the ray buffer for the jitted steps, later ones reuse `render`'s compiled program."""
         scene = self.scene_at(values)
         if self.views is None:
-            return np.asarray(render(scene, **self.options))[None]
+            return np.asarray(render(scene, self.options))[None]
         cameras = [jax.tree.map(lambda x: x[i], self.views) for i in range(len(self.targets))]
-        at = lambda c: np.asarray(render(eqx.tree_at(lambda s: s.camera, scene, c), **self.options))
+        at = lambda c: np.asarray(render(eqx.tree_at(lambda s: s.camera, scene, c), self.options))
         return np.stack([at(c) for c in cameras])
 
 
@@ -304,11 +305,6 @@ class _Frozen:
 
     def __eq__(self, other) -> bool:
         return isinstance(other, _Frozen) and self.key == other.key
-
-
-def _hashable(value):
-    """A render option as a static value (a list of devices as a tuple)."""
-    return tuple(value) if isinstance(value, list) else value
 
 
 def _with_values(scene: Scene, params, values) -> Scene:
@@ -339,8 +335,9 @@ def _with_differences(image_of: Callable, moves_edges: tuple[bool, ...]) -> Call
             h = DIFFERENCE_STEP * jnp.maximum(jnp.abs(x), 1.0)
             steps = (jnp.eye(x.size, dtype=x.dtype) * jnp.ravel(h)).reshape(x.size, *x.shape)
             at = lambda v: image_of((*values[:i], v, *values[i + 1 :]))
-            # one batch of the 2 x.size moved values: one render in the program, not two
-            moved = jax.vmap(at)(jnp.concatenate([x + steps, x - steps]))
+            # the 2 x.size moved values in turn, one render in the program (vmapped, every
+            # buffer step of every render would run)
+            moved = jax.lax.map(at, jnp.concatenate([x + steps, x - steps]))
             columns = moved[: x.size] - moved[x.size :]
             d_out = d_out + jnp.tensordot(jnp.ravel(t / (2 * h)), columns, axes=1)
         return out, d_out
@@ -408,7 +405,7 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
     accepted point, steps, the result and why it stopped."""
     u = problem.free()
     problem.each(problem.values(u))  # sizes the ray buffer of the jitted steps
-    buffer = remembered_capacity(problem.start, **problem.options)
+    buffer = remembered_capacity(problem.start, problem.options)
     state, grown = _init(solver, problem, buffer, u), 0
     losses, steps, result, stop = [], 0, optx.RESULTS.successful, "terminated"
     best, since = math.inf, 0
@@ -422,7 +419,7 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
                 # more rays than the remembered buffer (a concrete render there grows it), else
                 # the error is the user's to see
                 _size_buffer_at(problem, (u, getattr(state, "y_eval", u)))
-                before, buffer = buffer, remembered_capacity(problem.start, **problem.options)
+                before, buffer = buffer, remembered_capacity(problem.start, problem.options)
                 if buffer == before or grown == 3:
                     raise
                 grown += 1

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._options import RenderOptions, options_of
 from ._scene import Scene
 from ._tracer import render, trace_rays
 
@@ -110,7 +111,8 @@ def check_gradients(
     rtol: float | None = None,
     fd_spp: int | None = None,
     fd_sampling: str | None = None,
-    **render_options,
+    options: RenderOptions | None = None,
+    **settings,
 ) -> list[GradientCheck]:
     """Compare AD with central finite differences for every scalar in the leaves `where(scene)`.
 
@@ -135,7 +137,8 @@ def check_gradients(
       an edge along the image's axes cross a sample every 1 / fd_spp px, where the grid of
       `"center"` has 1 / sqrt(fd_spp); some oblique edges fare better on the grid
       (docs/edges.md).
-    - `render_options`: passed to `render` (depth, spp, gradients, ...).
+    - `options`, `settings`: the `RenderOptions` of the renders (or of `trace_rays`) and
+      fields over them, as for `render` (`depth`, `spp`, `gradients`, ...).
 
     **Returns:** one `GradientCheck` per scalar parameter, in the order of `where`'s leaves.
     """
@@ -144,11 +147,12 @@ def check_gradients(
             "check_gradients needs float64: wrap it in `with jax.enable_x64(True):` "
             "and build the scene inside"
         )
-    edges = render_options.get("gradients", "plain") != "plain"
+    options = options_of("check_gradients", options, settings)
+    edges = options.edges is not None
     steps, rtol = _checked_steps(steps, rtol, edges, rays, fd_spp, fd_sampling)
     # with edges, the finite differences are of the pixel integral: plain renders at fd_spp
     fd_spp = 1024 if fd_spp is None else fd_spp
-    integral = {**render_options, "gradients": "plain", "spp": fd_spp} if edges else render_options
+    integral = dataclasses.replace(options, gradients="plain", spp=fd_spp) if edges else options
     selected = where(scene)
     single = not isinstance(selected, list | tuple)  # one leaf, as eqx.tree_at takes it
     selected = [selected] if single else list(selected)
@@ -156,14 +160,14 @@ def check_gradients(
     leaves = [jnp.asarray(x, jnp.result_type(float)) for x in selected]
     loss = (lambda image: jnp.sum(image)) if loss is None else loss
 
-    def objective(values, options=render_options):
+    def objective(values, options=options):
         s = eqx.tree_at(where, scene, values[0] if single else values)
         if options is integral and edges and fd_sampling is not None:
             placed = dataclasses.replace(s.camera, sampling=fd_sampling)
             s = eqx.tree_at(lambda s: s.camera, s, placed)
         if rays is None:
-            return loss(render(s, **options))
-        return loss(trace_rays(s, *rays, **options))
+            return loss(render(s, options))
+        return loss(trace_rays(s, *rays, options))
 
     grads = jax.grad(objective)(leaves)
     results = []
@@ -195,7 +199,7 @@ def _checked_steps(steps, rtol, edges: bool, rays, fd_spp, fd_sampling) -> tuple
         raise ValueError(
             "check_gradients: fd_spp and fd_sampling place the samples of the pixel integral "
             "that gradients='edges' is checked against; plain AD is checked against the image "
-            "as sampled (render_options' spp and the camera's sampling)"
+            "as sampled (the options' spp and the camera's sampling)"
         )
     return tuple(steps), rtol
 

@@ -7,13 +7,13 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._custom_types import Array, Float
 from ._devices import map_batch
 from ._dispersion import WAVELENGTHS, is_dispersive, spectral
 from ._edges import edge_term
 from ._level import Rays, World, primary, world_of
+from ._options import RenderOptions
 from ._replay import replay as replay_levels
 from ._scene import Features, Scene
 from ._search import Record
@@ -148,31 +148,23 @@ def trace_rays_program(scene: Scene, origins, directions, options: TraceOptions)
     return trace(scene, origins, directions, jnp.arange(n), None, n, **options._asdict())
 
 
-def trace_options(
-    features, depth, capacity, threshold, accelerate, wavelengths: int = WAVELENGTHS
-) -> TraceOptions:
-    """Checked `TraceOptions`; depth 0 for a scene that spawns no ray (no branch)."""
-    check_options(depth, capacity, threshold)
-    if isinstance(wavelengths, bool) or not isinstance(wavelengths, int) or wavelengths < 1:
-        raise ValueError(f"wavelengths must be an integer >= 1, got {wavelengths!r}")
-    if not (features.reflection or features.refraction):
-        depth = 0
-    return TraceOptions(features, depth, capacity, threshold, accelerate, wavelengths)
+def trace_options(features: Features, options: RenderOptions) -> TraceOptions:
+    """The static `TraceOptions` of a render with `options`; depth 0 for a scene that spawns no
+    ray (no branch)."""
+    depth = options.depth if features.reflection or features.refraction else 0
+    return TraceOptions(
+        features=features,
+        depth=depth,
+        capacity=options.capacity,
+        threshold=options.threshold,
+        accelerate=options.accelerate,
+        wavelengths=options.wavelengths,
+    )
 
 
 def one_level(options: TraceOptions) -> TraceOptions:
     """At depth 0 the capacity changes nothing: one value, so that no capacity recompiles it."""
     return options if options.depth else options._replace(capacity=1.0)
-
-
-def check_options(depth, capacity, threshold):
-    """Validate the render options on the host, before anything is traced."""
-    if isinstance(depth, bool) or not isinstance(depth, (int, np.integer)) or depth < 0:
-        raise ValueError(f"depth must be an integer >= 0, got {depth!r}")
-    if capacity is not None and not capacity > 0:
-        raise ValueError(f"capacity must be None or > 0, got {capacity!r}")
-    if not threshold >= 0:
-        raise ValueError(f"threshold must be >= 0, got {threshold!r}")
 
 
 edge_term_program = jax.jit(edge_term, static_argnames=("options", "edges", "strict"))

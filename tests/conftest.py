@@ -2,10 +2,17 @@ import os
 import sys
 from pathlib import Path
 
-import jax
-import pytest
+# LLVM's cheapest optimisation level for the tests' many small programs: they compile faster
+# and run the same XLA programs (set the flag in XLA_FLAGS yourself to test another level)
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+    ).strip()
 
-import raytrace_jax  # noqa: F401  (selects the recommended XLA:CPU flags before any work)
+import jax  # noqa: E402
+import pytest  # noqa: E402
+
+import raytrace_jax  # noqa: E402, F401  (selects the recommended XLA:CPU flags before any work)
 
 jax.config.update("jax_debug_nans", True)
 ROOT = Path(__file__).resolve().parent.parent

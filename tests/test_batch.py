@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import trimesh
-from helpers import jaxpr_scopes
+from helpers import equations, jaxpr_scopes
 from showcase import showcase_scene
 
 import raytrace_jax as rt
@@ -60,6 +60,18 @@ def test_vmap_of_render_equals_render_batch(x64):
     kr_only = [eqx.tree_at(mirror_kr, base, mirror_kr(base) * f) for f in (0.3, 0.9)]
     batch = rt.render_batch(kr_only, depth=DEPTH, capacity=1.0)
     np.testing.assert_allclose(mapped, batch, atol=1e-12)
+
+
+def test_a_batch_runs_scene_by_scene_and_keeps_its_skipped_steps():
+    """render_batch maps its scenes in turn: each buffer step stays a `cond` that skips empty
+    chunks, where a vmapped render turns those whose test differs by scene into selects running
+    both branches."""
+    scenes, base = _variants([0.3, 0.9])
+    conds = lambda program: sum(e.primitive.name == "cond" for e in equations(program.jaxpr))
+    batch = jax.make_jaxpr(lambda s: rt.render_batch(s, depth=DEPTH, capacity=1.0))(scenes)
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *scenes)
+    vmapped = jax.make_jaxpr(jax.vmap(lambda s: rt.render(s, depth=DEPTH, capacity=1.0)))(stacked)
+    assert conds(batch) > conds(vmapped)
 
 
 def test_sharded_batch_equals_unsharded(x64):

@@ -99,11 +99,11 @@ def test_the_frame_term_cancels_on_a_uniform_image(x64):
 def test_the_frame_term_runs_only_where_the_frame_can_move(x64, monkeypatch):
     """Its samples cost 3 warp^2 rays a pixel: a gradient in another leaf (the frame concrete)
     does not trace them; one in the fov does."""
-    import raytrace_jax._tracer as tracer
+    import raytrace_jax._boundary as boundary
 
     calls = []
-    real = tracer.warp_term_program
-    monkeypatch.setattr(tracer, "warp_term_program", lambda *a: calls.append(a) or real(*a))
+    real = boundary.warp_term_program
+    monkeypatch.setattr(boundary, "warp_term_program", lambda *a: calls.append(a) or real(*a))
     cheap = rt.EdgeGradients(spp=4, refine=1)
     x = lambda v: jnp.sum(rt.render(_moving_square(v), gradients=cheap) * RAMP)
     jax.grad(x)(jnp.asarray(0.13))
@@ -298,8 +298,8 @@ def test_check_gradients_samples_the_integral_as_the_camera_does_unless_told(x64
 
     seen = []
 
-    def fake_render(scene, spp=1, **options):  # records what each render was asked for
-        seen.append((spp, scene.camera.sampling))
+    def fake_render(scene, options):  # records what each render was asked for
+        seen.append((options.spp, scene.camera.sampling))
         return jnp.full((N, N, 3), scene.camera.fov)
 
     monkeypatch.setattr(_gradcheck, "render", fake_render)

@@ -61,7 +61,7 @@ def test_a_render_program_joins_at_most_fan_in_arrays_at_once_and_adds_little_pe
     # objects' transforms and materials must be stacked in a tree (before, one stack of 300).
     def program(n):
         scene = _spheres(n)
-        options = trace_options(Features.of(scene), 2, 1.0, 0.0, True)
+        options = trace_options(Features.of(scene), rt.RenderOptions(depth=2, capacity=1.0))
         return list(equations(jax.make_jaxpr(lambda s: render_image(s, options, 1))(scene).jaxpr))
 
     small, large = program(100), program(300)  # both above the light buffers' threshold

@@ -172,7 +172,7 @@ def test_gradients_through_the_light_buffer_search_equal_testing_every_item(x64)
 
 @pytest.mark.slow  # >= 30 s on 2 cores
 def test_a_batch_of_views_through_light_buffers_equals_testing_every_item(x64):
-    """`render_batch` of views from other eyes (vmapped: the buffers follow each view's eye)."""
+    """`render_batch` of views from other eyes (the buffers follow each view's eye)."""
     scenes = [_many_spheres(size=10, eye=e) for e in [(0, -5, 5), (4, 1, 3), (-1, 0.5, 6)]]
     images = rt.render_batch(scenes, depth=2)
     for scene, image in zip(scenes, images):

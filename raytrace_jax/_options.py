@@ -1,0 +1,158 @@
+"""How to render: `RenderOptions`, one checked, hashable value that every entry point takes.
+
+`render(scene, depth=3)` and `render(scene, RenderOptions(depth=3))` are the same call: the
+render keywords of `render`, `search`, `render_batch`, `trace_rays`, `check_gradients` and `fit`
+are the fields of `RenderOptions`, given alone or over an `options` value (`fit`'s own
+`gradients=` chooses its gradient; its options' `gradients` stays "plain"). An entry point refuses a
+field it cannot honour (`spp` for `trace_rays`, whose rays are given) unless it is left at its
+default.
+"""
+
+import dataclasses
+import math
+from collections.abc import Iterable, Mapping
+
+import jax
+import numpy as np
+
+from ._dispersion import WAVELENGTHS
+from ._edges import EdgeGradients
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+
+def _is_square(x) -> bool:
+    """Whether `x` is an integer k^2 with k >= 1."""
+    return _is_int(x) and x > 0 and math.isqrt(x) ** 2 == x
+
+
+def _check_edge_settings(edges: EdgeGradients) -> None:
+    for name in ("spp", "refine"):
+        value = getattr(edges, name)
+        if not _is_square(value):
+            raise ValueError(f"EdgeGradients.{name} must be a perfect square, got {value!r}")
+    if not edges.capacity > 0:
+        raise ValueError(f"EdgeGradients.capacity must be > 0, got {edges.capacity!r}")
+    if not 0 <= edges.crowded < math.inf:
+        raise ValueError(f"EdgeGradients.crowded must be finite and >= 0, got {edges.crowded!r}")
+    for name, least in (("iterations", 1), ("rounds", 1), ("warp", 0)):
+        value = getattr(edges, name)
+        if not _is_int(value) or value < least:
+            raise ValueError(f"EdgeGradients.{name} must be an integer >= {least}, got {value!r}")
+
+
+def _checked_devices(devices) -> tuple[jax.Device, ...] | None:
+    if devices is None:
+        return None
+    iterable = isinstance(devices, Iterable) and not isinstance(devices, (str, jax.Device))
+    given, devices = devices, tuple(np.ravel(np.asarray(devices, object))) if iterable else ()
+    if not devices or not all(isinstance(d, jax.Device) for d in devices):
+        raise ValueError(f"devices must be a non-empty sequence of jax devices, got {given!r}")
+    if len(set(devices)) != len(devices):
+        raise ValueError("devices: each device may be given once")
+    return devices
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderOptions:
+    """The settings of a render, checked when made; hashable, so a jitted function may take
+    them as a static argument.
+
+    **Arguments:**
+
+    - `depth`: reflection/refraction levels after the primary hit (0: local shading only).
+    - `spp`: samples per pixel on a deterministic stratified grid (a perfect square), box filter.
+    - `capacity`: ray buffer size per level as a fraction of the primary rays (its chunks
+      that no ray fills are skipped: a larger buffer costs memory, little time); `inf` traces
+      the dense tree. An overflow is retried with a larger buffer, never silently dropped;
+      under jit or vmap, where it cannot be retried, it raises. None (default): 1.0, or what
+      an overflow of a concrete render of the same structure grew it to.
+    - `threshold`: rays whose path weight falls below it (all channels) are not traced.
+    - `accelerate`: use a BVH for meshes with many triangles and for kinds with many objects
+      (else every triangle and object is tested).
+    - `devices`: spread the work over these devices (e.g. `jax.devices()`): the image rows of
+      `render`, the scenes of `render_batch`; None: one device.
+    - `gradients`: `"plain"`, AD of the samples (the image's derivative misses what edges that
+      move contribute to the pixel integrals); `"edges"`, or an `EdgeGradients` with its
+      settings, adds the boundary term of edges seen directly or through mirrors and glass,
+      and takes the camera frame's derivative by the divergence theorem (the image is the
+      same; docs/edges.md).
+    - `wavelengths`: spectral samples of a scene with a dispersive (`Cauchy`) index: one image
+      per sample, mixed by the CIE colour matching functions; else unused.
+    """
+
+    depth: int = 5
+    spp: int = 1
+    capacity: float | None = None
+    threshold: float = 0.0
+    accelerate: bool = True
+    devices: tuple[jax.Device, ...] | None = None
+    gradients: str | EdgeGradients = "plain"
+    wavelengths: int = WAVELENGTHS
+
+    def __post_init__(self):
+        if not _is_int(self.depth) or self.depth < 0:
+            raise ValueError(f"depth must be an integer >= 0, got {self.depth!r}")
+        if not _is_square(self.spp):
+            raise ValueError(
+                f"spp must be a positive perfect square (1, 4, 9, ...), got {self.spp!r}"
+            )
+        if self.capacity is not None and not self.capacity > 0:
+            raise ValueError(f"capacity must be None or > 0, got {self.capacity!r}")
+        if not self.threshold >= 0:
+            raise ValueError(f"threshold must be >= 0, got {self.threshold!r}")
+        if not isinstance(self.accelerate, (bool, np.bool_)):
+            raise ValueError(f"accelerate must be True or False, got {self.accelerate!r}")
+        named = isinstance(self.gradients, str) and self.gradients in ("plain", "edges")
+        if not (named or isinstance(self.gradients, EdgeGradients)):
+            raise ValueError(
+                f"gradients must be 'plain', 'edges' or an EdgeGradients, got {self.gradients!r}"
+            )
+        if isinstance(self.gradients, EdgeGradients):
+            _check_edge_settings(self.gradients)
+        if not _is_int(self.wavelengths) or self.wavelengths < 1:
+            raise ValueError(f"wavelengths must be an integer >= 1, got {self.wavelengths!r}")
+        normal = dict(depth=int(self.depth), spp=int(self.spp), accelerate=bool(self.accelerate))
+        normal.update(devices=_checked_devices(self.devices), wavelengths=int(self.wavelengths))
+        for name, value in normal.items():
+            object.__setattr__(self, name, value)
+
+    @property
+    def edges(self) -> EdgeGradients | None:
+        """The edge term's settings (None: plain AD)."""
+        if isinstance(self.gradients, EdgeGradients):
+            return self.gradients
+        return EdgeGradients() if self.gradients == "edges" else None
+
+    def refuse(self, entry: str, unused: Mapping[str, str]) -> "RenderOptions":
+        """These options, after refusing each field of `unused` (name -> why `entry` cannot
+        honour it) that is not at its default."""
+        defaults = RenderOptions()
+        for name, why in unused.items():
+            value = getattr(self, name)
+            if value != getattr(defaults, name):
+                raise ValueError(f"{entry}: {name}={value!r} does not apply: {why}")
+        return self
+
+
+# a pytree of no leaves: `jax.jit(rt.render)(scene, options)` takes it as static
+jax.tree_util.register_static(RenderOptions)
+FIELDS = tuple(f.name for f in dataclasses.fields(RenderOptions))
+
+
+def options_of(entry: str, options: RenderOptions | None, settings: Mapping) -> RenderOptions:
+    """The options of a call of `entry`: `options` (None: the defaults) with the keyword
+    `settings` (fields of RenderOptions) over them."""
+    if options is None:
+        options = RenderOptions()
+    elif not isinstance(options, RenderOptions):
+        raise TypeError(f"{entry}: options must be a RenderOptions, got {type(options).__name__}")
+    unknown = [name for name in settings if name not in FIELDS]
+    if unknown:
+        raise TypeError(
+            f"{entry}() got an unexpected keyword argument {unknown[0]!r}; its settings are the "
+            f"fields of RenderOptions: {', '.join(FIELDS)}"
+        )
+    return dataclasses.replace(options, **settings) if settings else options
