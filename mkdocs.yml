@@ -58,6 +58,7 @@ nav:
       - Fit to a photograph: howto/fit-photograph.md
       - Batches and devices: howto/batches.md
       - Check gradients: howto/check-gradients.md
+      - Add a primitive kind: howto/new-shape.md
       - Beyond the lecture (extensions): extensions.md
   - Explanations:
       - How it is built: architecture.md

@@ -24,7 +24,7 @@ from raytrace_jax import _intersect
 from raytrace_jax._math import safe_div
 from raytrace_jax.geometry import Sphere
 from raytrace_jax.geometry._bvh import _box_entry, _morton
-from raytrace_jax.geometry._shape import ball_bounds, stacked_placement
+from raytrace_jax.geometry._group import ball_bounds, nearest, stacked_placement
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from many_spheres import spheres  # noqa: E402
@@ -51,7 +51,7 @@ def clusters(group, transforms, reach, size: int):
 
 def sphere_t(group):
     """The nearest hit beyond TMIN of one ray on one sphere (object data, o, d)."""
-    return lambda p, w, o, d: _intersect._nearest(_intersect._local(group, p, w, o, d)[0], TMIN)[0]
+    return lambda p, w, o, d: nearest(group.local(p, w, o, d)[0], TMIN)[0]
 
 
 def nearest_of(t, ids, best, which):

@@ -23,7 +23,7 @@ import numpy as np
 from _timing import first_and_median
 
 import raytrace_jax as rt
-from raytrace_jax import _intersect
+from raytrace_jax.geometry import _group
 
 
 def spheres(count: int, size: int) -> rt.Scene:
@@ -59,10 +59,10 @@ def main(size: int, depth: int, counts: list[int], buffer_from: int) -> None:
     base = None
     for count in counts:
         scene = spheres(count, size)
-        _intersect.LIGHT_BUFFER_MIN_OBJECTS = buffer_from
+        _group.LIGHT_BUFFER_MIN_OBJECTS = buffer_from
         jax.clear_caches()  # the threshold is read when tracing: trace again
         image, first, steady = first_and_median(lambda: rt.render(scene, depth=depth))
-        _intersect.LIGHT_BUFFER_MIN_OBJECTS = 10**9
+        _group.LIGHT_BUFFER_MIN_OBJECTS = 10**9
         jax.clear_caches()
         _, _, bvh_steady = first_and_median(lambda: rt.render(scene, depth=depth))
         brute, brute_first, brute_steady = first_and_median(
@@ -83,8 +83,8 @@ if __name__ == "__main__":
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--depth", type=int, default=3)
     parser.add_argument("--counts", type=int, nargs="+", default=[10, 100, 1000])
-    parser.add_argument("--bvh-from", type=int, default=_intersect.BVH_MIN_OBJECTS)
-    parser.add_argument("--buffer-from", type=int, default=_intersect.LIGHT_BUFFER_MIN_OBJECTS)
+    parser.add_argument("--bvh-from", type=int, default=_group.BVH_MIN_OBJECTS)
+    parser.add_argument("--buffer-from", type=int, default=_group.LIGHT_BUFFER_MIN_OBJECTS)
     args = parser.parse_args()
-    _intersect.BVH_MIN_OBJECTS = args.bvh_from
+    _group.BVH_MIN_OBJECTS = args.bvh_from
     main(args.size, args.depth, args.counts, args.buffer_from)

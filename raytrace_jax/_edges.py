@@ -36,9 +36,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array
-from ._intersect import closest, hit_on, object_space_hit
+from ._intersect import closest, hit_on
 from ._level import Rays, World, primary, relative_index, spawn, surface, world_of
-from ._math import safe_div, safe_normalize, snell_discriminant, transform_point, transform_vector
+from ._math import safe_div, safe_normalize, snell_discriminant
 from ._replay import replay
 from ._search import Level, search, search_level
 from ._shading import shadow_ray
@@ -132,7 +132,7 @@ def _face_on(world: World, found, o, d, tmin) -> Array:
         if g.shape.face is None:
             continue
         chosen = mask & (group == gi)
-        n = object_space_hit(g, jnp.where(chosen, item, 0), o, d, tmin)[1]
+        n = g.local_hit(jnp.where(chosen, item, 0), o, d, tmin)[1]
         face = jnp.where(chosen, jax.vmap(g.shape.face)(n), face)
     return face
 
@@ -333,10 +333,7 @@ def _on_items(world: World, edge_function, group, item, o, d, *extra):
         chosen = group == gi
         it = jnp.where(chosen, item, 0)
         params = jax.tree.map(lambda x: x[it], g.params)
-        local_o, local_d = o, d
-        if g.world_to_object is not None:
-            w2o = g.world_to_object[it]
-            local_o, local_d = transform_point(w2o, o), transform_vector(w2o, d)
+        local_o, local_d = g.item_rays(it, o, d)
         value = jnp.where(chosen, jax.vmap(function)(params, local_o, local_d, *extra), value)
         known = known | chosen
     return value, known

@@ -1,10 +1,11 @@
 """Ray batches against the scene's primitives: the closest hit, and the light let through along a
 shadow ray.
 
-The scene's objects are gathered into one `Group` per primitive kind (structure of arrays), and each
-kind's per-ray kernel is vmapped over rays and objects. Finding *which* object a ray hits carries no
-gradient; *where* it hits is recomputed on that object alone, so t, the point and the normal are
-differentiable in the object's parameters (pbrt-v4's split of `Intersect`; DiffeRT's meshes).
+The scene's objects are gathered into one group per primitive kind (`geometry.AbstractGroup`: a
+structure of arrays), and each kind's per-ray kernel is vmapped over rays and items. Finding
+*which* object a ray hits carries no gradient; *where* it hits is recomputed on that object
+alone, so t, the point and the normal are differentiable in the object's parameters (pbrt-v4's
+split of `Intersect`; DiffeRT's meshes).
 """
 
 import functools
@@ -14,56 +15,16 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ._custom_types import Array, Float, Int
-from ._math import (
-    dot,
-    safe_normalize,
-    safe_pow,
-    transform_normal,
-    transform_point,
-    transform_vector,
-)
-from ._stacking import stack_trees
-from .geometry import TriangleMesh
-from .geometry._bvh import (
-    BVH,
-    BVH_MIN_OBJECTS,
-    BVH_MIN_TRIANGLES,
-    box_layout,
-    bvh_closest,
-    combine_layouts,
-    refit,
-)
+from ._custom_types import Array
+from ._math import dot, safe_pow
+from .geometry._bvh import bvh_closest
+from .geometry._group import AbstractGroup, nearest
 from .geometry._light_buffer import Pencil, candidate, candidates_of, light_buffer
-from .geometry._mesh import barycentric_hit, blend_corners
-from .geometry._shape import ball_bounds, stacked_placement
+from .geometry._mesh import blend_corners
 
 INF = float("inf")
 FAR = 1e30  # the length to a directional light: finite, so k_t^FAR and its gradient are 0
 CHUNK = 16  # objects tested per step; larger groups are folded with a scan over chunks
-# from this many analytic objects of a kind, the rays of a pencil (a camera's, a point light's
-# shadow rays) test only those in their light buffer cell (`benchmarks/many_spheres.py`)
-LIGHT_BUFFER_MIN_OBJECTS = 64
-
-
-class Group(eqx.Module):
-    """All primitives of one kind: stacked kernel parameters, world-to-object transforms (None for
-    triangles, which are stored in world space) and the scene index of each item's object."""
-
-    kind: str = eqx.field(static=True)  # the primitive class's name, e.g. "Sphere"
-    candidates: Callable = eqx.field(static=True)
-    params: tuple
-    world_to_object: Float[Array, "k 4 4"] | None
-    object_id: Int[Array, " k"]
-    bvh: BVH | None = None
-    bounds: tuple[Array, Array] | None = None  # items' world boxes (lo, hi), for light buffers
-    open_surface: Callable | None = eqx.field(static=True, default=None)  # params -> bool
-    members: tuple[int, ...] = eqx.field(static=True, default=())  # the objects' scene indices
-    shape: type | None = eqx.field(static=True, default=None)  # the kind (its edge functions)
-
-    @property
-    def size(self) -> int:
-        return self.object_id.shape[0]
 
 
 class Hit(eqx.Module):
@@ -82,114 +43,25 @@ class Hit(eqx.Module):
 
 def build_groups(
     objects: tuple, kinds: tuple[type, ...], accelerate: bool = True
-) -> tuple[Group, ...]:
-    """One `Group` per kind present, in the static order of `kinds` (traced: differentiable).
-    With `accelerate`, the mesh group carries a BVH over its stacked triangles (`mesh_bvh`), and
-    a group of many analytic objects one over their bounds (`object_bvh`) and those bounds, for
-    the light buffers of pencils of rays."""
-    groups = []
-    for kind in kinds:
-        members = [(i, o) for i, o in enumerate(objects) if type(o) is kind]
-        if kind is TriangleMesh:
-            tris = [o.triangles() for _, o in members]
-            v = jnp.concatenate([t[0] for t in tris])
-            n = jnp.concatenate([t[1] for t in tris])
-            ids = jnp.concatenate(
-                [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
-            )
-            bvh = mesh_bvh([o for _, o in members], v) if accelerate else None
-            groups.append(
-                Group(
-                    kind.__name__,
-                    kind.candidates,
-                    (v, n),
-                    None,
-                    ids,
-                    bvh,
-                    members=tuple(i for i, _ in members),
-                    shape=kind,
-                )
-            )
-        else:
-            params = stack_trees([o.params() for _, o in members])
-            transforms, reach = stacked_placement([o for _, o in members])
-            ids = jnp.array([i for i, _ in members], jnp.int32)
-            many = accelerate and len(members) >= min(BVH_MIN_OBJECTS, LIGHT_BUFFER_MIN_OBJECTS)
-            bounds = object_boxes(transforms, reach) if many else None
-            groups.append(
-                Group(
-                    kind.__name__,
-                    kind.candidates,
-                    params,
-                    jnp.linalg.inv(transforms),
-                    ids,
-                    object_bvh(*bounds) if many and len(members) >= BVH_MIN_OBJECTS else None,
-                    bounds if many and len(members) >= LIGHT_BUFFER_MIN_OBJECTS else None,
-                    open_surface=kind.open_surface,
-                    members=tuple(i for i, _ in members),
-                    shape=kind,
-                )
-            )
-    return tuple(groups)
+) -> tuple[AbstractGroup, ...]:
+    """One group per kind present, in the static order of `kinds` (traced: differentiable):
+    each kind gathers its objects (`AbstractShape.gather`), with acceleration structures where
+    `accelerate` and the group is large enough."""
+    return tuple(
+        kind.gather([(i, o) for i, o in enumerate(objects) if type(o) is kind], accelerate)
+        for kind in kinds
+    )
 
 
-def mesh_bvh(meshes: list, triangles: Array, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
-    """A BVH over `triangles` (T, 3, 3), the world-space triangles of `meshes` stacked in order:
-    their layouts, built when the meshes were, joined and refitted to the triangles as they are
-    now (traceable: vertices and transforms may be traced). None below `min_triangles`
-    triangles, or when a mesh was built from traced vertices and so has no layout."""
-    if triangles.shape[0] < min_triangles or any(m.bvh_layout is None for m in meshes):
-        return None
-    return refit(combine_layouts([m.bvh_layout for m in meshes]), triangles)
+def scene_bvh(objects: tuple):
+    """The BVH over the triangles of a scene's meshes (None without one); for tests."""
+    groups = build_groups(objects, tuple(dict.fromkeys(map(type, objects))))
+    return next((g.bvh for g in groups if g.surfaces), None)
 
 
-def object_boxes(transforms: Array, reach: Array) -> tuple[Array, Array]:
-    """World boxes (lo, hi) (k, 3) of analytic objects placed by `transforms` (k, 4, 4): those of
-    their bounding balls (radius `reach` (k,), `ball_bounds`), a few ulps wider, since the
-    kernel's hits near an outline (in object space) must not fall outside a box rounded in world
-    space. No gradient."""
-    lo, hi = jax.lax.stop_gradient(ball_bounds(transforms, reach))
-    pad = 8 * jnp.finfo(lo.dtype).eps * jnp.maximum(jnp.abs(lo), jnp.abs(hi))
-    return lo - pad, hi + pad
-
-
-def object_bvh(lo: Array, hi: Array) -> BVH:
-    """A BVH over analytic objects of one kind around their `object_boxes` (lo, hi) (k, 3); the
-    layout is the boxes' Morton order (`box_layout`), so it follows traced transforms."""
-    return refit(box_layout(lo, hi), jnp.stack([lo, hi], axis=1))
-
-
-def scene_bvh(objects: tuple, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
-    """`mesh_bvh` over all meshes of a scene (in `build_groups` order); for tests and benchmarks."""
-    meshes = [o for o in objects if isinstance(o, TriangleMesh)]
-    if not meshes:
-        return None
-    return mesh_bvh(meshes, jnp.concatenate([m.triangles()[0] for m in meshes]), min_triangles)
-
-
-def _local(group: Group, params, w2o, o, d):
-    """One item's candidates (t, n) for one ray, in the item's own space."""
-    if w2o is not None:
-        o, d = transform_point(w2o, o), transform_vector(w2o, d)
-    return group.candidates(params, o, d)
-
-
-def _nearest(t: Array, tmin) -> tuple[Array, Array]:
-    """Smallest candidate beyond tmin over the last (small) axis, inf if none, and its position.
-
-    Unrolled over the candidates: on XLA:CPU a reduction over a tiny trailing axis does not fuse,
-    elementwise minima do."""
-    best = jnp.full(t.shape[:-1], INF, t.dtype)
-    which = jnp.zeros(t.shape[:-1], jnp.int32)
-    for j in range(t.shape[-1]):
-        tj = t[..., j]
-        better = (tj > tmin) & (tj < best)
-        best = jnp.where(better, tj, best)
-        which = jnp.where(better, j, which)
-    return best, which
-
-
-def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple, extra=None):
+def _fold(
+    group: AbstractGroup, per_item: Callable, combine: Callable, init, rays: tuple, extra=None
+):
     """Fold `per_item(params, w2o, extra, *ray)` over every (ray, item) pair of the group.
 
     `rays` is a tuple of per-ray arrays (leading axis n); `extra` per-item data (leading axis k).
@@ -223,7 +95,13 @@ def _fold(group: Group, per_item: Callable, combine: Callable, init, rays: tuple
 
 
 def _pencil_fold(
-    group: Group, pencil: Pencil, per_item: Callable, combine: Callable, init, rays: tuple, extra
+    group: AbstractGroup,
+    pencil: Pencil,
+    per_item: Callable,
+    combine: Callable,
+    init,
+    rays: tuple,
+    extra,
 ):
     """`_fold` over each ray's candidates in the group's light buffer about the `pencil`'s point
     (the rays `rays[:2]` = (o, d) pass through it): `combine` gets the items (n, c) per ray, and
@@ -256,7 +134,9 @@ def _pencil_fold(
     return jax.lax.while_loop(lambda state: state[0] < rounds, step, (jnp.int32(0), init))[1]
 
 
-def _in_pencil(pencil: Pencil | None, group: Group, searched: Callable, unsearched: Callable):
+def _in_pencil(
+    pencil: Pencil | None, group: AbstractGroup, searched: Callable, unsearched: Callable
+):
     """`searched()` (through the light buffer) where the rays form the `pencil` and the group
     has bounds, else `unsearched()`."""
     if pencil is None or group.bounds is None:
@@ -267,7 +147,7 @@ def _in_pencil(pencil: Pencil | None, group: Group, searched: Callable, unsearch
 
 
 def _closest_item(
-    group: Group, o, d, tmin, tmax=None, only=None, pencil: Pencil | None = None
+    group: AbstractGroup, o, d, tmin, tmax=None, only=None, pencil: Pencil | None = None
 ) -> tuple[Array, Array]:
     """Distance (n,) and index (n,) of the nearest item each ray hits in (tmin, tmax) (inf and
     0 if none), among the items of object `only` if given; no gradient. Through the group's
@@ -279,7 +159,7 @@ def _closest_item(
         return t if only is None else jnp.where(object_id == only, t, INF)
 
     def per_item(params, w2o, object_id, o, d):
-        return keep(_nearest(_local(group, params, w2o, o, d)[0], tmin)[0], object_id)
+        return keep(nearest(group.local(params, w2o, o, d)[0], tmin)[0], object_id)
 
     n = o.shape[0]
     far = jnp.full(n, INF, o.dtype) if tmax is None else tmax
@@ -305,16 +185,11 @@ def _closest_item(
     )
 
 
-def _closest_unbinned(group: Group, per_item: Callable, o, d, tmin, tmax, init):
+def _closest_unbinned(group: AbstractGroup, per_item: Callable, o, d, tmin, tmax, init):
     """`_closest_item` through the group's BVH, or testing every item."""
     k = group.size
     if group.bvh is not None:
-        if group.world_to_object is None:  # world-space triangles: corners (T, 3, 3)
-            items = (group.params[0], group.object_id)  # the kernel reads only the corners
-            item_t = lambda item, o, d: per_item((item[0], item[0]), None, item[1], o, d)
-        else:
-            items = (group.params, group.world_to_object, group.object_id)
-            item_t = lambda item, o, d: per_item(*item, o, d)
+        items, item_t = group.bvh_items(per_item)
         with jax.named_scope("bvh"):
             t, item = bvh_closest(group.bvh, item_t, items, o, d, tmin, tmax)
         found = t < init[0]
@@ -338,26 +213,8 @@ def _closest_unbinned(group: Group, per_item: Callable, o, d, tmin, tmax, init):
     return jnp.where(t < init[0], t, INF), item
 
 
-def object_space_hit(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
-    """t (n,) and the normal (n, 3) in the item's own space (not normalised) of each ray on
-    its chosen item."""
-    params = jax.tree.map(lambda x: x[item], group.params)
-    w2o = None if group.world_to_object is None else group.world_to_object[item]
-    t, n = jax.vmap(lambda p, m, o, d: _local(group, p, m, o, d))(params, w2o, o, d)
-    t, j = _nearest(t, tmin)
-    return t, sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
-
-
-def _hit_on_item(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array]:
-    """Recompute t (n,) and the unit world normal (n, 3) on the chosen item of each ray."""
-    t, n = object_space_hit(group, item, o, d, tmin)
-    if group.world_to_object is not None:
-        n = transform_normal(group.world_to_object[item], n)
-    return t, safe_normalize(n)
-
-
 def closest(
-    groups: tuple[Group, ...],
+    groups: tuple[AbstractGroup, ...],
     o: Array,
     d: Array,
     tmin,
@@ -382,7 +239,7 @@ def closest(
 
 
 def hit_on(
-    groups: tuple[Group, ...], found, o: Array, d: Array, tmin, barycentrics: bool = False
+    groups: tuple[AbstractGroup, ...], found, o: Array, d: Array, tmin, barycentrics: bool = False
 ) -> Hit:
     """The recompute: t and the normal of each ray on the item the search `found` (a `closest`
     triple), differentiable in the items' parameters and the rays; no search."""
@@ -395,11 +252,10 @@ def hit_on(
     for gi, g in enumerate(groups):
         chosen = mask & (group == gi)
         item_g = jnp.where(chosen, item, 0)
-        if barycentrics and g.world_to_object is None:  # the one group of all mesh triangles
-            t_g, n_g, bary = _hit_on_triangle(g, item_g, o, d, tmin)
+        t_g, n_g = g.hit(item_g, o, d, tmin)
+        bary = g.corner_weights(item_g, o, d) if barycentrics else None
+        if bary is not None:  # the group of all mesh triangles
             corners = (item_g, jnp.where(chosen[:, None], bary, 0.0))
-        else:
-            t_g, n_g = _hit_on_item(g, item_g, o, d, tmin)
         t = jnp.where(chosen, jnp.where(jnp.isfinite(t_g), t_g, 0.0), t)
         normal = jnp.where(chosen[:, None], n_g, normal)
         object_id = jnp.where(chosen, g.object_id[item_g], object_id)
@@ -407,7 +263,7 @@ def hit_on(
 
 
 def intersect(
-    groups: tuple[Group, ...], o: Array, d: Array, tmin, barycentrics: bool = False
+    groups: tuple[AbstractGroup, ...], o: Array, d: Array, tmin, barycentrics: bool = False
 ) -> Hit:
     """The closest hit beyond `tmin` of each ray (origins o and unit directions d, (n, 3)):
     `hit_on` the item that `closest` finds; `barycentrics` adds where on its triangle a ray hits
@@ -416,15 +272,8 @@ def intersect(
     return hit_on(groups, found, o, d, tmin, barycentrics)
 
 
-def _hit_on_triangle(group: Group, item: Array, o, d, tmin) -> tuple[Array, Array, Array]:
-    """`_hit_on_item` for the mesh group, with the corners' barycentric weights (n, 3)."""
-    v, nrm = group.params
-    t, bary = jax.vmap(barycentric_hit)(v[item], o, d)
-    return jnp.where(t > tmin, t, INF), safe_normalize(blend_corners(bary, nrm[item])), bary
-
-
 def occluders(
-    groups: tuple[Group, ...],
+    groups: tuple[AbstractGroup, ...],
     slots: tuple[int, ...],
     o: Array,
     d: Array,
@@ -446,7 +295,7 @@ def occluders(
     n = o.shape[0]
     carry = (jnp.zeros(n, bool), jnp.full((n, n_slots), -1, jnp.int32))  # blocked, crossed
     for g in groups:
-        if g.world_to_object is None:  # triangles: the light buffers hold analytic objects
+        if g.surfaces:  # a mesh's triangles: the light buffers hold analytic objects
             carry = _mesh_occluders(g, slots, carry, (o, d, tmax), tmin)
         else:
             carry = _solid_occluders(g, slots, carry, (o, d, tmax), tmin, pencil)
@@ -454,7 +303,7 @@ def occluders(
     return blocked, crossed if n_slots else None
 
 
-def _mesh_occluders(g: Group, slots, carry, rays, tmin) -> tuple[Array, Array]:
+def _mesh_occluders(g: AbstractGroup, slots, carry, rays, tmin) -> tuple[Array, Array]:
     """`occluders`' (blocked, crossed) after a group of triangles: one search over every
     triangle, unless some mesh lets light through (then one per mesh)."""
     blocked, crossed = carry
@@ -470,7 +319,7 @@ def _mesh_occluders(g: Group, slots, carry, rays, tmin) -> tuple[Array, Array]:
     return blocked, crossed
 
 
-def _solid_occluders(g: Group, slots, carry, rays, tmin, pencil) -> tuple[Array, Array]:
+def _solid_occluders(g: AbstractGroup, slots, carry, rays, tmin, pencil) -> tuple[Array, Array]:
     """`occluders`' (blocked, crossed) after a group of analytic objects: every crossing, through
     the group's BVH when nothing in it lets light through, through the light buffers where the
     rays form a pencil."""
@@ -479,7 +328,7 @@ def _solid_occluders(g: Group, slots, carry, rays, tmin, pencil) -> tuple[Array,
     slot_of = jnp.array([slots[i] for i in g.members] + [-1], jnp.int32)
 
     def per_item(params, w2o, _, o, d, tmax):
-        t = _local(g, params, w2o, o, d)[0]
+        t = g.local(params, w2o, o, d)[0]
         return functools.reduce(
             jnp.logical_or, [(t[j] > tmin) & (t[j] < tmax) for j in range(t.shape[0])]
         )
@@ -508,7 +357,7 @@ def _solid_occluders(g: Group, slots, carry, rays, tmin, pencil) -> tuple[Array,
 
 
 def transmittance(
-    groups: tuple[Group, ...],
+    groups: tuple[AbstractGroup, ...],
     transmissive: Array,
     o: Array,
     d: Array,
@@ -544,8 +393,8 @@ def transmittance(
     opaque = shadows == "opaque"
     start = jnp.full(o.shape[0], -1, jnp.int32) if inside_of is None else inside_of
     rays = (o, d, tmax)
-    meshes = tuple(g for g in groups if g.world_to_object is None)
-    solids = tuple(g for g in groups if g.world_to_object is not None)
+    meshes = tuple(g for g in groups if g.surfaces)
+    solids = tuple(g for g in groups if not g.surfaces)
     if absorb:
         if not (meshes and clear_meshes and not opaque):
             blocked = _through_meshes(meshes, transmissive, rays, tmin, True, None)
@@ -568,8 +417,7 @@ def _through_meshes(meshes, transmissive, rays, tmin, opaque: bool, corner_trans
             t, item = _closest_item(g, o, d, tmin, tmax, only=m)
             kt = transmissive[g.object_id[item]]
             if corner_transmissive is not None:
-                bary = jax.vmap(barycentric_hit)(g.params[0][item], o, d)[1]
-                kt = blend_corners(bary, corner_transmissive[item])
+                kt = blend_corners(g.corner_weights(item, o, d), corner_transmissive[item])
             factor = jnp.zeros_like(kt) if opaque else kt
             result = result * jnp.where(jnp.isfinite(t)[:, None], factor, 1.0)
     return result
@@ -583,7 +431,7 @@ def _through_solids(solids, transmissive, rays, tmin, start, opaque: bool, insid
 
     def per_item(group, params, w2o, extra, o, d, tmax, start_id):
         kt, object_id = extra
-        t = _local(group, params, w2o, o, d)[0]
+        t = group.local(params, w2o, o, d)[0]
         crossed = functools.reduce(
             jnp.logical_or, [(t[j] > tmin) & (t[j] < tmax) for j in range(t.shape[0])]
         )
@@ -632,14 +480,14 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
             walked, factor, more = carry  # the distance walked to the last crossing
             start = o + walked[:, None] * d
             # a ray that found no crossing last time finds none now: it searches nothing
-            nearest, item = _closest_item(g, start, d, tmin, jnp.where(more, tmax - walked, -INF))
-            t, normal, bary = _hit_on_triangle(g, item, start, d, tmin)
-            found = jnp.isfinite(nearest) & jnp.isfinite(t)  # t: the same, differentiable
+            searched, item = _closest_item(g, start, d, tmin, jnp.where(more, tmax - walked, -INF))
+            t, normal = g.hit(item, start, d, tmin)
+            found = jnp.isfinite(searched) & jnp.isfinite(t)  # t: the same, differentiable
             at = walked + jnp.where(found, t, 0.0)
             if corner_transmissive is None:
                 kt = transmissive[g.object_id[item]]
             else:
-                kt = blend_corners(bary, corner_transmissive[item])
+                kt = blend_corners(g.corner_weights(item, start, d), corner_transmissive[item])
             leaves = found & (dot(d, normal) > 0)
             factor = factor * jnp.where((found & jnp.all(kt == 0, axis=1))[:, None], 0.0, 1.0)
             return (at, factor, found), (jnp.where(found, at, -INF), jnp.where(leaves, at, INF), kt)
@@ -669,7 +517,7 @@ def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:
         kt_g = transmissive[g.object_id]
 
         def per_item(params, w2o, kt, object_id, o, d, tmax, start_id, g=g):
-            t = _local(g, params, w2o, o, d)[0]
+            t = g.local(params, w2o, o, d)[0]
             on_ray = (t > tmin) & (t < tmax)
             t_out = functools.reduce(
                 jnp.maximum, [jnp.where(jnp.isfinite(x), x, -INF) for x in t]
@@ -729,5 +577,5 @@ def _last_before(hits: list, exits: Array) -> Array:
 def _open_inside(t: Array, tmin, tmax) -> Array:
     """Length from the start of a ray inside an open surface to its next crossing of it (`t`,
     (m,), inf where none) or to the light."""
-    first = jnp.minimum(_nearest(t, tmin)[0], tmax)
+    first = jnp.minimum(nearest(t, tmin)[0], tmax)
     return jnp.where(jnp.isfinite(first), first, FAR)  # k_t^FAR = 0 with finite gradients

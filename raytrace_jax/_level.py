@@ -16,12 +16,13 @@ import jax.numpy as jnp
 
 from ._conventions import Conventions
 from ._custom_types import Array
-from ._intersect import Group, Hit, build_groups
+from ._intersect import Hit, build_groups
 from ._materials import RGB_FIELDS
 from ._math import dot, face_forward, fresnel_dielectric, reflect, refract, safe_pow
 from ._scene import Features, Scene
 from ._shading import Lights, Materials
 from ._texture_mapping import MappedField, apply_textures, mapped_fields, mesh_corner_uv
+from .geometry._group import AbstractGroup
 
 
 class Rays(NamedTuple):
@@ -80,11 +81,11 @@ def ray_epsilon(scene: Scene, dtype) -> Array:
 
 
 class World(eqx.Module):
-    """The scene as the tracer reads it: one primitive `Group` per kind, the material table (and
+    """The scene as the tracer reads it: one group of primitives per kind, the material table (and
     the mesh corners' one, for per-vertex materials), the light table, the ray offset `eps`, and
     the static switches that shape the program."""
 
-    groups: tuple[Group, ...]
+    groups: tuple[AbstractGroup, ...]
     materials: Materials
     corners: Materials | None
     lights: Lights | None

@@ -17,7 +17,7 @@ from ._level import Rays, Surface, World, spawn, surface
 from ._math import dot
 from ._search import Level, Record
 from ._shading import Lights, shade, shadow_ray
-from .geometry._mesh import barycentric_hit, blend_corners
+from .geometry._mesh import blend_corners
 
 
 def _see_through(world: World, light: Lights, s: Surface, blocked, crossed) -> Array:
@@ -27,16 +27,15 @@ def _see_through(world: World, light: Lights, s: Surface, blocked, crossed) -> A
     through = jnp.where(blocked, 0.0, 1.0)[:, None] * jnp.ones_like(s.p)
     if crossed is None:
         return through
-    mesh = next((g for g in world.groups if g.world_to_object is None), None)
     for i, column in enumerate(world.slots):
         if column < 0:
             continue
         item = crossed[:, column]
         kt = world.materials.transmissive[i]
-        if world.corners is not None and mesh is not None and i in mesh.members:
+        group = next(g for g in world.groups if i in g.members)
+        if world.corners is not None and group.shape.blends_corners:
             o, d, _ = jax.lax.stop_gradient(shadow_ray(light, s.p, s.normal, world.eps))
-            tri = jax.lax.stop_gradient(mesh.params[0])[jnp.maximum(item, 0)]
-            bary = jax.vmap(barycentric_hit)(tri, o, d)[1]
+            bary = jax.lax.stop_gradient(group).corner_weights(jnp.maximum(item, 0), o, d)
             kt = blend_corners(bary, world.corners.transmissive[jnp.maximum(item, 0)])
         through = through * jnp.where((item >= 0)[:, None], kt, 1.0)
     return through
@@ -48,8 +47,8 @@ def _walked(world: World, light: Lights, s: Surface, object_id: Array) -> Array:
     o, d, tmax = shadow_ray(light, s.p, s.normal, world.eps)
     tmax = jnp.where(s.live, tmax, -jnp.inf)  # no hit, no shadow ray: nothing to walk through
     refraction = world.features.refraction
-    mesh = next((g for g in world.groups if g.world_to_object is None), None)
-    clear = mesh is not None and any(world.features.may_transmit[i] for i in mesh.members)
+    surfaces = [i for g in world.groups if g.surfaces for i in g.members]
+    clear = any(world.features.may_transmit[i] for i in surfaces)
     return transmittance(
         world.groups,
         world.materials.transmissive,

@@ -13,7 +13,7 @@ from ._custom_types import RGB
 from ._lights import AbstractLight
 from ._textures import Texture, textured_fields
 from ._validate import check_finite, float_array, memo_by_identity
-from .geometry import ANALYTIC_KINDS, TriangleMesh
+from .geometry import AbstractShape
 
 _rgb = lambda x: float_array(x, (3,))
 
@@ -46,9 +46,8 @@ class Scene(eqx.Module):
     def __check_init__(self):
         if not isinstance(self.camera, Camera):
             raise ValueError(f"Scene.camera must be a Camera, got {type(self.camera).__name__}")
-        kinds = (*ANALYTIC_KINDS, TriangleMesh)
         for i, obj in enumerate(self.objects):
-            if not isinstance(obj, kinds):
+            if not isinstance(obj, AbstractShape):
                 raise ValueError(f"Scene.objects[{i}] is a {type(obj).__name__}, not a primitive")
         for i, light in enumerate(self.lights):
             if not isinstance(light, AbstractLight):
@@ -107,10 +106,9 @@ class Features:
 
     @classmethod
     def of(cls, scene: Scene) -> "Features":
-        present = set(map(type, scene.objects))
         each = [_object_features(o) for o in scene.objects]
         return cls(
-            kinds=tuple(k for k in (*ANALYTIC_KINDS, TriangleMesh) if k in present),
+            kinds=tuple(dict.fromkeys(map(type, scene.objects))),  # in order of appearance
             may_reflect=tuple(f.reflect for f in each),
             may_transmit=tuple(f.transmit for f in each),
             n_lights=len(scene.lights),

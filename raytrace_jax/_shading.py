@@ -17,7 +17,6 @@ from ._materials import RGB_FIELDS
 from ._math import dot, norm, safe_div, safe_normalize, safe_pow
 from ._stacking import stack
 from ._textures import Texture
-from .geometry import TriangleMesh
 from .geometry._mesh import blend_corners
 
 INF = float("inf")
@@ -53,7 +52,7 @@ class Materials(NamedTuple):
     def of_corners(cls, objects: tuple) -> "Materials":
         """The corner materials of every mesh triangle, in the mesh group's order: fields with
         leading axes (triangles, 3)."""
-        ms = [o.corner_materials() for o in objects if isinstance(o, TriangleMesh)]
+        ms = [o.corner_materials() for o in objects if o.blends_corners]
         return cls(*(jnp.concatenate([getattr(m, f) for m in ms]) for f in cls._fields))
 
     def blend(self, triangle: Array, bary: Array) -> "Materials":

@@ -9,20 +9,19 @@ import jax.numpy as jnp
 from ._custom_types import Array
 from ._math import transform_point
 from ._textures import Texture, textured_fields
-from .geometry import TriangleMesh
 from .geometry._mesh import blend_corners
 
 
 class MappedField(eqx.Module):
     """One mapped material field of one object, as the tracer applies it: the texture, the
-    object's world-to-object transform (None for a mesh) and kernel parameters."""
+    object's world-to-object transform (None where hits blend corner uv) and kernel parameters."""
 
     texture: Texture
     world_to_object: Array | None
     params: tuple
     object_id: int = eqx.field(static=True)
     field: str = eqx.field(static=True)
-    uv: object = eqx.field(static=True)  # the kind's `uv(params, p) -> (2,)`; None for a mesh
+    uv: object = eqx.field(static=True)  # the kind's `uv(params, p) -> (2,)`; None: corner uv
 
 
 def mapped_fields(objects: tuple) -> tuple[MappedField, ...]:
@@ -31,7 +30,7 @@ def mapped_fields(objects: tuple) -> tuple[MappedField, ...]:
     for i, field in textured_fields(objects):
         o = objects[i]
         texture = getattr(o.material, field)
-        if isinstance(o, TriangleMesh):
+        if o.blends_corners:
             out.append(MappedField(texture, None, (), i, field, None))
         elif type(o).uv is None:
             raise ValueError(f"Scene.objects[{i}]: a {type(o).__name__} has no uv to map {field}")
@@ -44,14 +43,9 @@ def mapped_fields(objects: tuple) -> tuple[MappedField, ...]:
 def mesh_corner_uv(objects: tuple) -> Array | None:
     """The uv (triangles, 3, 2) of every mesh triangle's corners, in the mesh group's order
     (0 for meshes without uv); None when no mesh is mapped."""
-    if not any(isinstance(objects[i], TriangleMesh) for i, _ in textured_fields(objects)):
+    if not any(objects[i].blends_corners for i, _ in textured_fields(objects)):
         return None
-    meshes = [o for o in objects if isinstance(o, TriangleMesh)]
-    rows = []
-    for m in meshes:
-        uv = jnp.zeros((m.vertices.shape[0], 2)) if m.uv is None else m.uv
-        rows.append(uv[jnp.asarray(m.faces)])
-    return jnp.concatenate(rows)
+    return jnp.concatenate([o.corner_uv() for o in objects if o.blends_corners])
 
 
 def apply_textures(fields, materials, hit, p: Array, corner_uv: Array | None, rgb: tuple):
@@ -62,7 +56,7 @@ def apply_textures(fields, materials, hit, p: Array, corner_uv: Array | None, rg
     for f in fields:
         with jax.named_scope("texture"):
             if f.object_id not in uv_of:
-                if f.uv is None:  # a mesh: the corners' uv, blended at the hit
+                if f.uv is None:  # the corners' uv, blended at the hit
                     uv_of[f.object_id] = blend_corners(hit.bary, corner_uv[hit.triangle])
                 else:
                     local = transform_point(f.world_to_object, p)

@@ -10,6 +10,3 @@ from ._square import Square as Square
 from ._transform import rotate as rotate
 from ._transform import scale as scale
 from ._transform import translate as translate
-
-Shape = Sphere | Box | Square | Cylinder | Cone | TriangleMesh
-ANALYTIC_KINDS = (Sphere, Box, Square, Cylinder, Cone)

@@ -1,9 +1,8 @@
-"""Triangle meshes. Intersection is Moller-Trumbore in world space, per triangle; the scene stacks
-the triangles of every mesh into one group (a BVH over them comes with scene files)."""
+"""Triangle meshes. Intersection is Moller-Trumbore in world space, per triangle; a scene's meshes
+gather the triangles of every mesh into one `TriangleGroup`, with a BVH over them."""
 
 import warnings
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,11 +11,12 @@ from .._custom_types import Array, ArrayLike, Float, Int, Matrix4
 from .._materials import Material
 from .._math import cross, dot, safe_div, safe_normalize, transform_normal, transform_point
 from .._validate import check_finite, float_array
-from ._bvh import BVH_MIN_TRIANGLES, BVHLayout, build_layout
-from ._shape import INF, first_valid, init_shape
+from ._bvh import BVH, BVH_MIN_TRIANGLES, BVHLayout, build_layout, combine_layouts, refit
+from ._group import AbstractGroup
+from ._shape import INF, AbstractShape, first_valid, init_shape
 
 
-class TriangleMesh(eqx.Module):
+class TriangleMesh(AbstractShape):
     """A triangle mesh: `vertices` (V, 3), `faces` (F, 3) vertex indices, optional per-vertex
     `normals` (V, 3) for smooth shading; placed by `transform`.
 
@@ -99,6 +99,17 @@ class TriangleMesh(eqx.Module):
                 stacklevel=2,
             )
 
+    blends_corners = True
+
+    def params(self) -> tuple:
+        """The world-space triangles: corners and corner normals (`triangles`)."""
+        return self.triangles()
+
+    @classmethod
+    def gather(cls, members: list, accelerate: bool) -> "TriangleGroup":
+        """The `TriangleGroup` of the meshes `members`, (scene index, mesh) pairs."""
+        return TriangleGroup.of(cls, members, accelerate)
+
     def triangles(self):
         """World-space corners (F, 3, 3) and corner normals (F, 3, 3) (geometric if none given)."""
         v = transform_point(self.transform, self.vertices)[self.faces]
@@ -122,6 +133,11 @@ class TriangleMesh(eqx.Module):
             return jax.tree.map(lambda x: jnp.broadcast_to(x, (f, 3, *x.shape)), self.material)
         return jax.tree.map(lambda x: x[self.faces], self.vertex_materials)
 
+    def corner_uv(self) -> Array:
+        """The uv (F, 3, 2) at each corner of each triangle (0 for a mesh without uv)."""
+        uv = jnp.zeros((self.vertices.shape[0], 2)) if self.uv is None else self.uv
+        return uv[self.faces]
+
     @staticmethod
     def candidates(params: tuple, o, d):
         """One triangle's hit distance (1,) (inf on a miss) and interpolated normal (1, 3)."""
@@ -130,13 +146,65 @@ class TriangleMesh(eqx.Module):
         return t[None], blend_corners(b, n)[None]
 
     # the edge functions of `AbstractShape`: a triangle's outline; no faces within a triangle
-    face = None
-    face_edge = None
-
     @staticmethod
     def margin(params: tuple, o, d):
         """The smallest barycentric coordinate of the line's crossing of the triangle's plane."""
         return jnp.min(barycentric_hit(params[0], o, d)[1])
+
+
+class TriangleGroup(AbstractGroup):
+    """Every triangle of a scene's meshes, stacked mesh after mesh in world space: `params` are
+    the corners (T, 3, 3) and the corner normals (T, 3, 3); no transforms."""
+
+    surfaces = True
+
+    def local_ray(self, w2o, o, d):
+        return o, d
+
+    def world_normal(self, item, n):
+        return n
+
+    def hit(self, item, o, d, tmin):
+        v, corner_normals = self.params
+        t, bary = jax.vmap(barycentric_hit)(v[item], o, d)
+        return jnp.where(t > tmin, t, INF), safe_normalize(
+            blend_corners(bary, corner_normals[item])
+        )
+
+    def corner_weights(self, item, o, d):
+        return jax.vmap(barycentric_hit)(self.params[0][item], o, d)[1]
+
+    def bvh_items(self, per_item):
+        items = (self.params[0], self.object_id)  # the kernel reads only the corners
+        return items, lambda item, o, d: per_item((item[0], item[0]), None, item[1], o, d)
+
+    @classmethod
+    def of(cls, kind: type, members: list, accelerate: bool) -> "TriangleGroup":
+        """The triangles of `members`, (scene index, mesh) pairs (traced: differentiable); with
+        `accelerate`, a BVH over them (`mesh_bvh`)."""
+        tris = [o.triangles() for _, o in members]
+        v = jnp.concatenate([t[0] for t in tris])
+        ids = [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
+        return cls(
+            kind.__name__,
+            kind.candidates,
+            (v, jnp.concatenate([t[1] for t in tris])),
+            None,
+            jnp.concatenate(ids),
+            mesh_bvh([o for _, o in members], v) if accelerate else None,
+            members=tuple(i for i, _ in members),
+            shape=kind,
+        )
+
+
+def mesh_bvh(meshes: list, triangles: Array, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
+    """A BVH over `triangles` (T, 3, 3), the world-space triangles of `meshes` stacked in order:
+    their layouts, built when the meshes were, joined and refitted to the triangles as they are
+    now (traceable: vertices and transforms may be traced). None below `min_triangles`
+    triangles, or when a mesh was built from traced vertices and so has no layout."""
+    if triangles.shape[0] < min_triangles or any(m.bvh_layout is None for m in meshes):
+        return None
+    return refit(combine_layouts([m.bvh_layout for m in meshes]), triangles)
 
 
 def blend_corners(b, x):

@@ -16,18 +16,25 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, Matrix4
 from .._materials import Material
-from .._stacking import stack
 from .._validate import float_array
+from ._group import AbstractGroup, ObjectGroup, stacked_placement
 from ._transform import check_transform
 
 INF = float("inf")
 
 
 class AbstractShape(eqx.Module):
-    """The interface of a primitive kind (each kind is a final subclass; equinox's abstract/final
-    pattern). The tracer stacks the `params()` of a kind's objects into one group and vmaps the
-    kind's `candidates` kernel over rays and objects; a new analytic kind is one file that
-    implements these, listed in `geometry.ANALYTIC_KINDS`."""
+    """The interface of a primitive kind: each kind is a final subclass (equinox's abstract/final
+    pattern) with the fields `material` and `transform` (4x4, object to world).
+
+    The tracer gathers a kind's objects into one group (`gather`: their `params()` stacked) and
+    vmaps the kind's `candidates(params, o, d) -> (t, n)` over rays and objects: one object's
+    parameters and one ray in object space (d not normalised) give the distances t (m,) of the
+    ray's line to its m candidate intersections (+inf where one does not exist) and their
+    object-space normals n (m, 3), pointing out of the shape. `reach()` bounds the shape's
+    object-space radius (it scales the scene's ray offsets). A new kind implements these; the
+    optional abilities below (outlines for edge-aware gradients, texture coordinates, open
+    surfaces) default to none."""
 
     material: eqx.AbstractVar[Material]
     transform: eqx.AbstractVar[Matrix4]
@@ -46,6 +53,9 @@ class AbstractShape(eqx.Module):
     uv: ClassVar[Callable | None] = None
     face: ClassVar[Callable | None] = None
     face_edge: ClassVar[Callable | None] = None
+    # Whether a hit blends values given at the corners of its item (a mesh's per-vertex
+    # materials and uv): then `corner_materials()` and `corner_uv()` give them per item.
+    blends_corners: ClassVar[bool] = False
 
     @abc.abstractmethod
     def params(self) -> tuple:
@@ -56,9 +66,23 @@ class AbstractShape(eqx.Module):
     def candidates(params: tuple, o, d) -> tuple[Array, Array]:
         """The kernel: see the module docstring for its contract."""
 
+    def corner_materials(self) -> Material:
+        """The material at each corner of each item, fields with leading axes (items, 3), for
+        kinds that `blends_corners`."""
+        raise NotImplementedError(f"a {type(self).__name__} blends no corners")
+
+    def corner_uv(self) -> Array:
+        """The uv (items, 3, 2) at each corner of each item, for kinds that `blends_corners`."""
+        raise NotImplementedError(f"a {type(self).__name__} blends no corners")
+
     def reach(self) -> Array | float:
         """The radius of a ball about the object-space origin that holds the shape."""
         return 1.0
+
+    @classmethod
+    def gather(cls, members: list, accelerate: bool) -> AbstractGroup:
+        """The group of `members`, (scene index, object) pairs of this kind, in that order."""
+        return ObjectGroup.of(cls, members, accelerate)
 
     @classmethod
     def extents(cls, objects: list) -> Array:
@@ -68,20 +92,6 @@ class AbstractShape(eqx.Module):
         m, reach = stacked_placement(objects)
         linear = jnp.sqrt(jnp.sum(m[:, :3, :3] ** 2, axis=(1, 2)))
         return jnp.max(jnp.abs(m[:, :3, 3]), axis=1) + linear * reach
-
-
-def ball_bounds(transforms: Array, reach: Array) -> tuple[Array, Array]:
-    """World boxes (lo, hi), each (k, 3), of balls of radius `reach` (k,) about the object-space
-    origin mapped by `transforms` (k, 4, 4): the box of a ball of radius r mapped by M has half
-    extent r |M_i| along axis i, |M_i| the norm of row i of M's linear part."""
-    half = reach[:, None] * jnp.sqrt(jnp.sum(transforms[:, :3, :3] ** 2, axis=2))
-    return transforms[:, :3, 3] - half, transforms[:, :3, 3] + half
-
-
-def stacked_placement(objects: list) -> tuple[Array, Array]:
-    """The transforms (k, 4, 4) and reaches (k,) of objects of one kind."""
-    m = stack([o.transform for o in objects])
-    return m, stack([o.reach() for o in objects]).astype(m.dtype)
 
 
 def init_shape(shape, material: Material | None, transform) -> None:

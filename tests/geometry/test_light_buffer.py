@@ -7,8 +7,7 @@ import pytest
 from helpers import equations, jaxpr_scopes
 
 import raytrace_jax as rt
-from raytrace_jax import _intersect
-from raytrace_jax.geometry import _light_buffer
+from raytrace_jax.geometry import _group, _light_buffer
 from raytrace_jax.geometry._light_buffer import candidate, candidates_of, light_buffer
 
 
@@ -123,12 +122,12 @@ def test_the_search_through_light_buffers_equals_testing_every_item(x64):
     point and a directional light) is that of testing every sphere, in float64; the program
     searches through light buffers, building the eye's and the point light's once for all
     levels, outside the levels' steps (here two for the primary level, one for each other)."""
-    scene = _many_spheres(count=_intersect.LIGHT_BUFFER_MIN_OBJECTS, size=16)
+    scene = _many_spheres(count=_group.LIGHT_BUFFER_MIN_OBJECTS, size=16)
     assert _same_records(scene, depth=2)
     jaxpr = jax.make_jaxpr(lambda s: rt.search(s, depth=2, capacity=0.5).record)(scene).jaxpr
     assert "light_buffer" in jaxpr_scopes(jaxpr)
     # a build sorts one key per (face axis, item, cell of a SPAN x SPAN block)
-    pairs = (3 * _intersect.LIGHT_BUFFER_MIN_OBJECTS * _light_buffer.SPAN**2,)
+    pairs = (3 * _group.LIGHT_BUFFER_MIN_OBJECTS * _light_buffer.SPAN**2,)
 
     def builds(j):
         return sum(
@@ -151,7 +150,7 @@ def test_a_render_through_light_buffers_equals_testing_every_item(x64):
 
 
 def test_few_objects_compile_no_light_buffer():
-    scene = _many_spheres(count=_intersect.LIGHT_BUFFER_MIN_OBJECTS - 1, size=8)
+    scene = _many_spheres(count=_group.LIGHT_BUFFER_MIN_OBJECTS - 1, size=8)
     jaxpr = jax.make_jaxpr(lambda s: rt.render(s, depth=2, capacity=1.0))(scene).jaxpr
     assert "light_buffer" not in jaxpr_scopes(jaxpr)
 

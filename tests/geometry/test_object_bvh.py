@@ -8,8 +8,8 @@ import pytest
 from helpers import jaxpr_scopes
 
 import raytrace_jax as rt
-from raytrace_jax import _intersect
 from raytrace_jax._programs import search_image
+from raytrace_jax.geometry import _group
 from raytrace_jax.geometry._bvh import _morton, box_layout, refit
 
 MANY = 64  # the BVH threshold in these tests (the default, 1,000 objects, compiles for minutes)
@@ -70,7 +70,7 @@ def test_a_crowd_record_equals_every_object_tested(x64, monkeypatch):
     """Primary, reflected and shadow rays among 2 x 70 objects: the record through the BVH (the
     layout built in the program from the traced transforms, under jit) equals testing every
     object, field by field."""
-    monkeypatch.setattr(_intersect, "BVH_MIN_OBJECTS", MANY)
+    monkeypatch.setattr(_group, "BVH_MIN_OBJECTS", MANY)
     scene = _crowd(2 * 70)
     options = rt.search(scene, depth=1).options._replace(capacity=2.0)
     searched = jax.jit(search_image, static_argnums=(1, 2))
@@ -85,9 +85,9 @@ def test_a_crowd_record_equals_every_object_tested(x64, monkeypatch):
 
 
 def test_only_groups_of_many_objects_are_searched_through_a_bvh(monkeypatch):
-    monkeypatch.setattr(_intersect, "BVH_MIN_OBJECTS", MANY)
+    monkeypatch.setattr(_group, "BVH_MIN_OBJECTS", MANY)
     # the camera's and the point light's rays go through light buffers, not the BVH
-    monkeypatch.setattr(_intersect, "LIGHT_BUFFER_MIN_OBJECTS", 10**9)
+    monkeypatch.setattr(_group, "LIGHT_BUFFER_MIN_OBJECTS", 10**9)
 
     def scopes(scene, **options):
         program = jax.make_jaxpr(lambda s: rt.search(s, depth=0, capacity=1.0, **options).record)

@@ -1,0 +1,112 @@
+"""A primitive kind added outside the package: a final subclass of `rt.AbstractShape` defined here
+renders, shadows and differentiates like the built-in kinds, without any change to the package."""
+
+import re
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import raytrace_jax as rt
+from raytrace_jax._scene import Features
+
+
+# --8<-- [start:disc]
+class Disc(rt.AbstractShape):
+    """The disc of `radius` about the origin in the plane z = 0, facing +z."""
+
+    material: rt.Material
+    transform: jax.Array
+    radius: jax.Array
+
+    def __init__(self, radius=1.0, material=None, transform=None):
+        self.material = rt.Material() if material is None else material
+        self.transform = jnp.eye(4) if transform is None else jnp.asarray(transform, float)
+        self.radius = jnp.asarray(radius, float)
+
+    def params(self):
+        return (self.radius,)
+
+    def reach(self):
+        return self.radius
+
+    @staticmethod
+    def candidates(params, o, d):
+        (radius,) = params
+        flat = d[2] == 0
+        t = -o[2] / jnp.where(flat, 1.0, d[2])
+        x, y = o[0] + t * d[0], o[1] + t * d[1]
+        hit = ~flat & (x * x + y * y <= radius * radius)
+        return jnp.where(hit, t, jnp.inf)[None], jnp.array([[0.0, 0.0, 1.0]], o.dtype)
+
+
+# --8<-- [end:disc]
+
+
+# an upright capped cylinder off the axis of a camera and a point light above it: both see only
+# its top cap (they are within its radius), and its shadow on the floor is the cap's shadow
+PLACEMENT = rt.translate(0.3, -0.2, 0.0) @ rt.scale(1.2)
+MATERIAL = rt.Material(diffuse=(0.8, 0.5, 0.2), specular=0.3, shininess=20.0, ambient=0.1)
+
+
+def _scene(top):
+    floor = rt.Square(rt.Material(diffuse=0.6), rt.translate(0.0, 0.0, -1.0) @ rt.scale(12.0))
+    camera = rt.Camera((0.1, 0.0, 6.0), look_at=(0.0, 0.0, 0.0), width=40, height=30)
+    light = rt.PointLight((0.0, 0.1, 5.0), 1.0)
+    return rt.Scene(camera, (floor, top), (light,), ambient=0.2)
+
+
+def _cylinder(material=MATERIAL):
+    return _scene(rt.Cylinder(material, PLACEMENT))
+
+
+def _disc(material=MATERIAL):
+    return _scene(Disc(1.0, material, PLACEMENT @ rt.translate(0.0, 0.0, 1.0)))
+
+
+def test_a_kind_defined_outside_the_package_renders_as_the_shape_it_stands_for(x64):
+    disc = np.asarray(rt.render(_disc(), depth=2))
+    np.testing.assert_allclose(disc, np.asarray(rt.render(_cylinder(), depth=2)), atol=1e-9)
+    np.testing.assert_allclose(np.asarray(jax.jit(rt.render)(_disc())), disc, atol=1e-12)
+    brightness = disc.sum(-1)
+    assert brightness[15, 20] > 0.1 and brightness[0, 0] > 0  # the cap and the floor are lit
+    assert (brightness == 0).sum() >= 4  # the floor just beyond the cap lies in its shadow
+
+
+def test_a_kind_defined_outside_the_package_has_the_gradients_of_the_shape_it_stands_for(x64):
+    def loss(scene):
+        return jnp.sum(rt.render(scene, depth=2) ** 2)
+
+    def diffuse_gradient(scene):
+        g = jax.grad(loss)(scene)
+        return np.asarray(g.objects[1].material.diffuse)
+
+    disc, cylinder = diffuse_gradient(_disc()), diffuse_gradient(_cylinder())
+    assert np.all(disc > 0)
+    np.testing.assert_allclose(disc, cylinder, rtol=1e-9)
+    # the disc's own parameter: growing it covers floor pixels, darker or lighter than the cap,
+    # so the plain gradient in the radius is finite (no edge term: the kind defines no margin)
+    g = jax.grad(loss)(_disc())
+    assert np.isfinite(float(g.objects[1].radius))
+
+
+def test_values_of_a_new_kind_set_with_tree_at_keep_one_program(x64):
+    a = _disc()
+    b = eqx.tree_at(lambda s: s.objects[1].material.diffuse, a, jnp.array([0.1, 0.2, 0.3]))
+    assert Features.of(a) == Features.of(b)
+    assert Disc in Features.of(a).kinds
+    assert not np.allclose(np.asarray(rt.render(a)), np.asarray(rt.render(b)))
+
+
+def test_the_how_to_page_runs_as_written():
+    page = Path(__file__).resolve().parents[2] / "docs" / "howto" / "new-shape.md"
+    disc = Path(__file__).read_text().split("# --8<-- [start:disc]")[1].split("# --8<-- [end")[0]
+    blocks = re.findall(r"```python\n(.*?)```", page.read_text(), re.S)
+    ns = {}
+    for block in blocks:
+        exec(block.replace('--8<-- "tests/geometry/test_new_kind.py:disc"', disc), ns)
+    image = np.asarray(ns["image"])
+    assert image.shape == (64, 64, 3) and image[32, 32].sum() > 0 and image[0, 0].sum() == 0
+    assert np.all(np.asarray(ns["grad"].objects[0].material.diffuse) > 0)
