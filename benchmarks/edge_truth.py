@@ -1,0 +1,452 @@
+"""Edge-aware gradients and plain AD against a truth that shares none of their assumptions, on a
+suite of scenes built for breadth.
+
+**The truth.** Each pixel's value is the integral of the radiance over the pixel, estimated from
+`--samples` uniformly random points in it (camera rays through `rt.trace_rays`, none of the
+library's sample patterns). d(loss)/d(theta) is the central difference of the loss of those
+estimates at theta + h and theta - h, *the same rays* at both, at each of `--steps` (times the
+parameter's scale) and for each of `--seeds`. A row reports the mean of these and their spread,
+(max - min) / |mean|; a row whose spread exceeds `--max-spread` (2%) is reported, not scored.
+
+**The methods.** `render(..., spp=--spp, gradients=g)` for g = "edges" and "plain": the
+derivative images dI/dtheta (`jax.jacfwd` over every parameter of the scene at once), and from
+them the derivative of each loss, its outer derivative taken at the truth's image (the pixel
+integral at theta), so that what is scored is the derivative image, not the sampling error of
+the method's own image (the same for every method). A scored row passes where the method is
+within `--tolerance` (5%) of the truth, with its sign, and the cosine of its derivative image
+with the truth's (the differences of the middle step, mean over the seeds) is at least 0.9.
+
+**The losses.** "L2": the mean squared difference to a target, the scene with every parameter
+moved by its offset (estimated as the truth is, from seed 99); "mean": the image's mean; "weighted":
+the mean of the image times fixed random weights in [-1, 1].
+
+**The scenes** (non-square images, cameras off the scenes' axes, float64):
+
+- `sphere`: a glass sphere before a tilted checkered wall (its rim and the wall seen through it);
+- `cylinder`: a capped glass cylinder on a checkered floor, from above and aside (the cap's rim, a
+  crease, seen through the glass);
+- `tube`: an open glass cylinder and a red box behind it;
+- `cone`: a glass cone on a floor beside a mirror cylinder;
+- `box`: a turned glass box before a checkered wall (its edges seen through itself);
+- `mesh`: a closed glass mesh (an icosphere of 80 triangles) before a checkered wall;
+- `mirror_mesh`: a mirror octahedron of 8 triangles, two coloured boxes on a floor, from above;
+- `tir`: a glass box of index 2.4 seen at grazing angles (its total internal reflection
+  boundaries), over stripes;
+- `shadow`: a glass sphere and an opaque box casting shadows on a floor, lit close by.
+
+Parameters: the glass's `index`, an analytic object's x, a mesh's y (where there is one), the
+point light's x and the camera's fov.
+
+    python benchmarks/edge_truth.py [--scenes sphere box ...] [--size 32 24] [--samples 512]
+        [--seeds 0 1] [--steps 0.02 0.01 0.005] [--spp 16] [--depth 5] [--methods edges plain]
+"""
+
+import argparse
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+
+import raytrace_jax as rt  # noqa: E402
+
+LOSSES = ("L2", "mean", "weighted")
+RAYS_PER_CALL = 1 << 17  # trace_rays' batch: one program, bounded memory
+
+
+def _glass(index: float) -> rt.Material:
+    return rt.Material(diffuse=0.05, specular=0.3, shininess=40.0, transmissive=0.9, index=index)
+
+
+GLASS = _glass(1.5)
+MIRROR = rt.Material(diffuse=0.05, reflective=0.9)
+
+
+# ----------------------------------------------------------------------------- the scenes
+
+
+def _checker(z: float, n: int = 4, turn: float = 0.3, facing_y: bool = False) -> tuple:
+    """n x n unit tiles of two brightnesses, turned off the image's axes: a wall at depth z, or
+    (facing_y) a floor at height z."""
+    place = rt.rotate((1, 0, 0), -np.pi / 2) if facing_y else jnp.eye(4)
+    tiles = []
+    for i in range(n):
+        for j in range(n):
+            bright = 0.2 + 0.6 * ((i + j) % 2)
+            material = rt.Material(diffuse=(0.3, 0.3, 0.25), ambient=(bright, bright, 0.9 * bright))
+            at = rt.rotate((0, 0, 1), turn) @ rt.translate(i - n / 2 + 0.5, j - n / 2 + 0.5, 0.0)
+            tiles.append(
+                rt.Square(
+                    material,
+                    rt.translate(0.0, z if facing_y else 0.0, 0.0 if facing_y else z) @ place @ at,
+                )
+            )
+    return tuple(tiles)
+
+
+def _camera(position, look_at, size, fov=40.0):
+    return rt.Camera(position, look_at=look_at, width=size[0], height=size[1], fov=fov)
+
+
+def _icosphere(subdivisions: int = 1):
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return np.asarray(ico.vertices), np.asarray(ico.faces)
+
+
+def _octahedron():
+    v = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    f = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    return v, np.array(f)
+
+
+def suite(size) -> dict:
+    """name -> (scene, parameters): each parameter (name, leaf getter, index in the leaf or
+    None, scale of its steps, offset of the L2 loss's target)."""
+    light = rt.PointLight((1.5, 2.5, 3.0), 1.0)
+    index = lambda k: ("index", lambda s: s.objects[k].material.index, None, 1.0, 0.03)
+    x_of = lambda k: ("x", lambda s: s.objects[k].transform, (0, 3), 1.0, 0.05)
+    y_of_mesh = lambda k: ("mesh y", lambda s: s.objects[k].transform, (1, 3), 1.0, 0.05)
+    light_x = ("light x", lambda s: s.lights[0].position, (0,), 1.0, 0.1)
+    fov = ("fov", lambda s: s.camera.fov, None, 10.0, 1.0)
+    scenes = {}
+
+    sphere = rt.Sphere(GLASS, center=(0.1, 0.0, 0.5), radius=0.5)
+    scenes["sphere"] = (
+        rt.Scene(
+            _camera((0.4, 0.3, 3.0), (0, 0, 0), size),
+            (sphere, *_checker(-1.0)),
+            (light,),
+            ambient=1.0,
+        ),
+        (index(0), x_of(0), light_x, fov),
+    )
+    cylinder = rt.Cylinder(
+        GLASS,
+        rt.translate(0.1, -0.5, 0.0) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(0.5, 0.5, 0.8),
+    )
+    scenes["cylinder"] = (
+        rt.Scene(
+            _camera((0.8, 1.8, 2.4), (0, -0.2, 0), size),
+            (cylinder, *_checker(-0.5, facing_y=True)),
+            (light,),
+            ambient=1.0,
+        ),
+        (index(0), x_of(0), light_x, fov),
+    )
+    tube = rt.Cylinder(
+        GLASS,
+        rt.translate(-0.2, 0.0, 0.3) @ rt.rotate((0, 1, 0), 0.4) @ rt.scale(0.4, 0.4, 1.0),
+        capped=False,
+    )
+    red = rt.Box(
+        rt.Material(diffuse=(0.8, 0.1, 0.1), ambient=(0.3, 0.05, 0.05)),
+        center=(0.3, 0.0, -0.6),
+        size=(0.6, 0.8, 0.6),
+    )
+    floor = rt.Square(
+        rt.Material(diffuse=0.5, ambient=0.3),
+        rt.translate(0, -0.6, 0) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(6.0),
+    )
+    scenes["tube"] = (
+        rt.Scene(
+            _camera((0.5, 0.6, 3.0), (0, 0, 0), size), (tube, red, floor), (light,), ambient=0.5
+        ),
+        (index(0), x_of(1), light_x, fov),
+    )
+    cone = rt.Cone(
+        GLASS,
+        rt.translate(-0.4, -0.6, 0.0) @ rt.rotate((1, 0, 0), -np.pi / 2),
+        height=1.0,
+        bottom_radius=0.5,
+        top_radius=0.1,
+    )
+    mirror_cylinder = rt.Cylinder(
+        MIRROR,
+        rt.translate(0.6, -0.6, -0.3) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(0.3, 0.3, 0.9),
+    )
+    scenes["cone"] = (
+        rt.Scene(
+            _camera((0.3, 0.9, 3.0), (0, -0.2, 0), size),
+            (cone, mirror_cylinder, *_checker(-0.6, facing_y=True)),
+            (light,),
+            ambient=1.0,
+        ),
+        (index(0), x_of(0), light_x, fov),
+    )
+    box = rt.Box(
+        GLASS, rt.translate(0.0, 0.0, 0.3) @ rt.rotate((0.3, 1.0, 0.2), 0.6) @ rt.scale(0.8)
+    )
+    scenes["box"] = (
+        rt.Scene(
+            _camera((0.3, 0.4, 3.0), (0, 0, 0), size), (box, *_checker(-1.0)), (light,), ambient=1.0
+        ),
+        (index(0), x_of(0), light_x, fov),
+    )
+    v, f = _icosphere()
+    glass_mesh = rt.TriangleMesh(
+        v, f, material=GLASS, transform=rt.translate(0.1, 0.0, 0.3) @ rt.scale(0.5)
+    )
+    scenes["mesh"] = (
+        rt.Scene(
+            _camera((0.4, 0.3, 3.0), (0, 0, 0), size),
+            (glass_mesh, *_checker(-1.0)),
+            (light,),
+            ambient=1.0,
+        ),
+        (index(0), y_of_mesh(0), light_x, fov),
+    )
+    v, f = _octahedron()
+    mirror_mesh = rt.TriangleMesh(
+        v,
+        f,
+        material=MIRROR,
+        transform=rt.translate(0.0, 0.0, 0.0) @ rt.rotate((0, 1, 0), 0.4) @ rt.scale(0.5),
+    )
+    green = rt.Box(
+        rt.Material(diffuse=(0.1, 0.7, 0.2), ambient=(0.05, 0.3, 0.1)),
+        center=(-0.9, -0.3, 0.2),
+        size=(0.5, 0.6, 0.5),
+    )
+    blue = rt.Box(
+        rt.Material(diffuse=(0.1, 0.2, 0.8), ambient=(0.05, 0.1, 0.3)),
+        center=(0.9, -0.3, -0.2),
+        size=(0.5, 0.6, 0.5),
+    )
+    scenes["mirror_mesh"] = (
+        rt.Scene(
+            _camera((0.6, 2.2, 2.2), (0, -0.2, 0), size),
+            (mirror_mesh, green, blue, floor),
+            (light,),
+            ambient=0.5,
+        ),
+        (y_of_mesh(0), x_of(1), light_x, fov),
+    )
+    diamond = rt.Box(
+        _glass(2.4),
+        rt.translate(0.0, 0.0, 0.0) @ rt.rotate((1.0, 0.5, 0.0), 0.7) @ rt.scale(0.9, 0.9, 0.5),
+    )
+    stripes = tuple(
+        rt.Square(
+            rt.Material(ambient=0.2 + 0.6 * (i % 2), diffuse=0.2),
+            rt.translate(-1.5 + 0.5 * i, 0.0, -1.0)
+            @ rt.rotate((0, 0, 1), 0.2)
+            @ rt.scale(0.5, 4.0, 1.0),
+        )
+        for i in range(7)
+    )
+    scenes["tir"] = (
+        rt.Scene(
+            _camera((0.2, 0.3, 3.0), (0, 0, 0), size), (diamond, *stripes), (light,), ambient=1.0
+        ),
+        (index(0), x_of(0), light_x, fov),
+    )
+    glass_ball = rt.Sphere(GLASS, center=(-0.3, 0.0, 0.2), radius=0.4)
+    blocker = rt.Box(
+        rt.Material(diffuse=(0.7, 0.6, 0.2), ambient=0.05),
+        center=(0.5, -0.1, -0.2),
+        size=(0.3, 0.8, 0.3),
+    )
+    ground = rt.Square(
+        rt.Material(diffuse=0.8),
+        rt.translate(0, -0.5, 0) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(6.0),
+    )
+    near_light = rt.PointLight((0.3, 1.5, 0.8), 1.0)
+    scenes["shadow"] = (
+        rt.Scene(
+            _camera((0.2, 1.6, 2.6), (0, -0.3, 0), size),
+            (glass_ball, blocker, ground),
+            (near_light,),
+            ambient=0.2,
+        ),
+        (index(0), x_of(1), light_x, fov),
+    )
+    return scenes
+
+
+# ------------------------------------------------------------------------ moving parameters
+
+
+def moved(scene, parameters, h):
+    """The scene with parameter i moved by h[i] (h: (P,))."""
+    for i, (_, get, index, _, _) in enumerate(parameters):
+        leaf = get(scene)
+        new = leaf + h[i] if index is None else leaf.at[index].add(h[i])
+        scene = eqx.tree_at(get, scene, new)
+    return scene
+
+
+# ---------------------------------------------------------------------------------- the truth
+
+
+def pixel_integral(scene, offsets, depth):
+    """Each pixel's radiance (H, W, 3) averaged over rays through its points `offsets`
+    (H * W, S, 2), uniform in [0, 1)^2 (x right, y up), through `trace_rays`."""
+    camera = scene.camera
+    width, height = camera.width, camera.height
+    rows, cols = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    x = (cols.reshape(-1, 1) + offsets[..., 0]) / width
+    y = (height - 1 - rows.reshape(-1, 1) + offsets[..., 1]) / height
+    look, u, v = camera.frame()
+    d = (look + (x[..., None] - 0.5) * u + (y[..., None] - 0.5) * v).reshape(-1, 3)
+    o = jnp.broadcast_to(camera.position, d.shape)
+    colours = [
+        rt.trace_rays(scene, o[i : i + RAYS_PER_CALL], d[i : i + RAYS_PER_CALL], depth=depth)
+        for i in range(0, d.shape[0], RAYS_PER_CALL)
+    ]
+    return jnp.concatenate(colours).reshape(height, width, -1, 3).mean(axis=2)
+
+
+def losses(target, weights):
+    """name -> loss of an image (H, W, 3)."""
+    return {
+        "L2": lambda image: jnp.mean((image - target) ** 2),
+        "mean": lambda image: jnp.mean(image),
+        "weighted": lambda image: jnp.mean(weights * image),
+    }
+
+
+def truth(scene, parameters, depth, samples, seeds, steps, loss_of):
+    """Per parameter and loss, the central differences (seeds, steps); per parameter, the
+    difference image of the middle step; and the image at theta (the mean of the smallest
+    step's two images): both means over the seeds."""
+    n_pixels = scene.camera.width * scene.camera.height
+    diffs = np.zeros((len(parameters), len(LOSSES), len(seeds), len(steps)))
+    images = np.zeros((len(parameters), scene.camera.height, scene.camera.width, 3))
+    at_theta = np.zeros(images.shape[1:])
+    for s, seed in enumerate(seeds):
+        offsets = jax.random.uniform(jax.random.key(seed), (n_pixels, samples, 2), jnp.float64)
+        for i, p in enumerate(parameters):
+            for k, rel in enumerate(steps):
+                h = jnp.zeros(len(parameters)).at[i].set(rel * p[3])
+                up = pixel_integral(moved(scene, parameters, h), offsets, depth)
+                down = pixel_integral(moved(scene, parameters, -h), offsets, depth)
+                for j, name in enumerate(LOSSES):
+                    diffs[i, j, s, k] = (loss_of[name](up) - loss_of[name](down)) / (2 * h[i])
+                if k == len(steps) // 2:
+                    images[i] += np.asarray((up - down) / (2 * h[i])) / len(seeds)
+                if i == 0 and k == len(steps) - 1:
+                    at_theta += np.asarray(up + down) / (2 * len(seeds))
+    return diffs, images, at_theta
+
+
+# -------------------------------------------------------------------------------- the methods
+
+
+def method(scene, parameters, depth, spp, gradients, loss_of, image):
+    """The method's loss derivatives (P, losses) (outer derivatives at `image`), its derivative
+    images (P, H, W, 3) and the seconds of its first (trace and compile) and second
+    `jax.jacfwd`."""
+    render = lambda h: rt.render(
+        moved(scene, parameters, h), depth=depth, spp=spp, gradients=gradients
+    )
+    zero = jnp.zeros(len(parameters))
+    seconds = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        jacobian = jax.block_until_ready(jax.jacfwd(render)(zero))  # (H, W, 3, P)
+        seconds.append(time.perf_counter() - t0)
+    d_images = jnp.moveaxis(jacobian, -1, 0)
+    grads = np.zeros((len(parameters), len(LOSSES)))
+    for j, name in enumerate(LOSSES):
+        d_loss = jax.grad(loss_of[name])(image)
+        grads[:, j] = np.asarray(jnp.sum(d_loss * d_images, axis=(1, 2, 3)))
+    return grads, np.asarray(d_images), seconds
+
+
+def cosine(a, b) -> float:
+    return float(np.sum(a * b) / np.sqrt(np.sum(a * a) * np.sum(b * b) + 1e-300))
+
+
+# ------------------------------------------------------------------------------------ report
+
+
+def main(args):
+    scenes = suite(tuple(args.size))
+    print(
+        f"{args.size[0]}x{args.size[1]}, depth {args.depth}, float64; truth: {args.samples} random "
+        f"rays a pixel, seeds {args.seeds}, steps {args.steps} x scale; methods at spp {args.spp}"
+    )
+    print(
+        "| scene | parameter | loss | truth | spread | scored | "
+        + " | ".join(f"{m} | error | cosine" for m in args.methods)
+        + " |"
+    )
+    print("|---|---|---|---|---|---|" + "---|---|---|" * len(args.methods))
+    tally = {m: [0, 0] for m in args.methods}
+    for name in args.scenes:
+        scene, parameters = scenes[name]
+        t0 = time.perf_counter()
+        n_pixels = scene.camera.width * scene.camera.height
+        target_offsets = jax.random.uniform(
+            jax.random.key(99), (n_pixels, args.samples, 2), jnp.float64
+        )
+        target = pixel_integral(
+            moved(scene, parameters, jnp.asarray([p[4] for p in parameters])),
+            target_offsets,
+            args.depth,
+        )
+        weights = jax.random.uniform(jax.random.key(7), target.shape, jnp.float64, -1.0, 1.0)
+        loss_of = losses(target, weights)
+        diffs, fd_images, at_theta = truth(
+            scene, parameters, args.depth, args.samples, args.seeds, args.steps, loss_of
+        )
+        truth_seconds = time.perf_counter() - t0
+        results = {
+            m: method(scene, parameters, args.depth, args.spp, m, loss_of) for m in args.methods
+        }
+        for i, p in enumerate(parameters):
+            for j, loss in enumerate(LOSSES):
+                d = diffs[i, j].ravel()
+                mean = float(np.mean(d))
+                spread = float((d.max() - d.min()) / max(abs(mean), 1e-300))
+                scored = spread <= args.max_spread
+                cells = []
+                for m in args.methods:
+                    grads, d_images, _ = results[m]
+                    g = grads[i, j]
+                    cos = cosine(d_images[i], fd_images[i])
+                    ok = (
+                        abs(g - mean) <= args.tolerance * abs(mean)
+                        and np.sign(g) == np.sign(mean)
+                        and cos >= 0.9
+                    )
+                    if scored:
+                        tally[m][0] += ok
+                        tally[m][1] += 1
+                    mark = ("pass" if ok else "FAIL") if scored else "-"
+                    cells.append(f"{g:.4g} | {100 * (g / mean - 1):+.1f}% {mark} | {cos:.3f}")
+                scored_cell = "yes" if scored else "no"
+                print(
+                    f"| {name} | {p[0]} | {loss} | {mean:.4g} | {100 * spread:.1f}% | {scored_cell} | "
+                    + " | ".join(cells)
+                    + " |"
+                )
+        timing = "; ".join(
+            f"{m} jacfwd first {results[m][2][0]:.1f} s, second {results[m][2][1]:.2f} s"
+            for m in args.methods
+        )
+        print(f"| {name} | seconds | | truth {truth_seconds:.0f} s | | | {timing} |", flush=True)
+    for m, (ok, n) in tally.items():
+        print(
+            f"{m}: {ok} of {n} scored rows pass (within {100 * args.tolerance:g}%, the sign, cosine >= 0.9)"
+        )
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenes", nargs="+", default=list(suite((4, 3))))
+    ap.add_argument("--size", type=int, nargs=2, default=[32, 24], metavar=("W", "H"))
+    ap.add_argument("--samples", type=int, default=512)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    ap.add_argument("--steps", type=float, nargs="+", default=[0.02, 0.01, 0.005])
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--depth", type=int, default=5)
+    ap.add_argument("--methods", nargs="+", default=["edges", "plain"])
+    ap.add_argument("--max-spread", type=float, default=0.02)
+    ap.add_argument("--tolerance", type=float, default=0.05)
+    main(ap.parse_args())
