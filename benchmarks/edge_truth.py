@@ -44,16 +44,13 @@ point light's x and the camera's fov.
 import argparse
 import time
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
+import numpy as np
+import trimesh
 
-jax.config.update("jax_enable_x64", True)
-
-import equinox as eqx  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-import trimesh  # noqa: E402
-
-import raytrace_jax as rt  # noqa: E402
+import raytrace_jax as rt
 
 LOSSES = ("L2", "mean", "weighted")
 RAYS_PER_CALL = 1 << 17  # trace_rays' batch: one program, bounded memory
@@ -61,10 +58,6 @@ RAYS_PER_CALL = 1 << 17  # trace_rays' batch: one program, bounded memory
 
 def _glass(index: float) -> rt.Material:
     return rt.Material(diffuse=0.05, specular=0.3, shininess=40.0, transmissive=0.9, index=index)
-
-
-GLASS = _glass(1.5)
-MIRROR = rt.Material(diffuse=0.05, reflective=0.9)
 
 
 # ----------------------------------------------------------------------------- the scenes
@@ -107,6 +100,7 @@ def _octahedron():
 def suite(size) -> dict:
     """name -> (scene, parameters): each parameter (name, leaf getter, index in the leaf or
     None, scale of its steps, offset of the L2 loss's target)."""
+    glass, mirror = _glass(1.5), rt.Material(diffuse=0.05, reflective=0.9)
     light = rt.PointLight((1.5, 2.5, 3.0), 1.0)
     index = lambda k: ("index", lambda s: s.objects[k].material.index, None, 1.0, 0.03)
     x_of = lambda k: ("x", lambda s: s.objects[k].transform, (0, 3), 1.0, 0.05)
@@ -115,7 +109,7 @@ def suite(size) -> dict:
     fov = ("fov", lambda s: s.camera.fov, None, 10.0, 1.0)
     scenes = {}
 
-    sphere = rt.Sphere(GLASS, center=(0.1, 0.0, 0.5), radius=0.5)
+    sphere = rt.Sphere(glass, center=(0.1, 0.0, 0.5), radius=0.5)
     scenes["sphere"] = (
         rt.Scene(
             _camera((0.4, 0.3, 3.0), (0, 0, 0), size),
@@ -126,7 +120,7 @@ def suite(size) -> dict:
         (index(0), x_of(0), light_x, fov),
     )
     cylinder = rt.Cylinder(
-        GLASS,
+        glass,
         rt.translate(0.1, -0.5, 0.0) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(0.5, 0.5, 0.8),
     )
     scenes["cylinder"] = (
@@ -139,7 +133,7 @@ def suite(size) -> dict:
         (index(0), x_of(0), light_x, fov),
     )
     tube = rt.Cylinder(
-        GLASS,
+        glass,
         rt.translate(-0.2, 0.0, 0.3) @ rt.rotate((0, 1, 0), 0.4) @ rt.scale(0.4, 0.4, 1.0),
         capped=False,
     )
@@ -159,14 +153,14 @@ def suite(size) -> dict:
         (index(0), x_of(1), light_x, fov),
     )
     cone = rt.Cone(
-        GLASS,
+        glass,
         rt.translate(-0.4, -0.6, 0.0) @ rt.rotate((1, 0, 0), -np.pi / 2),
         height=1.0,
         bottom_radius=0.5,
         top_radius=0.1,
     )
     mirror_cylinder = rt.Cylinder(
-        MIRROR,
+        mirror,
         rt.translate(0.6, -0.6, -0.3) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(0.3, 0.3, 0.9),
     )
     scenes["cone"] = (
@@ -179,7 +173,7 @@ def suite(size) -> dict:
         (index(0), x_of(0), light_x, fov),
     )
     box = rt.Box(
-        GLASS, rt.translate(0.0, 0.0, 0.3) @ rt.rotate((0.3, 1.0, 0.2), 0.6) @ rt.scale(0.8)
+        glass, rt.translate(0.0, 0.0, 0.3) @ rt.rotate((0.3, 1.0, 0.2), 0.6) @ rt.scale(0.8)
     )
     scenes["box"] = (
         rt.Scene(
@@ -189,7 +183,7 @@ def suite(size) -> dict:
     )
     v, f = _icosphere()
     glass_mesh = rt.TriangleMesh(
-        v, f, material=GLASS, transform=rt.translate(0.1, 0.0, 0.3) @ rt.scale(0.5)
+        v, f, material=glass, transform=rt.translate(0.1, 0.0, 0.3) @ rt.scale(0.5)
     )
     scenes["mesh"] = (
         rt.Scene(
@@ -204,7 +198,7 @@ def suite(size) -> dict:
     mirror_mesh = rt.TriangleMesh(
         v,
         f,
-        material=MIRROR,
+        material=mirror,
         transform=rt.translate(0.0, 0.0, 0.0) @ rt.rotate((0, 1, 0), 0.4) @ rt.scale(0.5),
     )
     green = rt.Box(
@@ -245,7 +239,7 @@ def suite(size) -> dict:
         ),
         (index(0), x_of(0), light_x, fov),
     )
-    glass_ball = rt.Sphere(GLASS, center=(-0.3, 0.0, 0.2), radius=0.4)
+    glass_ball = rt.Sphere(glass, center=(-0.3, 0.0, 0.2), radius=0.4)
     blocker = rt.Box(
         rt.Material(diffuse=(0.7, 0.6, 0.2), ambient=0.05),
         center=(0.5, -0.1, -0.2),
@@ -449,4 +443,5 @@ if __name__ == "__main__":
     ap.add_argument("--methods", nargs="+", default=["edges", "plain"])
     ap.add_argument("--max-spread", type=float, default=0.02)
     ap.add_argument("--tolerance", type=float, default=0.05)
+    jax.config.update("jax_enable_x64", True)
     main(ap.parse_args())

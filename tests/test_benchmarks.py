@@ -1,13 +1,19 @@
 """The benchmarks a user or a GPU machine runs, run small on the CPU so that they keep working:
-each exits cleanly and prints its table."""
+each exits cleanly and prints its table; and the edge-gradient truth harness's rays are the
+camera's."""
 
 import subprocess
 import sys
 from pathlib import Path
 
+import jax.numpy as jnp
+import numpy as np
 import pytest
 
+import raytrace_jax as rt
+
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+sys.path.insert(0, str(BENCHMARKS))
 
 
 @pytest.mark.slow  # 1-2 minutes on 2 cores: each script compiles its own programs
@@ -17,6 +23,12 @@ BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
         ("gpu.py", ["--size", "16", "--depth", "2"], "render float32"),
         ("targets.py", ["--size", "24", "--depth", "2"], "capacity"),
         ("batches.py", ["--size", "16", "--batch", "2", "--rounds", "1"], "rt.render_batch"),
+        (
+            "edge_truth.py",
+            ["--scenes", "box", "mesh", "--size", "6", "4", "--samples", "16", "--seeds", "0"]
+            + ["--steps", "0.02", "0.01", "--methods", "plain", "--depth", "2"],
+            "scored rows pass",
+        ),
     ],
 )
 def test_a_benchmark_runs_small_and_prints_its_table(script, arguments, printed):
@@ -26,3 +38,22 @@ def test_a_benchmark_runs_small_and_prints_its_table(script, arguments, printed)
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-3000:]
     assert printed in run.stdout, run.stdout[-3000:]
+
+
+@pytest.mark.parametrize("name", ["cylinder", "mirror_mesh"])
+def test_the_truth_harness_sees_what_the_camera_sees(x64, name):
+    """`edge_truth.pixel_integral` at each pixel's centre is the camera's own render (centre
+    sampling), on a non-square, off-axis view; its derivative images are of the scene as moved."""
+    from edge_truth import moved, pixel_integral, suite
+
+    scene, parameters = suite((7, 5))[name]
+    centres = jnp.full((35, 1, 2), 0.5)
+    np.testing.assert_allclose(
+        pixel_integral(scene, centres, 3), rt.render(scene, depth=3), atol=1e-12
+    )
+    h = jnp.zeros(len(parameters)).at[-1].set(2.0)  # the fov
+    wider = moved(scene, parameters, h)
+    assert float(wider.camera.fov) == float(scene.camera.fov) + 2.0
+    np.testing.assert_allclose(
+        pixel_integral(wider, centres, 3), rt.render(wider, depth=3), atol=1e-12
+    )
