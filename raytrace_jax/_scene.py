@@ -24,8 +24,8 @@ class Scene(eqx.Module):
     **Attributes:**
 
     - `camera`: a `Camera`.
-    - `objects`: a tuple of primitives (`Sphere`, `Box`, `Square`, `Cylinder`, `Cone`,
-      `TriangleMesh`), each with its own `Material`.
+    - `objects`: a tuple of primitives, each an `AbstractShape` (`Sphere`, `Box`, `Square`,
+      `Cylinder`, `Cone`, `TriangleMesh` or a kind of your own) with its own `Material`.
     - `lights`: a tuple of lights: `PointLight`, `DirectionalLight`, `SpotLight`, `RectLight`,
       `DiscLight`, `SphereLight`.
     - `ambient`: the ambient light I_a, (3,).
