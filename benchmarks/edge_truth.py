@@ -390,8 +390,10 @@ def main(args):
             scene, parameters, args.depth, args.samples, args.seeds, args.steps, loss_of
         )
         truth_seconds = time.perf_counter() - t0
+        image = jnp.asarray(at_theta)
         results = {
-            m: method(scene, parameters, args.depth, args.spp, m, loss_of) for m in args.methods
+            m: method(scene, parameters, args.depth, args.spp, m, loss_of, image)
+            for m in args.methods
         }
         for i, p in enumerate(parameters):
             for j, loss in enumerate(LOSSES):
