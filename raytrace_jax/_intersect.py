@@ -56,7 +56,7 @@ def build_groups(
 def scene_bvh(objects: tuple):
     """The BVH over the triangles of a scene's meshes (None without one); for tests."""
     groups = build_groups(objects, tuple(dict.fromkeys(map(type, objects))))
-    return next((g.bvh for g in groups if g.surfaces), None)
+    return next((g.bvh for g in groups if g.piecewise), None)
 
 
 def _fold(
@@ -224,7 +224,9 @@ def closest(
     """The search: which item each ray (o, d: (n, 3)) meets first beyond `tmin`, as integers (no
     gradient): `mask` (n,) whether it meets one, the `group` (n,) and the `item` (n,) within it.
     Rays that form a `pencil` are searched through light buffers; rays not `live` (n,), if
-    given, meet nothing (in a BVH they enter no node)."""
+    given, meet nothing (in a BVH they enter no node). Of items of two groups at exactly the
+    same distance, the earlier group's wins (groups are in the order their kinds first appear
+    in the scene's objects)."""
     tmax = None if live is None else jnp.where(live, INF, -INF)
     best = []
     for g in groups:
@@ -295,7 +297,7 @@ def occluders(
     n = o.shape[0]
     carry = (jnp.zeros(n, bool), jnp.full((n, n_slots), -1, jnp.int32))  # blocked, crossed
     for g in groups:
-        if g.surfaces:  # a mesh's triangles: the light buffers hold analytic objects
+        if g.piecewise:  # a mesh's triangles: the light buffers hold analytic objects
             carry = _mesh_occluders(g, slots, carry, (o, d, tmax), tmin)
         else:
             carry = _solid_occluders(g, slots, carry, (o, d, tmax), tmin, pencil)
@@ -393,8 +395,8 @@ def transmittance(
     opaque = shadows == "opaque"
     start = jnp.full(o.shape[0], -1, jnp.int32) if inside_of is None else inside_of
     rays = (o, d, tmax)
-    meshes = tuple(g for g in groups if g.surfaces)
-    solids = tuple(g for g in groups if not g.surfaces)
+    meshes = tuple(g for g in groups if g.piecewise)
+    solids = tuple(g for g in groups if not g.piecewise)
     if absorb:
         if not (meshes and clear_meshes and not opaque):
             blocked = _through_meshes(meshes, transmissive, rays, tmin, True, None)

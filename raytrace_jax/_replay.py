@@ -47,8 +47,8 @@ def _walked(world: World, light: Lights, s: Surface, object_id: Array) -> Array:
     o, d, tmax = shadow_ray(light, s.p, s.normal, world.eps)
     tmax = jnp.where(s.live, tmax, -jnp.inf)  # no hit, no shadow ray: nothing to walk through
     refraction = world.features.refraction
-    surfaces = [i for g in world.groups if g.surfaces for i in g.members]
-    clear = any(world.features.may_transmit[i] for i in surfaces)
+    pieces = [i for g in world.groups if g.piecewise for i in g.members]
+    clear = any(world.features.may_transmit[i] for i in pieces)
     return transmittance(
         world.groups,
         world.materials.transmissive,

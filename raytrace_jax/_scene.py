@@ -49,11 +49,29 @@ class Scene(eqx.Module):
         for i, obj in enumerate(self.objects):
             if not isinstance(obj, AbstractShape):
                 raise ValueError(f"Scene.objects[{i}] is a {type(obj).__name__}, not a primitive")
+        _check_kinds(tuple(dict.fromkeys(map(type, self.objects))))
         for i, light in enumerate(self.lights):
             if not isinstance(light, AbstractLight):
                 raise ValueError(f"Scene.lights[{i}] is a {type(light).__name__}, not a light")
         check_finite("Scene", "ambient", self.ambient)
         check_finite("Scene", "background", self.background)
+
+
+def _check_kinds(kinds: tuple[type, ...]) -> None:
+    """The kinds of a scene's objects have distinct names (a kind's name keys its group's light
+    buffers and names its scope), and at most one blends corner values (the corner tables are
+    one group's)."""
+    by_name = {}
+    for kind in kinds:
+        other = by_name.setdefault(kind.__name__, kind)
+        if other is not kind:
+            raise ValueError(
+                f"Scene.objects: two primitive kinds are named {kind.__name__} "
+                f"({other.__module__} and {kind.__module__}); rename one"
+            )
+    blending = [k.__name__ for k in kinds if k.blends_corners]
+    if len(blending) > 1:
+        raise ValueError(f"Scene.objects: at most one kind may blend corner values, got {blending}")
 
 
 @memo_by_identity

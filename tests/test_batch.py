@@ -14,7 +14,7 @@ from helpers import equations, jaxpr_scopes
 from showcase import showcase_scene
 
 import raytrace_jax as rt
-from raytrace_jax import _intersect
+from raytrace_jax.geometry import _group
 
 DEPTH = 3
 mirror_kr = lambda s: s.objects[2].material.reflective
@@ -164,7 +164,7 @@ def test_a_batch_through_both_bvhs_equals_testing_every_item(x64, monkeypatch):
     """Under vmap the mesh BVH is refitted to each scene's moved triangles and the spheres' BVH
     is laid out from each scene's transforms: the batch equals rendering each scene testing
     every triangle and sphere."""
-    monkeypatch.setattr(_intersect, "BVH_MIN_OBJECTS", 64)
+    monkeypatch.setattr(_group, "BVH_MIN_OBJECTS", 64)
     scenes = [_accelerated(x) for x in (-1.0, 0.0, 1.2)]
     program = jax.make_jaxpr(lambda s: rt.render_batch(s, depth=1, capacity=2.0))(scenes)
     assert "bvh" in jaxpr_scopes(program.jaxpr)

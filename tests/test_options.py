@@ -22,7 +22,8 @@ def test_every_entry_point_takes_the_options_or_their_fields():
     image = rt.render(scene, OPTIONS)
     assert float(np.ptp(np.asarray(image))) > 0.05  # not a blank image
     np.testing.assert_array_equal(image, rt.render(scene, **FIELDS))
-    # the search and the replay are compiled apart from the render: a few ulps of round-off
+    # the search and the replay are compiled apart from the render: they fuse differently and
+    # round differently (1 ulp, 1.2e-7, here at LLVM's level 0, the tests'; 0 at the default)
     np.testing.assert_allclose(rt.replay(scene, rt.search(scene, OPTIONS)), image, atol=1e-6)
     np.testing.assert_array_equal(rt.render_batch([scene, scene], OPTIONS)[1], image)
     origins, directions = np.zeros((3, 3)) + (0, 0, 5.0), np.array([[0, 0, -1.0]] * 3)
@@ -109,8 +110,8 @@ def test_options_are_hashable_values_for_a_static_argument():
     scene, options = _scene(), rt.RenderOptions(depth=2, capacity=1.0)
     eager = rt.render(scene, options)
     jitted = jax.jit(rt.render, static_argnums=1)(scene, options)
-    # the jitted program traces every material (another program than the eager one): its
-    # round-off, raised to the highlights' Phong exponents, differs by up to ~1e-5
+    # the jitted program traces every material (another program than the eager one) and rounds
+    # differently: by up to 1.6e-5, in one pixel, here at the tests' LLVM level 0
     np.testing.assert_allclose(jitted, eager, rtol=0, atol=1e-4)
     # a pytree of no leaves: as an ordinary argument of a jitted function it is static too
     assert jax.tree.leaves(options) == []

@@ -26,26 +26,40 @@ LIGHT_BUFFER_MIN_OBJECTS = 64
 
 
 class AbstractGroup(eqx.Module):
-    """All primitives of one kind: the kind's kernel `candidates`, its stacked per-item `params`
-    (leading axis k), per-item `world_to_object` transforms (k, 4, 4) where items live in their
-    own spaces (None where they are stored in world space), and the scene index of each item's
-    object `object_id` (k,). Optionally a `bvh` over the items and their world boxes `bounds`
-    (lo, hi), each (k, 3), for light buffers."""
+    """All primitives of one kind (`shape`, the `AbstractShape` subclass): its stacked per-item
+    kernel `params` (leading axis k), per-item `world_to_object` transforms (k, 4, 4) where
+    items live in their own spaces (None where they are stored in world space), the scene index
+    of each item's object `object_id` (k,) and the objects' scene indices `members`.
+    Optionally a `bvh` over the items and their world boxes `bounds` (lo, hi), each (k, 3), for
+    light buffers."""
 
-    kind: str = eqx.field(static=True)  # the primitive class's name, e.g. "Sphere"
-    candidates: Callable = eqx.field(static=True)
+    shape: type = eqx.field(static=True)
     params: tuple
     world_to_object: Float[Array, "k 4 4"] | None
     object_id: Int[Array, " k"]
+    members: tuple[int, ...] = eqx.field(static=True)
     bvh: BVH | None = None
     bounds: tuple[Array, Array] | None = None
-    open_surface: Callable | None = eqx.field(static=True, default=None)  # params -> bool
-    members: tuple[int, ...] = eqx.field(static=True, default=())  # the objects' scene indices
-    shape: type | None = eqx.field(static=True, default=None)  # the kind (its edge functions)
 
-    # Whether items are pieces of surfaces (a mesh's triangles): a shadow ray then meets each
-    # object once, at its nearest crossing, where it meets a closed solid at every crossing.
-    surfaces: ClassVar[bool] = False
+    # Whether items are pieces of their objects (a mesh's triangles) rather than whole ones: a
+    # shadow ray that crosses such an object meets it once, at its nearest crossing, by default,
+    # where it meets a closed solid at every crossing.
+    piecewise: ClassVar[bool] = False
+
+    @property
+    def kind(self) -> str:
+        """The kind's name (e.g. "Sphere"): its named scope, its light buffer's key."""
+        return self.shape.__name__
+
+    @property
+    def candidates(self) -> Callable:
+        """The kind's kernel, `AbstractShape.candidates`."""
+        return self.shape.candidates
+
+    @property
+    def open_surface(self) -> Callable | None:
+        """`AbstractShape.open_surface` of the kind: params -> bool, or None."""
+        return self.shape.open_surface
 
     @property
     def size(self) -> int:
@@ -60,7 +74,8 @@ class AbstractGroup(eqx.Module):
         """Item-space normals (n, 3) of items (n,) in world space (not normalised)."""
 
     def local(self, params, w2o, o: Array, d: Array) -> tuple[Array, Array]:
-        """One item's candidates (t, n) for one ray, in the item's space."""
+        """One item's candidates for one ray (3,), (3,): distances t (m,) and item-space
+        normals n (m, 3) (`AbstractShape.candidates`)."""
         return self.candidates(params, *self.local_ray(w2o, o, d))
 
     def item_rays(self, item: Array, o: Array, d: Array) -> tuple[Array, Array]:
@@ -88,7 +103,8 @@ class AbstractGroup(eqx.Module):
 
     def bvh_items(self, per_item: Callable) -> tuple:
         """What a BVH traversal tests: the items' leaves (leading axis k) and
-        `item_t(item, o, d)` of one item's leaves, from `per_item(params, w2o, object_id, o, d)`."""
+        `item_t(item, o, d) -> ()` of one item's leaves and one ray, from
+        `per_item(params, w2o, object_id, o, d) -> ()`."""
         items = (self.params, self.world_to_object, self.object_id)
         return items, lambda item, o, d: per_item(*item, o, d)
 
@@ -112,16 +128,13 @@ class ObjectGroup(AbstractGroup):
         many = accelerate and len(members) >= min(BVH_MIN_OBJECTS, LIGHT_BUFFER_MIN_OBJECTS)
         bounds = object_boxes(transforms, reach) if many else None
         return cls(
-            kind.__name__,
-            kind.candidates,
-            params,
-            jnp.linalg.inv(transforms),
-            jnp.array([i for i, _ in members], jnp.int32),
-            object_bvh(*bounds) if many and len(members) >= BVH_MIN_OBJECTS else None,
-            bounds if many and len(members) >= LIGHT_BUFFER_MIN_OBJECTS else None,
-            open_surface=kind.open_surface,
-            members=tuple(i for i, _ in members),
             shape=kind,
+            params=params,
+            world_to_object=jnp.linalg.inv(transforms),
+            object_id=jnp.array([i for i, _ in members], jnp.int32),
+            members=tuple(i for i, _ in members),
+            bvh=object_bvh(*bounds) if many and len(members) >= BVH_MIN_OBJECTS else None,
+            bounds=bounds if many and len(members) >= LIGHT_BUFFER_MIN_OBJECTS else None,
         )
 
 

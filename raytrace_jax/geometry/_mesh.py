@@ -156,7 +156,7 @@ class TriangleGroup(AbstractGroup):
     """Every triangle of a scene's meshes, stacked mesh after mesh in world space: `params` are
     the corners (T, 3, 3) and the corner normals (T, 3, 3); no transforms."""
 
-    surfaces = True
+    piecewise = True
 
     def local_ray(self, w2o, o, d):
         return o, d
@@ -186,14 +186,12 @@ class TriangleGroup(AbstractGroup):
         v = jnp.concatenate([t[0] for t in tris])
         ids = [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
         return cls(
-            kind.__name__,
-            kind.candidates,
-            (v, jnp.concatenate([t[1] for t in tris])),
-            None,
-            jnp.concatenate(ids),
-            mesh_bvh([o for _, o in members], v) if accelerate else None,
-            members=tuple(i for i, _ in members),
             shape=kind,
+            params=(v, jnp.concatenate([t[1] for t in tris])),
+            world_to_object=None,
+            object_id=jnp.concatenate(ids),
+            members=tuple(i for i, _ in members),
+            bvh=mesh_bvh([o for _, o in members], v) if accelerate else None,
         )
 
 

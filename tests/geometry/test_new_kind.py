@@ -8,6 +8,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import raytrace_jax as rt
 from raytrace_jax._scene import Features
@@ -79,17 +80,33 @@ def test_a_kind_defined_outside_the_package_has_the_gradients_of_the_shape_it_st
     def loss(scene):
         return jnp.sum(rt.render(scene, depth=2) ** 2)
 
-    def diffuse_gradient(scene):
-        g = jax.grad(loss)(scene)
-        return np.asarray(g.objects[1].material.diffuse)
+    disc, cylinder = jax.grad(loss)(_disc()), jax.grad(loss)(_cylinder())
+    assert np.all(np.asarray(disc.objects[1].material.diffuse) > 0)
+    np.testing.assert_allclose(
+        disc.objects[1].material.diffuse, cylinder.objects[1].material.diffuse, rtol=1e-9
+    )
+    # moving the disc moves the cap: the hit points, their normals' light directions and the
+    # shadow rays to the floor, through the kind's kernel and the hit's recompute
+    moved_disc, moved_cylinder = (
+        disc.objects[1].transform[:3, 3],
+        cylinder.objects[1].transform[:3, 3],
+    )
+    assert np.abs(np.asarray(moved_disc)).max() > 1e-3
+    np.testing.assert_allclose(moved_disc, moved_cylinder, rtol=1e-7, atol=1e-12)
+    # the radius only moves the disc's outline, and plain AD has no boundary term (the kind
+    # defines no `margin` for gradients="edges"): its gradient is exactly 0
+    assert float(disc.objects[1].radius) == 0.0
 
-    disc, cylinder = diffuse_gradient(_disc()), diffuse_gradient(_cylinder())
-    assert np.all(disc > 0)
-    np.testing.assert_allclose(disc, cylinder, rtol=1e-9)
-    # the disc's own parameter: growing it covers floor pixels, darker or lighter than the cap,
-    # so the plain gradient in the radius is finite (no edge term: the kind defines no margin)
-    g = jax.grad(loss)(_disc())
-    assert np.isfinite(float(g.objects[1].radius))
+
+def test_kinds_of_one_name_or_two_corner_blending_kinds_are_refused():
+    other_disc = type("Disc", (Disc,), {"__module__": "elsewhere"})
+    objects = (Disc(1.0), other_disc(1.0))
+    with pytest.raises(ValueError, match="two primitive kinds are named Disc"):
+        rt.Scene(_scene(Disc()).camera, objects, ())
+    blending = type("Blending", (Disc,), {"blends_corners": True})
+    with pytest.raises(ValueError, match="at most one kind may blend corner values"):
+        mesh = rt.TriangleMesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
+        rt.Scene(_scene(Disc()).camera, (mesh, blending(1.0)), ())
 
 
 def test_values_of_a_new_kind_set_with_tree_at_keep_one_program(x64):
