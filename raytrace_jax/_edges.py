@@ -48,6 +48,9 @@ OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
 KINDS = 6
 # Where the colours either side of an edge are taken: this fraction of a segment from its root
 SIDE = 0.02
+# A root is an edge of its function where h's slope along the segment there is at least this
+# fraction of h's change over the segment (h(a) - h(b) > 0); below it, h jumps in the bracket
+SMOOTH = 1e-3
 
 
 class EdgeGradients(NamedTuple):
@@ -644,7 +647,8 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     h = EdgeFunction(cr, blocker, kind, sign, levels)
     pick = lambda values: sign * jnp.take_along_axis(values[0], kind[:, None], axis=1)[:, 0]
     along = lambda u: xa + u[:, None] * (xb - xa)
-    root = _root(lambda u: h(world, cam, along(u)), pick(at_a), pick(at_b), edges.iterations)
+    h_a, h_b = pick(at_a), pick(at_b)
+    root = _root(lambda u: h(world, cam, along(u)), h_a, h_b, edges.iterations)
     # the colours either side, SIDE of the segment away: the bracket's ends are as close to the
     # edge as rounding allows, where the renderer's own tests may fall either way
     sides = [along(jnp.maximum(root - SIDE, 0.0)), along(jnp.minimum(root + SIDE, 1.0))]
@@ -653,10 +657,16 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     x = along(root)
     tangent = lambda e: jnp.broadcast_to(e, x.shape)
     slope = lambda e: jax.jvp(lambda x: h(world, cam, x), (x,), (tangent(e),))[1]
-    length = jnp.sum(jnp.abs(jax.vmap(slope)(jnp.eye(2, dtype=x.dtype))), axis=0)  # |h_x| + |h_y|
+    grad_h = jax.vmap(slope)(jnp.eye(2, dtype=x.dtype))  # (2, C): h_x, h_y at the root
+    length = jnp.sum(jnp.abs(grad_h), axis=0)  # |h_x| + |h_y|
     pixel, inside = _pixel_of(cam, x)
     mine = jnp.where(ends.owner < 0, ~refined[pixel], pixel == ends.owner)  # one lattice a pixel
-    counted = valid & inside & mine & (length > 0) & jnp.isfinite(length)
+    # a root where h is smooth: its slope along the segment is not negligible against the
+    # change of h over the segment; else h jumps there (the chain it is rebuilt along changes
+    # within the bracket) and the root is no edge of h: 1 / |grad h| would be unbounded
+    along_segment = jnp.abs(jnp.sum(grad_h * (xb - xa).T, axis=0))
+    smooth = along_segment > SMOOTH * (h_a - h_b)
+    counted = valid & inside & mine & smooth & (length > 0) & jnp.isfinite(length)
     weight = ends.spacing[:, None] * jump / jnp.where(counted, length, 1.0)[:, None]
     weight = jnp.where(counted[:, None], weight, 0.0)
     beyond = jnp.where(valid[:, None], sides[1], xb)  # no crossing: the far end, alike to itself
