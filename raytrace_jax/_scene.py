@@ -143,22 +143,21 @@ class _ObjectFeatures(NamedTuple):
     reflect: bool
     transmit: bool
     absorb: bool
-    vertex: bool  # a mesh with per-vertex materials
+    vertex: bool  # materials given at its corners (a mesh's per-vertex materials)
     fresnel: bool
     textured: tuple[str, ...]  # its material's fields that are textures
 
 
 @memo_by_identity
 def _object_features(o) -> _ObjectFeatures:
-    vertex = getattr(o, "vertex_materials", None)
-    materials = (o.material,) if vertex is None else (o.material, vertex)
+    materials = o.materials()
     may = lambda field: any(_may_be_nonzero(getattr(m, field)) for m in materials)
     textured = tuple(f for _, f in textured_fields((o,)))
     return _ObjectFeatures(
         may("reflective"),
         may("transmissive"),
         may("absorption"),
-        vertex is not None,
+        len(materials) > 1,
         o.material.fresnel,
         textured,
     )

@@ -126,6 +126,12 @@ class TriangleMesh(AbstractShape):
         """Bounds (k,) on the absolute world coordinates of the meshes' triangles."""
         return jnp.stack([jnp.max(jnp.abs(o.triangles()[0])) for o in objects])
 
+    def materials(self) -> tuple[Material, ...]:
+        """The mesh's `material`, and its `vertex_materials` where it has them."""
+        if self.vertex_materials is None:
+            return (self.material,)
+        return (self.material, self.vertex_materials)
+
     def corner_materials(self) -> Material:
         """The material at each corner of each triangle: fields with leading axes (F, 3)."""
         if self.vertex_materials is None:

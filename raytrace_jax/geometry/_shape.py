@@ -66,6 +66,11 @@ class AbstractShape(eqx.Module):
     def candidates(params: tuple, o, d) -> tuple[Array, Array]:
         """The kernel: see the module docstring for its contract."""
 
+    def materials(self) -> tuple[Material, ...]:
+        """Every material a render may read of this object: its `material`, and the materials
+        that a kind which `blends_corners` gives its corners, if any."""
+        return (self.material,)
+
     def corner_materials(self) -> Material:
         """The material at each corner of each item, fields with leading axes (items, 3), for
         kinds that `blends_corners`."""
