@@ -82,10 +82,6 @@ def _checker(z: float, n: int = 4, turn: float = 0.3, facing_y: bool = False) ->
     return tuple(tiles)
 
 
-def _camera(position, look_at, size, fov=40.0):
-    return rt.Camera(position, look_at=look_at, width=size[0], height=size[1], fov=fov)
-
-
 def _icosphere(subdivisions: int = 1):
     ico = trimesh.creation.icosphere(subdivisions=subdivisions)
     return np.asarray(ico.vertices), np.asarray(ico.faces)
@@ -107,16 +103,16 @@ def suite(size) -> dict:
     y_of_mesh = lambda k: ("mesh y", lambda s: s.objects[k].transform, (1, 3), 1.0, 0.05)
     light_x = ("light x", lambda s: s.lights[0].position, (0,), 1.0, 0.1)
     fov = ("fov", lambda s: s.camera.fov, None, 10.0, 1.0)
+
+    def view(eye, look_at, objects, ambient=1.0, lights=(light,)):
+        camera = rt.Camera(eye, look_at=look_at, width=size[0], height=size[1], fov=40.0)
+        return rt.Scene(camera, objects, lights, ambient=ambient)
+
     scenes = {}
 
     sphere = rt.Sphere(glass, center=(0.1, 0.0, 0.5), radius=0.5)
     scenes["sphere"] = (
-        rt.Scene(
-            _camera((0.4, 0.3, 3.0), (0, 0, 0), size),
-            (sphere, *_checker(-1.0)),
-            (light,),
-            ambient=1.0,
-        ),
+        view((0.4, 0.3, 3.0), (0, 0, 0), (sphere, *_checker(-1.0))),
         (index(0), x_of(0), light_x, fov),
     )
     cylinder = rt.Cylinder(
@@ -124,12 +120,7 @@ def suite(size) -> dict:
         rt.translate(0.1, -0.5, 0.0) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(0.5, 0.5, 0.8),
     )
     scenes["cylinder"] = (
-        rt.Scene(
-            _camera((0.8, 1.8, 2.4), (0, -0.2, 0), size),
-            (cylinder, *_checker(-0.5, facing_y=True)),
-            (light,),
-            ambient=1.0,
-        ),
+        view((0.8, 1.8, 2.4), (0, -0.2, 0), (cylinder, *_checker(-0.5, facing_y=True))),
         (index(0), x_of(0), light_x, fov),
     )
     tube = rt.Cylinder(
@@ -147,9 +138,7 @@ def suite(size) -> dict:
         rt.translate(0, -0.6, 0) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(6.0),
     )
     scenes["tube"] = (
-        rt.Scene(
-            _camera((0.5, 0.6, 3.0), (0, 0, 0), size), (tube, red, floor), (light,), ambient=0.5
-        ),
+        view((0.5, 0.6, 3.0), (0, 0, 0), (tube, red, floor), ambient=0.5),
         (index(0), x_of(1), light_x, fov),
     )
     cone = rt.Cone(
@@ -164,11 +153,8 @@ def suite(size) -> dict:
         rt.translate(0.6, -0.6, -0.3) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(0.3, 0.3, 0.9),
     )
     scenes["cone"] = (
-        rt.Scene(
-            _camera((0.3, 0.9, 3.0), (0, -0.2, 0), size),
-            (cone, mirror_cylinder, *_checker(-0.6, facing_y=True)),
-            (light,),
-            ambient=1.0,
+        view(
+            (0.3, 0.9, 3.0), (0, -0.2, 0), (cone, mirror_cylinder, *_checker(-0.6, facing_y=True))
         ),
         (index(0), x_of(0), light_x, fov),
     )
@@ -176,9 +162,7 @@ def suite(size) -> dict:
         glass, rt.translate(0.0, 0.0, 0.3) @ rt.rotate((0.3, 1.0, 0.2), 0.6) @ rt.scale(0.8)
     )
     scenes["box"] = (
-        rt.Scene(
-            _camera((0.3, 0.4, 3.0), (0, 0, 0), size), (box, *_checker(-1.0)), (light,), ambient=1.0
-        ),
+        view((0.3, 0.4, 3.0), (0, 0, 0), (box, *_checker(-1.0))),
         (index(0), x_of(0), light_x, fov),
     )
     v, f = _icosphere()
@@ -186,12 +170,7 @@ def suite(size) -> dict:
         v, f, material=glass, transform=rt.translate(0.1, 0.0, 0.3) @ rt.scale(0.5)
     )
     scenes["mesh"] = (
-        rt.Scene(
-            _camera((0.4, 0.3, 3.0), (0, 0, 0), size),
-            (glass_mesh, *_checker(-1.0)),
-            (light,),
-            ambient=1.0,
-        ),
+        view((0.4, 0.3, 3.0), (0, 0, 0), (glass_mesh, *_checker(-1.0))),
         (index(0), y_of_mesh(0), light_x, fov),
     )
     v, f = _octahedron()
@@ -199,7 +178,7 @@ def suite(size) -> dict:
         v,
         f,
         material=mirror,
-        transform=rt.translate(0.0, 0.0, 0.0) @ rt.rotate((0, 1, 0), 0.4) @ rt.scale(0.5),
+        transform=rt.rotate((0, 1, 0), 0.4) @ rt.scale(0.5),
     )
     green = rt.Box(
         rt.Material(diffuse=(0.1, 0.7, 0.2), ambient=(0.05, 0.3, 0.1)),
@@ -212,17 +191,12 @@ def suite(size) -> dict:
         size=(0.5, 0.6, 0.5),
     )
     scenes["mirror_mesh"] = (
-        rt.Scene(
-            _camera((0.6, 2.2, 2.2), (0, -0.2, 0), size),
-            (mirror_mesh, green, blue, floor),
-            (light,),
-            ambient=0.5,
-        ),
+        view((0.6, 2.2, 2.2), (0, -0.2, 0), (mirror_mesh, green, blue, floor), ambient=0.5),
         (y_of_mesh(0), x_of(1), light_x, fov),
     )
     diamond = rt.Box(
         _glass(2.4),
-        rt.translate(0.0, 0.0, 0.0) @ rt.rotate((1.0, 0.5, 0.0), 0.7) @ rt.scale(0.9, 0.9, 0.5),
+        rt.rotate((1.0, 0.5, 0.0), 0.7) @ rt.scale(0.9, 0.9, 0.5),
     )
     stripes = tuple(
         rt.Square(
@@ -234,9 +208,7 @@ def suite(size) -> dict:
         for i in range(7)
     )
     scenes["tir"] = (
-        rt.Scene(
-            _camera((0.2, 0.3, 3.0), (0, 0, 0), size), (diamond, *stripes), (light,), ambient=1.0
-        ),
+        view((0.2, 0.3, 3.0), (0, 0, 0), (diamond, *stripes)),
         (index(0), x_of(0), light_x, fov),
     )
     glass_ball = rt.Sphere(glass, center=(-0.3, 0.0, 0.2), radius=0.4)
@@ -251,11 +223,12 @@ def suite(size) -> dict:
     )
     near_light = rt.PointLight((0.3, 1.5, 0.8), 1.0)
     scenes["shadow"] = (
-        rt.Scene(
-            _camera((0.2, 1.6, 2.6), (0, -0.3, 0), size),
+        view(
+            (0.2, 1.6, 2.6),
+            (0, -0.3, 0),
             (glass_ball, blocker, ground),
-            (near_light,),
             ambient=0.2,
+            lights=(near_light,),
         ),
         (index(0), x_of(1), light_x, fov),
     )

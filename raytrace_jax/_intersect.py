@@ -254,9 +254,8 @@ def hit_on(
     for gi, g in enumerate(groups):
         chosen = mask & (group == gi)
         item_g = jnp.where(chosen, item, 0)
-        t_g, n_g = g.hit(item_g, o, d, tmin)
-        bary = g.corner_weights(item_g, o, d) if barycentrics else None
-        if bary is not None:  # the group of all mesh triangles
+        t_g, n_g, bary = g.hit(item_g, o, d, tmin)
+        if barycentrics and bary is not None:  # the group of all mesh triangles
             corners = (item_g, jnp.where(chosen[:, None], bary, 0.0))
         t = jnp.where(chosen, jnp.where(jnp.isfinite(t_g), t_g, 0.0), t)
         normal = jnp.where(chosen[:, None], n_g, normal)
@@ -483,13 +482,13 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
             start = o + walked[:, None] * d
             # a ray that found no crossing last time finds none now: it searches nothing
             searched, item = _closest_item(g, start, d, tmin, jnp.where(more, tmax - walked, -INF))
-            t, normal = g.hit(item, start, d, tmin)
+            t, normal, bary = g.hit(item, start, d, tmin)
             found = jnp.isfinite(searched) & jnp.isfinite(t)  # t: the same, differentiable
             at = walked + jnp.where(found, t, 0.0)
             if corner_transmissive is None:
                 kt = transmissive[g.object_id[item]]
             else:
-                kt = blend_corners(g.corner_weights(item, start, d), corner_transmissive[item])
+                kt = blend_corners(bary, corner_transmissive[item])
             leaves = found & (dot(d, normal) > 0)
             factor = factor * jnp.where((found & jnp.all(kt == 0, axis=1))[:, None], 0.0, 1.0)
             return (at, factor, found), (jnp.where(found, at, -INF), jnp.where(leaves, at, INF), kt)

@@ -91,10 +91,11 @@ class AbstractGroup(eqx.Module):
         t, j = nearest(t, tmin)
         return t, sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
 
-    def hit(self, item: Array, o: Array, d: Array, tmin) -> tuple[Array, Array]:
-        """t (n,) and the unit world normal (n, 3) of each ray on its item."""
+    def hit(self, item: Array, o: Array, d: Array, tmin) -> tuple[Array, Array, Array | None]:
+        """t (n,), the unit world normal (n, 3) and the `corner_weights` (n, 3) (or None) of
+        each ray on its item."""
         t, n = self.local_hit(item, o, d, tmin)
-        return t, safe_normalize(self.world_normal(item, n))
+        return t, safe_normalize(self.world_normal(item, n)), None
 
     def corner_weights(self, item: Array, o: Array, d: Array) -> Array | None:
         """The weights (n, 3) of the corners of each ray's item where its line crosses it, for

@@ -173,9 +173,8 @@ class TriangleGroup(AbstractGroup):
     def hit(self, item, o, d, tmin):
         v, corner_normals = self.params
         t, bary = jax.vmap(barycentric_hit)(v[item], o, d)
-        return jnp.where(t > tmin, t, INF), safe_normalize(
-            blend_corners(bary, corner_normals[item])
-        )
+        normal = safe_normalize(blend_corners(bary, corner_normals[item]))
+        return jnp.where(t > tmin, t, INF), normal, bary
 
     def corner_weights(self, item, o, d):
         return jax.vmap(barycentric_hit)(self.params[0][item], o, d)[1]
