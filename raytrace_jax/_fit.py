@@ -160,7 +160,7 @@ def fit(
 
 def _gradient_mode(gradients, params: tuple[Parameter, ...]):
     if isinstance(gradients, EdgeGradients):
-        return gradients
+        return RenderOptions(gradients=gradients).gradients  # checked before any render
     if not isinstance(gradients, str) or gradients not in GRADIENTS:
         raise ValueError(
             f"gradients must be one of {GRADIENTS} or an EdgeGradients, got {gradients!r}"

@@ -28,19 +28,35 @@ def _is_square(x) -> bool:
     return _is_int(x) and x > 0 and math.isqrt(x) ** 2 == x
 
 
-def _check_edge_settings(edges: EdgeGradients) -> None:
+def _real(name: str, x) -> float:
+    """`x` as a Python float (a setting: concrete, hashable), or a ValueError naming it."""
+    try:
+        if isinstance(x, (bool, np.bool_, str)):
+            raise TypeError
+        return float(x)
+    except (TypeError, ValueError):  # a traced value's ConcretizationTypeError included
+        raise ValueError(f"{name} must be a number, got {x!r}") from None
+
+
+def _checked_edge_settings(edges: EdgeGradients) -> EdgeGradients:
+    """`edges` checked, its numbers as Python numbers."""
     for name in ("spp", "refine"):
         value = getattr(edges, name)
         if not _is_square(value):
             raise ValueError(f"EdgeGradients.{name} must be a perfect square, got {value!r}")
-    if not edges.capacity > 0:
+    capacity = _real("EdgeGradients.capacity", edges.capacity)
+    if not capacity > 0:
         raise ValueError(f"EdgeGradients.capacity must be > 0, got {edges.capacity!r}")
-    if not 0 <= edges.crowded < math.inf:
+    crowded = _real("EdgeGradients.crowded", edges.crowded)
+    if not 0 <= crowded < math.inf:
         raise ValueError(f"EdgeGradients.crowded must be finite and >= 0, got {edges.crowded!r}")
     for name, least in (("iterations", 1), ("rounds", 1), ("warp", 0)):
         value = getattr(edges, name)
         if not _is_int(value) or value < least:
             raise ValueError(f"EdgeGradients.{name} must be an integer >= {least}, got {value!r}")
+    return EdgeGradients(*(int(v) if _is_int(v) else v for v in edges))._replace(
+        capacity=capacity, crowded=crowded
+    )
 
 
 def _checked_devices(devices) -> tuple[jax.Device, ...] | None:
@@ -99,9 +115,11 @@ class RenderOptions:
             raise ValueError(
                 f"spp must be a positive perfect square (1, 4, 9, ...), got {self.spp!r}"
             )
-        if self.capacity is not None and not self.capacity > 0:
+        capacity = None if self.capacity is None else _real("capacity", self.capacity)
+        if capacity is not None and not capacity > 0:
             raise ValueError(f"capacity must be None or > 0, got {self.capacity!r}")
-        if not self.threshold >= 0:
+        threshold = _real("threshold", self.threshold)
+        if not threshold >= 0:
             raise ValueError(f"threshold must be >= 0, got {self.threshold!r}")
         if not isinstance(self.accelerate, (bool, np.bool_)):
             raise ValueError(f"accelerate must be True or False, got {self.accelerate!r}")
@@ -110,11 +128,13 @@ class RenderOptions:
             raise ValueError(
                 f"gradients must be 'plain', 'edges' or an EdgeGradients, got {self.gradients!r}"
             )
-        if isinstance(self.gradients, EdgeGradients):
-            _check_edge_settings(self.gradients)
+        gradients = self.gradients
+        if isinstance(gradients, EdgeGradients):
+            gradients = _checked_edge_settings(gradients)
         if not _is_int(self.wavelengths) or self.wavelengths < 1:
             raise ValueError(f"wavelengths must be an integer >= 1, got {self.wavelengths!r}")
         normal = dict(depth=int(self.depth), spp=int(self.spp), accelerate=bool(self.accelerate))
+        normal.update(capacity=capacity, threshold=threshold, gradients=gradients)
         normal.update(devices=_checked_devices(self.devices), wavelengths=int(self.wavelengths))
         for name, value in normal.items():
             object.__setattr__(self, name, value)

@@ -257,6 +257,7 @@ def test_the_verdict_says_when_a_fit_stops_on_a_flat_step_of_the_loss():
         (dict(space="lab"), "space must be"),
         (dict(loss="l1"), "loss must be 'l2'"),
         (dict(gradients="exact"), "gradients must be one of"),
+        (dict(gradients=rt.EdgeGradients(spp=8)), "EdgeGradients.spp must be a perfect square"),
         (dict(where=lambda s: s.objects[0].material), "must return leaves"),
         (dict(cameras=[rt.Camera((0, 0, 3), width=16, height=16)] * 2), "2 cameras for 1 target"),
     ],

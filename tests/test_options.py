@@ -48,6 +48,10 @@ def test_every_entry_point_takes_the_options_or_their_fields():
         (dict(capacity=0.0), "capacity must be None or > 0"),
         (dict(capacity=float("nan")), "capacity must be None or > 0"),
         (dict(threshold=-0.1), "threshold must be >= 0"),
+        (dict(threshold=None), "threshold must be a number, got None"),
+        (dict(capacity="1"), "capacity must be a number"),
+        (dict(capacity=np.ones(2)), "capacity must be a number"),
+        (dict(gradients=rt.EdgeGradients(crowded=None)), "EdgeGradients.crowded must be a number"),
         (dict(accelerate="yes"), "accelerate must be True or False"),
         (dict(devices=[]), "devices must be a non-empty sequence of jax devices"),
         (dict(devices=["cpu"]), "devices must be a non-empty sequence of jax devices"),
@@ -107,6 +111,11 @@ def test_options_are_hashable_values_for_a_static_argument():
     assert a == b and hash(a) == hash(b) and a.devices == tuple(devices)
     assert rt.RenderOptions(depth=np.int64(3)) == rt.RenderOptions(depth=3)
     assert rt.RenderOptions(devices=np.array(devices)).devices == tuple(devices)
+    # numbers given as arrays become Python numbers: equal, and hashable as a static argument
+    as_arrays = rt.RenderOptions(capacity=np.float32(0.5), threshold=jax.numpy.asarray(0.25))
+    assert as_arrays == rt.RenderOptions(capacity=0.5, threshold=0.25) and hash(as_arrays)
+    spaced = rt.RenderOptions(gradients=rt.EdgeGradients(spp=np.int64(4), capacity=np.float64(1)))
+    assert spaced.gradients == rt.EdgeGradients(spp=4, capacity=1.0) and hash(spaced)
     scene, options = _scene(), rt.RenderOptions(depth=2, capacity=1.0)
     eager = rt.render(scene, options)
     jitted = jax.jit(rt.render, static_argnums=1)(scene, options)
