@@ -6,22 +6,31 @@ k_t^length shadow walk), in the same process.
 
 Every corpus scene that loads and holds at least `--min-triangles` triangles (or the named ones),
 read under each preset and rendered by `rt.render(scene)` as a user calls it, float32: the first
-call (compile and run) and the steady median of 5 of each, the presets' renders alternated, and
-the ratio of the steady medians. The images differ by design (the presets' rules differ).
+call (compile and run) and the steady median of 5 of each, the renders alternated, and the ratio
+of the steady medians. The images differ by design (the presets' rules differ). A preset's camera
+alone can change the image: UT 2026's takes `updir` and `look_at - position` as written, which
+on some files frames the model larger (more pixels hit it). So the scene is also read under the
+default rules with the preset's camera ("same camera"), and the last ratio is the preset's rules
+alone at the same camera rays; "hit" is the fraction of pixels whose primary ray meets an object
+under the preset.
 """
 
 import argparse
+import dataclasses
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from mesh_renders import SBT, triangles
 
 import raytrace_jax as rt
+from raytrace_jax._intersect import build_groups, closest
+from raytrace_jax.io import PRESETS
 
 
 def steady_pair(scenes: list, repeats: int = 5) -> list[float]:
-    """Medians of `repeats` renders of each scene, alternated (the machine's load hits both)."""
+    """Medians of `repeats` renders of each scene, alternated (the machine's load hits all)."""
     runs = [[] for _ in scenes]
     for _ in range(repeats):
         for scene, times in zip(scenes, runs):
@@ -31,13 +40,32 @@ def steady_pair(scenes: list, repeats: int = 5) -> list[float]:
     return [float(np.median(t)) for t in runs]
 
 
+def same_camera(compat: str) -> rt.Compat:
+    """The default preset's rules with `compat`'s camera (its basis and sub-pixel sampling)."""
+    preset = PRESETS[compat]
+    return dataclasses.replace(
+        PRESETS["default"],
+        orthogonalize_updir=preset.orthogonalize_updir,
+        sampling=preset.sampling,
+    )
+
+
+def hit_fraction(scene: rt.Scene) -> float:
+    """The fraction of pixels whose primary ray meets an object."""
+    o, d, _ = scene.camera.primary_rays()
+    kinds = tuple(dict.fromkeys(type(x) for x in scene.objects))
+    groups = build_groups(scene.objects, kinds, accelerate=True)
+    return float(jnp.mean(closest(groups, o, d, 0.0)[0]))
+
+
 def main(size: int, compat: str, least: int, names: list[str] | None):
-    print(f"| scene | triangles | default first s | {compat} first s | default steady s "
-          f"| {compat} steady s | ratio |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
+    print(f"| scene | triangles | hit | default first s | {compat} first s | default steady s "
+          f"| same camera steady s | {compat} steady s | ratio | ratio, same camera |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for path in sorted(SBT.glob("*.ray")) if not names else [SBT / n for n in names]:
+        presets = ("default", same_camera(compat), compat)
         try:
-            scenes = [rt.load_scene(path, compat=c, width=size) for c in ("default", compat)]
+            scenes = [rt.load_scene(path, compat=c, width=size) for c in presets]
         except rt.SceneError:
             continue
         if triangles(scenes[0]) < least:
@@ -48,8 +76,10 @@ def main(size: int, compat: str, least: int, names: list[str] | None):
             jax.block_until_ready(rt.render(scene))
             firsts.append(time.perf_counter() - t0)
         steady = steady_pair(scenes)
-        print(f"| {path.name} | {triangles(scenes[0]):,} | {firsts[0]:.2f} | {firsts[1]:.2f} | "
-              f"{steady[0]:.3f} | {steady[1]:.3f} | {steady[1] / steady[0]:.2f}x |", flush=True)  # fmt: skip
+        print(f"| {path.name} | {triangles(scenes[0]):,} | {hit_fraction(scenes[2]):.2f} | "
+              f"{firsts[0]:.2f} | {firsts[2]:.2f} | {steady[0]:.3f} | {steady[1]:.3f} | "
+              f"{steady[2]:.3f} | {steady[2] / steady[0]:.2f}x | {steady[2] / steady[1]:.2f}x |",
+              flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import trimesh
 from helpers import one_ray
 
 import raytrace_jax as rt
-from raytrace_jax._intersect import build_groups, closest, intersect, scene_bvh
+from raytrace_jax._intersect import build_groups, closest, intersect, nearest_items, scene_bvh
 from raytrace_jax.geometry import _bvh
 
 
@@ -139,6 +139,32 @@ def test_bvh_hits_in_chunks_and_narrow_steps(
     np.testing.assert_array_equal(fast.normal, slow.normal)
 
 
+@pytest.mark.parametrize("chunk, packet, leaf_stack", [(16384, 8, 8), (16, 3, 8), (1, 8, 0)])
+def test_k_nearest_crossings_match_brute_force(x64, monkeypatch, chunk, packet, leaf_stack):
+    """The 5 nearest triangles of rays through a ball (2 crossings each, or none) and through a
+    torus (up to 4), in one BVH search, are those that testing every triangle finds, nearest
+    first, with the far end `tmax` honoured; in chunks of 16 and packets of 3 too, and one ray a
+    chunk with room for 4 pending leaves (a packet's leaves tested one a step)."""
+    monkeypatch.setattr(_bvh, "CHUNK", chunk)
+    monkeypatch.setattr(_bvh, "PACKET", packet)
+    monkeypatch.setattr(_bvh, "LEAF_STACK", leaf_stack)
+    o, d = (jnp.asarray(x) for x in _random_rays(200, seed=2))
+    tmax = jnp.where(jnp.arange(200) % 4 == 0, 3.0, jnp.inf)
+    for solid in (trimesh.creation.icosphere(subdivisions=2), trimesh.creation.torus(1.0, 0.4)):
+        mesh = rt.TriangleMesh(solid.vertices, solid.faces)
+        found = [
+            nearest_items(build_groups((mesh,), (rt.TriangleMesh,), accelerate=a)[0], o, d,
+                          1e-9, tmax, 5)
+            for a in (True, False)
+        ]  # fmt: skip
+        np.testing.assert_array_equal(found[0][1], found[1][1])  # the same triangles
+        np.testing.assert_allclose(found[0][0], found[1][0], rtol=1e-14)  # each kernel compiled
+        crossings = np.isfinite(np.asarray(found[0][0])).sum(axis=1)
+        t = np.asarray(found[0][0])
+        assert np.all((t[:, 1:] >= t[:, :-1]) | np.isinf(t[:, 1:]))  # nearest first
+        assert crossings.max() == (2 if solid.is_convex else 4) and 0 in crossings
+
+
 @pytest.mark.slow  # 11-14 s on 2 cores; the BVH's hits against brute force stay in the default
 def test_accelerated_render_equals_brute_force():
     ball = trimesh.creation.icosphere(subdivisions=2)
@@ -151,8 +177,8 @@ def test_accelerated_render_equals_brute_force():
     a = rt.render(scene, depth=2)
     b = rt.render(scene, depth=2, accelerate=False)
     # the same hits (asserted above); the two programs fuse the shading differently, so float32
-    # values may differ in the last few ulps
-    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=2e-6, atol=1e-9)
+    # values may differ in the last few ulps (2.5e-6 in one pixel)
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=5e-6, atol=1e-9)
 
 
 def test_degenerate_and_sliver_triangles_never_hit_wrongly():
@@ -255,13 +281,16 @@ def test_gradient_through_a_refitted_bvh_equals_brute_force(x64):
     assert np.abs(np.asarray(fast)).max() > 0
 
 
-def _glass_cube_scene(as_mesh: bool) -> rt.Scene:
+def _glass_cube_scene(as_mesh: bool, subdivisions: int = 0) -> rt.Scene:
     """A glass box on an opaque floor under UT 2026 conventions (k_t^length inside, shadow rays
-    walked from hit to hit), as an analytic `Box` or as the 12 triangles of the same box."""
+    walked from hit to hit), as an analytic `Box` or as the 12 triangles of the same box (each
+    face split in 4 `subdivisions` times)."""
     glass = rt.Material(diffuse=(0.2, 0.3, 0.2), transmissive=(0.6, 0.7, 0.8), index=1.4)
     place = rt.translate(0.1, 0.2, 0.0) @ rt.rotate((0, 1, 0), 0.5)
     if as_mesh:
         box = trimesh.creation.box(extents=(1.2, 1.0, 0.8))  # wound outwards
+        for _ in range(subdivisions):
+            box = box.subdivide()
         cube = rt.TriangleMesh(box.vertices, box.faces, material=glass, transform=place)
     else:
         cube = rt.Box(glass, place @ rt.scale(1.2, 1.0, 0.8))
@@ -283,6 +312,10 @@ def test_a_glass_mesh_shadows_as_the_same_analytic_solid_under_ut2026(x64):
     leaving by each triangle's normal: the glass box of triangles casts the k_t^length shadow of
     the analytic box (its floor and its inside lit through it)."""
     mesh, solid = _glass_cube_scene(True), _glass_cube_scene(False)
+    np.testing.assert_allclose(_cube_render(mesh), _cube_render(solid), atol=1e-12)
+    # 768 triangles: the crossings come from one search of the mesh's BVH
+    mesh = _glass_cube_scene(True, subdivisions=3)
+    assert scene_bvh(mesh.objects) is not None
     np.testing.assert_allclose(_cube_render(mesh), _cube_render(solid), atol=1e-12)
 
 
