@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from ._custom_types import Array
 from ._math import dot, safe_pow
-from .geometry._bvh import bvh_closest, bvh_nearest, insert_sorted
+from .geometry._bvh import bvh_closest
 from .geometry._group import AbstractGroup, nearest
 from .geometry._light_buffer import Pencil, candidate, candidates_of, light_buffer
 from .geometry._mesh import blend_corners
@@ -211,31 +211,6 @@ def _closest_unbinned(group: AbstractGroup, per_item: Callable, o, d, tmin, tmax
 
     t, item = _fold(group, per_item, combine, init, (o, d), extra=group.object_id)
     return jnp.where(t < init[0], t, INF), item
-
-
-def nearest_items(group: AbstractGroup, o, d, tmin, tmax, k: int) -> tuple[Array, Array]:
-    """Distances (n, k) and indices (n, k) of the k nearest items each ray hits in (tmin, tmax),
-    nearest first (inf and 0 where fewer are hit), an item counting its nearest hit: the
-    crossings of a piecewise group's surfaces in one search; no gradient."""
-    group, o, d = jax.lax.stop_gradient((group, o, d))
-
-    def per_item(params, w2o, object_id, o, d):
-        return nearest(group.local(params, w2o, o, d)[0], tmin)[0]
-
-    if group.bvh is not None:
-        items, item_t = group.bvh_items(per_item)
-        with jax.named_scope("bvh"):
-            return bvh_nearest(group.bvh, item_t, items, o, d, tmin, tmax, k)
-
-    def combine(rows, t, ids):
-        t = jnp.where((ids < group.size) & (t < tmax[:, None]), t, INF)
-        rows = [rows[0][..., j] for j in range(k)], [rows[1][..., j] for j in range(k)]
-        for j in range(t.shape[1]):
-            rows = insert_sorted(rows, t[:, j], jnp.broadcast_to(ids[j], t[:, j].shape))
-        return jnp.stack(rows[0], -1), jnp.stack(rows[1], -1)
-
-    init = (jnp.full((o.shape[0], k), INF, o.dtype), jnp.zeros((o.shape[0], k), jnp.int32))
-    return _fold(group, per_item, combine, init, (o, d), extra=group.object_id)
 
 
 def closest(
@@ -497,39 +472,33 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
     where a triangle of k_t 0 is crossed or more triangles than these are. A crossing leaves
     where the ray runs along the triangle's normal (dot(d, N) > 0, N blended from its corners
     as for the rays, so the winding decides), as the UT 2026 reference decides entering and
-    leaving per hit. The reference walks from hit to hit, each search starting `tmin` beyond
-    the last: of crossings closer than that to the one before (two triangles met at their
-    shared edge), the first counts. Which triangles are crossed carries no gradient; their
-    distances do."""
+    leaving per hit. Which triangles are crossed carries no gradient; their distances do."""
     o, d, tmax = rays
-    n, slots = o.shape[0], MESH_CROSSINGS + 2  # room for a crossing counted twice
     hits, exits, kts, factor = [], [], [], jnp.ones_like(o)
     for g in meshes:
-        searched, item = nearest_items(g, o, d, tmin, tmax, slots)
-        t, normal, bary = g.hit(item.reshape(-1), *(jnp.repeat(x, slots, 0) for x in (o, d)), tmin)
-        t, normal = t.reshape(n, slots), normal.reshape(n, slots, 3)  # t: the same, differentiable
-        found, last = [], jnp.full(n, -INF, o.dtype)
-        for j in range(slots):  # a crossing counts `tmin` beyond the last that counted
-            found.append(
-                jnp.isfinite(searched[:, j])
-                & jnp.isfinite(t[:, j])
-                & (searched[:, j] > last + tmin)
-            )
-            last = jnp.where(found[-1], searched[:, j], last)
-        found = jnp.stack(found, 1)
-        if corner_transmissive is None:
-            kt = transmissive[g.object_id[item]]
-        else:
-            kt = blend_corners(bary, corner_transmissive[item.reshape(-1)]).reshape(n, slots, 3)
-        leaves = found & (dot(d[:, None], normal) > 0)
-        clear = ~jnp.any(found & jnp.all(kt == 0, axis=2), axis=1)
-        few = (jnp.sum(found, 1) <= MESH_CROSSINGS) & ~jnp.isfinite(searched[:, -1])
-        factor = factor * jnp.where((clear & few)[:, None], 1.0, 0.0)  # more crossings: dark
-        hits, exits, kts = (
-            [*hits, jnp.where(found, t, -INF)],
-            [*exits, jnp.where(leaves, t, INF)],
-            [*kts, kt],
-        )
+
+        def crossing(carry, _, g=g):
+            walked, factor, more = carry  # the distance walked to the last crossing
+            start = o + walked[:, None] * d
+            # a ray that found no crossing last time finds none now: it searches nothing
+            searched, item = _closest_item(g, start, d, tmin, jnp.where(more, tmax - walked, -INF))
+            t, normal, bary = g.hit(item, start, d, tmin)
+            found = jnp.isfinite(searched) & jnp.isfinite(t)  # t: the same, differentiable
+            at = walked + jnp.where(found, t, 0.0)
+            if corner_transmissive is None:
+                kt = transmissive[g.object_id[item]]
+            else:
+                kt = blend_corners(bary, corner_transmissive[item])
+            leaves = found & (dot(d, normal) > 0)
+            factor = factor * jnp.where((found & jnp.all(kt == 0, axis=1))[:, None], 0.0, 1.0)
+            return (at, factor, found), (jnp.where(found, at, -INF), jnp.where(leaves, at, INF), kt)
+
+        init = (jnp.zeros(o.shape[0], o.dtype), factor, jnp.ones(o.shape[0], bool))
+        (walked, factor, more), (h, e, k) = jax.lax.scan(crossing, init, None, MESH_CROSSINGS)
+        far = jnp.where(more, tmax - walked, -INF)
+        beyond = _closest_item(g, o + walked[:, None] * d, d, tmin, far)[0]
+        factor = jnp.where(jnp.isfinite(beyond)[:, None], 0.0, factor)  # more crossings: dark
+        hits, exits, kts = [*hits, h.T], [*exits, e.T], [*kts, jnp.swapaxes(k, 0, 1)]
     cat = functools.partial(jnp.concatenate, axis=1)
     return cat(hits), cat(exits), cat(kts), factor
 

@@ -324,19 +324,10 @@ def _grandchildren(bvh: BVH) -> tuple[Int[Array, "n1 4"], Float[Array, "n1 24"]]
 def bvh_closest(
     bvh: BVH, item_t, items, o: Array, d: Array, tmin, tmax=None
 ) -> tuple[Array, Array]:
-    """Nearest item hit in (tmin, tmax) of each ray: distance (n,) and the item index (n,) in the
-    original order (inf and 0 for none). See `bvh_nearest`."""
-    return bvh_nearest(bvh, item_t, items, o, d, tmin, tmax)
-
-
-def bvh_nearest(
-    bvh: BVH, item_t, items, o: Array, d: Array, tmin, tmax=None, k: int | None = None
-) -> tuple[Array, Array]:
-    """The `k` nearest items hit in (tmin, tmax) of each ray, nearest first: distances (n, k)
-    and item indices (n, k) in the original order (inf and 0 where fewer are hit); with `k`
-    None, the nearest alone, (n,) each. `items` is a pytree of per-item data (leading axis:
-    items, in the original order: triangles, or objects) and `item_t(one_item, o, d)` the hit
-    distance of one ray (inf for none). No gradient flows through the search.
+    """Nearest item hit beyond tmin of each ray: distance (n,) and the item index (n,) in the
+    original order. `items` is a pytree of per-item data (leading axis: items, in the original
+    order: triangles, or objects) and `item_t(one_item, o, d)` the hit distance of one ray (inf
+    for none). No gradient flows through the search.
 
     Wavefront traversal of packets of `PACKET` consecutive rays (nearby rays, in a render's
     order, visit nearly the same nodes): each chunk of `CHUNK` rays shares one stack of
@@ -373,23 +364,18 @@ def bvh_nearest(
     rays = jnp.concatenate([rays, jnp.repeat(rays[-1:], extra, 0)]) if extra else rays
     rays = rays.reshape(-1, c, w, rays.shape[1]).transpose(0, 1, 3, 2)  # chunks, packets, 10, w
     tree = _Tree(bvh.lo[0], bvh.hi[0], kids, boxes, bvh.start, bvh.count, bvh.leaf_size, bvh.depth)
-    t, idx = jax.lax.map(lambda r: _wavefront(tree, leaf_t, r, k), rays)
-    shape = (-1,) if k is None else (-1, k)
-    t, idx = t.reshape(shape)[:n], idx.reshape(shape)[:n]
-    found = t < (far if k is None else far[:, None])
-    return jnp.where(found, t, INF), jnp.where(found, bvh.order[idx], 0)
+    t, idx = jax.lax.map(lambda r: _wavefront(tree, leaf_t, r), rays)
+    t, idx = t.reshape(-1)[:n], idx.reshape(-1)[:n]
+    return t, bvh.order[idx]
 
 
-def _wavefront(tree: _Tree, leaf_t, rays, k: int | None = None):
-    """`bvh_nearest` for one chunk of c packets of w rays (c, 10, w): origin, 1 / direction,
-    direction, far. Returns the best t (c, w) and the item's position in leaf order (c, w), or
-    with `k` the k best of each, (c, w, k), nearest first.
+def _wavefront(tree: _Tree, leaf_t, rays):
+    """`bvh_closest` for one chunk of c packets of w rays (c, 10, w): origin, 1 / direction,
+    direction, far. Returns the best t (c, w) and the item's position in leaf order (c, w).
 
     Two stacks in one array, so that one scatter pushes to both: inner nodes' pairs from offset
     c, leaves' pairs from `base`. A step pops up to c inner pairs and `leaves` leaf pairs, so no
-    lane tests items it does not need and the leaves do not hold back the inner pops. With `k`,
-    a step tests one leaf pair per packet (the others popped go back on the stack): a ray's k
-    best are merged with one leaf's items at a time (`_merge_leaves`)."""
+    lane tests items it does not need and the leaves do not hold back the inner pops."""
     c, _, w = rays.shape
     shift = max(1, (c - 1).bit_length())  # a pair is node << shift | packet
     leaves = max(1, int(c * LEAF_SHARE))
@@ -416,32 +402,19 @@ def _wavefront(tree: _Tree, leaf_t, rays, k: int | None = None):
         stack, (top, leaf_top), best_t, best, (pairs, leaf_pairs) = state
         k_leaf = jnp.minimum(leaf_top - base, leaves)
         leaf_top = leaf_top - k_leaf
-        unpack = lambda p: (p & ((1 << shift) - 1), p >> shift)
-        popped = jnp.arange(leaves) >= leaves - k_leaf
-        if k is None:
-            best_t, best = _test_leaves(
-                tree, leaf_t, rays, unpack(leaf_pairs), popped, (best_t, best)
-            )
-            back = jnp.zeros_like(popped)
-        else:  # the pairs `back` wait for a later step
-            best_t, best, back = _merge_leaves(
-                tree, leaf_t, rays, unpack(leaf_pairs), popped, (best_t, best)
-            )
         # inner pops: room for 3 more inner and 4 more leaf pairs per pop, `path` kept back. When
         # none fits and no leaf is pending, one pop still goes, so that the loop moves on: such
         # pops take the top pair, the nearest grandchild of the last, so they go down one path
         # (3 pending per level at most) until one pushes no inner pair and the stack shrinks
         room = (c + size - path - top) // 3
-        n_back = jnp.sum(back, dtype=jnp.int32)
-        pops = jnp.minimum(jnp.minimum(top - c, room), (end - leaf_top - n_back) // 4)
-        pops = jnp.clip(jnp.maximum(pops, (k_leaf == 0).astype(jnp.int32)), 0, c)
-        top = top - pops
+        k = jnp.minimum(jnp.minimum(top - c, room), (end - leaf_top) // 4)
+        k = jnp.clip(jnp.maximum(k, (k_leaf == 0).astype(jnp.int32)), 0, c)
+        top = top - k
+        unpack = lambda p: (p & ((1 << shift) - 1), p >> shift)
+        popped = jnp.arange(leaves) >= leaves - k_leaf
+        best_t, best = _test_leaves(tree, leaf_t, rays, unpack(leaf_pairs), popped, (best_t, best))
         p, node = unpack(pairs)
-        limit = best_t[p] if k is None else best_t[p][..., -1]
-        push, pushed, to_leaf = _children(tree, rays, lanes >= c - pops, p, node, limit, shift)
-        if k is not None:
-            push, pushed = jnp.concatenate([push, back]), jnp.concatenate([pushed, leaf_pairs])
-            to_leaf = jnp.concatenate([to_leaf, jnp.ones_like(back)])
+        push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, p, node, best_t[p], shift)
         inner, leaf = push & ~to_leaf, push & to_leaf
         # both stacks' slots from one cumulative sum over the two masks stacked (as two sums:
         # 137 to 165 against 116 to 155 thread-ms per cast of benchmarks/xla_profile.py bvh)
@@ -451,10 +424,7 @@ def _wavefront(tree: _Tree, leaf_t, rays, k: int | None = None):
         top = (top + jnp.sum(inner, dtype=jnp.int32), leaf_top + jnp.sum(leaf, dtype=jnp.int32))
         return stack, top, best_t, best, top_pairs(stack, top)
 
-    best = (rays[:, 9], jnp.zeros((c, w), jnp.int32))
-    if k is not None:  # k slots, all at `far` (nothing nearer found yet)
-        best = jax.tree.map(lambda x: jnp.repeat(x[..., None], k, -1), best)
-    state = (stack, top, *best, top_pairs(stack, top))
+    state = (stack, top, rays[:, 9], jnp.zeros((c, w), jnp.int32), top_pairs(stack, top))
     state = jax.lax.while_loop(lambda s: (s[1][0] > c) | (s[1][1] > base), step, state)
     return state[2], state[3]
 
@@ -484,53 +454,6 @@ def _test_leaves(tree, leaf_t, rays, pairs, popped, best):
         best.reshape(-1).at[ray_of.reshape(-1)].set((start[:, None] + j).reshape(-1), mode="drop")
     )
     return best_t, best.reshape(c, w)
-
-
-def insert_sorted(rows: tuple[list, list], t: Array, item: Array) -> tuple[list, list]:
-    """Rows of distances and of items, as lists of k arrays (...) (slot by slot, ascending), with
-    `t` and its `item` (...) inserted, the k nearest kept: slot j keeps its value, takes the new
-    one, or takes slot j - 1's (of equal distances, the one already there stays first). Slots as
-    separate arrays, so that shifting a row is free."""
-    row_t, row = rows
-    prev_t, prev = [jnp.full_like(t, -INF), *row_t[:-1]], [item, *row[:-1]]
-    new_t, new = [], []
-    for r_t, r, p_t, p in zip(row_t, row, prev_t, prev):
-        keep, take = t >= r_t, t >= p_t
-        new_t.append(jnp.where(keep, r_t, jnp.where(take, t, p_t)))
-        new.append(jnp.where(keep, r, jnp.where(take, item, p)))
-    return new_t, new
-
-
-def _merge_leaves(tree, leaf_t, rays, pairs, popped, best):
-    """`_test_leaves` for the k best per ray (c, w, k), ascending: the items of the leaves of the
-    popped `pairs` (m,) inserted one by one (`insert_sorted`). A pair is merged whole or not at
-    all: where two pairs would change one ray's row in one step, the later one comes back (m,),
-    to be tested again in a later step (the earliest pair that changes a row always goes)."""
-    best_t, best = best
-    c, w, k = best_t.shape
-    p, node = (jnp.where(popped, x, 0) for x in pairs)
-    start, count = tree.start[node], tree.count[node]
-    ray = rays[p]
-    t = leaf_t(start, ray[:, 0:3], ray[:, 6:9])  # (m, leaf_size, w)
-    t = jnp.where((jnp.arange(tree.leaf_size) < count[:, None])[..., None], t, INF)
-    old_t, old = best_t[p], best[p]  # (m, w, k)
-    rows = [old_t[..., j] for j in range(k)], [old[..., j] for j in range(k)]
-
-    def insert(i, rows):  # a loop, not unrolled: each insertion's rows materialised (fused, an
-        # item's slot would recompute the distances of every insertion before it, again per use)
-        t_i = jax.lax.dynamic_index_in_dim(t, i, 1, keepdims=False)
-        return insert_sorted(rows, t_i, jnp.broadcast_to(start[:, None] + i, t_i.shape))
-
-    rows = jax.lax.fori_loop(0, tree.leaf_size, insert, rows)
-    changed = popped[:, None] & (t.min(axis=1) < old_t[..., -1])  # (m, w)
-    ray_of = jnp.where(changed, p[:, None] * w + jnp.arange(w), c * w)
-    order = jnp.broadcast_to(jnp.arange(p.shape[0], dtype=jnp.int32)[:, None], ray_of.shape)
-    first = jnp.full(c * w + 1, p.shape[0], jnp.int32).at[ray_of].min(order)
-    merged = popped & jnp.all(~changed | (first[ray_of] == order), axis=1)  # (m,)
-    at = jnp.where(merged[:, None] & changed, ray_of, c * w).reshape(-1)
-    best_t = best_t.reshape(c * w, k).at[at].set(jnp.stack(rows[0], -1).reshape(-1, k), mode="drop")
-    best = best.reshape(c * w, k).at[at].set(jnp.stack(rows[1], -1).reshape(-1, k), mode="drop")
-    return best_t.reshape(c, w, k), best.reshape(c, w, k), popped & ~merged & jnp.any(changed, 1)
 
 
 def _children(tree, rays, inner, p, node, limit, shift: int):

@@ -9,7 +9,13 @@ import trimesh
 from helpers import one_ray
 
 import raytrace_jax as rt
-from raytrace_jax._intersect import build_groups, closest, intersect, nearest_items, scene_bvh
+from raytrace_jax._intersect import (
+    build_groups,
+    closest,
+    intersect,
+    scene_bvh,
+    transmittance,
+)
 from raytrace_jax.geometry import _bvh
 
 
@@ -137,32 +143,6 @@ def test_bvh_hits_in_chunks_and_narrow_steps(
     np.testing.assert_array_equal(fast.mask, slow.mask)
     np.testing.assert_array_equal(fast.t, slow.t)
     np.testing.assert_array_equal(fast.normal, slow.normal)
-
-
-@pytest.mark.parametrize("chunk, packet, leaf_stack", [(16384, 8, 8), (16, 3, 8), (1, 8, 0)])
-def test_k_nearest_crossings_match_brute_force(x64, monkeypatch, chunk, packet, leaf_stack):
-    """The 5 nearest triangles of rays through a ball (2 crossings each, or none) and through a
-    torus (up to 4), in one BVH search, are those that testing every triangle finds, nearest
-    first, with the far end `tmax` honoured; in chunks of 16 and packets of 3 too, and one ray a
-    chunk with room for 4 pending leaves (a packet's leaves tested one a step)."""
-    monkeypatch.setattr(_bvh, "CHUNK", chunk)
-    monkeypatch.setattr(_bvh, "PACKET", packet)
-    monkeypatch.setattr(_bvh, "LEAF_STACK", leaf_stack)
-    o, d = (jnp.asarray(x) for x in _random_rays(200, seed=2))
-    tmax = jnp.where(jnp.arange(200) % 4 == 0, 3.0, jnp.inf)
-    for solid in (trimesh.creation.icosphere(subdivisions=2), trimesh.creation.torus(1.0, 0.4)):
-        mesh = rt.TriangleMesh(solid.vertices, solid.faces)
-        found = [
-            nearest_items(build_groups((mesh,), (rt.TriangleMesh,), accelerate=a)[0], o, d,
-                          1e-9, tmax, 5)
-            for a in (True, False)
-        ]  # fmt: skip
-        np.testing.assert_array_equal(found[0][1], found[1][1])  # the same triangles
-        np.testing.assert_allclose(found[0][0], found[1][0], rtol=1e-14)  # each kernel compiled
-        crossings = np.isfinite(np.asarray(found[0][0])).sum(axis=1)
-        t = np.asarray(found[0][0])
-        assert np.all((t[:, 1:] >= t[:, :-1]) | np.isinf(t[:, 1:]))  # nearest first
-        assert crossings.max() == (2 if solid.is_convex else 4) and 0 in crossings
 
 
 @pytest.mark.slow  # 11-14 s on 2 cores; the BVH's hits against brute force stay in the default
@@ -313,10 +293,31 @@ def test_a_glass_mesh_shadows_as_the_same_analytic_solid_under_ut2026(x64):
     the analytic box (its floor and its inside lit through it)."""
     mesh, solid = _glass_cube_scene(True), _glass_cube_scene(False)
     np.testing.assert_allclose(_cube_render(mesh), _cube_render(solid), atol=1e-12)
-    # 768 triangles: the crossings come from one search of the mesh's BVH
+    # 768 triangles: the crossings are searched in the mesh's BVH
     mesh = _glass_cube_scene(True, subdivisions=3)
     assert scene_bvh(mesh.objects) is not None
     np.testing.assert_allclose(_cube_render(mesh), _cube_render(solid), atol=1e-12)
+
+
+@pytest.mark.parametrize("subdivisions", [0, 3])
+def test_a_ray_through_a_shared_edge_crosses_once(x64, subdivisions):
+    """UT 2026 shadow rays down through a glass cube of triangles (12, or 768 with a BVH): one
+    through a face's inside and ones along the diagonals of its faces (one of them the edge two
+    triangles share, met twice at one distance) are each attenuated by k_t^1, the cube's depth:
+    the second hit on the edge does not count."""
+    cube = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    for _ in range(subdivisions):
+        cube = cube.subdivide()
+    mesh = rt.TriangleMesh(cube.vertices, cube.faces)
+    groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=subdivisions > 0)
+    x = 0.5 ** (subdivisions + 1)  # on a diagonal of the faces, whatever their size
+    o = jnp.array([[0.1, 0.13, 2.0], [x, x, 2.0], [x, -x, 2.0], [-x, x, 2.0]])
+    d = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), o.shape)
+    kt = jnp.array([[0.5, 0.25, 0.8]])
+    through = transmittance(
+        groups, kt, o, d, jnp.full(4, jnp.inf), 1e-8, shadows="transmissive", absorb=True
+    )
+    np.testing.assert_allclose(through, jnp.broadcast_to(kt, (4, 3)), rtol=1e-12)
 
 
 @pytest.mark.slow  # two gradient programs: 25 s of compiling on 2 cores
