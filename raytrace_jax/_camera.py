@@ -1,5 +1,6 @@
 """The SBT pinhole camera and its primary rays."""
 
+import math
 from typing import Literal
 
 import equinox as eqx
@@ -8,7 +9,7 @@ import numpy as np
 
 from ._custom_types import Array, ArrayLike, Float, Int, Scalar, Vec3
 from ._math import cross, safe_normalize
-from ._validate import check_bound, check_finite, concrete, float_array
+from ._validate import check_bound, check_finite, concrete, float_array, is_count
 
 _vec3 = lambda x: float_array(x, (3,))
 
@@ -73,7 +74,7 @@ class Camera(eqx.Module):
         self.fov = None if fov is None else float_array(fov)
         self.aspect = None if aspect is None else float_array(aspect)
         for name, value in (("width", width), ("height", height)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
+            if not is_count(value):
                 raise ValueError(f"Camera.{name} must be a positive integer, got {value!r}")
         self.width, self.height = int(width), int(height)
         if sampling not in ("center", "corner", "rotated"):
@@ -150,9 +151,9 @@ class Camera(eqx.Module):
 def sample_offsets(spp: int, sampling: str = "center") -> np.ndarray:
     """Deterministic stratified sub-pixel offsets (spp, 2) in [0, 1)^2, one in each of s x s
     strata (s^2 = spp), row by row, placed as `Camera.sampling` says."""
-    s = int(round(spp**0.5)) if spp >= 1 else 0
-    if s * s != spp:
+    if not is_count(spp, square=True):
         raise ValueError(f"spp must be a positive perfect square (1, 4, 9, ...), got {spp}")
+    s = math.isqrt(spp)
     i, j = np.meshgrid(np.arange(s), np.arange(s), indexing="xy")  # column, row
     if sampling == "rotated":  # Chiu, Shirley & Wang 1994: x = (i + (j + 1/2) / s) / s
         sx, sy = (i * s + j + 0.5) / spp, (j * s + i + 0.5) / spp

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import RGB, Array, Scalar, Vec3
-from ._validate import check_bound, check_finite, concrete, float_array
+from ._validate import check_bound, check_finite, concrete, float_array, is_count
 
 _vec3 = lambda x: float_array(x, (3,))
 
@@ -158,10 +158,7 @@ class SpotLight(AbstractLight):
 
 def _check_samples(owner: str, samples, square: bool = True) -> None:
     """A sample count: an integer >= 1, a perfect square for a stratified grid."""
-    ok = isinstance(samples, int) and not isinstance(samples, bool) and samples >= 1
-    if ok and square and math.isqrt(samples) ** 2 != samples:
-        ok = False
-    if not ok:
+    if not is_count(samples, square=square):
         kind = "a perfect square" if square else "an integer"
         raise ValueError(f"{owner}.samples must be {kind} >= 1, got {samples!r}")
 

@@ -17,15 +17,7 @@ import numpy as np
 
 from ._dispersion import WAVELENGTHS
 from ._edges import EdgeGradients
-
-
-def _is_int(x) -> bool:
-    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
-
-
-def _is_square(x) -> bool:
-    """Whether `x` is an integer k^2 with k >= 1."""
-    return _is_int(x) and x > 0 and math.isqrt(x) ** 2 == x
+from ._validate import is_count
 
 
 def _real(name: str, x) -> float:
@@ -42,7 +34,7 @@ def _checked_edge_settings(edges: EdgeGradients) -> EdgeGradients:
     """`edges` checked, its numbers as Python numbers."""
     for name in ("spp", "refine"):
         value = getattr(edges, name)
-        if not _is_square(value):
+        if not is_count(value, square=True):
             raise ValueError(f"EdgeGradients.{name} must be a perfect square, got {value!r}")
     capacity = _real("EdgeGradients.capacity", edges.capacity)
     if not capacity > 0:
@@ -52,9 +44,9 @@ def _checked_edge_settings(edges: EdgeGradients) -> EdgeGradients:
         raise ValueError(f"EdgeGradients.crowded must be finite and >= 0, got {edges.crowded!r}")
     for name, least in (("iterations", 1), ("rounds", 1), ("warp", 0)):
         value = getattr(edges, name)
-        if not _is_int(value) or value < least:
+        if not is_count(value, least):
             raise ValueError(f"EdgeGradients.{name} must be an integer >= {least}, got {value!r}")
-    return EdgeGradients(*(int(v) if _is_int(v) else v for v in edges))._replace(
+    return EdgeGradients(*(int(v) if is_count(v, 0) else v for v in edges))._replace(
         capacity=capacity, crowded=crowded
     )
 
@@ -109,9 +101,9 @@ class RenderOptions:
     wavelengths: int = WAVELENGTHS
 
     def __post_init__(self):
-        if not _is_int(self.depth) or self.depth < 0:
+        if not is_count(self.depth, 0):
             raise ValueError(f"depth must be an integer >= 0, got {self.depth!r}")
-        if not _is_square(self.spp):
+        if not is_count(self.spp, square=True):
             raise ValueError(
                 f"spp must be a positive perfect square (1, 4, 9, ...), got {self.spp!r}"
             )
@@ -131,7 +123,7 @@ class RenderOptions:
         gradients = self.gradients
         if isinstance(gradients, EdgeGradients):
             gradients = _checked_edge_settings(gradients)
-        if not _is_int(self.wavelengths) or self.wavelengths < 1:
+        if not is_count(self.wavelengths):
             raise ValueError(f"wavelengths must be an integer >= 1, got {self.wavelengths!r}")
         normal = dict(depth=int(self.depth), spp=int(self.spp), accelerate=bool(self.accelerate))
         normal.update(capacity=capacity, threshold=threshold, gradients=gradients)

@@ -37,6 +37,14 @@ def float_array(x, shape: tuple[int, ...] | None = None) -> jax.Array:
         return a if shape is None else jnp.broadcast_to(a, shape)
 
 
+def is_count(x, least: int = 1, square: bool = False) -> bool:
+    """Whether `x` is a Python or NumPy integer (not a bool) >= `least`, and a perfect square
+    when `square` (a count of samples on a k x k grid)."""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < least:
+        return False
+    return not square or (x >= 0 and math.isqrt(int(x)) ** 2 == x)
+
+
 def concrete(x) -> np.ndarray | None:
     """`x` as a NumPy array, or None when it is a tracer."""
     if isinstance(x, jax.core.Tracer):

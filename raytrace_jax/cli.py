@@ -12,7 +12,6 @@ the same scene structure and options skips XLA's compile.
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -31,6 +30,7 @@ from ._materials import Material
 from ._scene import Scene
 from ._showcase import showcase_scene
 from ._tracer import render
+from ._validate import is_count
 from .io import PRESETS, SceneError, load_mesh, load_scene, read_image, write_image
 
 MESH_SUFFIXES = {".obj", ".ply", ".stl", ".off", ".gltf", ".glb"}
@@ -122,7 +122,7 @@ def _check_common(args, images: tuple = ()) -> None:
             raise UsageError(f"--{name} must be >= 1, got {value}")
     if args.depth < 0:
         raise UsageError(f"--depth must be >= 0, got {args.depth}")
-    if args.spp < 1 or math.isqrt(args.spp) ** 2 != args.spp:
+    if not is_count(args.spp, square=True):
         raise UsageError(f"--spp must be a perfect square >= 1 (1, 4, 9, ...), got {args.spp}")
     if getattr(args, "time", 0) < 0:
         raise UsageError(f"--time must be >= 0, got {args.time}")
