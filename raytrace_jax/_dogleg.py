@@ -90,7 +90,3 @@ class StableDogleg(optx.AbstractGaussNewton):
     search: optx.ClassicalTrustRegion = optx.ClassicalTrustRegion()
     verbose: Callable[..., None] = _quiet
 
-
-def dogleg(rtol: float, atol: float) -> StableDogleg:
-    """The `StableDogleg` solver at these tolerances."""
-    return StableDogleg(rtol=rtol, atol=atol)

@@ -30,7 +30,7 @@ import optimistix as optx
 
 from ._camera import Camera
 from ._colour import srgb_encode
-from ._dogleg import dogleg
+from ._dogleg import StableDogleg
 from ._edges import EdgeGradients
 from ._image_files import read_image
 from ._options import RenderOptions, options_of
@@ -52,7 +52,7 @@ GRADIENTS = ("auto", "plain", "edges", "differences")  # `fit`'s modes, the CLI'
 SOLVERS = {
     "levenberg-marquardt": optx.LevenbergMarquardt,
     "gauss-newton": optx.GaussNewton,
-    "dogleg": dogleg,
+    "dogleg": StableDogleg,
     "bfgs": optx.BFGS,
 }
 
