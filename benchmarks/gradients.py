@@ -29,7 +29,13 @@ import raytrace_jax as rt  # noqa: E402
 
 def plot(rows, path: Path):
     """Time and memory ratios per image size, against the targets (3x time, 4x memory)."""
-    import matplotlib
+    try:
+        import matplotlib
+    except ImportError:
+        matplotlib = None
+    if getattr(matplotlib, "__file__", None) is None:  # absent (colour-science may stand in a mock)
+        print("no plot: matplotlib is not installed (the bench extra has it)")
+        return
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

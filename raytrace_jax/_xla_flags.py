@@ -1,16 +1,37 @@
-"""XLA:CPU's classic fusion emitters, selected when `raytrace_jax` is imported.
+"""XLA:CPU settings selected when `raytrace_jax` is imported: its classic fusion emitters, and
+(on the jaxlib versions where the flag is known to exist) no YNNPACK fusions.
 
 The newer emitters compile this tracer's kernels into code that ran 1.4x (showcase) to 9x (a scene
-with every primitive kind) slower (`python benchmarks/xla_cpu_flags.py`). XLA reads `XLA_FLAGS`
-once, when the first backend starts, so the flag is added to the environment at import; if a
-backend has started already (JAX ran something before the import), a warning says so once.
+with every primitive kind) slower (`python benchmarks/xla_cpu_flags.py`). YNNPACK takes the
+backward pass's sums over an axis of 3 or 4 (the transposes of the 4x4 transforms' products)
+and ran them slower than XLA's own loops: the showcase's gradient took 1.17x to 1.28x the time
+(`python benchmarks/xla_cpu_flags.py --gradient`). XLA reads `XLA_FLAGS` once, when the first
+backend starts, so the flags are added to the environment at import; a flag the user set is left
+as it is; if a backend has started already (JAX ran something before the import), a warning says
+so once. XLA refuses a flag it does not know, so YNNPACK's is added only for the jaxlib versions
+it was measured on (`YNN_JAXLIB`).
 """
 
 import os
 import warnings
+from importlib import metadata
 
-CPU_FLAGS = "--xla_cpu_use_fusion_emitters=false"
-_FLAG = "xla_cpu_use_fusion_emitters"
+FUSION_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+NO_YNN_FUSIONS = "--xla_cpu_experimental_ynn_fusion_type="  # an empty list: no YNNPACK fusion
+YNN_JAXLIB = ("0.10.",)  # the jaxlib releases (prefixes) that know NO_YNN_FUSIONS' flag
+
+
+def recommended_flags() -> tuple[str, ...]:
+    """The flags `import raytrace_jax` adds, for the installed jaxlib."""
+    try:
+        jaxlib = metadata.version("jaxlib")
+    except metadata.PackageNotFoundError:  # pragma: no cover - jax always brings jaxlib
+        jaxlib = ""
+    return (FUSION_EMITTERS,) + ((NO_YNN_FUSIONS,) if jaxlib.startswith(YNN_JAXLIB) else ())
+
+
+def _name(flag: str) -> str:
+    return flag.lstrip("-").split("=")[0]
 
 
 def _backends_started() -> bool:
@@ -23,17 +44,18 @@ def _backends_started() -> bool:
 
 
 def use_recommended_cpu_flags() -> None:
-    """Add CPU_FLAGS to XLA_FLAGS unless the user chose a value for that flag; warn once when
-    the CPU backend has started already and so will not read it."""
+    """Add each of `recommended_flags()` to XLA_FLAGS unless the user chose a value for it; warn
+    once when the CPU backend has started already and so will not read them."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if _FLAG in flags:
+    added = [f for f in recommended_flags() if _name(f) not in flags]
+    if not added:
         return
-    os.environ["XLA_FLAGS"] = f"{flags} {CPU_FLAGS}".strip()
+    os.environ["XLA_FLAGS"] = " ".join([flags, *added]).strip()
     if _backends_started():
         warnings.warn(
             "raytrace_jax was imported after JAX started its backend, so XLA:CPU keeps its "
             f"default fusion emitters (renders up to several times slower on the CPU). Import "
-            f"raytrace_jax first, or set XLA_FLAGS={CPU_FLAGS} before starting Python.",
+            f"raytrace_jax first, or set XLA_FLAGS='{' '.join(added)}' before starting Python.",
             RuntimeWarning,
             stacklevel=3,
         )
