@@ -30,6 +30,7 @@ import raytrace_jax as rt  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import test_edges as T  # noqa: E402
+from _plot import pyplot  # noqa: E402
 
 
 def glass(p, size):
@@ -102,10 +103,7 @@ def main(size, settings, out):
 def picture(size, out):
     """Per-pixel d(image)/d(index) of the glass problem: finite differences of a 256-spp render,
     edge-aware gradients, plain AD."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     p0 = jnp.asarray([0.1, 1.5])
     at = lambda v: glass(p0.at[1].set(v), size)

@@ -26,13 +26,14 @@ import raytrace_jax as rt
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "examples"))
 import fit_glass  # noqa: E402
 import fit_mirror  # noqa: E402
+from _plot import pyplot  # noqa: E402
 
-from raytrace_jax._dogleg import dogleg  # noqa: E402
+from raytrace_jax._dogleg import StableDogleg  # noqa: E402
 
 SOLVERS = {
     "levenberg-marquardt": lambda: optx.LevenbergMarquardt(rtol=1e-6, atol=1e-8),
     "gauss-newton": lambda: optx.GaussNewton(rtol=1e-6, atol=1e-8),
-    "dogleg": lambda: dogleg(rtol=1e-6, atol=1e-8),  # as `rt.fit(solver="dogleg")` builds it
+    "dogleg": lambda: StableDogleg(rtol=1e-6, atol=1e-8),  # as `rt.fit(solver="dogleg")` builds it
     "bfgs": lambda: optx.BFGS(rtol=1e-6, atol=1e-8),
     "gradient-descent": lambda: optx.GradientDescent(learning_rate=1.0, rtol=1e-6, atol=1e-8),
 }
@@ -137,10 +138,7 @@ def main():
                     flush=True,
                 )
     if args.out:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+        plt = pyplot()
 
         fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
         colour = {s: f"C{i}" for i, s in enumerate(SOLVERS)}  # a colour per solver

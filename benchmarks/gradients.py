@@ -21,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
+from _plot import pyplot  # noqa: E402
 from _timing import compiled_mb, first_and_median  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
@@ -30,15 +31,10 @@ import raytrace_jax as rt  # noqa: E402
 def plot(rows, path: Path):
     """Time and memory ratios per image size, against the targets (3x time, 4x memory)."""
     try:
-        import matplotlib
-    except ImportError:
-        matplotlib = None
-    if getattr(matplotlib, "__file__", None) is None:  # absent (colour-science may stand in a mock)
-        print("no plot: matplotlib is not installed (the bench extra has it)")
+        plt = pyplot()
+    except SystemExit as e:  # the table is printed already
+        print(f"no plot: {e}")
         return
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     sizes = [str(r[0]) for r in rows]
     fig, ax = plt.subplots(figsize=(5, 3.5))

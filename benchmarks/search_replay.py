@@ -24,6 +24,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from _plot import pyplot  # noqa: E402
 from _timing import first_and_median  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
@@ -85,10 +86,7 @@ def levels(scene: rt.Scene, out: Path, max_depth: int = 5):
 
 
 def plot(per_level, path: Path, capacity: float):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     x = np.arange(per_level.shape[0])
     search, forward, backward = per_level[:, 0], per_level[:, 1], per_level[:, 2] - per_level[:, 1]

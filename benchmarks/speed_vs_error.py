@@ -26,6 +26,7 @@ CORPUS = ROOT.parent / "shared" / "scenes" / "sbt"
 sys.path.insert(0, str(ROOT / "examples"))
 
 import colour  # noqa: E402
+from _plot import pyplot  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
@@ -149,10 +150,7 @@ def label(change: dict) -> str:
 
 
 def main(size: int, out: Path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     out.mkdir(parents=True, exist_ok=True)
     built = scenes(size)

@@ -34,6 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples"))
 
+from _plot import pyplot  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
@@ -224,10 +225,7 @@ def ray_casts(n: int, n_ours: int):
 
 def plot(curves: dict, throughput: dict, path: Path):
     """Relative RMSE against time per renderer (log-log), and ray-cast throughput."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.8))
     for name, table in curves.items():

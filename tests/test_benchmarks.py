@@ -1,6 +1,6 @@
 """The benchmarks a user or a GPU machine runs, run small on the CPU so that they keep working:
-each exits cleanly and prints its table; and the edge-gradient truth harness's rays are the
-camera's."""
+every one imports (what it reads of the package is there), some exit cleanly and print their
+table; and the edge-gradient truth harness's rays are the camera's."""
 
 import subprocess
 import sys
@@ -14,6 +14,21 @@ import raytrace_jax as rt
 
 BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 sys.path.insert(0, str(BENCHMARKS))
+
+
+def test_every_benchmark_imports():
+    """In one process: a name a benchmark imports from the package (a private one included)
+    that is gone or renamed fails here, not when someone next runs it."""
+    code = (
+        "import pathlib, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; import raytrace_jax; "
+        "[__import__(p.stem) for p in sorted(pathlib.Path(sys.argv[1]).glob('*.py'))]"
+    )
+    examples = BENCHMARKS.parent / "examples"
+    run = subprocess.run(
+        [sys.executable, "-c", code, str(BENCHMARKS), str(examples)],
+        capture_output=True, text=True, timeout=300, cwd=BENCHMARKS,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr[-3000:]
 
 
 @pytest.mark.slow  # 1-2 minutes on 2 cores: each script compiles its own programs
