@@ -26,6 +26,7 @@ from mesh_renders import SBT, triangles
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import build_groups, closest
+from raytrace_jax.geometry._shape import kinds_of
 from raytrace_jax.io import PRESETS
 
 
@@ -53,8 +54,7 @@ def same_camera(compat: str) -> rt.Compat:
 def hit_fraction(scene: rt.Scene) -> float:
     """The fraction of pixels whose primary ray meets an object."""
     o, d, _ = scene.camera.primary_rays()
-    kinds = tuple(dict.fromkeys(type(x) for x in scene.objects))
-    groups = build_groups(scene.objects, kinds, accelerate=True)
+    groups = build_groups(scene.objects, kinds_of(scene.objects), accelerate=True)
     return float(jnp.mean(closest(groups, o, d, 0.0)[0]))
 
 

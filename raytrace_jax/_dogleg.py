@@ -51,7 +51,10 @@ class StableDoglegDescent(optx.AbstractDescent):
         grad = f_info.compute_grad()  # J^T r
         along = f_info.jac.mv(grad)
         curvature = _dot(along, along)  # |J g|^2
-        scale = safe_div(_dot(grad, grad), curvature)  # the Cauchy point's length along -g
+        # the Cauchy point's length along -g, 0 where J g is too small to divide by (as
+        # optimistix's DoglegDescent guards it: a tiny curvature would overflow the step)
+        tiny = curvature <= jnp.finfo(curvature.dtype).eps
+        scale = jnp.where(tiny, 0.0, _dot(grad, grad) / jnp.where(tiny, 1.0, curvature))
         cauchy = jax.tree.map(lambda g: -scale * g, grad)
         solution = lx.linear_solve(f_info.jac, f_info.residual, self.linear_solver, throw=False)
         newton = jax.tree.map(jnp.negative, solution.value)  # N = -J^+ r
@@ -89,4 +92,3 @@ class StableDogleg(optx.AbstractGaussNewton):
     descent: StableDoglegDescent = StableDoglegDescent()
     search: optx.ClassicalTrustRegion = optx.ClassicalTrustRegion()
     verbose: Callable[..., None] = _quiet
-

@@ -33,7 +33,7 @@ from ._colour import srgb_encode
 from ._dogleg import StableDogleg
 from ._edges import EdgeGradients
 from ._image_files import read_image
-from ._options import RenderOptions, options_of
+from ._options import RenderOptions, checked_edges, options_of
 from ._parameters import Parameter, from_free, inside, select, to_free
 from ._scene import Scene
 from ._tracer import remembered_capacity, render
@@ -160,7 +160,7 @@ def fit(
 
 def _gradient_mode(gradients, params: tuple[Parameter, ...]):
     if isinstance(gradients, EdgeGradients):
-        return RenderOptions(gradients=gradients).gradients  # checked before any render
+        return checked_edges(gradients)  # checked before any render
     if not isinstance(gradients, str) or gradients not in GRADIENTS:
         raise ValueError(
             f"gradients must be one of {GRADIENTS} or an EdgeGradients, got {gradients!r}"

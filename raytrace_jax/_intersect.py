@@ -21,6 +21,7 @@ from .geometry._bvh import bvh_closest
 from .geometry._group import AbstractGroup, nearest
 from .geometry._light_buffer import Pencil, candidate, candidates_of, light_buffer
 from .geometry._mesh import blend_corners
+from .geometry._shape import kinds_of
 
 INF = float("inf")
 FAR = 1e30  # the length to a directional light: finite, so k_t^FAR and its gradient are 0
@@ -55,7 +56,7 @@ def build_groups(
 
 def scene_bvh(objects: tuple):
     """The BVH over the triangles of a scene's meshes (None without one); for tests."""
-    groups = build_groups(objects, tuple(dict.fromkeys(map(type, objects))))
+    groups = build_groups(objects, kinds_of(objects))
     return next((g.bvh for g in groups if g.piecewise), None)
 
 

@@ -23,6 +23,7 @@ from ._scene import Features, Scene
 from ._shading import Lights, Materials
 from ._texture_mapping import MappedField, apply_textures, mapped_fields, mesh_corner_uv
 from .geometry._group import AbstractGroup
+from .geometry._shape import kinds_of
 
 
 class Rays(NamedTuple):
@@ -54,9 +55,9 @@ def pad(rays: Rays, size: int) -> Rays:
 
 def scene_extent(scene: Scene) -> Array:
     """A length bounding the scene's coordinates (objects and camera), for scaling RAY_EPSILON."""
-    kinds = dict.fromkeys(type(o) for o in scene.objects)  # in order of appearance
     sizes = [jnp.max(jnp.abs(scene.camera.position))[None]] + [
-        kind.extents([o for o in scene.objects if type(o) is kind]) for kind in kinds
+        kind.extents([o for o in scene.objects if type(o) is kind])
+        for kind in kinds_of(scene.objects)
     ]
     return jax.lax.stop_gradient(jnp.max(jnp.concatenate(sizes)))
 

@@ -30,7 +30,10 @@ def _real(name: str, x) -> float:
         raise ValueError(f"{name} must be a number, got {x!r}") from None
 
 
-def _checked_edge_settings(edges: EdgeGradients) -> EdgeGradients:
+_EDGE_COUNTS = ("spp", "refine", "iterations", "rounds", "warp")  # EdgeGradients' integers
+
+
+def checked_edges(edges: EdgeGradients) -> EdgeGradients:
     """`edges` checked, its numbers as Python numbers."""
     for name in ("spp", "refine"):
         value = getattr(edges, name)
@@ -46,9 +49,8 @@ def _checked_edge_settings(edges: EdgeGradients) -> EdgeGradients:
         value = getattr(edges, name)
         if not is_count(value, least):
             raise ValueError(f"EdgeGradients.{name} must be an integer >= {least}, got {value!r}")
-    return EdgeGradients(*(int(v) if is_count(v, 0) else v for v in edges))._replace(
-        capacity=capacity, crowded=crowded
-    )
+    counts = {name: int(getattr(edges, name)) for name in _EDGE_COUNTS}
+    return edges._replace(**counts, capacity=capacity, crowded=crowded)
 
 
 def _checked_devices(devices) -> tuple[jax.Device, ...] | None:
@@ -120,9 +122,10 @@ class RenderOptions:
             raise ValueError(
                 f"gradients must be 'plain', 'edges' or an EdgeGradients, got {self.gradients!r}"
             )
-        gradients = self.gradients
+        # "edges" is the default EdgeGradients: equal options, one compiled program
+        gradients = EdgeGradients() if self.gradients == "edges" else self.gradients
         if isinstance(gradients, EdgeGradients):
-            gradients = _checked_edge_settings(gradients)
+            gradients = checked_edges(gradients)
         if not is_count(self.wavelengths):
             raise ValueError(f"wavelengths must be an integer >= 1, got {self.wavelengths!r}")
         normal = dict(depth=int(self.depth), spp=int(self.spp), accelerate=bool(self.accelerate))
@@ -134,9 +137,7 @@ class RenderOptions:
     @property
     def edges(self) -> EdgeGradients | None:
         """The edge term's settings (None: plain AD)."""
-        if isinstance(self.gradients, EdgeGradients):
-            return self.gradients
-        return EdgeGradients() if self.gradients == "edges" else None
+        return None if self.gradients == "plain" else self.gradients
 
     def refuse(self, entry: str, unused: Mapping[str, str]) -> "RenderOptions":
         """These options, after refusing each field of `unused` (name -> why `entry` cannot
@@ -145,7 +146,8 @@ class RenderOptions:
         for name, why in unused.items():
             value = getattr(self, name)
             if value != getattr(defaults, name):
-                raise ValueError(f"{entry}: {name}={value!r} does not apply: {why}")
+                shown = "'edges'" if value == EdgeGradients() else repr(value)  # as it is spelled
+                raise ValueError(f"{entry}: {name}={shown} does not apply: {why}")
         return self
 
 
@@ -166,5 +168,12 @@ def options_of(entry: str, options: RenderOptions | None, settings: Mapping) -> 
         raise TypeError(
             f"{entry}() got an unexpected keyword argument {unknown[0]!r}; its settings are the "
             f"fields of RenderOptions: {', '.join(FIELDS)}"
+        )
+    traced = [name for name, value in settings.items() if isinstance(value, jax.core.Tracer)]
+    if traced:  # e.g. `jax.jit(rt.render)(scene, depth=3)`: jit traces keyword arguments
+        raise ValueError(
+            f"{entry}: the setting {traced[0]}= is traced; settings shape the program: pass "
+            f"`RenderOptions({traced[0]}=...)` as the options argument (static under jit), or "
+            f"name {traced[0]!r} in jit's static_argnames"
         )
     return dataclasses.replace(options, **settings) if settings else options

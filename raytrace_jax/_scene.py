@@ -14,6 +14,7 @@ from ._lights import AbstractLight
 from ._textures import Texture, textured_fields
 from ._validate import check_finite, float_array, memo_by_identity
 from .geometry import AbstractShape
+from .geometry._shape import kinds_of
 
 _rgb = lambda x: float_array(x, (3,))
 
@@ -49,7 +50,7 @@ class Scene(eqx.Module):
         for i, obj in enumerate(self.objects):
             if not isinstance(obj, AbstractShape):
                 raise ValueError(f"Scene.objects[{i}] is a {type(obj).__name__}, not a primitive")
-        _check_kinds(tuple(dict.fromkeys(map(type, self.objects))))
+        _check_kinds(kinds_of(self.objects))
         for i, light in enumerate(self.lights):
             if not isinstance(light, AbstractLight):
                 raise ValueError(f"Scene.lights[{i}] is a {type(light).__name__}, not a light")
@@ -126,7 +127,7 @@ class Features:
     def of(cls, scene: Scene) -> "Features":
         each = [_object_features(o) for o in scene.objects]
         return cls(
-            kinds=tuple(dict.fromkeys(map(type, scene.objects))),  # in order of appearance
+            kinds=kinds_of(scene.objects),
             may_reflect=tuple(f.reflect for f in each),
             may_transmit=tuple(f.transmit for f in each),
             n_lights=len(scene.lights),

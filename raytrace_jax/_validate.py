@@ -42,7 +42,7 @@ def is_count(x, least: int = 1, square: bool = False) -> bool:
     when `square` (a count of samples on a k x k grid)."""
     if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)) or x < least:
         return False
-    return not square or (x >= 0 and math.isqrt(int(x)) ** 2 == x)
+    return not square or (x >= 0 and math.isqrt(int(x)) ** 2 == x)  # least may be < 0
 
 
 def concrete(x) -> np.ndarray | None:

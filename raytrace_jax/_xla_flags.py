@@ -53,9 +53,9 @@ def use_recommended_cpu_flags() -> None:
     os.environ["XLA_FLAGS"] = " ".join([flags, *added]).strip()
     if _backends_started():
         warnings.warn(
-            "raytrace_jax was imported after JAX started its backend, so XLA:CPU keeps its "
-            f"default fusion emitters (renders up to several times slower on the CPU). Import "
-            f"raytrace_jax first, or set XLA_FLAGS='{' '.join(added)}' before starting Python.",
+            "raytrace_jax was imported after JAX started its backend, so XLA:CPU does not read "
+            f"{' '.join(added)} (renders and gradients slower on the CPU). Import raytrace_jax "
+            f"first, or set XLA_FLAGS='{' '.join(added)}' before starting Python.",
             RuntimeWarning,
             stacklevel=3,
         )

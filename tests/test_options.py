@@ -125,3 +125,21 @@ def test_options_are_hashable_values_for_a_static_argument():
     # a pytree of no leaves: as an ordinary argument of a jitted function it is static too
     assert jax.tree.leaves(options) == []
     np.testing.assert_allclose(jax.jit(rt.render)(scene, options), jitted, rtol=0, atol=1e-6)
+
+
+def test_edges_by_name_is_the_default_edge_settings():
+    """`gradients="edges"` is `EdgeGradients()`: equal options (one static argument, one
+    compiled program), the same `edges`."""
+    named, spelled = (
+        rt.RenderOptions(gradients="edges"),
+        rt.RenderOptions(gradients=rt.EdgeGradients()),
+    )
+    assert named == spelled and hash(named) == hash(spelled)
+    assert named.edges == rt.EdgeGradients() and rt.RenderOptions().edges is None
+
+
+def test_a_traced_keyword_setting_says_how_to_pass_it():
+    """`jax.jit(rt.render)(scene, depth=3)` traces the keyword: one line saying to pass it as
+    `RenderOptions` (static), not a check failing on a tracer."""
+    with pytest.raises(ValueError, match=r"render: the setting depth= is traced.*RenderOptions"):
+        jax.jit(rt.render)(_scene(), depth=3)

@@ -39,7 +39,8 @@ def test_no_ynnpack_fusions_where_the_flag_is_known():
     result = _python(code)
     assert result.returncode == 0, result.stderr
     flags, fusions = result.stdout.split("\n")[:2]
-    known = metadata.version("jaxlib").startswith(YNN_JAXLIB)
+    known = metadata.version("jaxlib").startswith("0.10.")  # the versions it was measured on
+    assert YNN_JAXLIB == ("0.10.",)  # a new version is added here once measured
     assert (NO_YNN_FUSIONS in flags) == known
     if known:
         assert int(fusions) == 0

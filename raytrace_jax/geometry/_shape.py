@@ -23,6 +23,11 @@ from ._transform import check_transform
 INF = float("inf")
 
 
+def kinds_of(objects) -> tuple[type, ...]:
+    """The kinds (types) of `objects`, each once, in the order they first appear."""
+    return tuple(dict.fromkeys(map(type, objects)))
+
+
 class AbstractShape(eqx.Module):
     """The interface of a primitive kind: each kind is a final subclass (equinox's abstract/final
     pattern) with the fields `material` and `transform` (4x4, object to world).
