@@ -11,8 +11,8 @@ of the steady medians. The images differ by design (the presets' rules differ). 
 alone can change the image: UT 2026's takes `updir` and `look_at - position` as written, which
 on some files frames the model larger (more pixels hit it). So the scene is also read under the
 default rules with the preset's camera ("same camera"), and the last ratio is the preset's rules
-alone at the same camera rays; "hit" is the fraction of pixels whose primary ray meets an object
-under the preset.
+alone at the same camera rays; "hit" is the fraction of pixels whose primary ray meets an object,
+under the default camera and under the preset's.
 """
 
 import argparse
@@ -59,8 +59,9 @@ def hit_fraction(scene: rt.Scene) -> float:
 
 
 def main(size: int, compat: str, least: int, names: list[str] | None):
-    print(f"| scene | triangles | hit | default first s | {compat} first s | default steady s "
-          f"| same camera steady s | {compat} steady s | ratio | ratio, same camera |")  # fmt: skip
+    print(f"| scene | triangles | hit: default, {compat} | default first s | {compat} first s "
+          f"| default steady s | same camera steady s | {compat} steady s | ratio "
+          f"| ratio, same camera |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|---|")
     for path in sorted(SBT.glob("*.ray")) if not names else [SBT / n for n in names]:
         presets = ("default", same_camera(compat), compat)
@@ -76,7 +77,8 @@ def main(size: int, compat: str, least: int, names: list[str] | None):
             jax.block_until_ready(rt.render(scene))
             firsts.append(time.perf_counter() - t0)
         steady = steady_pair(scenes)
-        print(f"| {path.name} | {triangles(scenes[0]):,} | {hit_fraction(scenes[2]):.2f} | "
+        hits = f"{hit_fraction(scenes[0]):.2f}, {hit_fraction(scenes[2]):.2f}"
+        print(f"| {path.name} | {triangles(scenes[0]):,} | {hits} | "
               f"{firsts[0]:.2f} | {firsts[2]:.2f} | {steady[0]:.3f} | {steady[1]:.3f} | "
               f"{steady[2]:.3f} | {steady[2] / steady[0]:.2f}x | {steady[2] / steady[1]:.2f}x |",
               flush=True)  # fmt: skip

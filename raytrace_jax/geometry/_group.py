@@ -69,10 +69,6 @@ class AbstractGroup(eqx.Module):
     def local_ray(self, w2o, o: Array, d: Array) -> tuple[Array, Array]:
         """One ray (3,), (3,) in the space of an item whose row of `world_to_object` is `w2o`."""
 
-    @abc.abstractmethod
-    def world_normal(self, item: Array, n: Array) -> Array:
-        """Item-space normals (n, 3) of items (n,) in world space (not normalised)."""
-
     def local(self, params, w2o, o: Array, d: Array) -> tuple[Array, Array]:
         """One item's candidates for one ray (3,), (3,): distances t (m,) and item-space
         normals n (m, 3) (`AbstractShape.candidates`)."""
@@ -91,11 +87,10 @@ class AbstractGroup(eqx.Module):
         t, j = nearest(t, tmin)
         return t, sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
 
+    @abc.abstractmethod
     def hit(self, item: Array, o: Array, d: Array, tmin) -> tuple[Array, Array, Array | None]:
         """t (n,), the unit world normal (n, 3) and the `corner_weights` (n, 3) (or None) of
         each ray on its item."""
-        t, n = self.local_hit(item, o, d, tmin)
-        return t, safe_normalize(self.world_normal(item, n)), None
 
     def corner_weights(self, item: Array, o: Array, d: Array) -> Array | None:
         """The weights (n, 3) of the corners of each ray's item where its line crosses it, for
@@ -117,7 +112,12 @@ class ObjectGroup(AbstractGroup):
         return transform_point(w2o, o), transform_vector(w2o, d)
 
     def world_normal(self, item, n):
+        """Item-space normals (n, 3) of items (n,) in world space (not normalised)."""
         return transform_normal(self.world_to_object[item], n)
+
+    def hit(self, item, o, d, tmin):
+        t, n = self.local_hit(item, o, d, tmin)
+        return t, safe_normalize(self.world_normal(item, n)), None
 
     @classmethod
     def of(cls, kind: type, members: list, accelerate: bool) -> "ObjectGroup":

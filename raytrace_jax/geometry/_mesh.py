@@ -167,9 +167,6 @@ class TriangleGroup(AbstractGroup):
     def local_ray(self, w2o, o, d):
         return o, d
 
-    def world_normal(self, item, n):
-        return n
-
     def hit(self, item, o, d, tmin):
         v, corner_normals = self.params
         t, bary = jax.vmap(barycentric_hit)(v[item], o, d)
@@ -187,7 +184,7 @@ class TriangleGroup(AbstractGroup):
     def of(cls, kind: type, members: list, accelerate: bool) -> "TriangleGroup":
         """The triangles of `members`, (scene index, mesh) pairs (traced: differentiable); with
         `accelerate`, a BVH over them (`mesh_bvh`)."""
-        tris = [o.triangles() for _, o in members]
+        tris = [o.params() for _, o in members]
         v = jnp.concatenate([t[0] for t in tris])
         ids = [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
         return cls(

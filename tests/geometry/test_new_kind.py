@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import raytrace_jax as rt
+from raytrace_jax._programs import render_program
 from raytrace_jax._scene import Features
 
 
@@ -93,8 +94,10 @@ def test_a_kind_defined_outside_the_package_has_the_gradients_of_the_shape_it_st
     )
     assert np.abs(np.asarray(moved_disc)).max() > 1e-3
     np.testing.assert_allclose(moved_disc, moved_cylinder, rtol=1e-7, atol=1e-12)
-    # the radius only moves the disc's outline, and plain AD has no boundary term (the kind
-    # defines no `margin` for gradients="edges"): its gradient is exactly 0
+    # the radius only moves the disc's outline (the image changes with it), and plain AD has no
+    # boundary term (the kind defines no `margin` for gradients="edges"): its gradient is 0
+    wider = eqx.tree_at(lambda s: s.objects[1].radius, _disc(), 1.2 * _disc().objects[1].radius)
+    assert not np.allclose(np.asarray(rt.render(wider, depth=2)), rt.render(_disc(), depth=2))
     assert float(disc.objects[1].radius) == 0.0
 
 
@@ -110,11 +113,17 @@ def test_kinds_of_one_name_or_two_corner_blending_kinds_are_refused():
 
 
 def test_values_of_a_new_kind_set_with_tree_at_keep_one_program(x64):
+    """The kind's own value (its radius) and its material's, set with `eqx.tree_at`, change
+    the image and compile nothing new."""
     a = _disc()
-    b = eqx.tree_at(lambda s: s.objects[1].material.diffuse, a, jnp.array([0.1, 0.2, 0.3]))
-    assert Features.of(a) == Features.of(b)
     assert Disc in Features.of(a).kinds
-    assert not np.allclose(np.asarray(rt.render(a)), np.asarray(rt.render(b)))
+    first = np.asarray(rt.render(a))
+    programs = render_program._cache_size()
+    b = eqx.tree_at(lambda s: s.objects[1].material.diffuse, a, jnp.array([0.1, 0.2, 0.3]))
+    c = eqx.tree_at(lambda s: s.objects[1].radius, a, 0.8 * a.objects[1].radius)
+    for moved in (b, c):
+        assert not np.allclose(np.asarray(rt.render(moved)), first)
+    assert render_program._cache_size() == programs
 
 
 def test_the_how_to_page_runs_as_written():
