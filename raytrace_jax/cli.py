@@ -27,6 +27,7 @@ from ._fit import GRADIENTS, SOLVERS, fit
 from ._image_files import check_output_path
 from ._lights import PointLight
 from ._materials import Material
+from ._options import RenderOptions
 from ._scene import Scene
 from ._showcase import showcase_scene
 from ._tracer import render
@@ -81,13 +82,13 @@ class UsageError(Exception):
     """A bad option or path: reported in one line, exit code 2."""
 
 
-def _timed_render(scene, repeats: int, **options):
+def _timed_render(scene, repeats: int, options: RenderOptions):
     """Render once (timed: compile + run), then `repeats` more times; the image, the first
     call's seconds and those of each repeat (the first call's program: a buffer that overflowed
     was grown inside it). An image larger than the ray buffers index is a UsageError before
     anything is traced."""
     cam = scene.camera
-    spp = options["spp"]
+    spp = options.spp
     try:
         check_ray_count(
             cam.width * cam.height * spp,
@@ -96,12 +97,12 @@ def _timed_render(scene, repeats: int, **options):
     except ValueError as e:
         raise UsageError(str(e)) from None
     t0 = time.perf_counter()
-    image = jax.block_until_ready(render(scene, **options))
+    image = jax.block_until_ready(render(scene, options))
     first = time.perf_counter() - t0
     runs = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        image = jax.block_until_ready(render(scene, **options))
+        image = jax.block_until_ready(render(scene, options))
         runs.append(time.perf_counter() - t0)
     return image, first, runs
 
@@ -113,9 +114,9 @@ def _timing(first: float, runs: list[float]) -> str:
     return text
 
 
-def _check_common(args, images: tuple = ()) -> None:
+def _check_common(args, images: tuple = ()) -> RenderOptions:
     """Options shared by every command and the image outputs (default: `--output`), checked on
-    the host before any work."""
+    the host before any work (each error names its flag); the renders' options."""
     for name in ("width", "height"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
@@ -131,12 +132,13 @@ def _check_common(args, images: tuple = ()) -> None:
             check_output_path(path)
         except ValueError as e:
             raise UsageError(str(e)) from None
+    return RenderOptions(depth=args.depth, spp=args.spp)
 
 
 def demo(args) -> int:
-    _check_common(args)
+    options = _check_common(args)
     scene = showcase_scene(args.width, args.height)
-    image, first, runs = _timed_render(scene, args.time, depth=args.depth, spp=args.spp)
+    image, first, runs = _timed_render(scene, args.time, options)
     path = write_image(args.output, image)
     print(
         f"showcase {args.width}x{args.height} depth {args.depth} spp {args.spp} on "
@@ -158,7 +160,7 @@ def mesh_scene(path: Path, width: int, height: int) -> Scene:
 
 
 def render_command(args) -> int:
-    _check_common(args)
+    options = _check_common(args)
     path = Path(args.scene)
     if not path.is_file():
         raise UsageError(f"{path}: no such scene file")
@@ -170,7 +172,7 @@ def render_command(args) -> int:
     else:
         scene = load_scene(path, compat=args.compat, width=args.width, height=args.height)
     raw = args.compat == "ut2026" if args.encoding is None else args.encoding == "raw"
-    image, first, runs = _timed_render(scene, args.time, depth=args.depth, spp=args.spp)
+    image, first, runs = _timed_render(scene, args.time, options)
     write_image(args.output, image, encoding="raw" if raw else "srgb")
     print(
         f"{path.name} {scene.camera.width}x{scene.camera.height} depth {args.depth} spp "
@@ -198,7 +200,7 @@ def fit_command(args) -> int:
     """Fit `--param`s of a `.ray` scene to a target image; write the values (JSON), the fitted
     render and target | fit | difference side by side."""
     out, render_path, compare_path = fit_outputs(args)
-    _check_common(args, images=(render_path, compare_path))
+    options = _check_common(args, images=(render_path, compare_path))
     if args.max_steps < 1:
         raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
     if not out.resolve().parent.is_dir():
@@ -215,7 +217,6 @@ def fit_command(args) -> int:
     target = target[..., :3]
     height, width = target.shape[:2]
     scene = load_scene(scene_path, compat=args.compat, width=width, height=height)
-    options = dict(depth=args.depth, spp=args.spp)
     try:
         result = fit(
             scene,
@@ -226,11 +227,11 @@ def fit_command(args) -> int:
             gradients=args.gradients,
             max_steps=args.max_steps,
             progress=not args.quiet,
-            **options,
+            options=options,
         )
     except ValueError as e:
         raise UsageError(str(e)) from None
-    image = np.asarray(render(result.scene, **options))
+    image = np.asarray(render(result.scene, options))
     difference = np.abs(image - target)
     write_image(render_path, image)
     write_image(compare_path, np.concatenate([target, image, difference], axis=1))

@@ -17,8 +17,9 @@ sys.path.insert(0, str(BENCHMARKS))
 
 
 def test_every_benchmark_imports():
-    """In one process: a name a benchmark imports from the package (a private one included)
-    that is gone or renamed fails here, not when someone next runs it."""
+    """In one process: a name a benchmark imports at its top from the package (a private one
+    included) that is gone or renamed fails here, not when someone next runs it. Names read
+    later (inside functions, or by the scripts their child processes run) are not checked."""
     code = (
         "import pathlib, sys; sys.path[:0] = [sys.argv[1], sys.argv[2]]; import raytrace_jax; "
         "[__import__(p.stem) for p in sorted(pathlib.Path(sys.argv[1]).glob('*.py'))]"
