@@ -1,7 +1,9 @@
-"""What a new user waits for: the first, second and steady `rt.render` of the showcase, each
-measured in a fresh process, with XLA's compile split into trace, lowering and backend.
+"""What a new user waits for: the first, second and steady `rt.render` of the showcase or of
+scene W (`scene_w.py`), each measured in a fresh process, with XLA's compile split into trace,
+lowering and backend.
 
-    python benchmarks/first_render.py [--sizes 64 512] [--processes 3] [--depth 5]
+    python benchmarks/first_render.py [--scene showcase|w] [--sizes 64 512] [--processes 3]
+                                      [--depth 5]
 
 The first render compiles the program at the default buffer (`_sizing.run_with_retry`; one
 that overflows is grown inside the first call); later ones reuse it. The error figure beside
@@ -14,6 +16,7 @@ import json
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -29,8 +32,13 @@ events = collections.defaultdict(float)
 monitoring.register_event_duration_secs_listener(
     lambda name, s, **kw: events.__setitem__(name, events[name] + s)
 )
-size, depth = int(sys.argv[1]), int(sys.argv[2])
-scene = rt.showcase_scene(size, size)
+size, depth, which = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
+if which == "w":
+    sys.path.insert(0, sys.argv[4])
+    from scene_w import scene_w
+    scene = scene_w(size, size)
+else:
+    scene = rt.showcase_scene(size, size)
 out = {"import": imported}
 for call in ("first", "second", "third"):
     events.clear()
@@ -46,10 +54,11 @@ print(json.dumps(out))
 """
 
 
-def measure(size: int, depth: int) -> dict:
+def measure(size: int, depth: int, scene: str) -> dict:
     """One fresh process's figures (seconds; see CHILD)."""
+    here = str(Path(__file__).resolve().parent)
     run = subprocess.run(
-        [sys.executable, "-c", CHILD, str(size), str(depth)],
+        [sys.executable, "-c", CHILD, str(size), str(depth), scene, here],
         capture_output=True,
         text=True,
         check=True,
@@ -57,12 +66,11 @@ def measure(size: int, depth: int) -> dict:
     return json.loads(run.stdout.strip().splitlines()[-1])
 
 
-def main(sizes, processes: int, depth: int):
+def main(sizes, processes: int, depth: int, scene: str):
     import jax
 
-    print(
-        f"showcase, depth {depth}, float32, {jax.devices()[0].device_kind}, {processes} processes\n"
-    )
+    name = {"showcase": "showcase", "w": "scene W"}[scene]
+    print(f"{name}, depth {depth}, float32, {jax.devices()[0].device_kind}, {processes} processes\n")
     print(
         "| size | call | wall s | trace s | lowering s | backend compile s |\n"
         "|---|---|---|---|---|---|"
@@ -71,7 +79,7 @@ def main(sizes, processes: int, depth: int):
         runs = []
         for _ in range(processes):
             t = time.perf_counter()
-            runs.append(measure(size, depth))
+            runs.append(measure(size, depth, scene))
             runs[-1]["process"] = time.perf_counter() - t
         med = lambda key: float(np.median([r[key] for r in runs]))
         for call in ("first", "second", "third"):
@@ -100,6 +108,8 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[64, 512])
     parser.add_argument("--processes", type=int, default=3)
-    parser.add_argument("--depth", type=int, default=5)
+    parser.add_argument("--depth", type=int, default=None, help="5 (showcase), 4 (scene W)")
+    parser.add_argument("--scene", choices=["showcase", "w"], default="showcase")
     args = parser.parse_args()
-    main(args.sizes, args.processes, args.depth)
+    depth = args.depth if args.depth is not None else {"showcase": 5, "w": 4}[args.scene]
+    main(args.sizes, args.processes, depth, args.scene)
