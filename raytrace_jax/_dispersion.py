@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._colour import colour_science
 from ._custom_types import Scalar
 from ._validate import check_finite, concrete, float_array
 
@@ -55,8 +56,7 @@ def is_dispersive(scene) -> bool:
 def spectrum(samples: int) -> tuple[np.ndarray, np.ndarray]:
     """The wavelengths (samples,) in nm and their RGB weights (samples, 3), each channel summing
     to 1 (see the module docstring)."""
-    import colour
-
+    colour = colour_science()
     cmfs = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]  # 1-nm steps
     nm = cmfs.wavelengths
     inside = (nm >= VISIBLE[0]) & (nm < VISIBLE[1])

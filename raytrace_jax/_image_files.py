@@ -10,16 +10,13 @@ import os
 import secrets
 import stat
 import tempfile
-import warnings
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import OpenImageIO as oiio
 
-with warnings.catch_warnings():  # colour-science warns at import when matplotlib is absent
-    warnings.filterwarnings("ignore", message=".*Matplotlib.*")
-    import colour
+from ._colour import colour_science
 
 FLOAT_FORMATS = {".exr", ".hdr", ".pfm", ".tif", ".tiff"}
 Encoding = Literal["srgb", "raw"]
@@ -31,7 +28,7 @@ def _encode(image: np.ndarray, encoding: Encoding) -> np.ndarray:
     if encoding == "raw":
         return np.floor(255.0 * clipped).astype(np.uint8)
     if encoding == "srgb":
-        encoded = colour.cctf_encoding(clipped, function="sRGB")
+        encoded = colour_science().cctf_encoding(clipped, function="sRGB")
         return np.round(255.0 * np.asarray(encoded)).astype(np.uint8)
     raise ValueError(f"encoding must be 'srgb' or 'raw', got {encoding!r}")
 
@@ -159,4 +156,4 @@ def read_image(path: str | os.PathLike, *, encoding: Encoding = "srgb") -> np.nd
         return values
     if encoding != "srgb":
         raise ValueError(f"encoding must be 'srgb' or 'raw', got {encoding!r}")
-    return np.asarray(colour.cctf_decoding(values, function="sRGB"), dtype=np.float32)
+    return np.asarray(colour_science().cctf_decoding(values, function="sRGB"), dtype=np.float32)
