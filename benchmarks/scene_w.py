@@ -1,6 +1,7 @@
 """Scene W against Mitsuba 3's Whitted in the same run: the forward render, the gradient, the first call.
 
     python benchmarks/scene_w.py [--size 512] [--depth 4] [--rounds 3] [--reference-spp 16]
+                                 [--devices N]
 
 Scene W: a diffuse ground, a mirror sphere, a red diffuse sphere and a glass sphere (index 1.5,
 Fresnel-weighted reflection and refraction) under one point light, float32. Both renderers run
@@ -15,7 +16,9 @@ so its image is deterministic but for the pixel jitter. Conventions as in
 
 Printed, each a median over `--rounds` alternated rounds of 3 calls after a warm-up:
 - ours: the jitted forward, the jitted gradient of a squared-error loss w.r.t. every material
-  and light leaf, and each program's first call (trace and compile);
+  and light leaf, and each program's first call (trace and compile); with `--devices N`, on N
+  CPU devices (`jax_num_cpu_devices`, `devices=jax.devices()`: image rows dealt to the
+  devices, each on its own thread, as Mitsuba uses every core);
 - Mitsuba: `mi.render` at 1 spp (its first call records and compiles its kernel);
 - the ratios per round (ours / Mitsuba), so a change in the machine's load shows as spread;
 - the error beside the times: each renderer's 1-spp image against Mitsuba's `--reference-spp`
@@ -53,9 +56,7 @@ def scene_w(width: int = 512, height: int = 512) -> rt.Scene:
         ),
         rt.Sphere(rt.Material(reflective=1.0), **MIRROR),
         rt.Sphere(rt.Material(diffuse=RED), **DIFFUSE),
-        rt.Sphere(
-            rt.Material(reflective=1.0, transmissive=1.0, index=1.5, fresnel=True), **GLASS
-        ),
+        rt.Sphere(rt.Material(reflective=1.0, transmissive=1.0, index=1.5, fresnel=True), **GLASS),
     )
     light = rt.PointLight(LIGHT, INTENSITY / math.pi, constant=0, linear=0, quadratic=1)
     camera = rt.Camera(EYE, look_at=TARGET, fov=FOV, width=width, height=height)
@@ -160,16 +161,17 @@ def relative_rmse(image, reference) -> float:
     return float(np.sqrt(np.mean((image - reference) ** 2)) / np.mean(reference))
 
 
-def ours(size: int, depth: int):
+def ours(size: int, depth: int, devices):
     """The jitted forward and gradient of scene W, their first-call seconds and the image."""
     scene = scene_w(size, size)
     shading = lambda s: (*(o.material for o in s.objects), *s.lights)  # nodes of the scene
     params = eqx.filter(shading(scene), eqx.is_inexact_array)
     with_params = lambda p: eqx.tree_at(shading, scene, eqx.combine(p, shading(scene)))
-    forward = jax.jit(lambda p: rt.render(with_params(p), depth=depth))
+    options = rt.RenderOptions(depth=depth, devices=devices)
+    forward = jax.jit(lambda p: rt.render(with_params(p), options))
     seconds, image = first(lambda: jax.block_until_ready(forward(params)))
     target = image * 0.9
-    loss = lambda p: jnp.sum((rt.render(with_params(p), depth=depth) - target) ** 2)
+    loss = lambda p: jnp.sum((rt.render(with_params(p), options) - target) ** 2)
     gradient = jax.jit(jax.grad(loss))
     gradient_seconds, grads = first(lambda: jax.block_until_ready(gradient(params)))
     finite = all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
@@ -182,7 +184,9 @@ def ours(size: int, depth: int):
     )
 
 
-def main(size: int, depth: int, rounds: int, reference_spp: int) -> None:
+def main(size: int, depth: int, rounds: int, reference_spp: int, devices: int) -> None:
+    if devices > 1:  # before JAX starts its backend
+        jax.config.update("jax_num_cpu_devices", devices)
     mi = mitsuba()
     import drjit as dr
 
@@ -192,7 +196,8 @@ def main(size: int, depth: int, rounds: int, reference_spp: int) -> None:
     their_first, their_image = first(render_theirs)
     reference = np.asarray(mi.render(mitsuba_scene(mi, size, depth, reference_spp), seed=1))
     dr.sync_thread()
-    forward, gradient, (our_first, gradient_first), our_image, finite = ours(size, depth)
+    sharded = jax.devices() if devices > 1 else None
+    forward, gradient, (our_first, gradient_first), our_image, finite = ours(size, depth, sharded)
 
     rows = []
     for _ in range(rounds):  # alternated, so both see the same load
@@ -200,7 +205,7 @@ def main(size: int, depth: int, rounds: int, reference_spp: int) -> None:
     f, g, m = (np.array(c) for c in zip(*rows))
     print(
         f"scene W, {size}x{size}, depth {depth}, float32, {jax.devices()[0].device_kind}, "
-        f"{rounds} rounds of 3 calls\n"
+        f"{rounds} rounds of 3 calls, ours on {devices} device(s)\n"
     )
     print("| program | first call s | median s | per round s |\n|---|---|---|---|")
     for name, first_s, times in (
@@ -227,5 +232,6 @@ if __name__ == "__main__":
     parser.add_argument("--depth", type=int, default=4)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--reference-spp", type=int, default=16)
+    parser.add_argument("--devices", type=int, default=1)
     args = parser.parse_args()
-    main(args.size, args.depth, args.rounds, args.reference_spp)
+    main(args.size, args.depth, args.rounds, args.reference_spp, args.devices)
