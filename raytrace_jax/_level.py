@@ -108,6 +108,15 @@ class World(eqx.Module):
         return self.corners is not None or self.corner_uv is not None
 
     @property
+    def crossed_items(self) -> bool:
+        """Whether the replay needs which item a shadow ray crosses (a see-through mesh that
+        blends its corners' k_t), not only whether it crosses each see-through object."""
+        if self.corners is None:
+            return False
+        see_through = [i for i, column in enumerate(self.slots) if column >= 0]
+        return any(g.shape.blends_corners for g in self.groups if set(g.members) & set(see_through))
+
+    @property
     def buffered(self) -> bool:
         """Whether some group has bounds: rays that form a pencil search its light buffer."""
         return any(g.bounds is not None for g in self.groups)

@@ -23,7 +23,7 @@ from .geometry._mesh import blend_corners
 def _see_through(world: World, light: Lights, s: Surface, blocked, crossed) -> Array:
     """Light (m, 3) let through along one light's shadow rays, from what the search recorded:
     0 where blocked, else the product of the k_t of every see-through object crossed (a mesh's
-    blended at the triangle crossed, for per-vertex materials)."""
+    blended at the triangle crossed, for per-vertex materials: `World.crossed_items`)."""
     through = jnp.where(blocked, 0.0, 1.0)[:, None] * jnp.ones_like(s.p)
     if crossed is None:
         return through
@@ -33,11 +33,12 @@ def _see_through(world: World, light: Lights, s: Surface, blocked, crossed) -> A
         item = crossed[:, column]
         kt = world.materials.transmissive[i]
         group = next(g for g in world.groups if i in g.members)
-        if world.corners is not None and group.shape.blends_corners:
+        crosses = item >= 0 if world.crossed_items else item  # else recorded as a bool
+        if world.crossed_items and group.shape.blends_corners:
             o, d, _ = jax.lax.stop_gradient(shadow_ray(light, s.p, s.normal, world.eps))
             bary = jax.lax.stop_gradient(group).corner_weights(jnp.maximum(item, 0), o, d)
             kt = blend_corners(bary, world.corners.transmissive[jnp.maximum(item, 0)])
-        through = through * jnp.where((item >= 0)[:, None], kt, 1.0)
+        through = through * jnp.where(crosses[:, None], kt, 1.0)
     return through
 
 

@@ -24,17 +24,19 @@ from .geometry._light_buffer import Pencil, light_buffer
 class Level(eqx.Module):
     """What the search found for one level's rays (m,): which are `active` (counted or spare);
     whether each `hit` something, in which `group` and on which `item`; per light, whether its
-    shadow ray is `blocked` (lights, m) and which see-through objects it `crossed` (lights, m, T:
-    the item, or -1; see `occluders`); and `next`, where its children (m', in `spawn` order)
-    go in the next level's buffer (`_buffer.Placement`; None: in the dense tree, where every
-    child is traced in order, or with no next level)."""
+    shadow ray is `blocked` (lights, m) and which see-through objects it `crossed` (lights, m,
+    T: the item, or -1, see `occluders`, where the replay blends a mesh's corners at it,
+    `World.crossed_items`; else whether it crosses each, a quarter of the bytes); and `next`,
+    where its children (m', in `spawn` order) go in the next level's buffer
+    (`_buffer.Placement`; None: in the dense tree, where every child is traced in order, or
+    with no next level)."""
 
     active: Bool[Array, " m"]
     hit: Bool[Array, " m"]
     group: Int[Array, " m"]
     item: Int[Array, " m"]
     blocked: Bool[Array, "lights m"] | None
-    crossed: Int[Array, "lights m T"] | None
+    crossed: Int[Array, "lights m T"] | Bool[Array, "lights m T"] | None
     next: buffer.Placement | None
 
 
@@ -116,8 +118,11 @@ def search_level(
                 blocked, crossed = occluders(
                     world.groups, world.slots, o, d, tmax, world.eps, pencil
                 )
-                # rays that hit nothing have no shadow ray: recorded as crossing nothing
-                crossed = None if crossed is None else jnp.where(s.live[:, None], crossed, -1)
+                if crossed is not None:
+                    crossed = crossed if world.crossed_items else crossed >= 0
+                    # rays that hit nothing have no shadow ray: recorded as crossing nothing
+                    nothing = -1 if world.crossed_items else False
+                    crossed = jnp.where(s.live[:, None], crossed, nothing)
                 return blocked & s.live, crossed
 
             blocked, crossed = jax.lax.map(one_light, (world.lights, towards))
@@ -217,7 +222,7 @@ def _buffered(
     body = jax.tree.map(
         lambda x: jnp.zeros((steps, *x.shape), x.dtype), jax.eval_shape(traced_step, *step_args)[0]
     )
-    if body.crossed is not None:  # a step never visited: no ray, nothing crossed, no child
+    if world.crossed_items:  # a step never visited: no ray, nothing crossed, no child
         body = eqx.tree_at(lambda r: r.crossed, body, body.crossed - 1)
     nowhere = buffer.Placement.nowhere(plan, body.next.order.shape[1], steps)
     body = eqx.tree_at(lambda r: r.next, body, nowhere)

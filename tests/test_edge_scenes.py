@@ -53,8 +53,9 @@ def test_edge_aware_loss_derivatives_meet_the_measure(x64, name, parameters):
 def test_shadows_seen_through_a_faceted_glass_mesh_stay_bounded(x64):
     """Through a glass icosphere of 80 flat triangles the shadow edges' functions jump where the
     rebuilt chain crosses from facet to facet: such a root is no edge (weighted by 1 / |grad h|,
-    it would add a derivative of about 1e13). The light's x moves only shadows, which plain AD gets nearly right on this image
-    (-0.1% of the truth in `benchmarks/edge_truth.py`): the edge-aware derivative stays close."""
+    it would add a derivative of about 1e13). The light's x moves only shadows, which plain AD
+    gets nearly right on this image (-0.1% of the truth in `benchmarks/edge_truth.py`): the
+    edge-aware derivative stays close."""
     import edge_truth
 
     scene, parameters = edge_truth.suite((16, 12))["mesh"]

@@ -43,6 +43,27 @@ def test_shadow_takes_the_transmission_at_the_crossing(x64):
     np.testing.assert_allclose(colour, b @ [1.0, 0.0, 0.5], rtol=1e-12)
 
 
+def _recorded_crossings(scene):
+    record = rt.search(scene, depth=1).record
+    return [level.crossed for level in (*record.head, record.body) if level is not None]
+
+
+def test_the_search_records_the_triangle_crossed_only_where_corners_blend():
+    """The replay blends a mesh's corners' k_t at the triangle a shadow ray crosses, so the
+    search records that triangle (int32, -1: none); for every other see-through object it
+    records only whether it is crossed (bool, a quarter of the bytes)."""
+    light = (rt.DirectionalLight((0, 0, -1), 1.0),)
+    floor = rt.Box(rt.Material(diffuse=1.0), center=(0, 0, -1.5), size=(10, 10, 1))
+    vertex = rt.Material.stack([rt.Material(transmissive=k) for k in (1.0, 0.0, 0.5)])
+    blended = _recorded_crossings(_triangle(vertex, light, (floor,)))
+    glass = rt.Sphere(rt.Material(transmissive=0.5), center=(0, 0, -0.5), radius=0.3)
+    uniform = rt.TriangleMesh(CORNERS, [[0, 1, 2]], material=rt.Material(transmissive=0.5))
+    cam = rt.Camera((0, 0, 5), look_at=(0, 0, 0), width=4, height=4)
+    plain = _recorded_crossings(rt.Scene(cam, (uniform, glass, floor), light))
+    assert blended and all(c.dtype == jnp.int32 and int(c.min()) == -1 for c in blended)
+    assert plain and all(c.dtype == bool and c.shape[-1] == 2 for c in plain)
+
+
 def test_loader_keeps_one_mesh_with_vertex_materials():
     scene = rt.parse_scene(
         """SBT-raytracer 1.0
