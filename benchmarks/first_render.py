@@ -70,7 +70,9 @@ def main(sizes, processes: int, depth: int, scene: str):
     import jax
 
     name = {"showcase": "showcase", "w": "scene W"}[scene]
-    print(f"{name}, depth {depth}, float32, {jax.devices()[0].device_kind}, {processes} processes\n")
+    print(
+        f"{name}, depth {depth}, float32, {jax.devices()[0].device_kind}, {processes} processes\n"
+    )
     print(
         "| size | call | wall s | trace s | lowering s | backend compile s |\n"
         "|---|---|---|---|---|---|"

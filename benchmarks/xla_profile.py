@@ -3,9 +3,13 @@ summed over the runtime's threads, from a `jax.profiler` trace.
 
     python benchmarks/xla_profile.py bvh [--rays 65536] [--top 25]
     python benchmarks/xla_profile.py render SCENE.ray [--width 512] [--depth 5] [--compat C] [--top 25]
+    python benchmarks/xla_profile.py gradient [--width 512] [--depth 5] [--top 25]
 
 `bvh`: closest hits of `benchmarks/bvh_throughput.py`'s random rays on its 81,920-triangle
-icosphere. `render`: `rt.render` of a scene file. Prints thread-milliseconds per call, each
+icosphere. `render`: `rt.render` of a scene file. `gradient`: the jitted gradient of a
+squared-error loss of the showcase with respect to every float leaf (`gradients.py`'s). Prints
+thread-milliseconds per call beside the call's wall time (their ratio: how many cores the
+program keeps busy), each
 thunk's share and how often it ran per call; names are those of the optimised HLO (print it
 with `jax.jit(f).lower(...).compile().as_text()` to see what a fusion computes).
 """
@@ -14,6 +18,7 @@ import argparse
 import collections
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import jax
@@ -39,6 +44,27 @@ def bvh_call(rays: int):
 def render_call(path: str, width: int, depth: int, compat: str = "default"):
     scene = rt.load_scene(path, compat=compat, width=width)
     return (lambda s: rt.render(s, depth=depth)), (scene,)
+
+
+def gradient_call(width: int, depth: int):
+    """The showcase's jitted gradient and its argument (`gradients.py`'s)."""
+    import equinox as eqx
+
+    scene = rt.showcase_scene(width, width)
+    target = rt.render(scene, depth=depth) * 0.9
+    params, static = eqx.partition(scene, eqx.is_inexact_array)
+    loss = lambda p: jnp.sum((rt.render(eqx.combine(p, static), depth=depth) - target) ** 2)
+    return jax.jit(jax.grad(loss)), (params,)
+
+
+def wall_ms(fn, args) -> float:
+    """Median milliseconds of CALLS steady calls of fn(*args)."""
+    times = []
+    for _ in range(CALLS):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return 1e3 * sorted(times)[CALLS // 2]
 
 
 def thunk_times(fn, args) -> tuple[collections.Counter, collections.Counter]:
@@ -67,7 +93,7 @@ def thunk_times(fn, args) -> tuple[collections.Counter, collections.Counter]:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", choices=["bvh", "render"])
+    parser.add_argument("what", choices=["bvh", "render", "gradient"])
     parser.add_argument("scene", nargs="?")
     parser.add_argument("--rays", type=int, default=65536)
     parser.add_argument("--width", type=int, default=512)
@@ -77,14 +103,18 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.what == "render" and not args.scene:
         parser.error("render needs a scene file")
-    fn, fn_args = (
-        bvh_call(args.rays)
-        if args.what == "bvh"
-        else render_call(args.scene, args.width, args.depth, args.compat)
-    )
+    if args.what == "bvh":
+        fn, fn_args = bvh_call(args.rays)
+    elif args.what == "render":
+        fn, fn_args = render_call(args.scene, args.width, args.depth, args.compat)
+    else:
+        fn, fn_args = gradient_call(args.width, args.depth)
     ns, count = thunk_times(fn, fn_args)
     total = sum(ns.values())
-    print(f"{total / CALLS / 1e6:.1f} thread-ms per call ({jax.devices()[0].device_kind})")
+    print(
+        f"{total / CALLS / 1e6:.1f} thread-ms per call, {wall_ms(fn, fn_args):.1f} ms wall "
+        f"({jax.devices()[0].device_kind})"
+    )
     print("| thunk | ms per call | share | runs per call |\n|---|---|---|---|")
     for name, t in ns.most_common(args.top):
         print(f"| {name} | {t / CALLS / 1e6:.2f} | {t / total:.1%} | {count[name] / CALLS:.0f} |")
