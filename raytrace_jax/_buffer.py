@@ -11,7 +11,10 @@ every step is the same program.
 A step writes its children into the next level's buffer at their `slots`: the counted ones in
 order from the front of the `per_level x size` counted slots, the spare ones from the back of
 the spare chunk down, so that spare rays never take a slot from a ray that counts. Each of the
-two runs is written as one window of slots (`put`), which XLA does in place.
+two runs is written as one window of slots (`put`), the counted one into the `counted` array
+and the spare one into the `spare` array (`Buffers`): one window an array a step, which XLA
+writes in place, and which the backward pass reads and zeroes in place (two windows in one
+array made it copy the array's cotangent twice a step).
 """
 
 import math
@@ -58,12 +61,6 @@ class Schedule(NamedTuple):
     def slots(self) -> int:
         """The counted rays a level holds."""
         return self.per_level * self.size
-
-    @property
-    def spare_start(self) -> int:
-        """Where the spare chunk starts in a level's buffer: past the counted slots and two
-        chunks of room that `put`'s windows may reach into."""
-        return self.slots + 2 * self.size
 
     @classmethod
     def of(cls, n: int, cap: int, depth: int) -> "Schedule":
@@ -112,11 +109,6 @@ class Schedule(NamedTuple):
         """The per-step arrays (level, chunk), as the scan's `xs`."""
         return jnp.asarray(self.level), jnp.asarray(self.chunk)
 
-    def start(self, chunk: Array) -> Array:
-        """Where chunk `chunk` of a level after the primary one starts in its buffer."""
-        chunk = jnp.asarray(chunk, jnp.int32)
-        return jnp.where(chunk < self.per_level, chunk * self.size, self.spare_start)
-
 
 def primary_chunks(rays: Rays, size: int) -> Rays:
     """The primary rays (n,) as ceil(n / size) chunks of `size` (a leading axis), the last
@@ -125,21 +117,36 @@ def primary_chunks(rays: Rays, size: int) -> Rays:
     return jax.tree.map(lambda x: x.reshape(k, size, *x.shape[1:]), pad(rays, k * size))
 
 
-def step_rays(primary: Rays, plan: Schedule, level: Array, chunk: Array, buffers: Rays) -> Rays:
+class Buffers(NamedTuple):
+    """Two levels' rays (each array a leading axis of 2: level l is in l % 2, the level after
+    it fills the other): `counted`, the counted slots and two chunks of room that `put`'s
+    windows may reach into; `spare`, a chunk of such room and the spare chunk."""
+
+    counted: Rays
+    spare: Rays
+
+
+def step_rays(primary: Rays, plan: Schedule, level: Array, chunk: Array, buffers: Buffers) -> Rays:
     """The rays (size,) that a step traces: chunk `chunk` of the `primary` chunks at level 0,
-    else of the level's buffer in `buffers` (two, a leading axis: level l is in l % 2, the
-    level after it fills the other). Their `active` mask is the stored one: at level l > 0,
-    set it with `held`. Read them at the end of the step before, after its `put`: a read of
-    the buffers before a write to them makes XLA copy them for the reader."""
+    else of the level's `buffers` (chunk `per_level`: the spare one). Their `active` mask is
+    the stored one: at level l > 0, set it with `held`. Read them at the end of the step
+    before, after its `put`: a read of the buffers before a write to them makes XLA copy them
+    for the reader."""
     k = primary.active.shape[0]
     own = jax.tree.map(lambda x: x[jnp.minimum(chunk, k - 1)], primary)
+    side = jnp.asarray(level % 2, jnp.int32)
+    chunk = jnp.asarray(chunk, jnp.int32)
 
-    def at(x):  # one dynamic slice of both axes
-        zero = jnp.zeros((), jnp.int32)
-        corner = (jnp.asarray(level % 2, jnp.int32), plan.start(chunk)) + (zero,) * (x.ndim - 2)
-        return jax.lax.dynamic_slice(x, corner, (1, plan.size, *x.shape[2:]))[0]
+    def at(start):  # one dynamic slice of both axes
+        def read(x):
+            corner = (side, start) + (jnp.zeros((), jnp.int32),) * (x.ndim - 2)
+            return jax.lax.dynamic_slice(x, corner, (1, plan.size, *x.shape[2:]))[0]
 
-    kept = jax.tree.map(at, buffers)
+        return read
+
+    counted = jax.tree.map(at(jnp.minimum(chunk, plan.per_level) * plan.size), buffers.counted)
+    spare = jax.tree.map(at(jnp.int32(plan.size)), buffers.spare)
+    kept = jax.tree.map(lambda x, y: jnp.where(chunk < plan.per_level, x, y), counted, spare)
     return jax.tree.map(lambda x, y: jnp.where(level == 0, x, y), own, kept)
 
 
@@ -155,7 +162,7 @@ class Placement(NamedTuple):
     """Where a step's children (m,) go in the next level's buffer (`slots`, `put`): gathered
     in `order` (m,), the counted ones first and the spare ones last in reverse, then written
     as two windows, the whole order from the counted slot `low` up and its last chunk ending at
-    the slot `high` of the spare chunk (each also covers free slots, which get any child)."""
+    the slot `high` of the `spare` array (each also covers free slots, which get any child)."""
 
     order: Int[Array, " m"]
     low: Int[Array, ""]
@@ -163,11 +170,11 @@ class Placement(NamedTuple):
 
     @classmethod
     def nowhere(cls, plan: Schedule, m: int, *lead: int) -> "Placement":
-        """The placement of a step that keeps no child (windows in the room between the
-        counted slots and the spare chunk), with leading axes `lead`."""
+        """The placement of a step that keeps no child (windows in the room past the counted
+        slots and before the spare chunk), with leading axes `lead`."""
         full = lambda x, *shape: jnp.full((*lead, *shape), x, jnp.int32)
         order = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), (*lead, m))
-        return cls(order, full(plan.slots), full(plan.spare_start - 1))
+        return cls(order, full(plan.slots), full(plan.size - 1))
 
 
 def slots(counted: Array, spare: Array, filled: Array, spared: Array, plan: Schedule):
@@ -184,27 +191,31 @@ def slots(counted: Array, spare: Array, filled: Array, spared: Array, plan: Sche
     n_front = jnp.sum(front, dtype=jnp.int32)
     at = jnp.where(front, rank(front), jnp.where(back, m - 1 - rank(back), n_front + rank(gone)))
     order = jnp.zeros(m, jnp.int32).at[at].set(jnp.arange(m, dtype=jnp.int32), unique_indices=True)
-    high = plan.spare_start + plan.size - 1 - spared
+    high = 2 * plan.size - 1 - spared  # in the `spare` array, whose spare chunk is its second
     placement = Placement(order, jnp.minimum(filled, cap), high)
     filled = filled + jnp.sum(counted, dtype=jnp.int32)
     return placement, filled, spared + jnp.sum(back, dtype=jnp.int32)
 
 
-def put(buffers: Rays, plan: Schedule, level: Array, placement: Placement, children: Rays):
+def put(buffers: Buffers, plan: Schedule, level: Array, placement: Placement, children: Rays):
     """The `buffers` (`empty_buffers`) with the `children` (m,) of a level-`level` step written
-    where `slots` placed them in the next level's buffer ((level + 1) % 2): two windows written
-    in place (a scatter to the slots made XLA copy the buffers every step)."""
+    where `slots` placed them in the next level's buffers ((level + 1) % 2): a window of each
+    array written in place (a scatter to the slots made XLA copy the buffers every step)."""
     side = jnp.asarray((level + 1) % 2, jnp.int32)
     size = plan.size  # at most a chunk of spare children: the order's last `size`
+    ordered = jax.tree.map(lambda c: c[placement.order][None], children)
 
-    def write(b, c):
-        zeros = (jnp.zeros((), jnp.int32),) * (b.ndim - 2)
-        c = c[placement.order][None]
-        b = jax.lax.dynamic_update_slice(b, c, (side, placement.low, *zeros))
-        spare = c[:, c.shape[1] - size :]
-        return jax.lax.dynamic_update_slice(b, spare, (side, placement.high + 1 - size, *zeros))
+    def window(start, last=None):
+        def write(b, c):
+            c = c if last is None else c[:, c.shape[1] - last :]
+            corner = (side, start) + (jnp.zeros((), jnp.int32),) * (b.ndim - 2)
+            return jax.lax.dynamic_update_slice(b, c, corner)
 
-    return jax.tree.map(write, buffers, children)
+        return write
+
+    counted = jax.tree.map(window(placement.low), buffers.counted, ordered)
+    spare = jax.tree.map(window(placement.high + 1 - size, size), buffers.spare, ordered)
+    return Buffers(counted, spare)
 
 
 def empty(like: Rays, size: int, *lead: int) -> Rays:
@@ -213,7 +224,6 @@ def empty(like: Rays, size: int, *lead: int) -> Rays:
     return jax.tree.map(lambda x: jnp.zeros((*lead, size, *x.shape[1:]), x.dtype), like)
 
 
-def empty_buffers(like: Rays, plan: Schedule) -> Rays:
-    """The two levels' buffers of a schedule (2, the counted slots, two chunks of room for
-    `put`'s windows, the spare chunk), of inactive rays shaped like `like`'s."""
-    return empty(like, plan.spare_start + plan.size, 2)
+def empty_buffers(like: Rays, plan: Schedule) -> Buffers:
+    """The two levels' `Buffers` of a schedule, of inactive rays shaped like `like`'s."""
+    return Buffers(empty(like, plan.slots + 2 * plan.size, 2), empty(like, 2 * plan.size, 2))

@@ -23,8 +23,9 @@ def test_every_entry_point_takes_the_options_or_their_fields():
     assert float(np.ptp(np.asarray(image))) > 0.05  # not a blank image
     np.testing.assert_array_equal(image, rt.render(scene, **FIELDS))
     # the search and the replay are compiled apart from the render: they fuse differently and
-    # round differently (1 ulp, 1.2e-7, here at LLVM's level 0, the tests'; 0 at the default)
-    np.testing.assert_allclose(rt.replay(scene, rt.search(scene, OPTIONS)), image, atol=1e-6)
+    # round differently (at LLVM's level 0, the tests', a pixel seen through the glass sphere
+    # twice differs by 1.6e-5; 0 at the default level)
+    np.testing.assert_allclose(rt.replay(scene, rt.search(scene, OPTIONS)), image, atol=3e-5)
     np.testing.assert_array_equal(rt.render_batch([scene, scene], OPTIONS)[1], image)
     origins, directions = np.zeros((3, 3)) + (0, 0, 5.0), np.array([[0, 0, -1.0]] * 3)
     np.testing.assert_array_equal(
