@@ -17,6 +17,7 @@ writes in place, and which the backward pass reads and zeroes in place (two wind
 array made it copy the array's cotangent twice a step).
 """
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -216,6 +217,26 @@ def put(buffers: Buffers, plan: Schedule, level: Array, placement: Placement, ch
     counted = jax.tree.map(window(placement.low), buffers.counted, ordered)
     spare = jax.tree.map(window(placement.high + 1 - size, size), buffers.spare, ordered)
     return Buffers(counted, spare)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def put_tangents_if(
+    live: Array, buffers: Buffers, plan: Schedule, level: Array, placement: Placement, children
+) -> Buffers:
+    """`put`, whose tangents are written only where `live` (the step's chunk holds a ray; else
+    its children have no ray and go to the room, which no step reads): the primal writes stay
+    unconditional (a branch around them costs the forward pass), while the backward pass of a
+    step without rays skips the writes' transposes, which copy the buffers' cotangents."""
+    return put(buffers, plan, level, placement, children)
+
+
+@put_tangents_if.defjvp
+def _put_tangents_if_jvp(plan, primals, tangents):
+    live, buffers, level, placement, children = primals
+    _, d_buffers, _, _, d_children = tangents
+    written = lambda b, c: put(b, plan, level, placement, c)
+    d_out = jax.lax.cond(live, written, lambda b, c: b, d_buffers, d_children)
+    return written(buffers, children), d_out
 
 
 def empty(like: Rays, size: int, *lead: int) -> Rays:

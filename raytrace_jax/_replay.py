@@ -9,6 +9,7 @@ stores is this step's values, and the record's integers are constants.
 
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 
 from . import _buffer as buffer
 from ._custom_types import Array, Float
@@ -99,6 +100,20 @@ def _level(world: World, rays: Rays, level: Level, tmin) -> tuple[Array, Rays | 
     return colour, spawn(world, rays, hit, s)[0]
 
 
+@custom_vmap
+def _holds_rays(active: Array) -> Array:
+    """Whether a step's chunk holds a ray (`active` (m,)): the predicate of the step's branches."""
+    return jnp.any(active)
+
+
+@_holds_rays.def_vmap
+def _any_member_holds_rays(axis_size, in_batched, active):
+    # under vmap, whether any member's chunk does: an unbatched predicate keeps lax.cond a
+    # branch (a batched one makes it a select of both branches, run every step); for a member
+    # whose chunk holds no ray the branches agree (no colour; children in the room no step reads)
+    return jnp.any(active), False
+
+
 def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Array, "n_pixels 3"]:
     """Sum of the colours of all ray paths into their pixels (n_pixels, 3), from the primary
     `rays` along the `record` that `search` returned for them."""
@@ -126,13 +141,12 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
         image, buffers, rays = carry  # `buffers`: this level's and the next one's
         level_record, (level, _), after = xs
         tmin = jnp.where(level == 0, 0.0, world.eps)
-        # the branch returns a chunk's values: under vmap both branches run and are selected,
-        # which for the image and the buffers would copy them every step
-        colour, children = jax.lax.cond(
-            jnp.any(level_record.active), traced_level, skipped_level, rays, level_record, tmin
-        )
+        # a step without rays skips its level and its writes (in the backward pass too, where
+        # the writes' transposes copy the buffers)
+        live = _holds_rays(level_record.active)
+        colour, children = jax.lax.cond(live, traced_level, skipped_level, rays, level_record, tmin)
         image = image.at[rays.pixel].add(colour)
-        buffers = buffer.put(buffers, plan, level, level_record.next, children)
+        buffers = buffer.put_tangents_if(live, buffers, plan, level, level_record.next, children)
         # the next step's rays, read after this step's write (`buffer.step_rays`)
         return (image, buffers, buffer.step_rays(first, plan, *after, buffers)), None
 

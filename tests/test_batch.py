@@ -62,10 +62,41 @@ def test_vmap_of_render_equals_render_batch(x64):
     np.testing.assert_allclose(mapped, batch, atol=1e-12)
 
 
+def test_vmap_where_one_scene_has_no_reflected_rays_equals_each_scene_alone(x64):
+    """A replayed step runs where any scene's chunk holds a ray (an unbatched test keeps it a
+    branch under vmap): for a scene whose chunk is empty it must add nothing, to the image or to
+    the gradient. Here the mirror's k_r is below the threshold in one scene (no level-1 ray)
+    and above it in the other."""
+    floor = rt.Square(
+        rt.Material(diffuse=0.6),
+        rt.translate(0, -1, 0) @ rt.rotate((1, 0, 0), -1.5708) @ rt.scale(6),
+    )
+    light = rt.PointLight((1.0, 3.0, 2.0), 1.0)
+    cam = rt.Camera((0, 0.5, 4), look_at=(0, -0.3, 0), width=12, height=9)
+
+    def image(k_r, diffuse):
+        mirror = rt.Sphere(rt.Material(diffuse=diffuse, reflective=k_r), radius=0.8)
+        scene = rt.Scene(cam, (floor, mirror), (light,))
+        return rt.render(scene, depth=2, threshold=0.05, capacity=1.0)
+
+    k_r, diffuse = jnp.array([0.01, 0.9]), jnp.array([0.5, 0.2])
+    loss = lambda k, d: jnp.sum(image(k, d) ** 2)
+    mapped = jax.vmap(image)(k_r, diffuse)
+    grads = jax.vmap(jax.grad(loss, argnums=(0, 1)))(k_r, diffuse)
+    for i in range(2):
+        np.testing.assert_allclose(mapped[i], image(k_r[i], diffuse[i]), atol=1e-12)
+        alone = jax.grad(loss, argnums=(0, 1))(k_r[i], diffuse[i])
+        np.testing.assert_allclose([g[i] for g in grads], alone, rtol=1e-10, atol=1e-12)
+    # the first scene traces no reflected ray (its image is that of no mirror); the other does
+    np.testing.assert_allclose(mapped[0], image(0.0, diffuse[0]), rtol=0, atol=1e-12)
+    assert float(jnp.abs(mapped[1] - image(0.0, diffuse[1])).max()) > 0.01
+
+
 def test_a_batch_runs_scene_by_scene_and_keeps_its_skipped_steps():
     """render_batch maps its scenes in turn: each buffer step stays a `cond` that skips empty
-    chunks, where a vmapped render turns those whose test differs by scene into selects running
-    both branches."""
+    chunks, where a vmapped render turns a test that differs by scene into a select running
+    both branches (the replay's steps stay branches: they test whether any scene's chunk holds
+    a ray)."""
     scenes, base = _variants([0.3, 0.9])
     conds = lambda program: sum(e.primitive.name == "cond" for e in equations(program.jaxpr))
     batch = jax.make_jaxpr(lambda s: rt.render_batch(s, depth=DEPTH, capacity=1.0))(scenes)
