@@ -98,7 +98,7 @@ def main(sizes, processes: int, depth: int, scene: str):
         error = max(r["error"] for r in runs)
         print(
             f"| {size} | import raytrace_jax | {med('import'):.2f} | | | |\n"
-            f"\n{size}x{size}: remembered capacity {capacity:.4f}; max |second - dense tree| "
+            f"\n{size}x{size}: remembered capacity {capacity:.4f}; max |third - dense tree| "
             f"{error:.1e}; each process's wall times: "
             + ", ".join(f"{r['first']:.2f}/{r['second']:.2f}" for r in runs)
             + "\n",

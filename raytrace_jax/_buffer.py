@@ -14,7 +14,7 @@ the spare chunk down, so that spare rays never take a slot from a ray that count
 two runs is written as one window of slots (`put`), the counted one into the `counted` array
 and the spare one into the `spare` array (`Buffers`): one window an array a step, which XLA
 writes in place, and which the backward pass reads and zeroes in place (two windows in one
-array made it copy the array's cotangent twice a step).
+array would copy its cotangent twice a step).
 """
 
 import functools
@@ -224,7 +224,7 @@ def put_tangents_if(
     live: Array, buffers: Buffers, plan: Schedule, level: Array, placement: Placement, children
 ) -> Buffers:
     """`put`, whose tangents are written only where `live` (the step's chunk holds a ray; else
-    its children have no ray and go to the room, which no step reads): the primal writes stay
+    its children hold no ray and go to slots no step reads as held): the primal writes stay
     unconditional (a branch around them costs the forward pass), while the backward pass of a
     step without rays skips the writes' transposes, which copy the buffers' cotangents."""
     return put(buffers, plan, level, placement, children)

@@ -3,8 +3,8 @@
 Every batch element (a scene of `render_batch`, a block of image rows of `render`) is independent,
 so each device runs the program on its own slice of the batch, one element after another, and
 nothing is communicated until the results are gathered. The elements run in turn (`lax.map`), not
-vmapped: a vmapped tracer would run every buffer step of every element, since `lax.cond` becomes
-a select, and write its buffers by scatter instead of in place. Multi-host: call
+vmapped: a vmapped tracer runs a buffer step wherever any element's chunk holds a ray, its
+search's tests become selects running both branches and its buffer writes scatters. Multi-host: call
 `jax.distributed.initialize()` in every process first; `jax.devices()` then lists the devices
 of all hosts and the same code runs unchanged.
 """

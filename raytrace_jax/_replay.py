@@ -110,7 +110,8 @@ def _holds_rays(active: Array) -> Array:
 def _any_member_holds_rays(axis_size, in_batched, active):
     # under vmap, whether any member's chunk does: an unbatched predicate keeps lax.cond a
     # branch (a batched one makes it a select of both branches, run every step); for a member
-    # whose chunk holds no ray the branches agree (no colour; children in the room no step reads)
+    # whose chunk holds no ray the branches agree (no colour; children in slots no step reads as
+    # held)
     return jnp.any(active), False
 
 

@@ -222,7 +222,8 @@ def _buffered(
     body = jax.tree.map(
         lambda x: jnp.zeros((steps, *x.shape), x.dtype), jax.eval_shape(traced_step, *step_args)[0]
     )
-    if world.crossed_items:  # a step never visited: no ray, nothing crossed, no child
+    if world.crossed_items and body.crossed is not None:  # a step never visited: no ray,
+        # nothing crossed, no child
         body = eqx.tree_at(lambda r: r.crossed, body, body.crossed - 1)
     nowhere = buffer.Placement.nowhere(plan, body.next.order.shape[1], steps)
     body = eqx.tree_at(lambda r: r.next, body, nowhere)

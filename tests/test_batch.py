@@ -103,6 +103,9 @@ def test_a_batch_runs_scene_by_scene_and_keeps_its_skipped_steps():
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *scenes)
     vmapped = jax.make_jaxpr(jax.vmap(lambda s: rt.render(s, depth=DEPTH, capacity=1.0)))(stacked)
     assert conds(batch) > conds(vmapped)
+    # the replay's scan keeps its step's branch under vmap
+    scans = [e for e in equations(vmapped.jaxpr) if e.primitive.name == "scan"]
+    assert scans and any(conds(e.params["jaxpr"]) for e in scans)
 
 
 def test_sharded_batch_equals_unsharded(x64):

@@ -82,6 +82,30 @@ def test_a_level_is_traced_in_chunks_and_empty_chunks_are_skipped(x64):
     np.testing.assert_allclose(rt.replay(scene, paths), dense, rtol=0, atol=1e-12)
 
 
+def test_vmapped_scenes_whose_levels_fill_different_chunks_render_as_each_alone(x64):
+    """Under vmap a step runs where any scene's chunk holds a ray: with k_r = 0.5 on one mirror
+    level 1 fills one chunk, on both mirrors two. Each scene's image and gradient are its own."""
+    base = eqx.tree_at(
+        lambda s: s.camera,
+        _two_mirrors(),
+        rt.Camera((0, 0, 2), look_at=(0, 0, 0), width=64, height=64),
+    )
+    k_r = lambda s: s.objects[0].material.reflective
+    capacity = 2 * _buffer.MIN_CHUNK / 64**2
+
+    def image(k):
+        return rt.render(eqx.tree_at(k_r, base, jnp.full(3, k)), depth=2, capacity=capacity)
+
+    ks = jnp.array([0.0, 0.5])
+    loss = lambda k: jnp.sum(image(k) + image(k) ** 2)  # linear too: the mirrors are in shadow
+    mapped, grads = jax.vmap(image)(ks), jax.vmap(jax.grad(loss))(ks)
+    for i, k in enumerate(ks):
+        dense = rt.render(eqx.tree_at(k_r, base, jnp.full(3, k)), depth=2, capacity=math.inf)
+        np.testing.assert_allclose(mapped[i], dense, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(grads[i], jax.grad(loss)(k), rtol=1e-10)
+    assert float(grads[0]) != 0 and float(jnp.abs(mapped[1] - mapped[0]).max()) > 0.1
+
+
 def _two_mirrors():
     """A mirror of k_r = 0 (x < 0) and one of k_r = 0.5 (x > 0) under an emissive wall."""
     wall = rt.Square(rt.Material(emissive=(0.2, 0.5, 0.7)), rt.translate(0, 0, 3) @ rt.scale(50))

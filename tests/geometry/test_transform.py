@@ -50,7 +50,7 @@ def test_a_zero_axis_is_refused():
 
 def test_building_transforms_compiles_no_program():
     """Each eager jnp operation compiles a program the first time a process runs it (about 10
-    ms each, which a `.ray` file's dozens of transforms paid on every command): counted in a
+    ms each; a `.ray` file has dozens of transforms, read on every command): counted in a
     fresh process, where no earlier test has compiled them."""
     child = """
 import raytrace_jax as rt

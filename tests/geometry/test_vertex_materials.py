@@ -1,5 +1,7 @@
 """Per-vertex materials of meshes (the SBT `materials` list): blended at the hit."""
 
+import math
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -60,8 +62,26 @@ def test_the_search_records_the_triangle_crossed_only_where_corners_blend():
     uniform = rt.TriangleMesh(CORNERS, [[0, 1, 2]], material=rt.Material(transmissive=0.5))
     cam = rt.Camera((0, 0, 5), look_at=(0, 0, 0), width=4, height=4)
     plain = _recorded_crossings(rt.Scene(cam, (uniform, glass, floor), light))
+    # corners that blend, but let no light through: the mesh is opaque, only the sphere crossed
+    opaque = rt.Material.stack([rt.Material(diffuse=k) for k in (1.0, 0.0, 0.5)])
+    mixed = _recorded_crossings(_triangle(opaque, light, (glass, floor)))
     assert blended and all(c.dtype == jnp.int32 and int(c.min()) == -1 for c in blended)
     assert plain and all(c.dtype == bool and c.shape[-1] == 2 for c in plain)
+    assert mixed and all(c.dtype == bool and c.shape[-1] == 1 for c in mixed)
+
+
+def test_see_through_corners_render_without_lights_and_with_walked_shadows():
+    """A mesh whose corners blend k_t, rendered through the buffer where the search records no
+    crossings: with no light, and with the UT 2026 shadows (walked in the replay)."""
+    vertex = rt.Material.stack([rt.Material(transmissive=k, diffuse=0.5) for k in (1, 0, 0.5)])
+    floor = rt.Box(rt.Material(diffuse=1.0, ambient=0.5), center=(0, 0, -1.5), size=(10, 10, 1))
+    dark = _triangle(vertex, (), (floor,))
+    lit = _triangle(vertex, (rt.PointLight((0, 0, 4), 1.0),), (floor,))
+    walked = rt.Scene(lit.camera, lit.objects, lit.lights, conventions=rt.UT2026)
+    for scene in (dark, lit, walked):
+        buffered = rt.render(scene, depth=2, capacity=1.0)
+        np.testing.assert_allclose(buffered, rt.render(scene, depth=2, capacity=math.inf))
+        assert np.all(np.isfinite(np.asarray(buffered)))
 
 
 def test_loader_keeps_one_mesh_with_vertex_materials():
