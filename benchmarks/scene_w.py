@@ -2,6 +2,7 @@
 
     python benchmarks/scene_w.py [--size 512] [--depth 4] [--rounds 3] [--reference-spp 16]
                                  [--devices N]
+    python benchmarks/scene_w.py --check [--size 128]   (the two images agree; no timing)
 
 Scene W: a diffuse ground, a mirror sphere, a red diffuse sphere and a glass sphere (index 1.5,
 Fresnel-weighted reflection and refraction) under one point light, float32. Both renderers run
@@ -23,6 +24,10 @@ Printed, each a median over `--rounds` alternated rounds of 3 calls after a warm
 - the ratios per round (ours / Mitsuba), so a change in the machine's load shows as spread;
 - the error beside the times: each renderer's 1-spp image against Mitsuba's `--reference-spp`
   render (the pixel integral of the same model), relative RMSE (RMSE / mean).
+
+`--check` shows that the two compute the same image: our 16-spp render against Mitsuba's 64-spp
+one, beside Mitsuba's own noise (its 64-spp renders of two seeds against each other), relative
+RMSE, and the images' means.
 
 Needs the `bench` extra and a libLLVM >= 17 for Mitsuba's LLVM variant (`vs_mitsuba.mitsuba`).
 """
@@ -184,6 +189,20 @@ def ours(size: int, depth: int, devices):
     )
 
 
+def check(size: int, depth: int) -> None:
+    """Print how far our 16-spp image is from Mitsuba's 64-spp one, beside Mitsuba's noise."""
+    mi = mitsuba()
+    whitted_integrator(mi)
+    theirs = [np.asarray(mi.render(mitsuba_scene(mi, size, depth, 64), seed=s)) for s in (1, 2)]
+    ours = np.asarray(rt.render(scene_w(size, size), depth=depth, spp=16))
+    print(
+        f"scene W, {size}x{size}, depth {depth}: relative RMSE of ours at 16 spp against Mitsuba "
+        f"at 64 spp {relative_rmse(ours, theirs[0]):.4f}; Mitsuba at 64 spp, seed 2 against "
+        f"seed 1 {relative_rmse(theirs[1], theirs[0]):.4f}; means: ours {ours.mean():.5f}, "
+        f"Mitsuba {theirs[0].mean():.5f}"
+    )
+
+
 def main(size: int, depth: int, rounds: int, reference_spp: int, devices: int) -> None:
     if devices > 1:  # before JAX starts its backend
         jax.config.update("jax_num_cpu_devices", devices)
@@ -233,5 +252,9 @@ if __name__ == "__main__":
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--reference-spp", type=int, default=16)
     parser.add_argument("--devices", type=int, default=1)
+    parser.add_argument("--check", action="store_true")
     args = parser.parse_args()
-    main(args.size, args.depth, args.rounds, args.reference_spp, args.devices)
+    if args.check:
+        check(args.size, args.depth)
+    else:
+        main(args.size, args.depth, args.rounds, args.reference_spp, args.devices)
