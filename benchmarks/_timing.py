@@ -6,17 +6,23 @@ import jax
 import numpy as np
 
 
-def first_and_median(fn, repeats: int = 3):
-    """`(result, first call s, median s of `repeats` later calls)` of `fn()`, blocking on results."""
+def seconds(fn):
+    """`(result, seconds)` of one call of `fn()`, blocking on its result (JAX arrays and NumPy
+    conversions alike)."""
     t0 = time.perf_counter()
     out = jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    runs = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t0)
-    return out, first, float(np.median(runs))
+    return out, time.perf_counter() - t0
+
+
+def median_seconds(fn, repeats: int = 3) -> float:
+    """The median seconds of `repeats` calls of `fn()`."""
+    return float(np.median([seconds(fn)[1] for _ in range(repeats)]))
+
+
+def first_and_median(fn, repeats: int = 3):
+    """`(result, first call s, median s of `repeats` later calls)` of `fn()`, blocking on results."""
+    out, first = seconds(fn)
+    return out, first, median_seconds(fn, repeats)
 
 
 def compiled_mb(compiled) -> float:

@@ -36,7 +36,7 @@ size, depth, which = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 if which == "w":
     sys.path.insert(0, sys.argv[4])
     from scene_w import scene_w
-    scene = scene_w(size, size)
+    scene = scene_w(size)
 else:
     scene = rt.showcase_scene(size, size)
 out = {"import": imported}

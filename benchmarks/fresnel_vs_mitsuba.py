@@ -35,7 +35,8 @@ GLASS = dict(center=(0.55, -0.2, 0.2), radius=0.8)
 MIRROR = dict(center=(-1.1, -0.3, -1.2), radius=0.7)
 
 
-def our_scene(size: int, fresnel: bool = True) -> rt.Scene:
+def our_scene(size: int, fresnel: bool = True, extra: tuple = ()) -> rt.Scene:
+    """The scene in raytrace_jax, with the objects `extra` added."""
     glass = rt.Material(reflective=1.0, transmissive=1.0, index=1.5, fresnel=fresnel)
     objects = (
         rt.Square(
@@ -44,6 +45,7 @@ def our_scene(size: int, fresnel: bool = True) -> rt.Scene:
         ),
         rt.Sphere(glass, **GLASS),
         rt.Sphere(rt.Material(reflective=1.0), **MIRROR),
+        *extra,
     )
     light = rt.PointLight(LIGHT, INTENSITY / math.pi, constant=0, linear=0, quadratic=1)
     camera = rt.Camera(EYE, look_at=TARGET, fov=FOV, width=size, height=size)
@@ -87,48 +89,52 @@ def mitsuba():
     return mi
 
 
-def mitsuba_image(mi, size: int, spp: int, seed: int, depth: int = 8) -> np.ndarray:
+def mitsuba_dict(mi, size: int, spp: int, integrator: dict) -> dict:
+    """The scene as Mitsuba's `load_dict` takes it, rendered by `integrator`."""
     T = mi.ScalarTransform4f
     rgb = lambda v: {"type": "rgb", "value": [v, v, v]}
-    scene = mi.load_dict(
-        {
-            "type": "scene",
-            "integrator": {"type": "specular_then_direct", "max_depth": depth},
-            "sensor": {
-                "type": "perspective",
-                "fov": FOV,
-                "fov_axis": "y",
-                "to_world": T().look_at(origin=list(EYE), target=list(TARGET), up=[0, 1, 0]),
-                "film": {
-                    "type": "hdrfilm",
-                    "width": size,
-                    "height": size,
-                    "rfilter": {"type": "box"},
-                    "pixel_format": "rgb",
-                    "component_format": "float32",
-                },
-                "sampler": {"type": "independent", "sample_count": spp},
+    return {
+        "type": "scene",
+        "integrator": integrator,
+        "sensor": {
+            "type": "perspective",
+            "fov": FOV,
+            "fov_axis": "y",
+            "to_world": T().look_at(origin=list(EYE), target=list(TARGET), up=[0, 1, 0]),
+            "film": {
+                "type": "hdrfilm",
+                "width": size,
+                "height": size,
+                "rfilter": {"type": "box"},
+                "pixel_format": "rgb",
+                "component_format": "float32",
             },
-            "ground": {
-                "type": "rectangle",
-                "to_world": T().translate([0, -1, 0]).rotate([1, 0, 0], -90).scale(4.0),
-                "bsdf": {"type": "diffuse", "reflectance": rgb(GROUND)},
-            },
-            "glass": {
-                "type": "sphere",
-                "center": list(GLASS["center"]),
-                "radius": GLASS["radius"],
-                "bsdf": {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0},
-            },
-            "mirror": {
-                "type": "sphere",
-                "center": list(MIRROR["center"]),
-                "radius": MIRROR["radius"],
-                "bsdf": {"type": "conductor", "material": "none"},
-            },
-            "light": {"type": "point", "position": list(LIGHT), "intensity": rgb(INTENSITY)},
-        }
-    )
+            "sampler": {"type": "independent", "sample_count": spp},
+        },
+        "ground": {
+            "type": "rectangle",
+            "to_world": T().translate([0, -1, 0]).rotate([1, 0, 0], -90).scale(4.0),
+            "bsdf": {"type": "diffuse", "reflectance": rgb(GROUND)},
+        },
+        "glass": {
+            "type": "sphere",
+            "center": list(GLASS["center"]),
+            "radius": GLASS["radius"],
+            "bsdf": {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0},
+        },
+        "mirror": {
+            "type": "sphere",
+            "center": list(MIRROR["center"]),
+            "radius": MIRROR["radius"],
+            "bsdf": {"type": "conductor", "material": "none"},
+        },
+        "light": {"type": "point", "position": list(LIGHT), "intensity": rgb(INTENSITY)},
+    }
+
+
+def mitsuba_image(mi, size: int, spp: int, seed: int, depth: int = 8) -> np.ndarray:
+    integrator = {"type": "specular_then_direct", "max_depth": depth}
+    scene = mi.load_dict(mitsuba_dict(mi, size, spp, integrator))
     return np.asarray(mi.render(scene, seed=seed), np.float64)
 
 

@@ -52,24 +52,29 @@ def plot(rows, path: Path):
     print(f"wrote {path}")
 
 
+def squared_error(scene: rt.Scene, depth: int, paths: rt.Paths | None = None):
+    """`(params, forward, loss)`: the scene's float leaves, its render of them (`rt.replay` along
+    `paths` if given) and a squared-error loss against 0.9 x the scene's image (a target the
+    gradient moves every leaf towards)."""
+    target = rt.render(scene, depth=depth) * 0.9
+    params, static = eqx.partition(scene, eqx.is_inexact_array)
+
+    def forward(p):
+        if paths is not None:
+            return rt.replay(eqx.combine(p, static), paths)
+        return rt.render(eqx.combine(p, static), depth=depth)
+
+    return params, forward, lambda p: jnp.sum((forward(p) - target) ** 2)
+
+
 def forward_and_gradient(scene: rt.Scene, depth: int) -> dict:
     """Median seconds, first-call seconds and compiled MB of the forward render, of the gradient
     of a squared-error loss with respect to every float leaf, and of that gradient along a kept
     search (`rt.replay` of `rt.search`'s paths: what a fit of shading coefficients pays per
     step). Default options, after one eager render has sized the ray buffer (as a user's first
     call does)."""
-    target = rt.render(scene, depth=depth) * 0.9
-    params, static = eqx.partition(scene, eqx.is_inexact_array)
-    paths = rt.search(scene, depth=depth)
-
-    def forward(p):
-        return rt.render(eqx.combine(p, static), depth=depth)
-
-    def loss(p):
-        return jnp.sum((forward(p) - target) ** 2)
-
-    def replay_loss(p):
-        return jnp.sum((rt.replay(eqx.combine(p, static), paths) - target) ** 2)
+    params, forward, loss = squared_error(scene, depth)
+    replay_loss = squared_error(scene, depth, rt.search(scene, depth=depth))[2]
 
     out = {}
     for name, fn in [

@@ -33,39 +33,26 @@ Needs the `bench` extra and a libLLVM >= 17 for Mitsuba's LLVM variant (`vs_mits
 """
 
 import argparse
-import math
-import time
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _timing import median_seconds, seconds
+from fresnel_vs_mitsuba import mitsuba_dict, our_scene
 from vs_mitsuba import mitsuba
+from vs_mitsuba import rmse as relative_rmse
 
 import raytrace_jax as rt
 
-LIGHT, INTENSITY = (2.0, 4.0, 3.0), 20.0  # Mitsuba's intensity; ours is INTENSITY / pi
-EYE, TARGET, FOV = (0.0, 1.2, 5.0), (0.0, -0.3, 0.0), 40.0
-GROUND, RED = (0.7, 0.7, 0.7), (0.8, 0.2, 0.15)
-GLASS = dict(center=(0.55, -0.2, 0.2), radius=0.8)
-MIRROR = dict(center=(-1.1, -0.3, -1.2), radius=0.7)
+RED = (0.8, 0.2, 0.15)
 DIFFUSE = dict(center=(1.6, -0.45, -1.4), radius=0.55)
 
 
-def scene_w(width: int = 512, height: int = 512) -> rt.Scene:
-    """Scene W in raytrace_jax."""
-    objects = (
-        rt.Square(
-            rt.Material(diffuse=GROUND),
-            rt.translate(0, -1, 0) @ rt.rotate((1, 0, 0), -math.pi / 2) @ rt.scale(8.0),
-        ),
-        rt.Sphere(rt.Material(reflective=1.0), **MIRROR),
-        rt.Sphere(rt.Material(diffuse=RED), **DIFFUSE),
-        rt.Sphere(rt.Material(reflective=1.0, transmissive=1.0, index=1.5, fresnel=True), **GLASS),
-    )
-    light = rt.PointLight(LIGHT, INTENSITY / math.pi, constant=0, linear=0, quadratic=1)
-    camera = rt.Camera(EYE, look_at=TARGET, fov=FOV, width=width, height=height)
-    return rt.Scene(camera, objects, (light,), conventions=rt.Conventions(shadows="opaque"))
+def scene_w(size: int = 512) -> rt.Scene:
+    """Scene W in raytrace_jax: `fresnel_vs_mitsuba.py`'s scene (a diffuse ground, Fresnel
+    glass and a mirror under a point light) and a red diffuse sphere, size x size pixels."""
+    return our_scene(size, extra=(rt.Sphere(rt.Material(diffuse=RED), **DIFFUSE),))
 
 
 def whitted_integrator(mi):
@@ -109,81 +96,29 @@ def whitted_integrator(mi):
 
 def mitsuba_scene(mi, size: int, depth: int, spp: int):
     """Scene W in Mitsuba, with the Whitted integrator."""
-    T = mi.ScalarTransform4f
-    rgb = lambda v: {"type": "rgb", "value": list(v)}
-    sphere = lambda where, bsdf: {"type": "sphere", **where, "bsdf": bsdf}
-    return mi.load_dict(
-        {
-            "type": "scene",
-            "integrator": {"type": "whitted", "max_depth": depth},
-            "sensor": {
-                "type": "perspective",
-                "fov": FOV,
-                "fov_axis": "y",
-                "to_world": T().look_at(origin=list(EYE), target=list(TARGET), up=[0, 1, 0]),
-                "film": {
-                    "type": "hdrfilm",
-                    "width": size,
-                    "height": size,
-                    "rfilter": {"type": "box"},
-                    "pixel_format": "rgb",
-                    "component_format": "float32",
-                },
-                "sampler": {"type": "independent", "sample_count": spp},
-            },
-            "ground": {
-                "type": "rectangle",
-                "to_world": T().translate([0, -1, 0]).rotate([1, 0, 0], -90).scale(4.0),
-                "bsdf": {"type": "diffuse", "reflectance": rgb(GROUND)},
-            },
-            "mirror": sphere(MIRROR, {"type": "conductor", "material": "none"}),
-            "red": sphere(DIFFUSE, {"type": "diffuse", "reflectance": rgb(RED)}),
-            "glass": sphere(GLASS, {"type": "dielectric", "int_ior": 1.5, "ext_ior": 1.0}),
-            "light": {"type": "point", "position": list(LIGHT), "intensity": rgb([INTENSITY] * 3)},
-        }
-    )
-
-
-def timed(fn, calls: int = 3) -> float:
-    """Median seconds of `calls` calls of fn() (which blocks on its result)."""
-    times = []
-    for _ in range(calls):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
-
-
-def first(fn) -> tuple[float, object]:
-    """Seconds of the first call of fn() and its result."""
-    t0 = time.perf_counter()
-    out = fn()
-    return time.perf_counter() - t0, out
-
-
-def relative_rmse(image, reference) -> float:
-    image, reference = np.asarray(image, np.float64), np.asarray(reference, np.float64)
-    return float(np.sqrt(np.mean((image - reference) ** 2)) / np.mean(reference))
+    scene = mitsuba_dict(mi, size, spp, {"type": "whitted", "max_depth": depth})
+    red = {"type": "diffuse", "reflectance": {"type": "rgb", "value": list(RED)}}
+    return mi.load_dict({**scene, "red": {"type": "sphere", **DIFFUSE, "bsdf": red}})
 
 
 def ours(size: int, depth: int, devices):
     """The jitted forward and gradient of scene W, their first-call seconds and the image."""
-    scene = scene_w(size, size)
+    scene = scene_w(size)
     shading = lambda s: (*(o.material for o in s.objects), *s.lights)  # nodes of the scene
     params = eqx.filter(shading(scene), eqx.is_inexact_array)
     with_params = lambda p: eqx.tree_at(shading, scene, eqx.combine(p, shading(scene)))
     options = rt.RenderOptions(depth=depth, devices=devices)
     forward = jax.jit(lambda p: rt.render(with_params(p), options))
-    seconds, image = first(lambda: jax.block_until_ready(forward(params)))
+    image, forward_seconds = seconds(lambda: forward(params))
     target = image * 0.9
     loss = lambda p: jnp.sum((rt.render(with_params(p), options) - target) ** 2)
     gradient = jax.jit(jax.grad(loss))
-    gradient_seconds, grads = first(lambda: jax.block_until_ready(gradient(params)))
+    grads, gradient_seconds = seconds(lambda: gradient(params))
     finite = all(bool(jnp.all(jnp.isfinite(g))) for g in jax.tree.leaves(grads))
     return (
-        lambda: jax.block_until_ready(forward(params)),
-        lambda: jax.block_until_ready(gradient(params)),
-        (seconds, gradient_seconds),
+        lambda: forward(params),
+        lambda: gradient(params),
+        (forward_seconds, gradient_seconds),
         np.asarray(image),
         finite,
     )
@@ -194,7 +129,7 @@ def check(size: int, depth: int) -> None:
     mi = mitsuba()
     whitted_integrator(mi)
     theirs = [np.asarray(mi.render(mitsuba_scene(mi, size, depth, 64), seed=s)) for s in (1, 2)]
-    ours = np.asarray(rt.render(scene_w(size, size), depth=depth, spp=16))
+    ours = np.asarray(rt.render(scene_w(size), depth=depth, spp=16))
     print(
         f"scene W, {size}x{size}, depth {depth}: relative RMSE of ours at 16 spp against Mitsuba "
         f"at 64 spp {relative_rmse(ours, theirs[0]):.4f}; Mitsuba at 64 spp, seed 2 against "
@@ -212,7 +147,7 @@ def main(size: int, depth: int, rounds: int, reference_spp: int, devices: int) -
     whitted_integrator(mi)
     theirs = mitsuba_scene(mi, size, depth, 1)
     render_theirs = lambda: np.asarray(mi.render(theirs, seed=0))
-    their_first, their_image = first(render_theirs)
+    their_image, their_first = seconds(render_theirs)
     reference = np.asarray(mi.render(mitsuba_scene(mi, size, depth, reference_spp), seed=1))
     dr.sync_thread()
     sharded = jax.devices() if devices > 1 else None
@@ -220,7 +155,7 @@ def main(size: int, depth: int, rounds: int, reference_spp: int, devices: int) -
 
     rows = []
     for _ in range(rounds):  # alternated, so both see the same load
-        rows.append((timed(forward), timed(gradient), timed(render_theirs)))
+        rows.append(tuple(median_seconds(fn) for fn in (forward, gradient, render_theirs)))
     f, g, m = (np.array(c) for c in zip(*rows))
     print(
         f"scene W, {size}x{size}, depth {depth}, float32, {jax.devices()[0].device_kind}, "

@@ -75,14 +75,11 @@ def cli(path: Path, width: int, out: str) -> float:
 GRADIENT_CHILD = r"""
 import sys, time
 sys.path.insert(0, sys.argv[1])
-import equinox as eqx, jax, jax.numpy as jnp, numpy as np
-from showcase import showcase_scene
+import jax, numpy as np
 import raytrace_jax as rt
-scene = showcase_scene(256, 256)
-target = rt.render(scene) * 0.9
-params, static = eqx.partition(scene, eqx.is_inexact_array)
-forward = jax.jit(lambda p: rt.render(eqx.combine(p, static)))
-gradient = jax.jit(jax.grad(lambda p: jnp.sum((rt.render(eqx.combine(p, static)) - target) ** 2)))
+from gradients import squared_error
+params, forward, loss = squared_error(rt.showcase_scene(256, 256), 5)
+forward, gradient = jax.jit(forward), jax.jit(jax.grad(loss))
 g = jax.block_until_ready(gradient(params))
 jax.block_until_ready(forward(params))
 runs = ([], [])
@@ -107,7 +104,7 @@ def gradient_rounds(rounds: int) -> None:
             out = {}
             for name, flags in (("library", None), ("ynn", YNN_REDUCTIONS)):
                 result = subprocess.run(
-                    [sys.executable, "-c", GRADIENT_CHILD, str(ROOT / "examples"),
+                    [sys.executable, "-c", GRADIENT_CHILD, str(ROOT / "benchmarks"),
                      f"{tmp}/{name}.npy"],
                     env=_env(flags), capture_output=True, text=True, check=True,
                 )  # fmt: skip

@@ -18,11 +18,11 @@ import argparse
 import collections
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+from _timing import median_seconds
 from jax.profiler import ProfileData
 
 import raytrace_jax as rt
@@ -48,23 +48,10 @@ def render_call(path: str, width: int, depth: int, compat: str = "default"):
 
 def gradient_call(width: int, depth: int):
     """The showcase's jitted gradient and its argument (`gradients.py`'s)."""
-    import equinox as eqx
+    from gradients import squared_error
 
-    scene = rt.showcase_scene(width, width)
-    target = rt.render(scene, depth=depth) * 0.9
-    params, static = eqx.partition(scene, eqx.is_inexact_array)
-    loss = lambda p: jnp.sum((rt.render(eqx.combine(p, static), depth=depth) - target) ** 2)
+    params, _, loss = squared_error(rt.showcase_scene(width, width), depth)
     return jax.jit(jax.grad(loss)), (params,)
-
-
-def wall_ms(fn, args) -> float:
-    """Median milliseconds of CALLS steady calls of fn(*args)."""
-    times = []
-    for _ in range(CALLS):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t0)
-    return 1e3 * sorted(times)[CALLS // 2]
 
 
 def thunk_times(fn, args) -> tuple[collections.Counter, collections.Counter]:
@@ -111,8 +98,9 @@ def main(argv=None):
         fn, fn_args = gradient_call(args.width, args.depth)
     ns, count = thunk_times(fn, fn_args)
     total = sum(ns.values())
+    wall_ms = 1e3 * median_seconds(lambda: fn(*fn_args), CALLS)
     print(
-        f"{total / CALLS / 1e6:.1f} thread-ms per call, {wall_ms(fn, fn_args):.1f} ms wall "
+        f"{total / CALLS / 1e6:.1f} thread-ms per call, {wall_ms:.1f} ms wall "
         f"({jax.devices()[0].device_kind})"
     )
     print("| thunk | ms per call | share | runs per call |\n|---|---|---|---|")
