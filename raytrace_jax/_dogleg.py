@@ -53,8 +53,7 @@ class StableDoglegDescent(optx.AbstractDescent):
         curvature = _dot(along, along)  # |J g|^2
         # the Cauchy point's length along -g, 0 where J g is too small to divide by (as
         # optimistix's DoglegDescent guards it: a tiny curvature would overflow the step)
-        tiny = curvature <= jnp.finfo(curvature.dtype).eps
-        scale = jnp.where(tiny, 0.0, _dot(grad, grad) / jnp.where(tiny, 1.0, curvature))
+        scale = safe_div(_dot(grad, grad), curvature, tiny=jnp.finfo(curvature.dtype).eps)
         cauchy = jax.tree.map(lambda g: -scale * g, grad)
         solution = lx.linear_solve(f_info.jac, f_info.residual, self.linear_solver, throw=False)
         newton = jax.tree.map(jnp.negative, solution.value)  # N = -J^+ r

@@ -266,3 +266,17 @@ def test_hard_images_have_finite_edge_gradients(x64, name):
     """The NaN contract with the boundary term (`gradients="edges"`): image and gradients of
     every float leaf finite."""
     _finite_everything(_hard_images()[name], depth=4, gradients="edges")
+
+
+def test_safe_div_below_a_tiny_divisor_falls_back_with_finite_gradients():
+    """float32: 1e10 / 1e-30 overflows to inf; with `tiny` the quotient is the fallback there, and
+    the gradient in both arguments is finite (0), while above `tiny` it is the plain quotient."""
+    from raytrace_jax._math import safe_div
+
+    eps = float(jnp.finfo(jnp.float32).eps)
+    b = jnp.array([1e-30, 2.0], jnp.float32)
+    assert np.isinf(np.asarray(safe_div(1e10, b))[0])  # a nonzero divisor divides without `tiny`
+    np.testing.assert_array_equal(safe_div(1e10, b, tiny=eps), [0.0, 5e9])
+    grads = jax.grad(lambda a, b: safe_div(a, b, tiny=eps).sum(), argnums=(0, 1))(1e10, b)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in grads)
+    np.testing.assert_allclose(grads[1], [0.0, -2.5e9])
