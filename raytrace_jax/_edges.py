@@ -9,7 +9,8 @@ curve in the image plane where the *signature* of a sample changes: what each no
 meets (object and face) and whether each of its shadow rays is blocked. Here (docs/edges.md):
 
 1. the signature of every point of a lattice over the image, with a border of one point, and of
-   a finer lattice in each pixel where segments whose ends differ crowd (`_nodes`, `_lattice`);
+   a finer lattice in each pixel where segments whose ends differ crowd (`_signatures.py`,
+   `_lattice`);
 2. neighbours whose signatures first differ at one node, its ancestors alike, are a crossing of
    one edge with that lattice segment (`_crossings`);
 3. an edge function h(x, theta), smooth across the edge, 0 on it and > 0 on the first point's
@@ -40,8 +41,9 @@ from ._intersect import closest, hit_on
 from ._level import Rays, World, primary, relative_index, spawn, surface, world_of
 from ._math import safe_div, safe_normalize, snell_discriminant
 from ._replay import replay
-from ._search import Level, search, search_level
+from ._search import search
 from ._shading import shadow_ray
+from ._signatures import Node, object_of, signatures
 
 # What an edge function measures (the columns of `_edge_values`)
 OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
@@ -74,6 +76,8 @@ class EdgeGradients(NamedTuple):
       pixel side and warp^2 inside each pixel: the derivative in the fov, aspect, view and up
       directions by the divergence theorem, from the image's values only. 0: the frame's
       derivative comes from plain AD and the edges instead.
+    - `trees`: live rays a level of the lattice points' ray trees holds after the first, as a
+      fraction of the points (more are retried): the signatures search only those.
     """
 
     spp: int = 16
@@ -83,6 +87,7 @@ class EdgeGradients(NamedTuple):
     refine: int = 1024
     crowded: float = 1.0
     warp: int = 6
+    trees: float = 2.5
 
 
 def _grid(camera, k: int) -> tuple[np.ndarray, tuple[int, int]]:
@@ -125,52 +130,6 @@ def _segments(rows: int, cols: int) -> tuple[np.ndarray, np.ndarray]:
     a = np.concatenate([idx[:, :-1].ravel(), idx[:-1, :].ravel()])
     b = np.concatenate([idx[:, 1:].ravel(), idx[1:, :].ravel()])
     return a, b
-
-
-def _face_on(world: World, found, o, d, tmin) -> Array:
-    """The face (n,) of its item each ray meets, for kinds that have faces; 0 elsewhere."""
-    mask, group, item = found
-    face = jnp.zeros(o.shape[0], jnp.int32)
-    for gi, g in enumerate(world.groups):
-        if g.shape.face is None:
-            continue
-        chosen = mask & (group == gi)
-        n = g.local_hit(jnp.where(chosen, item, 0), o, d, tmin)[1]
-        face = jnp.where(chosen, jax.vmap(g.shape.face)(n), face)
-    return face
-
-
-def _object_of(world: World, group: Array, item: Array) -> Array:
-    """Scene index (n,) of the objects of (group, item) pairs."""
-    obj = jnp.zeros(group.shape, jnp.int32)
-    for gi, g in enumerate(world.groups):
-        obj = jnp.where(group == gi, g.object_id[jnp.clip(item, 0, g.size - 1)], obj)
-    return obj
-
-
-class Node(NamedTuple):
-    """A level of the lattice's dense ray tree as signatures see it: the search's `level`
-    (branches^l x n slots), and per slot the scene `object` met (-1: none) and its `face`."""
-
-    level: Level
-    object: Array
-    face: Array
-
-
-def _nodes(world: World, rays: Rays, depth: int) -> list[Node]:
-    """The signature of every ray of the batch: its dense ray tree, level by level (no gradient)."""
-    nodes = []
-    for l in range(depth + 1):
-        tmin = world.eps if l else 0.0
-        level, children, _ = search_level(world, rays, tmin)
-        found = (level.hit, level.group, level.item)
-        face = _face_on(world, found, rays.origin, rays.direction, tmin)
-        obj = jnp.where(level.hit, _object_of(world, level.group, level.item), -1)
-        nodes.append(Node(level, obj, face))
-        if children is None:
-            break
-        rays = children
-    return nodes
 
 
 class Crossings(eqx.Module):
@@ -404,7 +363,7 @@ def _blockers(world: World, camera, xy: Array, cr: Crossings, levels: int):
     o, d, tmax = jax.vmap(lambda lt, p, n: _shadow(lt, p, n, world.eps))(light, s.p, s.normal)
     found = closest(world.groups, o, d, world.eps)
     t = hit_on(world.groups, found, o, d, world.eps).t
-    other = _object_of(world, found[1], found[2]) != hit.object_id
+    other = object_of(world, found[1], found[2]) != hit.object_id
     return found[1], found[2], found[0] & (t < tmax) & other & (cr.light >= 0)
 
 
@@ -418,7 +377,7 @@ def _choose(world: World, cr: Crossings, at_a, at_b) -> tuple[Array, Array, Arra
     at = lambda x: jnp.take_along_axis(x, cr.level[:, None], axis=1)[:, 0]
     same = at(cr.hit) & cr.hit_b
     same = same & (
-        _object_of(world, at(cr.group), at(cr.item)) == _object_of(world, cr.group_b, cr.item_b)
+        object_of(world, at(cr.group), at(cr.item)) == object_of(world, cr.group_b, cr.item_b)
     )
     first = jnp.where(
         flips[:, OUTLINE_A], OUTLINE_A, jnp.where(flips[:, OUTLINE_B], OUTLINE_B, DEPTH)
@@ -460,13 +419,19 @@ def _root(h, h_lo, h_hi, iterations: int) -> Array:
 
 def colours_at(world: World, camera, xy: Array, depth: int) -> Array:
     """The colours (n, 3) of the samples at image points xy (n, 2), no gradient."""
-    o, d = camera_rays(camera, xy)
-    rays = primary(o, d, jnp.arange(xy.shape[0]), None)
     # a buffer of B^depth rays per primary one holds the dense tree's deepest level: none is
     # dropped, and the levels are one scan body (the dense tree unrolls them)
-    capacity = float(dense_branches(world) ** depth)
+    return colours_held(world, camera, xy, depth, float(dense_branches(world) ** depth))[0]
+
+
+def colours_held(world: World, camera, xy: Array, depth: int, capacity: float, active=None):
+    """The colours (n, 3) of the samples at image points xy (n, 2) where `active` (n,; None:
+    all), no gradient, through a ray buffer of `capacity` x n slots a level; and the rays a
+    level needed, over n (more than `capacity`: some were dropped)."""
+    o, d = camera_rays(camera, xy)
+    rays = primary(o, d, jnp.arange(xy.shape[0]), active)
     record = search(world, rays, depth, capacity, camera.position)  # rays leave the eye
-    return replay(world, rays, record, xy.shape[0])
+    return replay(world, rays, record, xy.shape[0]), record.needed / record.size
 
 
 class EdgeFunction(eqx.Module):
@@ -501,14 +466,16 @@ class Edges(eqx.Module):
 class Lattice(NamedTuple):
     """Image points `xy` (n, 2) and their signatures `nodes`; per point the `spacing` of its
     lattice and the pixel it refines (`owner`, -1 for the first lattice): a segment's crossings
-    take its far end's, the one point of it every round keeps; and which pixels (H W,) are
-    `refined`, where the first lattice's crossings count for nothing."""
+    take its far end's, the one point of it every round keeps; which pixels (H W,) are
+    `refined`, where the first lattice's crossings count for nothing; and the live rays its
+    signatures `needed` a level, over its points."""
 
     xy: Array
     nodes: list[Node]
     spacing: Array
     owner: Array
     refined: Array
+    needed: Array
 
 
 class Ends(NamedTuple):
@@ -523,21 +490,24 @@ class Ends(NamedTuple):
     nodes: list[Node]
 
 
-def find_edges(scene, options, edges: EdgeGradients) -> Edges:
+def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
     """Steps 1-4 of the module docstring on `scene` (taken without gradient): the search side
     of the term, as `_search.search` is of the image. Each of `edges.rounds` after the first
     looks for further edges between each crossing found and its segment's far end. The rounds
-    are one `lax.scan` body: the `Edges`' leaves are stacked, (rounds, C, ...)."""
+    are one `lax.scan` body: the `Edges`' leaves are stacked, (rounds, C, ...); with them, per
+    round (rounds,), the live rays a level its lattice's signatures and its colours needed,
+    over their points (more than `edges.trees`: some were dropped)."""
     scene = jax.lax.stop_gradient(scene)
     cam = scene.camera
     world = world_of(scene, options.features, options.threshold, options.accelerate)
     B, C = dense_branches(world), crossing_slots(cam, edges)
 
-    def signatures(xy):
+    def signatures_at(xy):
         o, d = camera_rays(cam, xy)
-        return _nodes(world, primary(o, d, jnp.arange(xy.shape[0]), None), options.depth)
+        rays = primary(o, d, jnp.arange(xy.shape[0]), None)
+        return signatures(world, rays, options.depth, edges.trees)
 
-    lat, seg_a, seg_b, differences = _lattice(world, cam, edges, signatures)
+    lat, seg_a, seg_b, differences = _lattice(world, cam, edges, signatures_at)
     cr = _crossings(lat.nodes, seg_a, seg_b, differences, B, C)
     n = lat.xy.shape[0]
     ends = Ends(
@@ -546,21 +516,25 @@ def find_edges(scene, options, edges: EdgeGradients) -> Edges:
 
     def further(beyond, ends):
         """The crossings of the segments from just beyond each crossing to its far end."""
-        nodes = _join(signatures(beyond), ends.nodes, C, C)
+        nodes, needed = signatures_at(beyond)
+        nodes = _join(nodes, ends.nodes, C, C)
         a, b = jnp.arange(C), C + jnp.arange(C)
         cr = _crossings(nodes, a, b, _first_differences(nodes, a, b, B), B, C)
         far = cr.b - C  # its far end's index in `ends`
         nodes = _take(ends.nodes, far, C)
-        return cr, Ends(beyond[cr.a], ends.b[far], ends.spacing[far], ends.owner[far], nodes)
+        ends = Ends(beyond[cr.a], ends.b[far], ends.spacing[far], ends.owner[far], nodes)
+        return cr, ends, needed
 
     def one_round(carry, r):
-        found, beyond = _on_segments(world, cam, edges, options.depth, lat.refined, *carry)
+        cr, ends, needed = carry
+        found, beyond, held = _on_segments(world, cam, edges, options.depth, lat.refined, cr, ends)
         if edges.rounds > 1:  # a cond: the last round skips it
-            next_round = lambda: further(beyond, carry[1])
+            next_round = lambda: further(beyond, ends)
             carry = jax.lax.cond(r + 1 < edges.rounds, next_round, lambda: carry)
-        return carry, found
+        return carry, (found, jnp.maximum(needed, held))
 
-    return jax.lax.scan(one_round, (cr, ends), jnp.arange(edges.rounds))[1]
+    init = (cr, ends, lat.needed)
+    return jax.lax.scan(one_round, init, jnp.arange(edges.rounds))[1]
 
 
 def _lattice(world: World, cam, edges: EdgeGradients, signatures):
@@ -572,13 +546,13 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     grid, (rows, cols) = _grid(cam, k)
     seg_a, seg_b = _segments(rows, cols)
     xy = jnp.asarray(grid, cam.position.dtype)
-    nodes = signatures(xy)
+    nodes, needed = signatures(xy)
     n, n_pixels, count = xy.shape[0], cam.width * cam.height, refined_pixels(cam, edges)
     spacing, owner = jnp.full(n, 1.0 / k, xy.dtype), jnp.full(n, -1, jnp.int32)
     B = dense_branches(world)
     masks, meta = _first_differences(nodes, jnp.asarray(seg_a), jnp.asarray(seg_b), B)
     if not count:
-        lat = Lattice(xy, nodes, spacing, owner, jnp.zeros(n_pixels, bool))
+        lat = Lattice(xy, nodes, spacing, owner, jnp.zeros(n_pixels, bool), needed)
         return lat, jnp.asarray(seg_a), jnp.asarray(seg_b), (masks, meta)
     pixels = _crowded(cam, masks, grid, seg_a, seg_b, count)
     local, side = _pixel_grid(m), m + 2
@@ -587,7 +561,7 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     sub_a, sub_b = _segments(side, side)
     start = side * side * np.arange(count)[:, None]  # in the fine points
     fine_a, fine_b = (start + sub_a).ravel(), (start + sub_b).ravel()
-    more = signatures(fine)
+    more, more_needed = signatures(fine)
     fine_masks = _first_differences(more, jnp.asarray(fine_a), jnp.asarray(fine_b), B)[0]
     lat = Lattice(
         jnp.concatenate([xy, fine]),
@@ -595,6 +569,7 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
         jnp.concatenate([spacing, jnp.full(fine.shape[0], 1.0 / m, xy.dtype)]),
         jnp.concatenate([owner, jnp.repeat(pixels, side * side)]),
         jnp.zeros(n_pixels, bool).at[pixels].set(True),
+        jnp.maximum(needed, more_needed),
     )
     seg_a, seg_b = np.concatenate([seg_a, n + fine_a]), np.concatenate([seg_b, n + fine_b])
     masks = [jnp.concatenate(pair, axis=1) for pair in zip(masks, fine_masks)]
@@ -631,8 +606,9 @@ def _crowded(cam, masks: list[Array], grid: np.ndarray, seg_a, seg_b, count: int
 
 def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     """The crossings `cr` of the segments `ends` resolved into `Edges`, and for a further
-    round, the point just beyond each crossing (its segment's far end where there is none);
-    `refined` (H W,) marks the pixels where only refined lattices' crossings count."""
+    round, the point just beyond each crossing (its segment's far end where there is none),
+    and the rays a level of its colours needed, over their points; `refined` (H W,) marks the
+    pixels where only refined lattices' crossings count."""
     levels, capacity = len(ends.nodes), cr.valid.shape[0]
     xa, xb = ends.a, ends.b
     blocker = None
@@ -652,7 +628,9 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     # the colours either side, SIDE of the segment away: the bracket's ends are as close to the
     # edge as rounding allows, where the renderer's own tests may fall either way
     sides = [along(jnp.maximum(root - SIDE, 0.0)), along(jnp.minimum(root + SIDE, 1.0))]
-    colours = colours_at(world, cam, jnp.concatenate(sides), depth)
+    colours, needed = colours_held(
+        world, cam, jnp.concatenate(sides), depth, edges.trees, jnp.concatenate([valid, valid])
+    )
     jump = colours[:capacity] - colours[capacity:]  # f+ - f-: a's side is h > 0
     x = along(root)
     tangent = lambda e: jnp.broadcast_to(e, x.shape)
@@ -670,12 +648,12 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     weight = ends.spacing[:, None] * jump / jnp.where(counted, length, 1.0)[:, None]
     weight = jnp.where(counted[:, None], weight, 0.0)
     beyond = jnp.where(valid[:, None], sides[1], xb)  # no crossing: the far end, alike to itself
-    return Edges(h, x, weight, pixel, cr.count), beyond
+    return Edges(h, x, weight, pixel, cr.count), beyond, needed
 
 
 def _pointwise(f, lattices: tuple, sizes: tuple[int, ...]) -> list[Node]:
     """`f(*arrays, axis)` on every array of signatures of `lattices` (of `sizes` points each,
-    in the layout of `_nodes`), each seen as (..., tree slots, points, ...) with its points along
+    in the layout of `signatures`), each seen as (..., tree slots, points, ...) with its points along
     `axis` (1; 2 for the per-light arrays, (lights, ...)); f's result is flattened back."""
 
     def along(*xs):
@@ -702,27 +680,28 @@ def _take(nodes: list[Node], index: Array, n: int) -> list[Node]:
 
 OVERFLOW = (
     "edge crossing buffer overflow under a transformation: pass "
-    "gradients=EdgeGradients(capacity=...) larger"
+    "gradients=EdgeGradients(capacity=..., trees=...) larger"
 )
 
 
 def edge_term(scene, options, edges: EdgeGradients, strict: bool = False):
     """The boundary term (height, width, 3): value 0, derivative the boundary part of the
-    pixel integrals' (the module docstring); and the most crossings a round of the search had
-    (if more than the buffer held, `render` retries with a larger one). `strict` (under a
-    transformation, where nothing can be retried) raises on an overflow instead, through the
-    weights, which the derivative reads (a check on the term's value, 0, is pruned from a
-    gradient)."""
+    pixel integrals' (the module docstring); the most crossings a round of the search had, and
+    the most live rays a level of its lattices' trees had, over their points (if more than the
+    buffers held, `render` retries with larger ones). `strict` (under a transformation, where
+    nothing can be retried) raises on an overflow instead, through the weights, which the
+    derivative reads (a check on the term's value, 0, is pruned from a gradient)."""
     live = world_of(scene, options.features, options.threshold, False)
     cam = scene.camera
     image = jnp.zeros((cam.height * cam.width, 3), live.eps.dtype)
-    found = find_edges(scene, options, edges)
-    count = jnp.max(found.count)
+    found, needed = find_edges(scene, options, edges)
+    count, needed = jnp.max(found.count), jnp.max(needed)
     # the rounds' crossings as one batch (R C, ...): one rebuild of their chains
     found = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), found)
     weight = found.weight
     if strict:
-        weight = eqx.error_if(weight, count > crossing_slots(cam, edges), OVERFLOW)
+        overflow = (count > crossing_slots(cam, edges)) | (needed > edges.trees)
+        weight = eqx.error_if(weight, overflow, OVERFLOW)
     h = found.h(live, cam, found.x)
     image = image.at[found.pixel].add(weight * (h - jax.lax.stop_gradient(h))[:, None])
-    return image.reshape(cam.height, cam.width, 3), count
+    return image.reshape(cam.height, cam.width, 3), count, needed

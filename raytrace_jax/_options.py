@@ -42,6 +42,9 @@ def checked_edges(edges: EdgeGradients) -> EdgeGradients:
     capacity = _real("EdgeGradients.capacity", edges.capacity)
     if not capacity > 0:
         raise ValueError(f"EdgeGradients.capacity must be > 0, got {edges.capacity!r}")
+    trees = _real("EdgeGradients.trees", edges.trees)
+    if not 0 < trees < math.inf:
+        raise ValueError(f"EdgeGradients.trees must be finite and > 0, got {edges.trees!r}")
     crowded = _real("EdgeGradients.crowded", edges.crowded)
     if not 0 <= crowded < math.inf:
         raise ValueError(f"EdgeGradients.crowded must be finite and >= 0, got {edges.crowded!r}")
@@ -50,7 +53,7 @@ def checked_edges(edges: EdgeGradients) -> EdgeGradients:
         if not is_count(value, least):
             raise ValueError(f"EdgeGradients.{name} must be an integer >= {least}, got {value!r}")
     counts = {name: int(getattr(edges, name)) for name in _EDGE_COUNTS}
-    return edges._replace(**counts, capacity=capacity, crowded=crowded)
+    return edges._replace(**counts, capacity=capacity, crowded=crowded, trees=trees)
 
 
 def _checked_devices(devices) -> tuple[jax.Device, ...] | None:

@@ -1,7 +1,8 @@
 """The ray buffer's size: a default that suffices for most scenes, the rule that runs a compiled
 program with it and retries a larger buffer on overflow, remembered by `structure_key`
 (`run_with_retry`); under jit and vmap, where nothing can be retried, an overflow raises. The
-edge term's crossing buffer is retried the same way (`edge_term_with_retry`)."""
+edge term's crossing buffer and its lattices' ray trees are retried the same way
+(`edge_term_with_retry`)."""
 
 import math
 
@@ -31,6 +32,11 @@ DEFAULT_CAPACITY = 1.0
 # The capacity that an overflowing concrete run of each scene structure grew to, by
 # `structure_key`.
 needed_capacity: dict[tuple, float] = {}
+
+
+# The edge term's settings whose buffers an overflowing concrete run of each scene structure and
+# `EdgeGradients` grew to, by `structure_key`.
+grown_edges: dict[tuple, EdgeGradients] = {}
 
 
 # a frozen scene's treedef and leaf signatures (10,021 leaves at 1,000 spheres: 26 ms to read)
@@ -105,20 +111,28 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
 
 def edge_term_with_retry(scene: Scene, options: TraceOptions, edges: EdgeGradients) -> Array:
     """The edge term (height, width, 3) of `scene` (`render`'s, with the frame fixed where the
-    frame's term runs); a crossing buffer that overflowed is retried larger, as the ray buffer
-    is."""
+    frame's term runs); a crossing buffer or a lattice's tree buffer that overflowed is
+    retried larger, as the ray buffer is."""
     # under jit/vmap (leaves traced even without gradient) nothing can be retried: an overflow
     # raises; stop_gradient makes eager jax.grad's leaves concrete, where retries work
     traced = any(
         isinstance(jax.lax.stop_gradient(x), jax.core.Tracer) for x in jax.tree.leaves(scene)
     )
+    key = structure_key(scene, options, edges)
+    edges = grown_edges.get(key, edges)
     while True:
-        term, count = edge_term_program(scene, options, edges, strict=traced)
+        term, count, needed = edge_term_program(scene, options, edges, strict=traced)
         if isinstance(count, jax.core.Tracer):
             if not traced:  # a concrete scene closed over by jit: trace it again with the check
                 term = edge_term_program(scene, options, edges, strict=True)[0]
             return term
-        slots = crossing_slots(scene.camera, edges)
-        if int(count) <= slots:
+        slots, needed = crossing_slots(scene.camera, edges), float(needed)
+        if int(count) <= slots and needed <= edges.trees:
             return term
-        edges = edges._replace(capacity=2.0 * edges.capacity * int(count) / slots)
+        if int(count) > slots:
+            edges = edges._replace(capacity=2.0 * edges.capacity * int(count) / slots)
+        if needed > edges.trees:
+            edges = edges._replace(trees=max(2.0 * edges.trees, HEADROOM * needed))
+        if len(grown_edges) > 256:
+            grown_edges.clear()
+        grown_edges[key] = edges

@@ -223,17 +223,21 @@ def test_edge_gradients_are_finite_in_hard_cases():
     assert all(np.isfinite(float(g)) for g in grads)
 
 
-@pytest.mark.slow  # >= 30 s on 2 cores: the default run stays short
-def test_a_crossing_buffer_too_small_is_retried_outside_jit_and_refused_inside(x64):
-    """Two crossing slots cannot hold the square's ~60: eagerly the search is rerun with a
-    larger buffer (the same gradient as the default); under jit it cannot be, and raises."""
-    tiny = EDGES._replace(capacity=1e-6)
+@pytest.mark.slow  # >= 60 s on 2 cores: the default run stays short
+@pytest.mark.parametrize("tiny", [EDGES._replace(capacity=1e-6), EDGES._replace(trees=1e-3)])
+def test_a_buffer_too_small_is_retried_outside_jit_and_refused_inside(x64, monkeypatch, tiny):
+    """Two crossing slots cannot hold the square's ~60, nor a tree buffer of a few rays the
+    mirror's reflections: eagerly the search is rerun with larger buffers (the same gradient
+    as the default), and remembered for jit; under jit without that memory it raises."""
+    mirror = rt.Square(rt.Material(reflective=1.0), rt.scale(6.0))
+    scene_of = lambda x: _moving_square(x, z=1.5, others=(mirror,))
     x = jnp.asarray(0.13)
-    np.testing.assert_allclose(
-        jax.grad(_loss(_moving_square, tiny))(x), jax.grad(_loss(_moving_square, EDGES))(x)
-    )
+    eager = jax.grad(_loss(scene_of, tiny, depth=1))(x)
+    np.testing.assert_allclose(eager, jax.grad(_loss(scene_of, EDGES, depth=1))(x))
+    np.testing.assert_allclose(jax.jit(jax.grad(_loss(scene_of, tiny, depth=1)))(x), eager)
+    monkeypatch.setattr(rt._sizing, "grown_edges", {})
     with pytest.raises(Exception, match="edge crossing buffer overflow"):
-        jax.jit(jax.grad(_loss(_moving_square, tiny)))(x)
+        jax.jit(jax.grad(_loss(scene_of, tiny, depth=1)))(x)
 
 
 def test_an_empty_scene_has_no_edges():
@@ -262,6 +266,7 @@ def test_the_image_is_the_plain_image():
         (rt.EdgeGradients(refine=8), "refine must be a perfect square"),
         (rt.EdgeGradients(crowded=-0.5), "crowded must be finite and >= 0"),
         (rt.EdgeGradients(warp=-1), "warp must be an integer >= 0"),
+        (rt.EdgeGradients(trees=0.0), "trees must be finite and > 0"),
     ],
 )
 def test_bad_gradients_options_are_refused(gradients, message):
@@ -426,3 +431,56 @@ def test_a_mesh_outline_through_its_bvh(x64):
     fd = (loss(x + 0.01, spp=1024) - loss(x - 0.01, spp=1024)) / 0.02
     assert float(jax.grad(loss)(x)) == 0.0
     assert abs(float(jax.grad(loss)(x, EDGES)) / float(fd) - 1) < 0.05
+
+
+def _dense_signatures(world, rays, depth):
+    """The reference: every node of the dense tree searched, level by level (B^l n rays)."""
+    from raytrace_jax._search import search_level
+    from raytrace_jax._signatures import Node, _face_on, object_of
+
+    nodes = []
+    for level in range(depth + 1):
+        tmin = world.eps if level else 0.0
+        found, children, _ = search_level(world, rays, tmin)
+        face = _face_on(
+            world, (found.hit, found.group, found.item), rays.origin, rays.direction, tmin
+        )
+        obj = jnp.where(found.hit, object_of(world, found.group, found.item), -1)
+        nodes.append(Node(found, obj, face))
+        rays = children
+    return nodes
+
+
+def test_signatures_search_only_live_nodes_and_equal_the_dense_tree():
+    """Glass before a mirror and boxes (faces), a light (shadow rays), depth 3: the compacted
+    search's signatures are the dense tree's, node for node, where every live node is held;
+    with too few slots it says that a level needed more."""
+    from raytrace_jax._edges import camera_rays
+    from raytrace_jax._level import primary, world_of
+    from raytrace_jax._signatures import signatures
+
+    glass = rt.Material(transmissive=0.8, reflective=0.2, index=1.5)
+    mirror = rt.Material(reflective=0.9)
+    scene = rt.Scene(
+        rt.Camera((0.3, 0.5, 4), look_at=(0, 0, 0), width=9, height=7, fov=50.0),
+        (
+            rt.Sphere(glass, center=(0, 0, 0), radius=0.8),
+            rt.Box(mirror, rt.translate(0.5, 0, -2) @ rt.rotate((0, 1, 0), 0.4)),
+            rt.Box(rt.Material(diffuse=0.7), rt.translate(0, -1.2, 0) @ rt.scale(6, 0.2, 6)),
+        ),
+        (rt.PointLight((2.0, 3.0, 2.0), 1.0),),
+    )
+    world = world_of(scene, rt._scene.Features.of(scene), 0.0, False)
+    grid = np.stack(np.meshgrid(np.linspace(0, 9, 19), np.linspace(0, 7, 15)), -1).reshape(-1, 2)
+    o, d = camera_rays(scene.camera, jnp.asarray(grid, jnp.float32))
+    rays = primary(o, d, jnp.arange(grid.shape[0]), None)
+    dense = jax.jit(lambda: _dense_signatures(world, rays, 3))()
+    held, needed = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
+    live = [int(node.level.active.sum()) for node in dense]
+    assert live[1] < dense[1].level.active.size and live[3] > 0  # empty nodes, and deep ones
+    assert 0 < float(needed) <= 4.0
+    np.testing.assert_allclose(float(needed), max(live[1:]) / grid.shape[0])
+    for a, b in zip(dense, held):
+        jax.tree.map(np.testing.assert_array_equal, a, b)
+    few = 0.5 * float(needed)  # the first level that overflows is seen (later ones lack rays)
+    assert float(jax.jit(lambda: signatures(world, rays, 3, few)[1])()) > few

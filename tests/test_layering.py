@@ -21,7 +21,7 @@ LAYERS = {
     ),
     "tracer": (
         "_intersect", "_shading", "_texture_mapping", "_level", "_buffer", "_search", "_replay",
-        "_edges", "_options", "_warp", "_programs", "_sizing", "_boundary", "_tracer",
+        "_signatures", "_edges", "_options", "_warp", "_programs", "_sizing", "_boundary", "_tracer",
         "_batch",
     ),
     "analysis": ("_parameters", "_dogleg", "_fit", "_gradcheck"),

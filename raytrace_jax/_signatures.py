@@ -1,0 +1,129 @@
+"""Signatures: what every node of the dense ray tree of each point of a lattice meets.
+
+The edge term (`_edges.py`) compares neighbouring image points by their *signature*: per node of
+the dense ray tree, whether it exists, the object and face it meets, and whether each of its
+shadow rays is blocked. The dense tree of depth d has B^l n nodes at level l (B branches, n
+points; node q of level l + 1 is branch q // (B^l) of node q mod B^l, so branch b of the node
+at dense index s is at b B^l n + s), but most of them are empty: a ray that meets a diffuse
+surface or nothing spawns no child. So the search visits only the live nodes:
+
+1. level 0, every point's primary ray, as one batch;
+2. each later level's live children, compacted into a buffer of `slots` x n rays with their
+   dense indices (one `lax.scan` body for every level; a level with more live rays than that
+   drops the rest, and `signatures` says how many it needed);
+3. what each live node met, scattered into the dense layout, whose empty nodes read "none".
+"""
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._custom_types import Array
+from ._level import Rays, World
+from ._search import Level, search_level
+
+
+class Node(NamedTuple):
+    """A level of the lattice's dense ray tree as signatures see it: the search's `level`
+    (B^l n slots), and per slot the scene `object` met (-1: none) and its `face`."""
+
+    level: Level
+    object: Array
+    face: Array
+
+
+def object_of(world: World, group: Array, item: Array) -> Array:
+    """Scene index (n,) of the objects of (group, item) pairs."""
+    obj = jnp.zeros(group.shape, jnp.int32)
+    for gi, g in enumerate(world.groups):
+        obj = jnp.where(group == gi, g.object_id[jnp.clip(item, 0, g.size - 1)], obj)
+    return obj
+
+
+def _face_on(world: World, found, o, d, tmin) -> Array:
+    """The face (n,) of its item each ray meets, for kinds that have faces; 0 elsewhere."""
+    mask, group, item = found
+    face = jnp.zeros(o.shape[0], jnp.int32)
+    for gi, g in enumerate(world.groups):
+        if g.shape.face is None:
+            continue
+        chosen = mask & (group == gi)
+        n = g.local_hit(jnp.where(chosen, item, 0), o, d, tmin)[1]
+        face = jnp.where(chosen, jax.vmap(g.shape.face)(n), face)
+    return face
+
+
+def _node(world: World, rays: Rays, tmin) -> tuple[Node, Rays | None]:
+    """The `Node` of a batch of rays, and their children (None: the scene spawns none)."""
+    level, children, _ = search_level(world, rays, tmin)
+    found = (level.hit, level.group, level.item)
+    face = _face_on(world, found, rays.origin, rays.direction, tmin)
+    obj = jnp.where(level.hit, object_of(world, level.group, level.item), -1)
+    return Node(level, obj, face), children
+
+
+def _per_light(node: Node, axis: int) -> Node:
+    """`node` with its per-light arrays' (lights, m, ...) point axis moved to `axis`."""
+    move = lambda x: None if x is None else jnp.moveaxis(x, 1 - axis, axis)
+    lv = node.level
+    level = Level(lv.active, lv.hit, lv.group, lv.item, move(lv.blocked), move(lv.crossed), None)
+    return node._replace(level=level)
+
+
+def _empty(node: Node, size: int) -> Node:
+    """A dense layout of `size` nodes, points first, each reading "none" (as `node`'s leaves)."""
+
+    def fill(x):
+        none = -1 if x.dtype == jnp.int32 and x.ndim > 1 else 0  # crossed items: -1
+        return jnp.full((size, *x.shape[1:]), none, x.dtype)
+
+    empty = jax.tree.map(fill, _per_light(node, 0))
+    return empty._replace(object=jnp.full(size, -1, jnp.int32))
+
+
+def _compacted(children: Rays, dense: Array, slots: int) -> tuple[Rays, Array, Array]:
+    """The live `children` (B m,) gathered into `slots` rays, their dense indices (slots,; -1:
+    an empty slot), and how many were live."""
+    (index,) = jnp.nonzero(children.active, size=slots, fill_value=0)
+    count = jnp.sum(children.active, dtype=jnp.int32)
+    held = jnp.arange(slots) < count
+    rays = jax.tree.map(lambda x: x[index], children)
+    return rays._replace(active=rays.active & held), jnp.where(held, dense[index], -1), count
+
+
+def signatures(world: World, rays: Rays, depth: int, slots: float) -> tuple[list[Node], Array]:
+    """The `Node`s of the dense trees (depth + 1 levels at most, B^l n slots at level l) of the
+    primary `rays` (n,), searching at most `slots` x n live rays a level after the first; and
+    the most live rays a searched level had, over n (at most `slots`: none dropped). No
+    gradient."""
+    world, rays = jax.lax.stop_gradient((world, rays))
+    n = rays.active.shape[0]
+    first, children = _node(world, rays, 0.0)
+    if children is None or depth == 0:
+        return [first], jnp.zeros(())
+    held = max(1, math.ceil(slots * n))
+    B = children.active.shape[0] // n
+    widths = [B**l * n for l in range(1, depth + 1)]  # dense slots of levels 1..depth
+    starts = np.concatenate([[0], np.cumsum(widths)])
+    total = int(starts[-1])
+
+    def level(carry, l):
+        rays, dense, flat, most = carry
+        node, children = _node(world, rays, world.eps)
+        at = jnp.where(dense >= 0, jnp.asarray(starts)[l - 1] + dense, total)  # total: dropped
+        flat = jax.tree.map(lambda f, x: f.at[at].set(x, mode="drop"), flat, _per_light(node, 0))
+        width = jnp.asarray(widths)[l - 1]
+        below = (jnp.arange(B)[:, None] * width + dense[None, :]).ravel()  # children's indices
+        below = jnp.where(jnp.tile(dense >= 0, B), below, -1)
+        rays, dense, count = _compacted(children, below, held)
+        most = jnp.where(l < depth, jnp.maximum(most, count), most)  # the deepest's: unsearched
+        return (rays, dense, flat, most), None
+
+    rays, dense, count = _compacted(children, jnp.arange(B * n), held)
+    init = (rays, dense, _empty(first, total), count)
+    _, _, flat, most = jax.lax.scan(level, init, jnp.arange(1, depth + 1))[0]
+    levels = [jax.tree.map(lambda x, a=a, b=b: x[a:b], flat) for a, b in zip(starts, starts[1:])]
+    return [first] + [_per_light(node, 1) for node in levels], most / n
