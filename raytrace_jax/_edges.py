@@ -50,6 +50,9 @@ OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
 KINDS = 6
 # Where the colours either side of an edge are taken: this fraction of a segment from its root
 SIDE = 0.02
+# Crossings a step resolves: the steps past a round's crossings are skipped, so that its time
+# follows the crossings found, not the slots held
+CHUNK = 4096
 # A root is an edge of its function where h's slope along the segment there is at least this
 # fraction of h's change over the segment (h(a) - h(b) > 0); below it, h jumps in the bracket
 SMOOTH = 1e-3
@@ -108,11 +111,13 @@ def refined_pixels(camera, edges: EdgeGradients) -> int:
 
 
 def crossing_slots(camera, edges: EdgeGradients) -> int:
-    """Crossings a round holds: `edges.capacity` times the lattice's points, refined ones too."""
+    """Crossings a round holds: `edges.capacity` times the lattice's points, refined ones too,
+    in whole chunks of CHUNK where there are more."""
     k, m = math.isqrt(edges.spp), math.isqrt(edges.refine)
     points = (camera.width * k + 2) * (camera.height * k + 2)
     points += refined_pixels(camera, edges) * (m + 2) ** 2
-    return max(1, math.ceil(edges.capacity * points))
+    slots = max(1, math.ceil(edges.capacity * points))
+    return slots if slots <= CHUNK else -(-slots // CHUNK) * CHUNK
 
 
 def camera_rays(camera, xy: Array) -> tuple[Array, Array]:
@@ -527,7 +532,7 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
 
     def one_round(carry, r):
         cr, ends, needed = carry
-        found, beyond, held = _on_segments(world, cam, edges, options.depth, lat.refined, cr, ends)
+        found, beyond, held = _in_chunks(world, cam, edges, options.depth, lat.refined, cr, ends)
         if edges.rounds > 1:  # a cond: the last round skips it
             next_round = lambda: further(beyond, ends)
             carry = jax.lax.cond(r + 1 < edges.rounds, next_round, lambda: carry)
@@ -651,6 +656,38 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     return Edges(h, x, weight, pixel, cr.count), beyond, needed
 
 
+def _in_chunks(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
+    """`_on_segments` of the crossings in chunks of CHUNK (one `lax.scan` body), skipping the
+    chunks past the crossings' count: they hold no crossing (the search packs them first)."""
+    slots = cr.valid.shape[0]
+    chunk = min(slots, CHUNK)
+    split = lambda x: x.reshape(slots // chunk, chunk, *x.shape[1:])
+    steps = jnp.arange(slots // chunk)
+    crs = jax.tree.map(lambda x: split(x) if x.ndim else jnp.broadcast_to(x, steps.shape), cr)
+
+    def resolve(cr, a, b, spacing, owner):  # the nodes: only their structure is read
+        return _on_segments(
+            world, cam, edges, depth, refined, cr, Ends(a, b, spacing, owner, ends.nodes)
+        )
+
+    def step(_, xs):
+        i, cr, *part = xs
+        found, _, needed = jax.eval_shape(resolve, cr, *part)
+        zeros = lambda tree: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), tree)
+        none = lambda: (zeros(found), part[1], zeros(needed))  # beyond: the far ends
+        return None, jax.lax.cond(i * chunk < cr.count, lambda: resolve(cr, *part), none)
+
+    parts = tuple(split(x) for x in ends[:4])
+    found, beyond, needed = jax.lax.scan(step, None, (steps, crs, *parts))[1]
+    merge = lambda x: x.reshape(-1, *x.shape[2:])
+    found = jax.tree.map(merge, found)
+    return (
+        Edges(found.h, found.x, found.weight, found.pixel, cr.count),
+        merge(beyond),
+        jnp.max(needed),
+    )
+
+
 def _pointwise(f, lattices: tuple, sizes: tuple[int, ...]) -> list[Node]:
     """`f(*arrays, axis)` on every array of signatures of `lattices` (of `sizes` points each,
     in the layout of `signatures`), each seen as (..., tree slots, points, ...) with its points along
@@ -702,6 +739,32 @@ def edge_term(scene, options, edges: EdgeGradients, strict: bool = False):
     if strict:
         overflow = (count > crossing_slots(cam, edges)) | (needed > edges.trees)
         weight = eqx.error_if(weight, overflow, OVERFLOW)
-    h = found.h(live, cam, found.x)
-    image = image.at[found.pixel].add(weight * (h - jax.lax.stop_gradient(h))[:, None])
+    image = image.at[found.pixel].add(_term(live, cam, found.h, found.x, weight))
     return image.reshape(cam.height, cam.width, 3), count, needed
+
+
+def _term(world: World, cam, h: EdgeFunction, x: Array, weight: Array) -> Array:
+    """Each crossing's weight (C, 3) times h - stop_gradient(h) at its point x (C, 2): value 0,
+    derivative the weight times dh/dtheta; in chunks of CHUNK crossings (one `lax.scan` body),
+    skipping those that count for no pixel, in the backward pass too."""
+    slots = x.shape[0]
+    chunk = min(slots, CHUNK)
+    steps = -(-slots // chunk)
+
+    def split(x):  # per-crossing leaves in chunks; the others (the rounds' counts) to each
+        if x.shape[:1] != (slots,):
+            return jnp.broadcast_to(x, (steps, *x.shape))
+        x = jnp.pad(x, [(0, steps * chunk - slots)] + [(0, 0)] * (x.ndim - 1))
+        return x.reshape(steps, chunk, *x.shape[1:])
+
+    def step(_, chunk):
+        h, x, weight = chunk
+
+        def term():
+            value = h(world, cam, x)
+            return weight * (value - jax.lax.stop_gradient(value))[:, None]
+
+        return None, jax.lax.cond(jnp.any(weight != 0), term, lambda: jnp.zeros_like(weight))
+
+    chunks = jax.tree.map(split, (h, x, weight))
+    return jax.lax.scan(step, None, chunks)[1].reshape(-1, 3)[:slots]
