@@ -232,7 +232,7 @@ def _crossings(nodes: list[Node], seg_a, seg_b, differences, branches: int, capa
         if lev.blocked is not None:  # a's shadow ray meets an object that blocks or tints it
             shadowed = lev.blocked[jnp.maximum(light, 0), slot_a]
             if lev.crossed is not None:
-                crossed = lev.crossed[jnp.maximum(light, 0), slot_a] >= 0
+                crossed = lev.crosses()[jnp.maximum(light, 0), slot_a]
                 shadowed = shadowed | jnp.any(crossed, axis=-1)
             blocked_a.append(shadowed)
     pick = lambda xs: jnp.take_along_axis(jnp.stack(xs, 1), level[:, None], axis=1)[:, 0]

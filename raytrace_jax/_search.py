@@ -39,6 +39,13 @@ class Level(eqx.Module):
     crossed: Int[Array, "lights m T"] | Bool[Array, "lights m T"] | None
     next: buffer.Placement | None
 
+    def crosses(self) -> Bool[Array, "lights m T"] | None:
+        """Whether each shadow ray crosses each see-through object, in either form of
+        `crossed` (None where no shadow ray is searched or nothing lets light through)."""
+        if self.crossed is None or self.crossed.dtype == jnp.bool_:
+            return self.crossed
+        return self.crossed >= 0
+
 
 class Record(eqx.Module):
     """The search's result for a batch of `size` primary rays: the `head` levels of the dense

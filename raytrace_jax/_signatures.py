@@ -9,8 +9,9 @@ surface or nothing spawns no child. So the search visits only the live nodes:
 
 1. level 0, every point's primary ray, as one batch;
 2. each later level's live children, compacted into a buffer of `slots` x n rays with their
-   dense indices (one `lax.scan` body for every level; a level with more live rays than that
-   drops the rest, and `signatures` says how many it needed);
+   dense indices and searched in chunks up to the last live one (one `lax.scan` body for every
+   level; a level with more live rays than the buffer drops the rest, and `signatures` says
+   how many it needed);
 3. what each live node met, scattered into the dense layout, whose empty nodes read "none".
 """
 
@@ -24,6 +25,10 @@ import numpy as np
 from ._custom_types import Array
 from ._level import Rays, World
 from ._search import Level, search_level
+
+# Held rays a step of a level searches: the steps past the level's live rays are skipped, so
+# that its time follows the live nodes, not the rays held
+CHUNK = 8192
 
 
 class Node(NamedTuple):
@@ -105,25 +110,47 @@ def signatures(world: World, rays: Rays, depth: int, slots: float) -> tuple[list
     if children is None or depth == 0:
         return [first], jnp.zeros(())
     held = max(1, math.ceil(slots * n))
+    chunk = min(held, CHUNK)
+    held = -(-held // chunk) * chunk
     B = children.active.shape[0] // n
     widths = [B**l * n for l in range(1, depth + 1)]  # dense slots of levels 1..depth
     starts = np.concatenate([[0], np.cumsum(widths)])
     total = int(starts[-1])
 
-    def level(carry, l):
-        rays, dense, flat, most = carry
-        node, children = _node(world, rays, world.eps)
-        at = jnp.where(dense >= 0, jnp.asarray(starts)[l - 1] + dense, total)  # total: dropped
-        flat = jax.tree.map(lambda f, x: f.at[at].set(x, mode="drop"), flat, _per_light(node, 0))
-        width = jnp.asarray(widths)[l - 1]
-        below = (jnp.arange(B)[:, None] * width + dense[None, :]).ravel()  # children's indices
-        below = jnp.where(jnp.tile(dense >= 0, B), below, -1)
-        rays, dense, count = _compacted(children, below, held)
-        most = jnp.where(l < depth, jnp.maximum(most, count), most)  # the deepest's: unsearched
-        return (rays, dense, flat, most), None
+    def one_chunk(l, rays, dense, i, state):
+        """Search chunk i of a level's held rays: its nodes into `flat`, its children into
+        `kids` (B, held) at the chunk's columns, with their dense indices."""
+        flat, kids, below = state
+        part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), rays)
+        at = jax.lax.dynamic_slice_in_dim(dense, i * chunk, chunk)
+        node, children = _node(world, part, world.eps)
+        where = jnp.where(
+            at >= 0, jnp.asarray(starts, jnp.int32)[l - 1] + at, total
+        )  # total: dropped
+        flat = jax.tree.map(lambda f, x: f.at[where].set(x, mode="drop"), flat, _per_light(node, 0))
+        put = lambda k, x: jax.lax.dynamic_update_slice_in_dim(
+            k, x.reshape(B, chunk, *x.shape[1:]), i * chunk, axis=1
+        )
+        kids = jax.tree.map(put, kids, children)
+        index = jnp.arange(B)[:, None] * jnp.asarray(widths, jnp.int32)[l - 1] + at[None, :]
+        below = put(below, jnp.where(at >= 0, index, -1).astype(jnp.int32).ravel())
+        return flat, kids, below
 
-    rays, dense, count = _compacted(children, jnp.arange(B * n), held)
-    init = (rays, dense, _empty(first, total), count)
-    _, _, flat, most = jax.lax.scan(level, init, jnp.arange(1, depth + 1))[0]
+    def level(carry, l):
+        """Level l's held rays (the first `count` of them live), searched chunk by chunk up
+        to the last chunk holding one; their children compacted for level l + 1."""
+        rays, dense, count, flat, most = carry
+        kids = jax.tree.map(lambda x: jnp.zeros((B, *x.shape), x.dtype), rays)
+        below = jnp.full((B, held), -1, jnp.int32)
+        step = lambda i, state: one_chunk(l, rays, dense, i, state)
+        flat, kids, below = jax.lax.fori_loop(0, -(-count // chunk), step, (flat, kids, below))
+        flatten = lambda x: x.reshape(B * held, *x.shape[2:])
+        rays, dense, count = _compacted(jax.tree.map(flatten, kids), flatten(below), held)
+        most = jnp.where(l < depth, jnp.maximum(most, count), most)  # the deepest's: unsearched
+        return (rays, dense, jnp.minimum(count, held), flat, most), None
+
+    rays, dense, count = _compacted(children, jnp.arange(B * n, dtype=jnp.int32), held)
+    init = (rays, dense, jnp.minimum(count, held), _empty(first, total), count)
+    _, _, _, flat, most = jax.lax.scan(level, init, jnp.arange(1, depth + 1))[0]
     levels = [jax.tree.map(lambda x, a=a, b=b: x[a:b], flat) for a, b in zip(starts, starts[1:])]
     return [first] + [_per_light(node, 1) for node in levels], most / n

@@ -451,10 +451,14 @@ def _dense_signatures(world, rays, depth):
     return nodes
 
 
-def test_signatures_search_only_live_nodes_and_equal_the_dense_tree():
+@pytest.mark.parametrize("chunk", [None, 64])
+def test_signatures_search_only_live_nodes_and_equal_the_dense_tree(monkeypatch, chunk):
     """Glass before a mirror and boxes (faces), a light (shadow rays), depth 3: the compacted
-    search's signatures are the dense tree's, node for node, where every live node is held;
-    with too few slots it says that a level needed more."""
+    search's signatures are the dense tree's, node for node, where every live node is held
+    (searched in one chunk a level, or in chunks of 64 up to the last live one); with too few
+    slots it says that a level needed more."""
+    if chunk is not None:
+        monkeypatch.setattr(rt._signatures, "CHUNK", chunk)
     from raytrace_jax._edges import camera_rays
     from raytrace_jax._level import primary, world_of
     from raytrace_jax._signatures import signatures

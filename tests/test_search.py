@@ -122,3 +122,22 @@ def test_replay_refuses_a_scene_of_another_structure():
     other = rt.Scene(scene.camera, scene.objects[:2], scene.lights)
     with pytest.raises(ValueError, match="differs in structure"):
         rt.replay(other, paths)
+
+
+def test_a_level_says_which_see_through_objects_each_shadow_ray_crosses_in_either_form():
+    """`crossed` holds the triangle crossed (-1: none) where a mesh blends its corners, else a
+    bool; `Level.crosses` reads both alike (the edge term's blocked ends depend on it)."""
+    from raytrace_jax._search import Level
+
+    def level(crossed):
+        m = crossed.shape[1]
+        flags = jnp.ones(m, bool)
+        return Level(
+            flags, flags, jnp.zeros(m, jnp.int32), jnp.zeros(m, jnp.int32), None, crossed, None
+        )
+
+    items = jnp.asarray([[[-1, 4], [0, -1], [-1, -1]]])  # 1 light, 3 rays, 2 see-through objects
+    expected = np.asarray([[[False, True], [True, False], [False, False]]])
+    np.testing.assert_array_equal(level(items).crosses(), expected)
+    np.testing.assert_array_equal(level(jnp.asarray(expected)).crosses(), expected)
+    assert level(jnp.zeros((1, 3, 0), bool)).crosses().shape == (1, 3, 0)
