@@ -15,24 +15,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 from _timing import median_seconds
+from sweeps import readme_scene
 
 import raytrace_jax as rt
-
-
-def readme(size: int) -> rt.Scene:
-    """The README's scene: a glass sphere on a floor box, one point light."""
-    glass = rt.Material(transmissive=0.9, reflective=0.1, specular=0.8, shininess=200, index=1.5)
-    floor = rt.Material(diffuse=(0.8, 0.7, 0.6), ambient=(0.8, 0.7, 0.6))
-    return rt.Scene(
-        rt.Camera((0, 1, 5), look_at=(0, 0, 0), fov=45, width=size, height=size),
-        objects=(
-            rt.Sphere(glass, center=(0, 0, 0), radius=1),
-            rt.Box(floor, center=(0, -1.1, 0), size=(8, 0.2, 8)),
-        ),
-        lights=(rt.PointLight((3, 4, 3), 1.0, constant=1.0, quadratic=0.01),),
-        ambient=0.1,
-        background=(0.3, 0.4, 0.6),
-    )
 
 
 def glass_index(scene: rt.Scene):
@@ -41,7 +26,7 @@ def glass_index(scene: rt.Scene):
     return lambda s: s.objects[k].material.index
 
 
-SCENES = {"readme": readme, "showcase": lambda size: rt.showcase_scene(size, size)}
+SCENES = {"readme": readme_scene, "showcase": lambda size: rt.showcase_scene(size, size)}
 
 
 def main(size: int, spp: int, depth: int, calls: int, fd_spp: int, scenes: list[str]):

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from vs_mitsuba import sensor
 
 import raytrace_jax as rt
 
@@ -96,21 +97,7 @@ def mitsuba_dict(mi, size: int, spp: int, integrator: dict) -> dict:
     return {
         "type": "scene",
         "integrator": integrator,
-        "sensor": {
-            "type": "perspective",
-            "fov": FOV,
-            "fov_axis": "y",
-            "to_world": T().look_at(origin=list(EYE), target=list(TARGET), up=[0, 1, 0]),
-            "film": {
-                "type": "hdrfilm",
-                "width": size,
-                "height": size,
-                "rfilter": {"type": "box"},
-                "pixel_format": "rgb",
-                "component_format": "float32",
-            },
-            "sampler": {"type": "independent", "sample_count": spp},
-        },
+        "sensor": sensor(mi, size, EYE, TARGET, FOV, spp),
         "ground": {
             "type": "rectangle",
             "to_world": T().translate([0, -1, 0]).rotate([1, 0, 0], -90).scale(4.0),

@@ -67,6 +67,30 @@ def median(fn, repeats=3):
     return float(np.median(times))
 
 
+def sensor(mi, size: int, eye, target, fov: float, spp: int | None = None) -> dict:
+    """A square pinhole camera of `size` pixels at `eye` looking at `target` (vertical `fov`
+    degrees, up +y), a box-filtered float RGB film; `spp` samples a pixel (None: the
+    sampler's default, set per render)."""
+    sampler = {"type": "independent"} | ({} if spp is None else {"sample_count": spp})
+    return {
+        "type": "perspective",
+        "fov": fov,
+        "fov_axis": "y",
+        "to_world": mi.ScalarTransform4f().look_at(
+            origin=list(eye), target=list(target), up=[0, 1, 0]
+        ),
+        "film": {
+            "type": "hdrfilm",
+            "width": size,
+            "height": size,
+            "rfilter": {"type": "box"},
+            "pixel_format": "rgb",
+            "component_format": "float32",
+        },
+        "sampler": sampler,
+    }
+
+
 def mitsuba_scene(mi, size: int):
     """The showcase in Mitsuba: rectangles span [-1, 1]^2, so half our squares' scales."""
     T = mi.ScalarTransform4f
@@ -75,21 +99,7 @@ def mitsuba_scene(mi, size: int):
         {
             "type": "scene",
             "integrator": {"type": "path", "max_depth": 6},
-            "sensor": {
-                "type": "perspective",
-                "fov": 45,
-                "fov_axis": "y",
-                "to_world": T().look_at(origin=[0, 1.3, 6], target=[0, -0.2, -0.5], up=[0, 1, 0]),
-                "film": {
-                    "type": "hdrfilm",
-                    "width": size,
-                    "height": size,
-                    "rfilter": {"type": "box"},
-                    "pixel_format": "rgb",
-                    "component_format": "float32",
-                },
-                "sampler": {"type": "independent"},
-            },
+            "sensor": sensor(mi, size, (0, 1.3, 6), (0, -0.2, -0.5), 45),
             "ground": {
                 "type": "rectangle",
                 "to_world": T().translate([0, -1, 0]).rotate([1, 0, 0], -90).scale(12),
