@@ -22,9 +22,10 @@ from ._warp import frame_fixed
 
 
 def boundary_terms(
-    scene: Scene, options: TraceOptions, edges: EdgeGradients | None
+    scene: Scene, options: TraceOptions, edges: EdgeGradients | None, key: tuple
 ) -> tuple[Scene, Callable[[Image], Image]]:
-    """(the scene whose image to render, image -> image plus the edge and frame terms)."""
+    """(the scene whose image to render, image -> image plus the edge and frame terms);
+    `key`: the render's structure key, under which grown edge buffers are remembered."""
     if edges is None or not scene.objects:  # plain AD; no object: no edge
         return scene, lambda image: image
     if is_dispersive(scene):
@@ -35,7 +36,7 @@ def boundary_terms(
     def added(image: Image) -> Image:
         if warp:
             image = image + warp_term_program(scene, options, edges.warp)
-        return image + edge_term_with_retry(inner, options, edges)
+        return image + edge_term_with_retry(inner, options, edges, (*key, edges))
 
     return inner, added
 

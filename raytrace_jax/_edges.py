@@ -64,7 +64,8 @@ class EdgeGradients(NamedTuple):
 
     - `spp`: lattice points per pixel that look for edges (a perfect square; the spacing is
       1 / sqrt(spp) pixels): edges closer than that to each other may be missed.
-    - `capacity`: crossings held, as a fraction of the lattice points (more are retried).
+    - `capacity`: crossings held, as a fraction of the lattice points, in whole chunks of
+      CHUNK where there are more (more are retried).
     - `iterations`: root-finding steps per crossing (each pair halves the bracket at least).
     - `rounds`: searches per segment: each after the first looks for another edge between
       the last one found and the segment's far end (edges closer than the lattice spacing,
@@ -79,8 +80,10 @@ class EdgeGradients(NamedTuple):
       pixel side and warp^2 inside each pixel: the derivative in the fov, aspect, view and up
       directions by the divergence theorem, from the image's values only. 0: the frame's
       derivative comes from plain AD and the edges instead.
-    - `trees`: live rays a level of the lattice points' ray trees holds after the first, as a
-      fraction of the points (more are retried): the signatures search only those.
+    - `trees`: live rays a level of the lattice points' ray trees, and of the colours either
+      side of each crossing, holds after the first, as a fraction of the points: the searches
+      visit only those. More are retried outside transformations and raise under them, as
+      with `capacity`.
     """
 
     spp: int = 16
@@ -422,13 +425,6 @@ def _root(h, h_lo, h_hi, iterations: int) -> Array:
     return jnp.where(jnp.isfinite(root), jnp.clip(root, lo, hi), 0.5 * (lo + hi))
 
 
-def colours_at(world: World, camera, xy: Array, depth: int) -> Array:
-    """The colours (n, 3) of the samples at image points xy (n, 2), no gradient."""
-    # a buffer of B^depth rays per primary one holds the dense tree's deepest level: none is
-    # dropped, and the levels are one scan body (the dense tree unrolls them)
-    return colours_held(world, camera, xy, depth, float(dense_branches(world) ** depth))[0]
-
-
 def colours_held(world: World, camera, xy: Array, depth: int, capacity: float, active=None):
     """The colours (n, 3) of the samples at image points xy (n, 2) where `active` (n,; None:
     all), no gradient, through a ray buffer of `capacity` x n slots a level; and the rays a
@@ -532,7 +528,8 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
 
     def one_round(carry, r):
         cr, ends, needed = carry
-        found, beyond, held = _in_chunks(world, cam, edges, options.depth, lat.refined, cr, ends)
+        resolve = functools.partial(_on_segments, world, cam, edges, options.depth, lat.refined)
+        found, beyond, held = _in_chunks(resolve, cr, ends)
         if edges.rounds > 1:  # a cond: the last round skips it
             next_round = lambda: further(beyond, ends)
             carry = jax.lax.cond(r + 1 < edges.rounds, next_round, lambda: carry)
@@ -656,9 +653,10 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     return Edges(h, x, weight, pixel, cr.count), beyond, needed
 
 
-def _in_chunks(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
-    """`_on_segments` of the crossings in chunks of CHUNK (one `lax.scan` body), skipping the
-    chunks past the crossings' count: they hold no crossing (the search packs them first)."""
+def _in_chunks(on_segments, cr: Crossings, ends: Ends):
+    """`on_segments(cr, ends)` (`_on_segments` with its first arguments given) of the
+    crossings in chunks of CHUNK (one `lax.scan` body), skipping the chunks past the
+    crossings' count: they hold no crossing (the search packs them first)."""
     slots = cr.valid.shape[0]
     chunk = min(slots, CHUNK)
     split = lambda x: x.reshape(slots // chunk, chunk, *x.shape[1:])
@@ -666,9 +664,7 @@ def _in_chunks(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     crs = jax.tree.map(lambda x: split(x) if x.ndim else jnp.broadcast_to(x, steps.shape), cr)
 
     def resolve(cr, a, b, spacing, owner):  # the nodes: only their structure is read
-        return _on_segments(
-            world, cam, edges, depth, refined, cr, Ends(a, b, spacing, owner, ends.nodes)
-        )
+        return on_segments(cr, Ends(a, b, spacing, owner, ends.nodes))
 
     def step(_, xs):
         i, cr, *part = xs
@@ -717,7 +713,8 @@ def _take(nodes: list[Node], index: Array, n: int) -> list[Node]:
 
 OVERFLOW = (
     "edge crossing buffer overflow under a transformation: pass "
-    "gradients=EdgeGradients(capacity=..., trees=...) larger"
+    "gradients=EdgeGradients(capacity=..., trees=...) larger, or render the scene once outside "
+    "jit (the sizes it grew to are remembered)"
 )
 
 
@@ -733,8 +730,10 @@ def edge_term(scene, options, edges: EdgeGradients, strict: bool = False):
     image = jnp.zeros((cam.height * cam.width, 3), live.eps.dtype)
     found, needed = find_edges(scene, options, edges)
     count, needed = jnp.max(found.count), jnp.max(needed)
-    # the rounds' crossings as one batch (R C, ...): one rebuild of their chains
-    found = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), found)
+    # the rounds' crossings as one batch (R C, ...): one rebuild of their chains; h reads no
+    # count
+    found = eqx.tree_at(lambda f: f.h.crossings.count, found, count)
+    found = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]) if x.ndim else x, found)
     weight = found.weight
     if strict:
         overflow = (count > crossing_slots(cam, edges)) | (needed > edges.trees)
@@ -751,9 +750,9 @@ def _term(world: World, cam, h: EdgeFunction, x: Array, weight: Array) -> Array:
     chunk = min(slots, CHUNK)
     steps = -(-slots // chunk)
 
-    def split(x):  # per-crossing leaves in chunks; the others (the rounds' counts) to each
-        if x.shape[:1] != (slots,):
-            return jnp.broadcast_to(x, (steps, *x.shape))
+    def split(x):  # per-crossing leaves in chunks; the crossings' count to each chunk
+        if not x.ndim:
+            return jnp.broadcast_to(x, (steps,))
         x = jnp.pad(x, [(0, steps * chunk - slots)] + [(0, 0)] * (x.ndim - 1))
         return x.reshape(steps, chunk, *x.shape[1:])
 

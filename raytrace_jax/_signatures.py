@@ -18,6 +18,7 @@ surface or nothing spawns no child. So the search visits only the live nodes:
 import math
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -81,12 +82,11 @@ def _per_light(node: Node, axis: int) -> Node:
 def _empty(node: Node, size: int) -> Node:
     """A dense layout of `size` nodes, points first, each reading "none" (as `node`'s leaves)."""
 
-    def fill(x):
-        none = -1 if x.dtype == jnp.int32 and x.ndim > 1 else 0  # crossed items: -1
-        return jnp.full((size, *x.shape[1:]), none, x.dtype)
-
-    empty = jax.tree.map(fill, _per_light(node, 0))
-    return empty._replace(object=jnp.full(size, -1, jnp.int32))
+    empty = jax.tree.map(lambda x: jnp.zeros((size, *x.shape[1:]), x.dtype), _per_light(node, 0))
+    crossed = empty.level.crossed
+    if crossed is not None and crossed.dtype != jnp.bool_:  # the triangle crossed; -1: none
+        empty = empty._replace(level=eqx.tree_at(lambda lv: lv.crossed, empty.level, crossed - 1))
+    return empty._replace(object=empty.object - 1)
 
 
 def _compacted(children: Rays, dense: Array, slots: int) -> tuple[Rays, Array, Array]:
@@ -110,8 +110,9 @@ def signatures(world: World, rays: Rays, depth: int, slots: float) -> tuple[list
     if children is None or depth == 0:
         return [first], jnp.zeros(())
     held = max(1, math.ceil(slots * n))
+    # the last chunk's start is clamped to held - chunk: it searches again some rays of the
+    # chunk before, and writes what they met again, unchanged
     chunk = min(held, CHUNK)
-    held = -(-held // chunk) * chunk
     B = children.active.shape[0] // n
     widths = [B**l * n for l in range(1, depth + 1)]  # dense slots of levels 1..depth
     starts = np.concatenate([[0], np.cumsum(widths)])

@@ -104,21 +104,27 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
             return result
         options = options._replace(capacity=_grown(record, options.capacity))
         if auto:
-            if len(needed_capacity) > 256:  # many structures (a sweep over sizes): start afresh
-                needed_capacity.clear()
-            needed_capacity[key] = options.capacity
+            _remember(needed_capacity, key, options.capacity)
 
 
-def edge_term_with_retry(scene: Scene, options: TraceOptions, edges: EdgeGradients) -> Array:
+def _remember(memo: dict, key: tuple, value) -> None:
+    """memo[key] = value; many structures (a sweep over sizes) start the memo afresh."""
+    if len(memo) > 256:
+        memo.clear()
+    memo[key] = value
+
+
+def edge_term_with_retry(
+    scene: Scene, options: TraceOptions, edges: EdgeGradients, key: tuple
+) -> Array:
     """The edge term (height, width, 3) of `scene` (`render`'s, with the frame fixed where the
     frame's term runs); a crossing buffer or a lattice's tree buffer that overflowed is
-    retried larger, as the ray buffer is."""
+    retried larger, as the ray buffer is, and remembered under `key`."""
     # under jit/vmap (leaves traced even without gradient) nothing can be retried: an overflow
     # raises; stop_gradient makes eager jax.grad's leaves concrete, where retries work
     traced = any(
         isinstance(jax.lax.stop_gradient(x), jax.core.Tracer) for x in jax.tree.leaves(scene)
     )
-    key = structure_key(scene, options, edges)
     edges = grown_edges.get(key, edges)
     while True:
         term, count, needed = edge_term_program(scene, options, edges, strict=traced)
@@ -133,6 +139,4 @@ def edge_term_with_retry(scene: Scene, options: TraceOptions, edges: EdgeGradien
             edges = edges._replace(capacity=2.0 * edges.capacity * int(count) / slots)
         if needed > edges.trees:
             edges = edges._replace(trees=max(2.0 * edges.trees, HEADROOM * needed))
-        if len(grown_edges) > 256:
-            grown_edges.clear()
-        grown_edges[key] = edges
+        _remember(grown_edges, key, edges)

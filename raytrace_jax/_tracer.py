@@ -65,7 +65,7 @@ def render(scene: Scene, options: RenderOptions | None = None, **settings) -> Im
     """
     options = options_of("render", options, settings)
     scene, guard, trace, mesh, key = _prepared(scene, options)
-    inner, with_boundary_terms = boundary_terms(scene, trace, options.edges)
+    inner, with_boundary_terms = boundary_terms(scene, trace, options.edges, key)
     # one program: the search and the replay of its record (an overflow reruns it)
     call = lambda trace: render_program(inner, one_level(trace), options.spp, mesh)
     return guard(with_boundary_terms(run_with_retry(call, trace, key)))

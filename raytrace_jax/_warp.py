@@ -25,7 +25,7 @@ import numpy as np
 
 from ._camera import Camera, sample_offsets
 from ._custom_types import Array
-from ._edges import camera_rays, colours_at, dense_branches
+from ._edges import camera_rays, colours_held, dense_branches
 from ._level import world_of
 from ._math import cross, dot, safe_div
 
@@ -93,11 +93,16 @@ def _area_samples(width: int, height: int, points: int) -> np.ndarray:
 
 
 def _colours_of(world, camera, xy: Array, depth: int) -> Array:
-    """`colours_at` (n, 3) of image points xy (n, 2), in chunks of at most CHUNK rays."""
-    chunk = max(256, CHUNK // dense_branches(world) ** depth)
+    """The colours (n, 3) of image points xy (n, 2), in chunks of at most CHUNK rays, each
+    through a buffer of B^depth rays a point: the dense tree's deepest level, none dropped."""
+    dense = dense_branches(world) ** depth
+    chunk = max(256, CHUNK // dense)
     n = xy.shape[0]
     padded = jnp.concatenate([xy, jnp.broadcast_to(xy[-1], (-n % chunk, 2))])
-    f = jax.lax.map(lambda p: colours_at(world, camera, p, depth), padded.reshape(-1, chunk, 2))
+    f = jax.lax.map(
+        lambda p: colours_held(world, camera, p, depth, float(dense))[0],
+        padded.reshape(-1, chunk, 2),
+    )
     return f.reshape(-1, 3)[:n]
 
 

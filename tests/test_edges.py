@@ -226,7 +226,7 @@ def test_edge_gradients_are_finite_in_hard_cases():
 @pytest.mark.slow  # >= 60 s on 2 cores: the default run stays short
 @pytest.mark.parametrize("tiny", [EDGES._replace(capacity=1e-6), EDGES._replace(trees=1e-3)])
 def test_a_buffer_too_small_is_retried_outside_jit_and_refused_inside(x64, monkeypatch, tiny):
-    """Two crossing slots cannot hold the square's ~60, nor a tree buffer of a few rays the
+    """One crossing slot cannot hold the square's ~60, nor a tree buffer of a few rays the
     mirror's reflections: eagerly the search is rerun with larger buffers (the same gradient
     as the default), and remembered for jit; under jit without that memory it raises."""
     mirror = rt.Square(rt.Material(reflective=1.0), rt.scale(6.0))
@@ -452,7 +452,7 @@ def _dense_signatures(world, rays, depth):
 
 
 @pytest.mark.parametrize("chunk", [None, 64])
-def test_signatures_search_only_live_nodes_and_equal_the_dense_tree(monkeypatch, chunk):
+def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypatch, chunk):
     """Glass before a mirror and boxes (faces), a light (shadow rays), depth 3: the compacted
     search's signatures are the dense tree's, node for node, where every live node is held
     (searched in one chunk a level, or in chunks of 64 up to the last live one); with too few
