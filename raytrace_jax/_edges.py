@@ -12,7 +12,8 @@ meets (object and face) and whether each of its shadow rays is blocked. Here (do
    a finer lattice in each pixel where segments whose ends differ crowd (`_signatures.py`,
    `_lattice`);
 2. neighbours whose signatures first differ at one node, its ancestors alike, are a crossing of
-   one edge with that lattice segment (`_crossings`);
+   one edge with that lattice segment (`_crossings`); only the segments whose ends' keys (a hash
+   of each point's signature, `signature_keys`) differ are compared node by node;
 3. an edge function h(x, theta), smooth across the edge, 0 on it and > 0 on the first point's
    side: the margin of an object whose outline it is, a depth difference, a face edge, Snell's
    discriminant (total internal reflection), or a blocker's margin along the shadow ray; all on
@@ -43,7 +44,7 @@ from ._math import safe_div, safe_normalize, snell_discriminant
 from ._replay import replay
 from ._search import search
 from ._shading import shadow_ray
-from ._signatures import Node, object_of, signatures
+from ._signatures import Node, object_of, signature_keys, signatures
 
 # What an edge function measures (the columns of `_edge_values`)
 OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
@@ -53,6 +54,8 @@ SIDE = 0.02
 # Crossings a step resolves: the steps past a round's crossings are skipped, so that its time
 # follows the crossings found, not the slots held
 CHUNK = 4096
+# Segments whose ends' keys differ that a step compares node by node
+SEGMENTS = 1024
 # A root is an edge of its function where h's slope along the segment there is at least this
 # fraction of h's change over the segment (h(a) - h(b) > 0); below it, h jumps in the bracket
 SMOOTH = 1e-3
@@ -167,32 +170,33 @@ class Crossings(eqx.Module):
     count: Array
 
 
-def _first_differences(nodes: list[Node], seg_a, seg_b, branches: int):
-    """Candidate crossings: per level, a mask (nodes, segments) of the nodes whose signatures
-    first differ along each segment (ancestors alike) for the node's own hit, then one per
-    light for its shadow ray (the node's hit alike); and each mask's (level, light)."""
-    n = nodes[0].level.active.shape[0]
+def _first_differences(a_nodes: list[Node], b_nodes: list[Node], seg_a, seg_b, branches: int):
+    """Candidate crossings of the segments from points seg_a of the signatures `a_nodes` to
+    points seg_b of `b_nodes`: per level, a mask (nodes, segments) of the nodes whose
+    signatures first differ along each segment (ancestors alike) for the node's own hit, then
+    one per light for its shadow ray (the node's hit alike); and each mask's (level, light)."""
+    n_a, n_b = a_nodes[0].object.shape[0], b_nodes[0].object.shape[0]
     masks, meta = [], []
     alike = jnp.ones((1, seg_a.shape[0]), bool)  # the ancestors of each node agree
-    for l, node in enumerate(nodes):
-        m = node.level.active.shape[0] // n
+    for l, (node, other) in enumerate(zip(a_nodes, b_nodes)):
+        m = node.object.shape[0] // n_a
 
-        def pair(x):
-            x = x.reshape(m, n, *x.shape[1:])
-            return x[:, seg_a], x[:, seg_b]
+        def pair(x, y):
+            x, y = x.reshape(m, n_a, *x.shape[1:]), y.reshape(m, n_b, *y.shape[1:])
+            return x[:, seg_a], y[:, seg_b]
 
-        act_a, act_b = pair(node.level.active)
-        obj_a, obj_b = pair(node.object)
-        face_a, face_b = pair(node.face)
+        act_a, act_b = pair(node.level.active, other.level.active)
+        obj_a, obj_b = pair(node.object, other.object)
+        face_a, face_b = pair(node.face, other.face)
         same = (act_a == act_b) & (obj_a == obj_b) & ((face_a == face_b) | (obj_a < 0))
         masks.append(alike & ~same)
         meta.append((l, -1))
         if node.level.blocked is not None:
             for j in range(node.level.blocked.shape[0]):
-                bl_a, bl_b = pair(node.level.blocked[j])
+                bl_a, bl_b = pair(node.level.blocked[j], other.level.blocked[j])
                 differs = bl_a != bl_b
                 if node.level.crossed is not None:
-                    cr_a, cr_b = pair(node.level.crossed[j])
+                    cr_a, cr_b = pair(node.level.crossed[j], other.level.crossed[j])
                     differs = differs | jnp.any(cr_a != cr_b, axis=-1)
                 masks.append(alike & same & (obj_a >= 0) & differs)
                 meta.append((l, j))
@@ -200,38 +204,71 @@ def _first_differences(nodes: list[Node], seg_a, seg_b, branches: int):
     return masks, meta
 
 
-def _crossings(nodes: list[Node], seg_a, seg_b, differences, branches: int, capacity: int):
-    """The first differing nodes of every lattice segment (their `_first_differences`),
-    compacted into `capacity` slots."""
-    n = nodes[0].level.active.shape[0]
-    S = seg_a.shape[0]
-    masks, meta = differences
-    sizes = np.array([x.size for x in masks])
-    offsets = np.concatenate([[0], np.cumsum(sizes)])
-    flat = jnp.concatenate([x.ravel() for x in masks])
-    (index,) = jnp.nonzero(flat, size=capacity, fill_value=0)
-    count = jnp.sum(flat, dtype=jnp.int32)
-    block = jnp.searchsorted(jnp.asarray(offsets[1:]), index, side="right")
-    rest = index - jnp.asarray(offsets)[block]
-    level = jnp.asarray([l for l, _ in meta], jnp.int32)[block]
-    light = jnp.asarray([j for _, j in meta], jnp.int32)[block]
-    node, seg = rest // S, rest % S
-    a, b = jnp.asarray(seg_a)[seg], jnp.asarray(seg_b)[seg]
+class Pairs(NamedTuple):
+    """Segments (S,) to search for crossings: from the points `a` of the signatures `a_nodes`
+    (and their `signature_keys` `a_keys`) to the points `b` of `b_nodes` (`b_keys`)."""
+
+    a_nodes: list[Node]
+    a_keys: Array
+    a: Array
+    b_nodes: list[Node]
+    b_keys: Array
+    b: Array
+
+
+def _crossings(pairs: Pairs, branches: int, capacity: int) -> Crossings:
+    """The first differing nodes (`_first_differences`) of the segments `pairs` whose ends'
+    keys differ, compacted into `capacity` slots: those segments are compared SEGMENTS at a
+    time, up to the last one (alike ends have no crossing)."""
+    seg_a, seg_b = jnp.asarray(pairs.a, jnp.int32), jnp.asarray(pairs.b, jnp.int32)
+    differs = jnp.any(pairs.a_keys[seg_a] != pairs.b_keys[seg_b], axis=-1)
+    total, S = jnp.sum(differs, dtype=jnp.int32), seg_a.shape[0]
+    k = min(S, SEGMENTS)
+    held = -(-min(S, capacity) // k) * k  # each differing segment holds a crossing at least
+    (compared,) = jnp.nonzero(differs, size=held, fill_value=0)
+
+    def step(i, state):
+        """The crossings (level, light, node, segment) of the segments compared[i k: (i + 1) k]
+        into `columns` (capacity, 4) after the `found` before."""
+        columns, found = state
+        seg = jax.lax.dynamic_slice_in_dim(compared, i * k, k).astype(jnp.int32)
+        real = i * k + jnp.arange(k) < total
+        differences = _first_differences(
+            pairs.a_nodes, pairs.b_nodes, seg_a[seg], seg_b[seg], branches
+        )
+        flat = jnp.concatenate([(mask & real).ravel() for mask in differences[0]])
+        at = jnp.where(flat, found + jnp.cumsum(flat, dtype=jnp.int32) - 1, capacity)
+        values = []
+        for mask, (l, j) in zip(*differences):
+            node = jax.lax.broadcasted_iota(jnp.int32, mask.shape, 0)
+            fixed = lambda v: jnp.full(mask.shape, v, jnp.int32)
+            segment = jnp.broadcast_to(seg, mask.shape)
+            values.append(jnp.stack([fixed(l), fixed(j), node, segment], -1).reshape(-1, 4))
+        columns = columns.at[at].set(jnp.concatenate(values), mode="drop")
+        return columns, found + jnp.sum(flat, dtype=jnp.int32)
+
+    steps = -(-jnp.minimum(total, held) // k)
+    init = (jnp.zeros((capacity, 4), jnp.int32), jnp.zeros((), jnp.int32))
+    columns, found = jax.lax.fori_loop(0, steps, step, init)
+    level, light, node, seg = columns.T
+    count = jnp.maximum(found, total)  # more differing segments than held: an overflow
+    a, b = seg_a[seg], seg_b[seg]
+    n_a, n_b = pairs.a_nodes[0].object.shape[0], pairs.b_nodes[0].object.shape[0]
 
     columns = {k: [] for k in ("group", "item", "hit", "face")}
-    at_b = {k: [] for k in ("group", "item", "hit", "face", "active", "blocked")}
+    at_b = {k: [] for k in ("group", "item", "hit", "face", "active")}
     active_a, blocked_a = [], []
-    for l, nd in enumerate(nodes):
-        slot_a = (node % branches**l) * n + a  # a's ancestor at level l (deeper: unused)
-        slot_b = (node % branches**l) * n + b
-        lev = nd.level
-        for key, x in (("group", lev.group), ("item", lev.item), ("hit", lev.hit)):
-            columns[key].append(x[slot_a])
-            at_b[key].append(x[slot_b])
+    for l, (nd, other) in enumerate(zip(pairs.a_nodes, pairs.b_nodes)):
+        slot_a = (node % branches**l) * n_a + a  # a's ancestor at level l (deeper: unused)
+        slot_b = (node % branches**l) * n_b + b
+        lev, lev_b = nd.level, other.level
+        for key in ("group", "item", "hit"):
+            columns[key].append(getattr(lev, key)[slot_a])
+            at_b[key].append(getattr(lev_b, key)[slot_b])
         columns["face"].append(nd.face[slot_a])
-        at_b["face"].append(nd.face[slot_b])
+        at_b["face"].append(other.face[slot_b])
         active_a.append(lev.active[slot_a])
-        at_b["active"].append(lev.active[slot_b])
+        at_b["active"].append(lev_b.active[slot_b])
         if lev.blocked is not None:  # a's shadow ray meets an object that blocks or tints it
             shadowed = lev.blocked[jnp.maximum(light, 0), slot_a]
             if lev.crossed is not None:
@@ -241,7 +278,7 @@ def _crossings(nodes: list[Node], seg_a, seg_b, differences, branches: int, capa
     pick = lambda xs: jnp.take_along_axis(jnp.stack(xs, 1), level[:, None], axis=1)[:, 0]
     stack = lambda xs: jnp.stack(xs, axis=1)
     return Crossings(
-        valid=jnp.arange(capacity) < count,
+        valid=jnp.arange(capacity) < found,
         a=a,
         b=b,
         level=level,
@@ -469,10 +506,11 @@ class Lattice(NamedTuple):
     lattice and the pixel it refines (`owner`, -1 for the first lattice): a segment's crossings
     take its far end's, the one point of it every round keeps; which pixels (H W,) are
     `refined`, where the first lattice's crossings count for nothing; and the live rays its
-    signatures `needed` a level, over its points."""
+    signatures `needed` a level, over its points; the points' `signature_keys` (n, 2)."""
 
     xy: Array
     nodes: list[Node]
+    keys: Array
     spacing: Array
     owner: Array
     refined: Array
@@ -481,14 +519,14 @@ class Lattice(NamedTuple):
 
 class Ends(NamedTuple):
     """The segments of a round's crossings (C,): the image points of their first and far ends
-    `a`, `b` (C, 2), and the far end's lattice `spacing` (C,), `owner` (C,) and signatures
-    `nodes` (a lattice of C points), which every later round keeps."""
+    `a`, `b` (C, 2), and the far end's lattice `spacing` (C,), `owner` (C,) and index in the
+    lattice `far` (C,), which every later round keeps."""
 
     a: Array
     b: Array
     spacing: Array
     owner: Array
-    nodes: list[Node]
+    far: Array
 
 
 def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
@@ -508,22 +546,17 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
         rays = primary(o, d, jnp.arange(xy.shape[0]), None)
         return signatures(world, rays, options.depth, edges.trees)
 
-    lat, seg_a, seg_b, differences = _lattice(world, cam, edges, signatures_at)
-    cr = _crossings(lat.nodes, seg_a, seg_b, differences, B, C)
-    n = lat.xy.shape[0]
-    ends = Ends(
-        lat.xy[cr.a], lat.xy[cr.b], lat.spacing[cr.b], lat.owner[cr.b], _take(lat.nodes, cr.b, n)
-    )
+    lat, seg_a, seg_b = _lattice(world, cam, edges, signatures_at)
+    cr = _crossings(Pairs(lat.nodes, lat.keys, seg_a, lat.nodes, lat.keys, seg_b), B, C)
+    far_end = lambda cr: (lat.xy[cr.b], lat.spacing[cr.b], lat.owner[cr.b], cr.b)
+    ends = Ends(lat.xy[cr.a], *far_end(cr))
 
     def further(beyond, ends):
         """The crossings of the segments from just beyond each crossing to its far end."""
         nodes, needed = signatures_at(beyond)
-        nodes = _join(nodes, ends.nodes, C, C)
-        a, b = jnp.arange(C), C + jnp.arange(C)
-        cr = _crossings(nodes, a, b, _first_differences(nodes, a, b, B), B, C)
-        far = cr.b - C  # its far end's index in `ends`
-        nodes = _take(ends.nodes, far, C)
-        ends = Ends(beyond[cr.a], ends.b[far], ends.spacing[far], ends.owner[far], nodes)
+        pairs = Pairs(nodes, signature_keys(nodes), np.arange(C), lat.nodes, lat.keys, ends.far)
+        cr = _crossings(pairs, B, C)
+        ends = Ends(beyond[cr.a], *far_end(cr))
         return cr, ends, needed
 
     def one_round(carry, r):
@@ -542,8 +575,7 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
 def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     """The lattice of `edges.spp` points per pixel, joined by one of `edges.refine` points per
     pixel in each crowded pixel (`_crowded`), with its border of one point in the neighbours so
-    that its segments cover the whole pixel; the segments (a, b) of both; and their
-    `_first_differences`."""
+    that its segments cover the whole pixel; and the segments (a, b) of both."""
     k, m = math.isqrt(edges.spp), math.isqrt(edges.refine)
     grid, (rows, cols) = _grid(cam, k)
     seg_a, seg_b = _segments(rows, cols)
@@ -551,12 +583,12 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     nodes, needed = signatures(xy)
     n, n_pixels, count = xy.shape[0], cam.width * cam.height, refined_pixels(cam, edges)
     spacing, owner = jnp.full(n, 1.0 / k, xy.dtype), jnp.full(n, -1, jnp.int32)
-    B = dense_branches(world)
-    masks, meta = _first_differences(nodes, jnp.asarray(seg_a), jnp.asarray(seg_b), B)
+    keys = signature_keys(nodes)
     if not count:
-        lat = Lattice(xy, nodes, spacing, owner, jnp.zeros(n_pixels, bool), needed)
-        return lat, jnp.asarray(seg_a), jnp.asarray(seg_b), (masks, meta)
-    pixels = _crowded(cam, masks, grid, seg_a, seg_b, count)
+        lat = Lattice(xy, nodes, keys, spacing, owner, jnp.zeros(n_pixels, bool), needed)
+        return lat, seg_a, seg_b
+    differs = jnp.any(keys[seg_a] != keys[seg_b], axis=-1)
+    pixels = _crowded(cam, differs, grid, seg_a, seg_b, count)
     local, side = _pixel_grid(m), m + 2
     corner = jnp.stack([pixels % cam.width, cam.height - 1 - pixels // cam.width], -1)
     fine = (corner[:, None, :].astype(xy.dtype) + jnp.asarray(local, xy.dtype)).reshape(-1, 2)
@@ -564,18 +596,17 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     start = side * side * np.arange(count)[:, None]  # in the fine points
     fine_a, fine_b = (start + sub_a).ravel(), (start + sub_b).ravel()
     more, more_needed = signatures(fine)
-    fine_masks = _first_differences(more, jnp.asarray(fine_a), jnp.asarray(fine_b), B)[0]
     lat = Lattice(
         jnp.concatenate([xy, fine]),
         _join(nodes, more, n, fine.shape[0]),
+        jnp.concatenate([keys, signature_keys(more)]),
         jnp.concatenate([spacing, jnp.full(fine.shape[0], 1.0 / m, xy.dtype)]),
         jnp.concatenate([owner, jnp.repeat(pixels, side * side)]),
         jnp.zeros(n_pixels, bool).at[pixels].set(True),
         jnp.maximum(needed, more_needed),
     )
     seg_a, seg_b = np.concatenate([seg_a, n + fine_a]), np.concatenate([seg_b, n + fine_b])
-    masks = [jnp.concatenate(pair, axis=1) for pair in zip(masks, fine_masks)]
-    return lat, jnp.asarray(seg_a), jnp.asarray(seg_b), (masks, meta)
+    return lat, seg_a, seg_b
 
 
 def _pixel_of(cam, x: Array) -> tuple[Array, Array]:
@@ -595,11 +626,10 @@ def _pixel_grid(m: int) -> np.ndarray:
     return np.stack([gx.ravel(), gy.ravel()], axis=-1)
 
 
-def _crowded(cam, masks: list[Array], grid: np.ndarray, seg_a, seg_b, count: int) -> Array:
+def _crowded(cam, differs: Array, grid: np.ndarray, seg_a, seg_b, count: int) -> Array:
     """The `count` pixels (count,) (row-major indices, row 0 at the top) that the most segments
-    whose signatures differ (`masks` of `_first_differences`) cross: each counts for the pixel
-    of its midpoint."""
-    differs = functools.reduce(jnp.logical_or, [mask.any(axis=0) for mask in masks])
+    whose signatures differ (`differs`, per segment) cross: each counts for the pixel of its
+    midpoint."""
     pixel, inside = _pixel_of(cam, jnp.asarray(0.5 * (grid[seg_a] + grid[seg_b])))
     pixel = jnp.where(inside, pixel, cam.width * cam.height)  # outside: dropped
     crossed = jnp.zeros(cam.width * cam.height).at[pixel].add(differs, mode="drop")
@@ -611,10 +641,10 @@ def _on_segments(world, cam, edges, depth, refined, cr: Crossings, ends: Ends):
     round, the point just beyond each crossing (its segment's far end where there is none),
     and the rays a level of its colours needed, over their points; `refined` (H W,) marks the
     pixels where only refined lattices' crossings count."""
-    levels, capacity = len(ends.nodes), cr.valid.shape[0]
+    levels, capacity = cr.group.shape[1], cr.valid.shape[0]
     xa, xb = ends.a, ends.b
     blocker = None
-    if world.lights is not None and ends.nodes[0].level.blocked is not None:
+    if world.lights is not None and not world.shadows_searched_in_replay:
         blocked_end = jnp.where(cr.blocked_a[:, None], xa, xb)
         blocker = _blockers(world, cam, blocked_end, cr, levels)
     twice = jax.tree.map(lambda x: jnp.concatenate([x, x]) if x.ndim else x, cr)  # a, b at once
@@ -663,18 +693,14 @@ def _in_chunks(on_segments, cr: Crossings, ends: Ends):
     steps = jnp.arange(slots // chunk)
     crs = jax.tree.map(lambda x: split(x) if x.ndim else jnp.broadcast_to(x, steps.shape), cr)
 
-    def resolve(cr, a, b, spacing, owner):  # the nodes: only their structure is read
-        return on_segments(cr, Ends(a, b, spacing, owner, ends.nodes))
-
     def step(_, xs):
-        i, cr, *part = xs
-        found, _, needed = jax.eval_shape(resolve, cr, *part)
+        i, cr, part = xs
+        found, _, needed = jax.eval_shape(on_segments, cr, part)
         zeros = lambda tree: jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), tree)
-        none = lambda: (zeros(found), part[1], zeros(needed))  # beyond: the far ends
-        return None, jax.lax.cond(i * chunk < cr.count, lambda: resolve(cr, *part), none)
+        none = lambda: (zeros(found), part.b, zeros(needed))  # beyond: the far ends
+        return None, jax.lax.cond(i * chunk < cr.count, lambda: on_segments(cr, part), none)
 
-    parts = tuple(split(x) for x in ends[:4])
-    found, beyond, needed = jax.lax.scan(step, None, (steps, crs, *parts))[1]
+    found, beyond, needed = jax.lax.scan(step, None, (steps, crs, jax.tree.map(split, ends)))[1]
     merge = lambda x: x.reshape(-1, *x.shape[2:])
     found = jax.tree.map(merge, found)
     return (
@@ -684,31 +710,21 @@ def _in_chunks(on_segments, cr: Crossings, ends: Ends):
     )
 
 
-def _pointwise(f, lattices: tuple, sizes: tuple[int, ...]) -> list[Node]:
-    """`f(*arrays, axis)` on every array of signatures of `lattices` (of `sizes` points each,
-    in the layout of `signatures`), each seen as (..., tree slots, points, ...) with its points along
-    `axis` (1; 2 for the per-light arrays, (lights, ...)); f's result is flattened back."""
-
-    def along(*xs):
-        axis = 0 if xs[0].ndim == 1 else 1
-        blocks = [
-            x.reshape(*x.shape[:axis], x.shape[axis] // n, n, *x.shape[axis + 1 :])
-            for x, n in zip(xs, sizes)
-        ]
-        y = f(*blocks, axis=axis + 1)
-        return y.reshape(*y.shape[:axis], -1, *y.shape[axis + 2 :])
-
-    return [jax.tree.map(along, *nodes) for nodes in zip(*lattices)]
-
-
 def _join(nodes: list[Node], more: list[Node], n: int, c: int) -> list[Node]:
-    """The signatures of n points then c more."""
-    return _pointwise(lambda x, y, axis: jnp.concatenate([x, y], axis), (nodes, more), (n, c))
+    """The signatures of n points then c more: each array, seen as (..., tree slots, points,
+    ...) with its points along axis 1 (2 for the per-light arrays, (lights, ...)), joined along
+    its points."""
 
+    def join(x, y):
+        axis = 0 if x.ndim == 1 else 1
+        blocks = [
+            z.reshape(*z.shape[:axis], z.shape[axis] // size, size, *z.shape[axis + 1 :])
+            for z, size in ((x, n), (y, c))
+        ]
+        joined = jnp.concatenate(blocks, axis + 1)
+        return joined.reshape(*joined.shape[:axis], -1, *joined.shape[axis + 2 :])
 
-def _take(nodes: list[Node], index: Array, n: int) -> list[Node]:
-    """The signatures of the points `index` (c,) of a lattice of n."""
-    return _pointwise(lambda x, axis: jnp.take(x, index, axis=axis), (nodes,), (n,))
+    return [jax.tree.map(join, *pair) for pair in zip(nodes, more)]
 
 
 OVERFLOW = (

@@ -13,6 +13,10 @@ surface or nothing spawns no child. So the search visits only the live nodes:
    level; a level with more live rays than the buffer drops the rest, and `signatures` says
    how many it needed);
 3. what each live node met, scattered into the dense layout, whose empty nodes read "none".
+
+Most neighbours' signatures are alike, so each point's also gets a *key* (`signature_keys`),
+which the edge term compares first: only the segments whose ends' keys differ are compared
+node by node.
 """
 
 import math
@@ -155,3 +159,47 @@ def signatures(world: World, rays: Rays, depth: int, slots: float) -> tuple[list
     _, _, _, flat, most = jax.lax.scan(level, init, jnp.arange(1, depth + 1))[0]
     levels = [jax.tree.map(lambda x, a=a, b=b: x[a:b], flat) for a, b in zip(starts, starts[1:])]
     return [first] + [_per_light(node, 1) for node in levels], most / n
+
+
+# Two odd multipliers seeding the two 32-bit halves of a key (the golden ratio's and
+# MurmurHash3's); the finaliser is MurmurHash3's fmix32
+SEEDS = (0x9E3779B9, 0x85EBCA6B)
+
+
+def _mix(h: Array, field: Array) -> Array:
+    """MurmurHash3's fmix32 of h ^ field (uint32, any shape)."""
+    h = h ^ jax.lax.bitcast_convert_type(field.astype(jnp.int32), jnp.uint32)
+    h = (h ^ (h >> 16)) * jnp.uint32(0x85EBCA6B)
+    h = (h ^ (h >> 13)) * jnp.uint32(0xC2B2AE35)
+    return h ^ (h >> 16)
+
+
+def signature_keys(nodes: list[Node]) -> Array:
+    """A key (n, 2) uint32 of each point's signature: the sum (mod 2^32) over the live nodes of
+    its tree of a hash of what the node is (level and slot) and met (object, face, and where it
+    meets one, its shadow rays' blocked and crossed). Alike signatures have equal keys; points
+    whose signatures differ have equal keys with a chance of about 2^-64."""
+    n = nodes[0].object.shape[0]
+    keys = []
+    for seed in SEEDS:
+        key = jnp.zeros(n, jnp.uint32)
+        for l, node in enumerate(nodes):
+            m = node.object.shape[0] // n
+            lv, met = node.level, node.object >= 0
+            slot = jnp.asarray(np.repeat(np.arange(m, dtype=np.int32), n))
+            fields = [slot, node.object, jnp.where(met, node.face, 0)]
+            if lv.blocked is not None:
+                fields += [jnp.where(met, b, False) for b in lv.blocked]
+            if lv.crossed is not None:
+                fields += [jnp.where(met[:, None], c, 0) for c in lv.crossed]
+            h = _mix(jnp.full(slot.shape, seed, jnp.uint32), jnp.asarray(l))
+            for field in fields:
+                if field.ndim == 1:
+                    h = _mix(h, field)
+                else:  # one field a column
+                    for column in range(field.shape[1]):
+                        h = _mix(h, field[:, column])
+            h = jnp.where(lv.active, h, jnp.uint32(0))
+            key = key + jnp.sum(h.reshape(m, n), axis=0, dtype=jnp.uint32)
+        keys.append(key)
+    return jnp.stack(keys, axis=-1)

@@ -451,17 +451,11 @@ def _dense_signatures(world, rays, depth):
     return nodes
 
 
-@pytest.mark.parametrize("chunk", [None, 64])
-def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypatch, chunk):
-    """Glass before a mirror and boxes (faces), a light (shadow rays), depth 3: the compacted
-    search's signatures are the dense tree's, node for node, where every live node is held
-    (searched in one chunk a level, or in chunks of 64 up to the last live one); with too few
-    slots it says that a level needed more."""
-    if chunk is not None:
-        monkeypatch.setattr(rt._signatures, "CHUNK", chunk)
+def _glass_mirror_and_boxes():
+    """Glass before a mirror and boxes (faces), a light (shadow rays): its world and the
+    primary rays of a 19 x 15 lattice over its 9 x 7 image."""
     from raytrace_jax._edges import camera_rays
     from raytrace_jax._level import primary, world_of
-    from raytrace_jax._signatures import signatures
 
     glass = rt.Material(transmissive=0.8, reflective=0.2, index=1.5)
     mirror = rt.Material(reflective=0.9)
@@ -477,14 +471,89 @@ def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypa
     world = world_of(scene, rt._scene.Features.of(scene), 0.0, False)
     grid = np.stack(np.meshgrid(np.linspace(0, 9, 19), np.linspace(0, 7, 15)), -1).reshape(-1, 2)
     o, d = camera_rays(scene.camera, jnp.asarray(grid, jnp.float32))
-    rays = primary(o, d, jnp.arange(grid.shape[0]), None)
+    return world, primary(o, d, jnp.arange(grid.shape[0]), None)
+
+
+@pytest.mark.parametrize("chunk", [None, 64])
+def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypatch, chunk):
+    """Glass before a mirror and boxes (faces), a light (shadow rays), depth 3: the compacted
+    search's signatures are the dense tree's, node for node, where every live node is held
+    (searched in one chunk a level, or in chunks of 64 up to the last live one); with too few
+    slots it says that a level needed more."""
+    if chunk is not None:
+        monkeypatch.setattr(rt._signatures, "CHUNK", chunk)
+    from raytrace_jax._signatures import signatures
+
+    world, rays = _glass_mirror_and_boxes()
     dense = jax.jit(lambda: _dense_signatures(world, rays, 3))()
     held, needed = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
     live = [int(node.level.active.sum()) for node in dense]
     assert live[1] < dense[1].level.active.size and live[3] > 0  # empty nodes, and deep ones
     assert 0 < float(needed) <= 4.0
-    np.testing.assert_allclose(float(needed), max(live[1:]) / grid.shape[0])
+    np.testing.assert_allclose(float(needed), max(live[1:]) / rays.active.shape[0])
     for a, b in zip(dense, held):
         jax.tree.map(np.testing.assert_array_equal, a, b)
     few = 0.5 * float(needed)  # the first level that overflows is seen (later ones lack rays)
     assert float(jax.jit(lambda: signatures(world, rays, 3, few)[1])()) > few
+
+
+def _points_of(node, index, n: int):
+    """The signatures (a `Node`) of the points `index` of a lattice of n points."""
+
+    def take(x):
+        axis = 0 if x.ndim == 1 else 1  # per-light arrays: (lights, tree slots n, ...)
+        x = x.reshape(*x.shape[:axis], -1, n, *x.shape[axis + 1 :])
+        y = jnp.take(x, jnp.asarray(index), axis=axis + 1)
+        return y.reshape(*y.shape[:axis], -1, *y.shape[axis + 2 :])
+
+    return jax.tree.map(take, node)
+
+
+@pytest.mark.parametrize("segments", [None, 16])
+def test_segments_compared_by_their_keys_find_every_crossing(monkeypatch, segments):
+    """The crossings of the segments whose ends' keys differ (compared in one step, or 16
+    segments a step) are those of every segment compared node by node, on the lattice and
+    between two lattices (a further round's segments); alike keys, alike signatures."""
+    from raytrace_jax import _edges
+    from raytrace_jax._signatures import signature_keys, signatures
+
+    if segments is not None:
+        monkeypatch.setattr(_edges, "SEGMENTS", segments)
+    world, rays = _glass_mirror_and_boxes()
+    B = _edges.dense_branches(world)
+    nodes = jax.jit(lambda: signatures(world, rays, 3, 4.0)[0])()
+    keys = signature_keys(nodes)
+    seg_a, seg_b = _edges._segments(15, 19)
+    picked = np.arange(0, seg_a.size, 3)  # the second lattice: the first ends of every third
+    # the signatures of the points seg_a[picked], as a lattice of their own
+    sub = [_points_of(node, seg_a[picked], rays.active.shape[0]) for node in nodes]
+    cases = [
+        (_edges.Pairs(nodes, keys, seg_a, nodes, keys, seg_b), nodes, seg_a),
+        (
+            _edges.Pairs(
+                sub, signature_keys(sub), np.arange(picked.size), nodes, keys, seg_b[picked]
+            ),
+            sub,
+            np.arange(picked.size),
+        ),
+    ]
+    for pairs, a_nodes, a in cases:
+        b = np.asarray(pairs.b)
+        masks, meta = _edges._first_differences(a_nodes, nodes, jnp.asarray(a), jnp.asarray(b), B)
+        truth = set()
+        for mask, (level, light) in zip(masks, meta):
+            for node, seg in zip(*np.nonzero(np.asarray(mask))):
+                truth.add((level, int(node), light, int(a[seg]), int(b[seg])))
+        cr = jax.jit(lambda pairs: _edges._crossings(pairs, B, 4096))(pairs)
+        valid = np.asarray(cr.valid)
+        found = {
+            (int(l), int(q), int(j), int(p), int(r))
+            for l, q, j, p, r, v in zip(cr.level, cr.node, cr.light, cr.a, cr.b, valid)
+            if v
+        }
+        assert int(cr.count) == valid.sum() == len(truth) > 20 and found == truth
+        differs = np.any(np.asarray(pairs.a_keys)[a] != np.asarray(pairs.b_keys)[b], axis=-1)
+        crossed = np.zeros(b.size, bool)
+        for _, _, _, p, r in truth:
+            crossed[(a == p) & (b == r)] = True
+        np.testing.assert_array_equal(differs, crossed)
