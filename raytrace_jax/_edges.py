@@ -13,7 +13,7 @@ meets (object and face) and whether each of its shadow rays is blocked. Here (do
    `_lattice`);
 2. neighbours whose signatures first differ at one node, its ancestors alike, are a crossing of
    one edge with that lattice segment (`_crossings`); only the segments whose ends' keys (a hash
-   of each point's signature, `signature_keys`) differ are compared node by node;
+   of each point's signature, `_signatures.hashes`) differ are compared node by node;
 3. an edge function h(x, theta), smooth across the edge, 0 on it and > 0 on the first point's
    side: the margin of an object whose outline it is, a depth difference, a face edge, Snell's
    discriminant (total internal reflection), or a blocker's margin along the shadow ray; all on
@@ -44,7 +44,7 @@ from ._math import safe_div, safe_normalize, snell_discriminant
 from ._replay import replay
 from ._search import search
 from ._shading import shadow_ray
-from ._signatures import Node, object_of, signature_keys, signatures
+from ._signatures import Node, object_of, signatures
 
 # What an edge function measures (the columns of `_edge_values`)
 OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
@@ -206,7 +206,7 @@ def _first_differences(a_nodes: list[Node], b_nodes: list[Node], seg_a, seg_b, b
 
 class Pairs(NamedTuple):
     """Segments (S,) to search for crossings: from the points `a` of the signatures `a_nodes`
-    (and their `signature_keys` `a_keys`) to the points `b` of `b_nodes` (`b_keys`)."""
+    (and their keys `a_keys`, `signatures`) to the points `b` of `b_nodes` (`b_keys`)."""
 
     a_nodes: list[Node]
     a_keys: Array
@@ -506,7 +506,7 @@ class Lattice(NamedTuple):
     lattice and the pixel it refines (`owner`, -1 for the first lattice): a segment's crossings
     take its far end's, the one point of it every round keeps; which pixels (H W,) are
     `refined`, where the first lattice's crossings count for nothing; and the live rays its
-    signatures `needed` a level, over its points; the points' `signature_keys` (n, 2)."""
+    signatures `needed` a level, over its points; the points' keys (n, 2) (`signatures`)."""
 
     xy: Array
     nodes: list[Node]
@@ -553,8 +553,8 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
 
     def further(beyond, ends):
         """The crossings of the segments from just beyond each crossing to its far end."""
-        nodes, needed = signatures_at(beyond)
-        pairs = Pairs(nodes, signature_keys(nodes), np.arange(C), lat.nodes, lat.keys, ends.far)
+        nodes, keys, needed = signatures_at(beyond)
+        pairs = Pairs(nodes, keys, np.arange(C), lat.nodes, lat.keys, ends.far)
         cr = _crossings(pairs, B, C)
         ends = Ends(beyond[cr.a], *far_end(cr))
         return cr, ends, needed
@@ -580,10 +580,9 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     grid, (rows, cols) = _grid(cam, k)
     seg_a, seg_b = _segments(rows, cols)
     xy = jnp.asarray(grid, cam.position.dtype)
-    nodes, needed = signatures(xy)
+    nodes, keys, needed = signatures(xy)
     n, n_pixels, count = xy.shape[0], cam.width * cam.height, refined_pixels(cam, edges)
     spacing, owner = jnp.full(n, 1.0 / k, xy.dtype), jnp.full(n, -1, jnp.int32)
-    keys = signature_keys(nodes)
     if not count:
         lat = Lattice(xy, nodes, keys, spacing, owner, jnp.zeros(n_pixels, bool), needed)
         return lat, seg_a, seg_b
@@ -595,11 +594,11 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     sub_a, sub_b = _segments(side, side)
     start = side * side * np.arange(count)[:, None]  # in the fine points
     fine_a, fine_b = (start + sub_a).ravel(), (start + sub_b).ravel()
-    more, more_needed = signatures(fine)
+    more, more_keys, more_needed = signatures(fine)
     lat = Lattice(
         jnp.concatenate([xy, fine]),
         _join(nodes, more, n, fine.shape[0]),
-        jnp.concatenate([keys, signature_keys(more)]),
+        jnp.concatenate([keys, more_keys]),
         jnp.concatenate([spacing, jnp.full(fine.shape[0], 1.0 / m, xy.dtype)]),
         jnp.concatenate([owner, jnp.repeat(pixels, side * side)]),
         jnp.zeros(n_pixels, bool).at[pixels].set(True),

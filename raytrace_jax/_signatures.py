@@ -14,9 +14,9 @@ surface or nothing spawns no child. So the search visits only the live nodes:
    how many it needed);
 3. what each live node met, scattered into the dense layout, whose empty nodes read "none".
 
-Most neighbours' signatures are alike, so each point's also gets a *key* (`signature_keys`),
-which the edge term compares first: only the segments whose ends' keys differ are compared
-node by node.
+Most neighbours' signatures are alike, so each point also gets a *key*, the sum of its live
+nodes' `hashes`, which the edge term compares first: only the segments whose ends' keys
+differ are compared node by node.
 """
 
 import math
@@ -103,16 +103,17 @@ def _compacted(children: Rays, dense: Array, slots: int) -> tuple[Rays, Array, A
     return rays._replace(active=rays.active & held), jnp.where(held, dense[index], -1), count
 
 
-def signatures(world: World, rays: Rays, depth: int, slots: float) -> tuple[list[Node], Array]:
+def signatures(world: World, rays: Rays, depth: int, slots: float):
     """The `Node`s of the dense trees (depth + 1 levels at most, B^l n slots at level l) of the
-    primary `rays` (n,), searching at most `slots` x n live rays a level after the first; and
-    the most live rays a searched level had, over n (at most `slots`: none dropped). No
-    gradient."""
+    primary `rays` (n,), searching at most `slots` x n live rays a level after the first; the
+    points' keys (n, 2) (the sums of their live nodes' `hashes`); and the most live rays a
+    searched level had, over n (at most `slots`: none dropped). No gradient."""
     world, rays = jax.lax.stop_gradient((world, rays))
     n = rays.active.shape[0]
     first, children = _node(world, rays, 0.0)
+    keys = hashes(0, jnp.zeros(n, jnp.int32), first)
     if children is None or depth == 0:
-        return [first], jnp.zeros(())
+        return [first], keys, jnp.zeros(())
     held = max(1, math.ceil(slots * n))
     # the last chunk's start is clamped to held - chunk: it searches again some rays of the
     # chunk before, and writes what they met again, unchanged
@@ -123,12 +124,16 @@ def signatures(world: World, rays: Rays, depth: int, slots: float) -> tuple[list
     total = int(starts[-1])
 
     def one_chunk(l, rays, dense, i, state):
-        """Search chunk i of a level's held rays: its nodes into `flat`, its children into
-        `kids` (B, held) at the chunk's columns, with their dense indices."""
-        flat, kids, below = state
+        """Search chunk i of a level's held rays: its nodes into `flat` and their hashes into
+        their points' `keys`, its children into `kids` (B, held) at the chunk's columns, with
+        their dense indices."""
+        flat, keys, kids, below = state
         part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), rays)
         at = jax.lax.dynamic_slice_in_dim(dense, i * chunk, chunk)
         node, children = _node(world, part, world.eps)
+        again = jnp.minimum(i * chunk, held - chunk) + jnp.arange(chunk) < i * chunk
+        point = jnp.where((at >= 0) & ~again, at % n, n)  # n: dropped (searched before)
+        keys = keys.at[point].add(hashes(l, at // n, node), mode="drop")
         where = jnp.where(
             at >= 0, jnp.asarray(starts, jnp.int32)[l - 1] + at, total
         )  # total: dropped
@@ -139,26 +144,27 @@ def signatures(world: World, rays: Rays, depth: int, slots: float) -> tuple[list
         kids = jax.tree.map(put, kids, children)
         index = jnp.arange(B)[:, None] * jnp.asarray(widths, jnp.int32)[l - 1] + at[None, :]
         below = put(below, jnp.where(at >= 0, index, -1).astype(jnp.int32).ravel())
-        return flat, kids, below
+        return flat, keys, kids, below
 
     def level(carry, l):
         """Level l's held rays (the first `count` of them live), searched chunk by chunk up
         to the last chunk holding one; their children compacted for level l + 1."""
-        rays, dense, count, flat, most = carry
+        rays, dense, count, flat, keys, most = carry
         kids = jax.tree.map(lambda x: jnp.zeros((B, *x.shape), x.dtype), rays)
         below = jnp.full((B, held), -1, jnp.int32)
         step = lambda i, state: one_chunk(l, rays, dense, i, state)
-        flat, kids, below = jax.lax.fori_loop(0, -(-count // chunk), step, (flat, kids, below))
+        state = (flat, keys, kids, below)
+        flat, keys, kids, below = jax.lax.fori_loop(0, -(-count // chunk), step, state)
         flatten = lambda x: x.reshape(B * held, *x.shape[2:])
         rays, dense, count = _compacted(jax.tree.map(flatten, kids), flatten(below), held)
         most = jnp.where(l < depth, jnp.maximum(most, count), most)  # the deepest's: unsearched
-        return (rays, dense, jnp.minimum(count, held), flat, most), None
+        return (rays, dense, jnp.minimum(count, held), flat, keys, most), None
 
     rays, dense, count = _compacted(children, jnp.arange(B * n, dtype=jnp.int32), held)
-    init = (rays, dense, jnp.minimum(count, held), _empty(first, total), count)
-    _, _, _, flat, most = jax.lax.scan(level, init, jnp.arange(1, depth + 1))[0]
+    init = (rays, dense, jnp.minimum(count, held), _empty(first, total), keys, count)
+    _, _, _, flat, keys, most = jax.lax.scan(level, init, jnp.arange(1, depth + 1))[0]
     levels = [jax.tree.map(lambda x, a=a, b=b: x[a:b], flat) for a, b in zip(starts, starts[1:])]
-    return [first] + [_per_light(node, 1) for node in levels], most / n
+    return [first] + [_per_light(node, 1) for node in levels], keys, most / n
 
 
 # Two odd multipliers seeding the two 32-bit halves of a key (the golden ratio's and
@@ -174,32 +180,21 @@ def _mix(h: Array, field: Array) -> Array:
     return h ^ (h >> 16)
 
 
-def signature_keys(nodes: list[Node]) -> Array:
-    """A key (n, 2) uint32 of each point's signature: the sum (mod 2^32) over the live nodes of
-    its tree of a hash of what the node is (level and slot) and met (object, face, and where it
-    meets one, its shadow rays' blocked and crossed). Alike signatures have equal keys; points
-    whose signatures differ have equal keys with a chance of about 2^-64."""
-    n = nodes[0].object.shape[0]
+def hashes(level: int, slot: Array, node: Node) -> Array:
+    """Hashes (m, 2) uint32 of m nodes of `level` (a `Node` of the search's layout) at tree
+    slots `slot` (m,): of the level and slot, and of what each met (object, face, and where it
+    met one, its shadow rays' blocked and crossed); 0 for the nodes not live. A point's key is
+    their sum (mod 2^32) over its tree."""
+    lv, met = node.level, node.object >= 0
+    fields = [slot, node.object, jnp.where(met, node.face, 0)]
+    if lv.blocked is not None:
+        fields += [jnp.where(met, b, False) for b in lv.blocked]
+    if lv.crossed is not None:  # one field a see-through object (or a triangle crossed)
+        fields += [jnp.where(met, c, 0) for crossed in lv.crossed for c in crossed.T]
     keys = []
     for seed in SEEDS:
-        key = jnp.zeros(n, jnp.uint32)
-        for l, node in enumerate(nodes):
-            m = node.object.shape[0] // n
-            lv, met = node.level, node.object >= 0
-            slot = jnp.asarray(np.repeat(np.arange(m, dtype=np.int32), n))
-            fields = [slot, node.object, jnp.where(met, node.face, 0)]
-            if lv.blocked is not None:
-                fields += [jnp.where(met, b, False) for b in lv.blocked]
-            if lv.crossed is not None:
-                fields += [jnp.where(met[:, None], c, 0) for c in lv.crossed]
-            h = _mix(jnp.full(slot.shape, seed, jnp.uint32), jnp.asarray(l))
-            for field in fields:
-                if field.ndim == 1:
-                    h = _mix(h, field)
-                else:  # one field a column
-                    for column in range(field.shape[1]):
-                        h = _mix(h, field[:, column])
-            h = jnp.where(lv.active, h, jnp.uint32(0))
-            key = key + jnp.sum(h.reshape(m, n), axis=0, dtype=jnp.uint32)
-        keys.append(key)
+        h = _mix(jnp.full(slot.shape, seed, jnp.uint32), jnp.asarray(level))
+        for field in fields:
+            h = _mix(h, field)
+        keys.append(jnp.where(lv.active, h, jnp.uint32(0)))
     return jnp.stack(keys, axis=-1)

@@ -482,19 +482,24 @@ def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypa
     slots it says that a level needed more."""
     if chunk is not None:
         monkeypatch.setattr(rt._signatures, "CHUNK", chunk)
-    from raytrace_jax._signatures import signatures
+    from raytrace_jax._signatures import hashes, signatures
 
     world, rays = _glass_mirror_and_boxes()
     dense = jax.jit(lambda: _dense_signatures(world, rays, 3))()
-    held, needed = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
+    held, keys, needed = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
     live = [int(node.level.active.sum()) for node in dense]
     assert live[1] < dense[1].level.active.size and live[3] > 0  # empty nodes, and deep ones
     assert 0 < float(needed) <= 4.0
     np.testing.assert_allclose(float(needed), max(live[1:]) / rays.active.shape[0])
     for a, b in zip(dense, held):
         jax.tree.map(np.testing.assert_array_equal, a, b)
+    n = rays.active.shape[0]  # each point's key: the sum of its live nodes' hashes
+    slot = lambda node: jnp.arange(node.object.shape[0], dtype=jnp.int32) // n
+    each = [hashes(l, slot(node), node).reshape(-1, n, 2) for l, node in enumerate(dense)]
+    np.testing.assert_array_equal(keys, sum(jnp.sum(h, 0, dtype=jnp.uint32) for h in each))
+    assert len(np.unique(np.asarray(keys), axis=0)) > 10  # the keys tell points apart
     few = 0.5 * float(needed)  # the first level that overflows is seen (later ones lack rays)
-    assert float(jax.jit(lambda: signatures(world, rays, 3, few)[1])()) > few
+    assert float(jax.jit(lambda: signatures(world, rays, 3, few)[2])()) > few
 
 
 def _points_of(node, index, n: int):
@@ -515,14 +520,13 @@ def test_segments_compared_by_their_keys_find_every_crossing(monkeypatch, segmen
     segments a step) are those of every segment compared node by node, on the lattice and
     between two lattices (a further round's segments); alike keys, alike signatures."""
     from raytrace_jax import _edges
-    from raytrace_jax._signatures import signature_keys, signatures
+    from raytrace_jax._signatures import signatures
 
     if segments is not None:
         monkeypatch.setattr(_edges, "SEGMENTS", segments)
     world, rays = _glass_mirror_and_boxes()
     B = _edges.dense_branches(world)
-    nodes = jax.jit(lambda: signatures(world, rays, 3, 4.0)[0])()
-    keys = signature_keys(nodes)
+    nodes, keys, _ = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
     seg_a, seg_b = _edges._segments(15, 19)
     picked = np.arange(0, seg_a.size, 3)  # the second lattice: the first ends of every third
     # the signatures of the points seg_a[picked], as a lattice of their own
@@ -531,7 +535,7 @@ def test_segments_compared_by_their_keys_find_every_crossing(monkeypatch, segmen
         (_edges.Pairs(nodes, keys, seg_a, nodes, keys, seg_b), nodes, seg_a),
         (
             _edges.Pairs(
-                sub, signature_keys(sub), np.arange(picked.size), nodes, keys, seg_b[picked]
+                sub, keys[seg_a[picked]], np.arange(picked.size), nodes, keys, seg_b[picked]
             ),
             sub,
             np.arange(picked.size),
