@@ -771,14 +771,15 @@ def _term(world: World, cam, h: EdgeFunction, x: Array, weight: Array) -> Array:
         x = jnp.pad(x, [(0, steps * chunk - slots)] + [(0, 0)] * (x.ndim - 1))
         return x.reshape(steps, chunk, *x.shape[1:])
 
+    @jax.checkpoint  # the backward pass rebuilds a chunk's chains rather than keeping them all
+    def term(h, x, weight):
+        value = h(world, cam, x)
+        return weight * (value - jax.lax.stop_gradient(value))[:, None]
+
     def step(_, chunk):
-        h, x, weight = chunk
-
-        def term():
-            value = h(world, cam, x)
-            return weight * (value - jax.lax.stop_gradient(value))[:, None]
-
-        return None, jax.lax.cond(jnp.any(weight != 0), term, lambda: jnp.zeros_like(weight))
+        weight = chunk[2]
+        skip = lambda *_: jnp.zeros_like(weight)
+        return None, jax.lax.cond(jnp.any(weight != 0), term, skip, *chunk)
 
     chunks = jax.tree.map(split, (h, x, weight))
     return jax.lax.scan(step, None, chunks)[1].reshape(-1, 3)[:slots]
