@@ -44,7 +44,7 @@ from ._math import safe_div, safe_normalize, snell_discriminant
 from ._replay import replay
 from ._search import search
 from ._shading import shadow_ray
-from ._signatures import Node, object_of, signatures
+from ._signatures import Trees, level_count, node_at, object_of, signatures
 
 # What an edge function measures (the columns of `_edge_values`)
 OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
@@ -170,48 +170,44 @@ class Crossings(eqx.Module):
     count: Array
 
 
-def _first_differences(a_nodes: list[Node], b_nodes: list[Node], seg_a, seg_b, branches: int):
-    """Candidate crossings of the segments from points seg_a of the signatures `a_nodes` to
-    points seg_b of `b_nodes`: per level, a mask (nodes, segments) of the nodes whose
-    signatures first differ along each segment (ancestors alike) for the node's own hit, then
-    one per light for its shadow ray (the node's hit alike); and each mask's (level, light)."""
-    n_a, n_b = a_nodes[0].object.shape[0], b_nodes[0].object.shape[0]
+def _first_differences(a_trees: Trees, b_trees: Trees, seg_a, seg_b, branches: int):
+    """Candidate crossings of the segments from points seg_a of the trees `a_trees` to points
+    seg_b of `b_trees`: per level, a mask (nodes, segments) of the nodes whose signatures
+    first differ along each segment (ancestors alike) for the node's own hit, then one per
+    light for its shadow ray (the node's hit alike); and each mask's (level, light)."""
     masks, meta = [], []
     alike = jnp.ones((1, seg_a.shape[0]), bool)  # the ancestors of each node agree
-    for l, (node, other) in enumerate(zip(a_nodes, b_nodes)):
-        m = node.object.shape[0] // n_a
-
-        def pair(x, y):
-            x, y = x.reshape(m, n_a, *x.shape[1:]), y.reshape(m, n_b, *y.shape[1:])
-            return x[:, seg_a], y[:, seg_b]
-
-        act_a, act_b = pair(node.level.active, other.level.active)
-        obj_a, obj_b = pair(node.object, other.object)
-        face_a, face_b = pair(node.face, other.face)
-        same = (act_a == act_b) & (obj_a == obj_b) & ((face_a == face_b) | (obj_a < 0))
+    for l in range(level_count(a_trees, branches)):
+        slot = jnp.arange(branches**l, dtype=jnp.int32)[:, None]
+        node = node_at(a_trees, branches, l, slot, seg_a[None, :])
+        other = node_at(b_trees, branches, l, slot, seg_b[None, :])
+        same = (
+            (node.level.active == other.level.active)
+            & (node.object == other.object)
+            & ((node.face == other.face) | (node.object < 0))
+        )
         masks.append(alike & ~same)
         meta.append((l, -1))
         if node.level.blocked is not None:
-            for j in range(node.level.blocked.shape[0]):
-                bl_a, bl_b = pair(node.level.blocked[j], other.level.blocked[j])
-                differs = bl_a != bl_b
+            for j in range(node.level.blocked.shape[-1]):
+                differs = node.level.blocked[..., j] != other.level.blocked[..., j]
                 if node.level.crossed is not None:
-                    cr_a, cr_b = pair(node.level.crossed[j], other.level.crossed[j])
-                    differs = differs | jnp.any(cr_a != cr_b, axis=-1)
-                masks.append(alike & same & (obj_a >= 0) & differs)
+                    crossed = node.level.crossed[..., j, :] != other.level.crossed[..., j, :]
+                    differs = differs | jnp.any(crossed, axis=-1)
+                masks.append(alike & same & (node.object >= 0) & differs)
                 meta.append((l, j))
         alike = jnp.tile(alike & same, (branches, 1))
     return masks, meta
 
 
 class Pairs(NamedTuple):
-    """Segments (S,) to search for crossings: from the points `a` of the signatures `a_nodes`
-    (and their keys `a_keys`, `signatures`) to the points `b` of `b_nodes` (`b_keys`)."""
+    """Segments (S,) to search for crossings: from the points `a` of the trees `a_trees` (and
+    their keys `a_keys`, `signatures`) to the points `b` of `b_trees` (`b_keys`)."""
 
-    a_nodes: list[Node]
+    a_trees: Trees
     a_keys: Array
     a: Array
-    b_nodes: list[Node]
+    b_trees: Trees
     b_keys: Array
     b: Array
 
@@ -234,7 +230,7 @@ def _crossings(pairs: Pairs, branches: int, capacity: int) -> Crossings:
         seg = jax.lax.dynamic_slice_in_dim(compared, i * k, k).astype(jnp.int32)
         real = i * k + jnp.arange(k) < total
         differences = _first_differences(
-            pairs.a_nodes, pairs.b_nodes, seg_a[seg], seg_b[seg], branches
+            pairs.a_trees, pairs.b_trees, seg_a[seg], seg_b[seg], branches
         )
         flat = jnp.concatenate([(mask & real).ravel() for mask in differences[0]])
         at = jnp.where(flat, found + jnp.cumsum(flat, dtype=jnp.int32) - 1, capacity)
@@ -253,27 +249,27 @@ def _crossings(pairs: Pairs, branches: int, capacity: int) -> Crossings:
     level, light, node, seg = columns.T
     count = jnp.maximum(found, total)  # more differing segments than held: an overflow
     a, b = seg_a[seg], seg_b[seg]
-    n_a, n_b = pairs.a_nodes[0].object.shape[0], pairs.b_nodes[0].object.shape[0]
 
     columns = {k: [] for k in ("group", "item", "hit", "face")}
     at_b = {k: [] for k in ("group", "item", "hit", "face", "active")}
     active_a, blocked_a = [], []
-    for l, (nd, other) in enumerate(zip(pairs.a_nodes, pairs.b_nodes)):
-        slot_a = (node % branches**l) * n_a + a  # a's ancestor at level l (deeper: unused)
-        slot_b = (node % branches**l) * n_b + b
+    for l in range(level_count(pairs.a_trees, branches)):
+        slot = node % branches**l  # the ancestors' at level l (deeper: unused)
+        nd = node_at(pairs.a_trees, branches, l, slot, a)
+        other = node_at(pairs.b_trees, branches, l, slot, b)
         lev, lev_b = nd.level, other.level
         for key in ("group", "item", "hit"):
-            columns[key].append(getattr(lev, key)[slot_a])
-            at_b[key].append(getattr(lev_b, key)[slot_b])
-        columns["face"].append(nd.face[slot_a])
-        at_b["face"].append(other.face[slot_b])
-        active_a.append(lev.active[slot_a])
-        at_b["active"].append(lev_b.active[slot_b])
+            columns[key].append(getattr(lev, key))
+            at_b[key].append(getattr(lev_b, key))
+        columns["face"].append(nd.face)
+        at_b["face"].append(other.face)
+        active_a.append(lev.active)
+        at_b["active"].append(lev_b.active)
         if lev.blocked is not None:  # a's shadow ray meets an object that blocks or tints it
-            shadowed = lev.blocked[jnp.maximum(light, 0), slot_a]
+            of_light = lambda x: x[jnp.arange(capacity), jnp.maximum(light, 0)]
+            shadowed = of_light(lev.blocked)
             if lev.crossed is not None:
-                crossed = lev.crosses()[jnp.maximum(light, 0), slot_a]
-                shadowed = shadowed | jnp.any(crossed, axis=-1)
+                shadowed = shadowed | jnp.any(of_light(lev.crosses()), axis=-1)
             blocked_a.append(shadowed)
     pick = lambda xs: jnp.take_along_axis(jnp.stack(xs, 1), level[:, None], axis=1)[:, 0]
     stack = lambda xs: jnp.stack(xs, axis=1)
@@ -502,14 +498,14 @@ class Edges(eqx.Module):
 
 
 class Lattice(NamedTuple):
-    """Image points `xy` (n, 2) and their signatures `nodes`; per point the `spacing` of its
+    """Image points `xy` (n, 2) and their signatures' `trees`; per point the `spacing` of its
     lattice and the pixel it refines (`owner`, -1 for the first lattice): a segment's crossings
     take its far end's, the one point of it every round keeps; which pixels (H W,) are
     `refined`, where the first lattice's crossings count for nothing; and the live rays its
     signatures `needed` a level, over its points; the points' keys (n, 2) (`signatures`)."""
 
     xy: Array
-    nodes: list[Node]
+    trees: Trees
     keys: Array
     spacing: Array
     owner: Array
@@ -541,20 +537,20 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
     world = world_of(scene, options.features, options.threshold, options.accelerate)
     B, C = dense_branches(world), crossing_slots(cam, edges)
 
-    def signatures_at(xy):
+    def signatures_at(xy, room=0, into=None):
         o, d = camera_rays(cam, xy)
         rays = primary(o, d, jnp.arange(xy.shape[0]), None)
-        return signatures(world, rays, options.depth, edges.trees)
+        return signatures(world, rays, options.depth, edges.trees, room, into)
 
     lat, seg_a, seg_b = _lattice(world, cam, edges, signatures_at)
-    cr = _crossings(Pairs(lat.nodes, lat.keys, seg_a, lat.nodes, lat.keys, seg_b), B, C)
+    cr = _crossings(Pairs(lat.trees, lat.keys, seg_a, lat.trees, lat.keys, seg_b), B, C)
     far_end = lambda cr: (lat.xy[cr.b], lat.spacing[cr.b], lat.owner[cr.b], cr.b)
     ends = Ends(lat.xy[cr.a], *far_end(cr))
 
     def further(beyond, ends):
         """The crossings of the segments from just beyond each crossing to its far end."""
-        nodes, keys, needed = signatures_at(beyond)
-        pairs = Pairs(nodes, keys, np.arange(C), lat.nodes, lat.keys, ends.far)
+        trees, keys, needed = signatures_at(beyond)
+        pairs = Pairs(trees, keys, np.arange(C), lat.trees, lat.keys, ends.far)
         cr = _crossings(pairs, B, C)
         ends = Ends(beyond[cr.a], *far_end(cr))
         return cr, ends, needed
@@ -580,24 +576,25 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     grid, (rows, cols) = _grid(cam, k)
     seg_a, seg_b = _segments(rows, cols)
     xy = jnp.asarray(grid, cam.position.dtype)
-    nodes, keys, needed = signatures(xy)
     n, n_pixels, count = xy.shape[0], cam.width * cam.height, refined_pixels(cam, edges)
+    side = m + 2  # a refined pixel's lattice's side, its border included
+    trees, keys, needed = signatures(xy, count * side * side)  # room for the refined points
     spacing, owner = jnp.full(n, 1.0 / k, xy.dtype), jnp.full(n, -1, jnp.int32)
     if not count:
-        lat = Lattice(xy, nodes, keys, spacing, owner, jnp.zeros(n_pixels, bool), needed)
+        lat = Lattice(xy, trees, keys, spacing, owner, jnp.zeros(n_pixels, bool), needed)
         return lat, seg_a, seg_b
     differs = jnp.any(keys[seg_a] != keys[seg_b], axis=-1)
     pixels = _crowded(cam, differs, grid, seg_a, seg_b, count)
-    local, side = _pixel_grid(m), m + 2
+    local = _pixel_grid(m)
     corner = jnp.stack([pixels % cam.width, cam.height - 1 - pixels // cam.width], -1)
     fine = (corner[:, None, :].astype(xy.dtype) + jnp.asarray(local, xy.dtype)).reshape(-1, 2)
     sub_a, sub_b = _segments(side, side)
     start = side * side * np.arange(count)[:, None]  # in the fine points
     fine_a, fine_b = (start + sub_a).ravel(), (start + sub_b).ravel()
-    more, more_keys, more_needed = signatures(fine)
+    trees, more_keys, more_needed = signatures(fine, 0, trees)
     lat = Lattice(
         jnp.concatenate([xy, fine]),
-        _join(nodes, more, n, fine.shape[0]),
+        trees,
         jnp.concatenate([keys, more_keys]),
         jnp.concatenate([spacing, jnp.full(fine.shape[0], 1.0 / m, xy.dtype)]),
         jnp.concatenate([owner, jnp.repeat(pixels, side * side)]),
@@ -707,23 +704,6 @@ def _in_chunks(on_segments, cr: Crossings, ends: Ends):
         merge(beyond),
         jnp.max(needed),
     )
-
-
-def _join(nodes: list[Node], more: list[Node], n: int, c: int) -> list[Node]:
-    """The signatures of n points then c more: each array, seen as (..., tree slots, points,
-    ...) with its points along axis 1 (2 for the per-light arrays, (lights, ...)), joined along
-    its points."""
-
-    def join(x, y):
-        axis = 0 if x.ndim == 1 else 1
-        blocks = [
-            z.reshape(*z.shape[:axis], z.shape[axis] // size, size, *z.shape[axis + 1 :])
-            for z, size in ((x, n), (y, c))
-        ]
-        joined = jnp.concatenate(blocks, axis + 1)
-        return joined.reshape(*joined.shape[:axis], -1, *joined.shape[axis + 2 :])
-
-    return [jax.tree.map(join, *pair) for pair in zip(nodes, more)]
 
 
 OVERFLOW = (

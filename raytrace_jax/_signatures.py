@@ -103,30 +103,77 @@ def _compacted(children: Rays, dense: Array, slots: int) -> tuple[Rays, Array, A
     return rays._replace(active=rays.active & held), jnp.where(held, dense[index], -1), count
 
 
-def signatures(world: World, rays: Rays, depth: int, slots: float):
-    """The `Node`s of the dense trees (depth + 1 levels at most, B^l n slots at level l) of the
-    primary `rays` (n,), searching at most `slots` x n live rays a level after the first; the
-    points' keys (n, 2) (the sums of their live nodes' `hashes`); and the most live rays a
-    searched level had, over n (at most `slots`: none dropped). No gradient."""
+class Trees(NamedTuple):
+    """The dense ray trees of a lattice of N points: level 0's `Node` (N,) `first`, and the
+    deeper levels' nodes one after another in `deeper` (None: the scene spawns no ray), level
+    l's B^l N from N (B + ... + B^(l-1)), node q of point p at q N + p among them, with its
+    per-light arrays points first, (slots, lights, ...). `node_at` reads both."""
+
+    first: Node
+    deeper: Node | None
+
+
+def level_count(trees: Trees, branches: int) -> int:
+    """How many levels `trees` hold (depth + 1)."""
+    if trees.deeper is None:
+        return 1
+    per_point, size, l = trees.deeper.object.shape[0] // trees.first.object.shape[0], 0, 0
+    while size < per_point:
+        l += 1
+        size += branches**l
+    return l + 1
+
+
+def node_at(trees: Trees, branches: int, level: int, slot: Array, point: Array) -> Node:
+    """The nodes at tree `slot` of level `level` of the points `point` (slot and point
+    broadcast together to any shape), their per-light arrays' lights after it."""
+    if level == 0:
+        lights_last = lambda x: None if x is None else jnp.moveaxis(x[:, point], 0, point.ndim)
+        lv = trees.first.level
+        picked = jax.tree.map(lambda x: x[point], trees.first._replace(level=None))
+        level_ = Level(
+            *(x[point] for x in (lv.active, lv.hit, lv.group, lv.item)),
+            lights_last(lv.blocked),
+            lights_last(lv.crossed),
+            None,
+        )
+        return picked._replace(level=level_)
+    N = trees.first.object.shape[0]
+    start = N * sum(branches**j for j in range(1, level))
+    index = start + slot * N + point
+    return jax.tree.map(lambda x: x[index], trees.deeper)
+
+
+def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0, into=None):
+    """The `Trees` (depth + 1 levels at most) of the primary `rays` (n,), searching at most
+    `slots` x n live rays a level after the first, with `room` points after them for a later
+    call to fill (`into`: the trees to fill, those of the points before these); the points'
+    keys (n, 2) (the sums of their live nodes' `hashes`); and the most live rays a searched
+    level had, over n (at most `slots`: none dropped). No gradient."""
     world, rays = jax.lax.stop_gradient((world, rays))
     n = rays.active.shape[0]
     first, children = _node(world, rays, 0.0)
     keys = hashes(0, jnp.zeros(n, jnp.int32), first)
+    offset = 0 if into is None else into.first.object.shape[0]
+    if into is not None:
+        join = lambda x, y: jnp.concatenate([x, y], axis=0 if x.ndim == 1 else 1)
+        first = jax.tree.map(join, into.first, first)
     if children is None or depth == 0:
-        return [first], keys, jnp.zeros(())
+        return Trees(first, None), keys, jnp.zeros(())
+    N = offset + n + room  # the lattice's points
     held = max(1, math.ceil(slots * n))
     # the last chunk's start is clamped to held - chunk: it searches again some rays of the
     # chunk before, and writes what they met again, unchanged
     chunk = min(held, CHUNK)
     B = children.active.shape[0] // n
-    widths = [B**l * n for l in range(1, depth + 1)]  # dense slots of levels 1..depth
-    starts = np.concatenate([[0], np.cumsum(widths)])
+    starts = np.cumsum([0] + [B**l * N for l in range(1, depth + 1)])  # of levels 1..depth
+    widths = [B**l * n for l in range(1, depth + 1)]  # the rays' dense slots a level
     total = int(starts[-1])
 
     def one_chunk(l, rays, dense, i, state):
-        """Search chunk i of a level's held rays: its nodes into `flat` and their hashes into
-        their points' `keys`, its children into `kids` (B, held) at the chunk's columns, with
-        their dense indices."""
+        """Search chunk i of a level's held rays (at their `dense` indices q n + p): its
+        nodes into `flat` and their hashes into their points' `keys`, its children into `kids`
+        (B, held) at the chunk's columns, with their dense indices."""
         flat, keys, kids, below = state
         part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), rays)
         at = jax.lax.dynamic_slice_in_dim(dense, i * chunk, chunk)
@@ -134,9 +181,8 @@ def signatures(world: World, rays: Rays, depth: int, slots: float):
         again = jnp.minimum(i * chunk, held - chunk) + jnp.arange(chunk) < i * chunk
         point = jnp.where((at >= 0) & ~again, at % n, n)  # n: dropped (searched before)
         keys = keys.at[point].add(hashes(l, at // n, node), mode="drop")
-        where = jnp.where(
-            at >= 0, jnp.asarray(starts, jnp.int32)[l - 1] + at, total
-        )  # total: dropped
+        where = jnp.asarray(starts, jnp.int32)[l - 1] + (at // n) * N + offset + at % n
+        where = jnp.where(at >= 0, where, total)  # total: dropped
         flat = jax.tree.map(lambda f, x: f.at[where].set(x, mode="drop"), flat, _per_light(node, 0))
         put = lambda k, x: jax.lax.dynamic_update_slice_in_dim(
             k, x.reshape(B, chunk, *x.shape[1:]), i * chunk, axis=1
@@ -161,10 +207,10 @@ def signatures(world: World, rays: Rays, depth: int, slots: float):
         return (rays, dense, jnp.minimum(count, held), flat, keys, most), None
 
     rays, dense, count = _compacted(children, jnp.arange(B * n, dtype=jnp.int32), held)
-    init = (rays, dense, jnp.minimum(count, held), _empty(first, total), keys, count)
+    flat = _empty(first, total) if into is None else into.deeper
+    init = (rays, dense, jnp.minimum(count, held), flat, keys, count)
     _, _, _, flat, keys, most = jax.lax.scan(level, init, jnp.arange(1, depth + 1))[0]
-    levels = [jax.tree.map(lambda x, a=a, b=b: x[a:b], flat) for a, b in zip(starts, starts[1:])]
-    return [first] + [_per_light(node, 1) for node in levels], keys, most / n
+    return Trees(first, flat), keys, most / n
 
 
 # Two odd multipliers seeding the two 32-bit halves of a key (the golden ratio's and

@@ -474,44 +474,66 @@ def _glass_mirror_and_boxes():
     return world, primary(o, d, jnp.arange(grid.shape[0]), None)
 
 
+def _levels_of(trees, branches: int, n: int):
+    """`trees` laid out as `_dense_signatures` does: a `Node` a level (B^l n slots), the
+    per-light arrays lights first."""
+    from raytrace_jax._search import Level
+    from raytrace_jax._signatures import level_count, node_at
+
+    out = []
+    lights_first = lambda x: None if x is None else jnp.moveaxis(x, 1, 0)
+    for l in range(level_count(trees, branches)):
+        slot, point = jnp.arange(branches**l)[:, None], jnp.arange(n)[None, :]
+        node = node_at(trees, branches, l, slot, point)
+        node = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), node)
+        lv = node.level
+        level = Level(
+            lv.active,
+            lv.hit,
+            lv.group,
+            lv.item,
+            lights_first(lv.blocked),
+            lights_first(lv.crossed),
+            None,
+        )
+        out.append(node._replace(level=level))
+    return out
+
+
 @pytest.mark.parametrize("chunk", [None, 64])
 def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypatch, chunk):
     """Glass before a mirror and boxes (faces), a light (shadow rays), depth 3: the compacted
     search's signatures are the dense tree's, node for node, where every live node is held
-    (searched in one chunk a level, or in chunks of 64 up to the last live one); with too few
-    slots it says that a level needed more."""
+    (searched in one chunk a level, or in chunks of 64 up to the last live one), and so are
+    those of two batches searched into one lattice's trees; with too few slots it says that a
+    level needed more."""
     if chunk is not None:
         monkeypatch.setattr(rt._signatures, "CHUNK", chunk)
+    from raytrace_jax._edges import dense_branches
     from raytrace_jax._signatures import hashes, signatures
 
     world, rays = _glass_mirror_and_boxes()
+    n, B = rays.active.shape[0], dense_branches(world)
     dense = jax.jit(lambda: _dense_signatures(world, rays, 3))()
     held, keys, needed = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
     live = [int(node.level.active.sum()) for node in dense]
     assert live[1] < dense[1].level.active.size and live[3] > 0  # empty nodes, and deep ones
     assert 0 < float(needed) <= 4.0
-    np.testing.assert_allclose(float(needed), max(live[1:]) / rays.active.shape[0])
-    for a, b in zip(dense, held):
+    np.testing.assert_allclose(float(needed), max(live[1:]) / n)
+    for a, b in zip(dense, _levels_of(held, B, n), strict=True):
         jax.tree.map(np.testing.assert_array_equal, a, b)
-    n = rays.active.shape[0]  # each point's key: the sum of its live nodes' hashes
+    half = lambda lo, hi: jax.tree.map(lambda x: x[lo:hi], rays)
+    first, _, _ = jax.jit(lambda: signatures(world, half(0, 100), 3, 4.0, room=n - 100))()
+    joined = jax.jit(lambda: signatures(world, half(100, n), 3, 4.0, 0, first)[0])()
+    for a, b in zip(dense, _levels_of(joined, B, n), strict=True):
+        jax.tree.map(np.testing.assert_array_equal, a, b)
+    # each point's key: the sum of its live nodes' hashes
     slot = lambda node: jnp.arange(node.object.shape[0], dtype=jnp.int32) // n
     each = [hashes(l, slot(node), node).reshape(-1, n, 2) for l, node in enumerate(dense)]
     np.testing.assert_array_equal(keys, sum(jnp.sum(h, 0, dtype=jnp.uint32) for h in each))
     assert len(np.unique(np.asarray(keys), axis=0)) > 10  # the keys tell points apart
     few = 0.5 * float(needed)  # the first level that overflows is seen (later ones lack rays)
     assert float(jax.jit(lambda: signatures(world, rays, 3, few)[2])()) > few
-
-
-def _points_of(node, index, n: int):
-    """The signatures (a `Node`) of the points `index` of a lattice of n points."""
-
-    def take(x):
-        axis = 0 if x.ndim == 1 else 1  # per-light arrays: (lights, tree slots n, ...)
-        x = x.reshape(*x.shape[:axis], -1, n, *x.shape[axis + 1 :])
-        y = jnp.take(x, jnp.asarray(index), axis=axis + 1)
-        return y.reshape(*y.shape[:axis], -1, *y.shape[axis + 2 :])
-
-    return jax.tree.map(take, node)
 
 
 @pytest.mark.parametrize("segments", [None, 16])
@@ -526,24 +548,22 @@ def test_segments_compared_by_their_keys_find_every_crossing(monkeypatch, segmen
         monkeypatch.setattr(_edges, "SEGMENTS", segments)
     world, rays = _glass_mirror_and_boxes()
     B = _edges.dense_branches(world)
-    nodes, keys, _ = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
+    trees, keys, _ = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
     seg_a, seg_b = _edges._segments(15, 19)
     picked = np.arange(0, seg_a.size, 3)  # the second lattice: the first ends of every third
     # the signatures of the points seg_a[picked], as a lattice of their own
-    sub = [_points_of(node, seg_a[picked], rays.active.shape[0]) for node in nodes]
+    picked_rays = jax.tree.map(lambda x: x[seg_a[picked]], rays)
+    sub, sub_keys, _ = jax.jit(lambda: signatures(world, picked_rays, 3, 4.0))()
+    np.testing.assert_array_equal(sub_keys, keys[seg_a[picked]])  # a point's key is its own
     cases = [
-        (_edges.Pairs(nodes, keys, seg_a, nodes, keys, seg_b), nodes, seg_a),
-        (
-            _edges.Pairs(
-                sub, keys[seg_a[picked]], np.arange(picked.size), nodes, keys, seg_b[picked]
-            ),
-            sub,
-            np.arange(picked.size),
-        ),
+        _edges.Pairs(trees, keys, seg_a, trees, keys, seg_b),
+        _edges.Pairs(sub, sub_keys, np.arange(picked.size), trees, keys, seg_b[picked]),
     ]
-    for pairs, a_nodes, a in cases:
-        b = np.asarray(pairs.b)
-        masks, meta = _edges._first_differences(a_nodes, nodes, jnp.asarray(a), jnp.asarray(b), B)
+    for pairs in cases:
+        a, b = np.asarray(pairs.a), np.asarray(pairs.b)
+        masks, meta = _edges._first_differences(
+            pairs.a_trees, trees, jnp.asarray(a), jnp.asarray(b), B
+        )
         truth = set()
         for mask, (level, light) in zip(masks, meta):
             for node, seg in zip(*np.nonzero(np.asarray(mask))):
