@@ -75,18 +75,19 @@ def _node(world: World, rays: Rays, tmin) -> tuple[Node, Rays | None]:
     return Node(level, obj, face), children
 
 
-def _per_light(node: Node, axis: int) -> Node:
-    """`node` with its per-light arrays' (lights, m, ...) point axis moved to `axis`."""
-    move = lambda x: None if x is None else jnp.moveaxis(x, 1 - axis, axis)
+def _points_first(node: Node) -> Node:
+    """`node` with its per-light arrays (lights, m, ...) laid out points first, (m, lights, ...)."""
+    move = lambda x: None if x is None else jnp.moveaxis(x, 1, 0)
     lv = node.level
     level = Level(lv.active, lv.hit, lv.group, lv.item, move(lv.blocked), move(lv.crossed), None)
     return node._replace(level=level)
 
 
 def _empty(node: Node, size: int) -> Node:
-    """A dense layout of `size` nodes, points first, each reading "none" (as `node`'s leaves)."""
+    """A dense layout of `size` nodes, points first, each reading "none" (as the leaves of
+    `node`, points first)."""
 
-    empty = jax.tree.map(lambda x: jnp.zeros((size, *x.shape[1:]), x.dtype), _per_light(node, 0))
+    empty = jax.tree.map(lambda x: jnp.zeros((size, *x.shape[1:]), x.dtype), node)
     crossed = empty.level.crossed
     if crossed is not None and crossed.dtype != jnp.bool_:  # the triangle crossed; -1: none
         empty = empty._replace(level=eqx.tree_at(lambda lv: lv.crossed, empty.level, crossed - 1))
@@ -106,8 +107,8 @@ def _compacted(children: Rays, dense: Array, slots: int) -> tuple[Rays, Array, A
 class Trees(NamedTuple):
     """The dense ray trees of a lattice of N points: level 0's `Node` (N,) `first`, and the
     deeper levels' nodes one after another in `deeper` (None: the scene spawns no ray), level
-    l's B^l N from N (B + ... + B^(l-1)), node q of point p at q N + p among them, with its
-    per-light arrays points first, (slots, lights, ...). `node_at` reads both."""
+    l's B^l N from N (B + ... + B^(l-1)), node q of point p at q N + p among them; both with
+    their per-light arrays points first, (slots, lights, ...). `node_at` reads them."""
 
     first: Node
     deeper: Node | None
@@ -127,21 +128,10 @@ def level_count(trees: Trees, branches: int) -> int:
 def node_at(trees: Trees, branches: int, level: int, slot: Array, point: Array) -> Node:
     """The nodes at tree `slot` of level `level` of the points `point` (slot and point
     broadcast together to any shape), their per-light arrays' lights after it."""
-    if level == 0:
-        lights_last = lambda x: None if x is None else jnp.moveaxis(x[:, point], 0, point.ndim)
-        lv = trees.first.level
-        picked = jax.tree.map(lambda x: x[point], trees.first._replace(level=None))
-        level_ = Level(
-            *(x[point] for x in (lv.active, lv.hit, lv.group, lv.item)),
-            lights_last(lv.blocked),
-            lights_last(lv.crossed),
-            None,
-        )
-        return picked._replace(level=level_)
     N = trees.first.object.shape[0]
+    nodes = trees.first if level == 0 else trees.deeper  # level 0: one slot, 0
     start = N * sum(branches**j for j in range(1, level))
-    index = start + slot * N + point
-    return jax.tree.map(lambda x: x[index], trees.deeper)
+    return jax.tree.map(lambda x: x[start + slot * N + point], nodes)
 
 
 def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0, into=None):
@@ -152,12 +142,12 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     level had, over n (at most `slots`: none dropped). No gradient."""
     world, rays = jax.lax.stop_gradient((world, rays))
     n = rays.active.shape[0]
-    first, children = _node(world, rays, 0.0)
-    keys = hashes(0, jnp.zeros(n, jnp.int32), first)
+    found, children = _node(world, rays, 0.0)
+    keys = hashes(0, jnp.zeros(n, jnp.int32), found)
+    first = _points_first(found)
     offset = 0 if into is None else into.first.object.shape[0]
     if into is not None:
-        join = lambda x, y: jnp.concatenate([x, y], axis=0 if x.ndim == 1 else 1)
-        first = jax.tree.map(join, into.first, first)
+        first = jax.tree.map(lambda x, y: jnp.concatenate([x, y]), into.first, first)
     if children is None or depth == 0:
         return Trees(first, None), keys, jnp.zeros(())
     N = offset + n + room  # the lattice's points
@@ -183,7 +173,7 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
         keys = keys.at[point].add(hashes(l, at // n, node), mode="drop")
         where = jnp.asarray(starts, jnp.int32)[l - 1] + (at // n) * N + offset + at % n
         where = jnp.where(at >= 0, where, total)  # total: dropped
-        flat = jax.tree.map(lambda f, x: f.at[where].set(x, mode="drop"), flat, _per_light(node, 0))
+        flat = jax.tree.map(lambda f, x: f.at[where].set(x, mode="drop"), flat, _points_first(node))
         put = lambda k, x: jax.lax.dynamic_update_slice_in_dim(
             k, x.reshape(B, chunk, *x.shape[1:]), i * chunk, axis=1
         )
@@ -213,8 +203,8 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     return Trees(first, flat), keys, most / n
 
 
-# Two odd multipliers seeding the two 32-bit halves of a key (the golden ratio's and
-# MurmurHash3's); the finaliser is MurmurHash3's fmix32
+# The seeds of a key's two 32-bit halves (the golden ratio's and MurmurHash3's constants);
+# the mixing function is MurmurHash3's finaliser, fmix32
 SEEDS = (0x9E3779B9, 0x85EBCA6B)
 
 
