@@ -537,9 +537,9 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
     world = world_of(scene, options.features, options.threshold, options.accelerate)
     B, C = dense_branches(world), crossing_slots(cam, edges)
 
-    def signatures_at(xy, room=0, into=None):
+    def signatures_at(xy, room=0, into=None, active=None):
         o, d = camera_rays(cam, xy)
-        rays = primary(o, d, jnp.arange(xy.shape[0]), None)
+        rays = primary(o, d, jnp.arange(xy.shape[0]), active)
         return signatures(world, rays, options.depth, edges.trees, room, into)
 
     lat, seg_a, seg_b = _lattice(world, cam, edges, signatures_at)
@@ -547,9 +547,12 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
     far_end = lambda cr: (lat.xy[cr.b], lat.spacing[cr.b], lat.owner[cr.b], cr.b)
     ends = Ends(lat.xy[cr.a], *far_end(cr))
 
-    def further(beyond, ends):
-        """The crossings of the segments from just beyond each crossing to its far end."""
-        trees, keys, needed = signatures_at(beyond)
+    def further(beyond, ends, valid):
+        """The crossings of the segments from just beyond each crossing to its far end; where
+        there is none (`valid` false, packed last), beyond is the far end: its tree is not
+        searched and its key is the far end's."""
+        trees, keys, needed = signatures_at(beyond, active=valid)
+        keys = jnp.where(valid[:, None], keys, lat.keys[ends.far])
         pairs = Pairs(trees, keys, np.arange(C), lat.trees, lat.keys, ends.far)
         cr = _crossings(pairs, B, C)
         ends = Ends(beyond[cr.a], *far_end(cr))
@@ -560,7 +563,7 @@ def find_edges(scene, options, edges: EdgeGradients) -> tuple[Edges, Array]:
         resolve = functools.partial(_on_segments, world, cam, edges, options.depth, lat.refined)
         found, beyond, held = _in_chunks(resolve, cr, ends)
         if edges.rounds > 1:  # a cond: the last round skips it
-            next_round = lambda: further(beyond, ends)
+            next_round = lambda: further(beyond, ends, cr.valid)
             carry = jax.lax.cond(r + 1 < edges.rounds, next_round, lambda: carry)
         return carry, (found, jnp.maximum(needed, held))
 

@@ -5,14 +5,15 @@ the dense ray tree, whether it exists, the object and face it meets, and whether
 shadow rays is blocked. The dense tree of depth d has B^l n nodes at level l (B branches, n
 points; node q of level l + 1 is branch q // (B^l) of node q mod B^l, so branch b of the node
 at dense index s is at b B^l n + s), but most of them are empty: a ray that meets a diffuse
-surface or nothing spawns no child. So the search visits only the live nodes:
+surface or nothing spawns no child. So the search visits only the live nodes, level after level
+in one `lax.scan` body:
 
-1. level 0, every point's primary ray, as one batch;
-2. each later level's live children, compacted into a buffer of `slots` x n rays with their
-   dense indices and searched in chunks up to the last live one (one `lax.scan` body for every
-   level; a level with more live rays than the buffer drops the rest, and `signatures` says
-   how many it needed);
-3. what each live node met, scattered into the dense layout, whose empty nodes read "none".
+1. a level's live rays (level 0: the active primary rays), compacted into a buffer of `slots` x
+   n rays (at least n) with their dense indices, are searched in chunks up to the last live one
+   (a level with more live rays than the buffer drops the rest, and `signatures` says how many
+   it needed);
+2. what each live node met is scattered into the dense layout, whose empty nodes read "none",
+   and its live children are compacted for the next level.
 
 Most neighbours' signatures are alike, so each point also gets a *key*, the sum of its live
 nodes' `hashes`, which the edge term compares first: only the segments whose ends' keys
@@ -104,21 +105,18 @@ def _compacted(children: Rays, dense: Array, slots: int) -> tuple[Rays, Array, A
     return rays._replace(active=rays.active & held), jnp.where(held, dense[index], -1), count
 
 
-class Trees(NamedTuple):
-    """The dense ray trees of a lattice of N points: level 0's `Node` (N,) `first`, and the
-    deeper levels' nodes one after another in `deeper` (None: the scene spawns no ray), level
-    l's B^l N from N (B + ... + B^(l-1)), node q of point p at q N + p among them; both with
-    their per-light arrays points first, (slots, lights, ...). `node_at` reads them."""
+class Trees(eqx.Module):
+    """The dense ray trees of a lattice of N `points`, one level after another in `nodes`:
+    level l's B^l N nodes from N (1 + B + ... + B^(l-1)), node q of point p at q N + p among
+    them, the per-light arrays points first, (slots, lights, ...). `node_at` reads them."""
 
-    first: Node
-    deeper: Node | None
+    nodes: Node
+    points: int = eqx.field(static=True)
 
 
 def level_count(trees: Trees, branches: int) -> int:
     """How many levels `trees` hold (depth + 1)."""
-    if trees.deeper is None:
-        return 1
-    per_point, size, l = trees.deeper.object.shape[0] // trees.first.object.shape[0], 0, 0
+    per_point, size, l = trees.nodes.object.shape[0] // trees.points, 1, 0
     while size < per_point:
         l += 1
         size += branches**l
@@ -128,36 +126,30 @@ def level_count(trees: Trees, branches: int) -> int:
 def node_at(trees: Trees, branches: int, level: int, slot: Array, point: Array) -> Node:
     """The nodes at tree `slot` of level `level` of the points `point` (slot and point
     broadcast together to any shape), their per-light arrays' lights after it."""
-    N = trees.first.object.shape[0]
-    nodes = trees.first if level == 0 else trees.deeper  # level 0: one slot, 0
-    start = N * sum(branches**j for j in range(1, level))
-    return jax.tree.map(lambda x: x[start + slot * N + point], nodes)
+    N = trees.points
+    start = N * sum(branches**j for j in range(level))
+    return jax.tree.map(lambda x: x[start + slot * N + point], trees.nodes)
 
 
 def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0, into=None):
     """The `Trees` (depth + 1 levels at most) of the primary `rays` (n,), searching at most
-    `slots` x n live rays a level after the first, with `room` points after them for a later
-    call to fill (`into`: the trees to fill, those of the points before these); the points'
-    keys (n, 2) (the sums of their live nodes' `hashes`); and the most live rays a searched
-    level had, over n (at most `slots`: none dropped). No gradient."""
+    `slots` x n live rays a level after the first (the inactive primary rays: none), with
+    `room` points after them for a later call to fill (`into`: the trees to fill, those of the
+    points before these); the points' keys (n, 2) (the sums of their live nodes' `hashes`); and
+    the most live rays a searched level had, over n (at most `slots`: none dropped). No
+    gradient."""
     world, rays = jax.lax.stop_gradient((world, rays))
     n = rays.active.shape[0]
-    found, children = _node(world, rays, 0.0)
-    keys = hashes(0, jnp.zeros(n, jnp.int32), found)
-    first = _points_first(found)
-    offset = 0 if into is None else into.first.object.shape[0]
-    if into is not None:
-        first = jax.tree.map(lambda x, y: jnp.concatenate([x, y]), into.first, first)
-    if children is None or depth == 0:
-        return Trees(first, None), keys, jnp.zeros(())
-    N = offset + n + room  # the lattice's points
-    held = max(1, math.ceil(slots * n))
-    # the last chunk's start is clamped to held - chunk: it searches again some rays of the
-    # chunk before, and writes what they met again, unchanged
+    held = max(n, math.ceil(slots * n))  # level 0 holds every point
     chunk = min(held, CHUNK)
-    B = children.active.shape[0] // n
-    starts = np.cumsum([0] + [B**l * N for l in range(1, depth + 1)])  # of levels 1..depth
-    widths = [B**l * n for l in range(1, depth + 1)]  # the rays' dense slots a level
+    part = jax.tree.map(lambda x: jax.ShapeDtypeStruct((chunk, *x.shape[1:]), x.dtype), rays)
+    node, children = jax.eval_shape(lambda r: _node(world, r, world.eps), part)
+    levels = 1 if children is None else depth + 1
+    B = 1 if children is None else children.active.shape[0] // chunk
+    N = n + room if into is None else into.points  # the lattice's points
+    offset = N - n - room  # these points' first index among them
+    starts = np.cumsum([0] + [B**l * N for l in range(levels)])
+    widths = [B**l * n for l in range(levels + 1)]  # the rays' dense slots a level
     total = int(starts[-1])
 
     def one_chunk(l, rays, dense, i, state):
@@ -167,18 +159,22 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
         flat, keys, kids, below = state
         part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), rays)
         at = jax.lax.dynamic_slice_in_dim(dense, i * chunk, chunk)
-        node, children = _node(world, part, world.eps)
+        node, children = _node(world, part, jnp.where(l == 0, 0.0, world.eps))
+        # the last chunk's start is clamped to held - chunk: it searches again some rays of the
+        # chunk before, and writes what they met again, unchanged
         again = jnp.minimum(i * chunk, held - chunk) + jnp.arange(chunk) < i * chunk
         point = jnp.where((at >= 0) & ~again, at % n, n)  # n: dropped (searched before)
         keys = keys.at[point].add(hashes(l, at // n, node), mode="drop")
-        where = jnp.asarray(starts, jnp.int32)[l - 1] + (at // n) * N + offset + at % n
+        where = jnp.asarray(starts, jnp.int32)[l] + (at // n) * N + offset + at % n
         where = jnp.where(at >= 0, where, total)  # total: dropped
         flat = jax.tree.map(lambda f, x: f.at[where].set(x, mode="drop"), flat, _points_first(node))
+        if kids is None:
+            return flat, keys, kids, below
         put = lambda k, x: jax.lax.dynamic_update_slice_in_dim(
             k, x.reshape(B, chunk, *x.shape[1:]), i * chunk, axis=1
         )
         kids = jax.tree.map(put, kids, children)
-        index = jnp.arange(B)[:, None] * jnp.asarray(widths, jnp.int32)[l - 1] + at[None, :]
+        index = jnp.arange(B)[:, None] * jnp.asarray(widths, jnp.int32)[l] + at[None, :]
         below = put(below, jnp.where(at >= 0, index, -1).astype(jnp.int32).ravel())
         return flat, keys, kids, below
 
@@ -186,21 +182,27 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
         """Level l's held rays (the first `count` of them live), searched chunk by chunk up
         to the last chunk holding one; their children compacted for level l + 1."""
         rays, dense, count, flat, keys, most = carry
-        kids = jax.tree.map(lambda x: jnp.zeros((B, *x.shape), x.dtype), rays)
-        below = jnp.full((B, held), -1, jnp.int32)
+        kids = below = None
+        if levels > 1:
+            kids = jax.tree.map(lambda x: jnp.zeros((B, *x.shape), x.dtype), rays)
+            below = jnp.full((B, held), -1, jnp.int32)
         step = lambda i, state: one_chunk(l, rays, dense, i, state)
         state = (flat, keys, kids, below)
         flat, keys, kids, below = jax.lax.fori_loop(0, -(-count // chunk), step, state)
+        if levels == 1:
+            return (rays, dense, count, flat, keys, most), None
         flatten = lambda x: x.reshape(B * held, *x.shape[2:])
         rays, dense, count = _compacted(jax.tree.map(flatten, kids), flatten(below), held)
-        most = jnp.where(l < depth, jnp.maximum(most, count), most)  # the deepest's: unsearched
+        most = jnp.where(l + 1 < levels, jnp.maximum(most, count), most)  # deepest's: unsearched
         return (rays, dense, jnp.minimum(count, held), flat, keys, most), None
 
-    rays, dense, count = _compacted(children, jnp.arange(B * n, dtype=jnp.int32), held)
-    flat = _empty(first, total) if into is None else into.deeper
-    init = (rays, dense, jnp.minimum(count, held), flat, keys, count)
-    _, _, _, flat, keys, most = jax.lax.scan(level, init, jnp.arange(1, depth + 1))[0]
-    return Trees(first, flat), keys, most / n
+    rays, dense, count = _compacted(rays, jnp.arange(n, dtype=jnp.int32), held)
+    empty = jax.eval_shape(lambda: _points_first(_node(world, rays, 0.0)[0]))
+    flat = _empty(empty, total) if into is None else into.nodes
+    keys = jnp.zeros((n, 2), jnp.uint32)
+    init = (rays, dense, count, flat, keys, jnp.zeros((), jnp.int32))
+    _, _, _, flat, keys, most = jax.lax.scan(level, init, jnp.arange(levels))[0]
+    return Trees(flat, N), keys, most / n
 
 
 # The seeds of a key's two 32-bit halves (the golden ratio's and MurmurHash3's constants);
