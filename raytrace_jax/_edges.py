@@ -75,7 +75,11 @@ class EdgeGradients(NamedTuple):
       as near a refracting rim).
     - `refine`: lattice points per pixel (a perfect square) in the pixels where crossings
       crowd, found on the first lattice: a refracting rim compresses the edges seen through
-      it below any uniform spacing (docs/edges.md). At most `spp`: no refinement.
+      it below any uniform spacing (docs/edges.md). At most `spp`: no refinement. None: the
+      spacing 1/1024 of the image's larger side, at most 1/32 pixel (1024 points a pixel up
+      to 32 pixels a side, 256 at 64, 64 at 128), none where that is not at least twice as
+      fine as `spp`'s (at 256 pixels a side and more by default): the rims' compressed edges
+      keep their size in the image, not in pixels.
     - `crowded`: how many pixels are refined, per pixel of the image's width + height (the
       edges' length grows with the image's side, not its area): those with the most crossing
       segments. The default, 1, refines 32 pixels at 16x16 (1/8 of them), 128 at 64x64.
@@ -93,7 +97,7 @@ class EdgeGradients(NamedTuple):
     capacity: float = 0.5
     iterations: int = 12
     rounds: int = 2
-    refine: int = 1024
+    refine: int | None = None
     crowded: float = 1.0
     warp: int = 6
     trees: float = 2.5
@@ -108,9 +112,17 @@ def _grid(camera, k: int) -> tuple[np.ndarray, tuple[int, int]]:
     return np.stack([gx.ravel(), gy.ravel()], axis=-1), (rows, cols)
 
 
+def refinement(camera, edges: EdgeGradients) -> int:
+    """The refined lattice's points per pixel (a perfect square; at most `edges.spp`: none)."""
+    if edges.refine is not None:
+        return edges.refine
+    side = min(32, 1024 // max(camera.width, camera.height))  # strata along a pixel's side
+    return side * side if side >= 2 * math.isqrt(edges.spp) else 1
+
+
 def refined_pixels(camera, edges: EdgeGradients) -> int:
     """How many pixels get the finer lattice (0: none)."""
-    if edges.refine <= edges.spp or edges.crowded <= 0:
+    if refinement(camera, edges) <= edges.spp or edges.crowded <= 0:
         return 0
     n = camera.width * camera.height
     return min(n, max(1, math.ceil(edges.crowded * (camera.width + camera.height))))
@@ -119,7 +131,7 @@ def refined_pixels(camera, edges: EdgeGradients) -> int:
 def crossing_slots(camera, edges: EdgeGradients) -> int:
     """Crossings a round holds: `edges.capacity` times the lattice's points, refined ones too,
     in whole chunks of CHUNK where there are more."""
-    k, m = math.isqrt(edges.spp), math.isqrt(edges.refine)
+    k, m = math.isqrt(edges.spp), math.isqrt(refinement(camera, edges))
     points = (camera.width * k + 2) * (camera.height * k + 2)
     points += refined_pixels(camera, edges) * (m + 2) ** 2
     slots = max(1, math.ceil(edges.capacity * points))
@@ -575,7 +587,7 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     """The lattice of `edges.spp` points per pixel, joined by one of `edges.refine` points per
     pixel in each crowded pixel (`_crowded`), with its border of one point in the neighbours so
     that its segments cover the whole pixel; and the segments (a, b) of both."""
-    k, m = math.isqrt(edges.spp), math.isqrt(edges.refine)
+    k, m = math.isqrt(edges.spp), math.isqrt(refinement(cam, edges))
     grid, (rows, cols) = _grid(cam, k)
     seg_a, seg_b = _segments(rows, cols)
     xy = jnp.asarray(grid, cam.position.dtype)

@@ -30,15 +30,16 @@ def _real(name: str, x) -> float:
         raise ValueError(f"{name} must be a number, got {x!r}") from None
 
 
-_EDGE_COUNTS = ("spp", "refine", "iterations", "rounds", "warp")  # EdgeGradients' integers
+_EDGE_COUNTS = ("spp", "iterations", "rounds", "warp")  # EdgeGradients' integers
 
 
 def checked_edges(edges: EdgeGradients) -> EdgeGradients:
     """`edges` checked, its numbers as Python numbers."""
     for name in ("spp", "refine"):
         value = getattr(edges, name)
-        if not is_count(value, square=True):
-            raise ValueError(f"EdgeGradients.{name} must be a perfect square, got {value!r}")
+        if not (name == "refine" and value is None or is_count(value, square=True)):
+            none = " or None" if name == "refine" else ""
+            raise ValueError(f"EdgeGradients.{name} must be a perfect square{none}, got {value!r}")
     capacity = _real("EdgeGradients.capacity", edges.capacity)
     if not capacity > 0:
         raise ValueError(f"EdgeGradients.capacity must be > 0, got {edges.capacity!r}")
@@ -53,7 +54,8 @@ def checked_edges(edges: EdgeGradients) -> EdgeGradients:
         if not is_count(value, least):
             raise ValueError(f"EdgeGradients.{name} must be an integer >= {least}, got {value!r}")
     counts = {name: int(getattr(edges, name)) for name in _EDGE_COUNTS}
-    return edges._replace(**counts, capacity=capacity, crowded=crowded, trees=trees)
+    refine = None if edges.refine is None else int(edges.refine)
+    return edges._replace(**counts, refine=refine, capacity=capacity, crowded=crowded, trees=trees)
 
 
 def _checked_devices(devices) -> tuple[jax.Device, ...] | None:

@@ -296,6 +296,21 @@ def test_refined_pixels_take_the_finer_lattice_and_only_those(x64):
     assert np.all(fine[changed] != 0)  # on the outline
 
 
+def test_the_default_refinement_keeps_its_spacing_in_the_image():
+    """`refine=None` refines to about 1/1024 of the image's larger side, at most 1024 points a
+    pixel, and not at all where that is not twice as fine as the first lattice; a number given
+    is kept. The slots follow the refined points."""
+    from raytrace_jax._edges import crossing_slots, refined_pixels, refinement
+
+    camera = lambda w, h: rt.Camera((0, 0, 3), look_at=(0, 0, 0), width=w, height=h)
+    auto, spp4 = rt.EdgeGradients(), rt.EdgeGradients(spp=4)
+    assert [refinement(camera(s, s), auto) for s in (8, 32, 64, 128)] == [1024, 1024, 256, 64]
+    assert refinement(camera(40, 128), auto) == refinement(camera(128, 40), auto) == 64
+    assert refined_pixels(camera(256, 256), auto) == 0 < refined_pixels(camera(256, 256), spp4)
+    assert refinement(camera(256, 256), rt.EdgeGradients(refine=1024)) == 1024
+    assert crossing_slots(camera(256, 256), auto) < crossing_slots(camera(128, 128), auto) * 4
+
+
 def test_check_gradients_samples_the_integral_as_the_camera_does_unless_told(x64, monkeypatch):
     """The differences' renders keep the scene camera's sampling (here the SBT "corner"), or
     take `fd_sampling`; the AD render always keeps the camera's."""
@@ -534,6 +549,33 @@ def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypa
     assert len(np.unique(np.asarray(keys), axis=0)) > 10  # the keys tell points apart
     few = 0.5 * float(needed)  # the first level that overflows is seen (later ones lack rays)
     assert float(jax.jit(lambda: signatures(world, rays, 3, few)[2])()) > few
+
+
+def test_inactive_points_have_empty_signatures_and_leave_the_others_alone(monkeypatch):
+    """Points whose primary rays are inactive (a further round's segments without a crossing)
+    are not searched: every node of theirs reads "none" and their keys are 0, while the active
+    points' trees and keys are those of the batch with every point active."""
+    monkeypatch.setattr(rt._signatures, "CHUNK", 64)  # the skipped chunks are whole ones too
+    from raytrace_jax._edges import dense_branches
+    from raytrace_jax._signatures import signatures
+
+    world, rays = _glass_mirror_and_boxes()
+    n, B = rays.active.shape[0], dense_branches(world)
+    live = np.arange(n) % 5 < 2  # scattered, not packed first
+    some = rays._replace(active=jnp.asarray(live))
+    full, keys, _ = jax.jit(lambda: signatures(world, rays, 3, 4.0))()
+    part, part_keys, _ = jax.jit(lambda: signatures(world, some, 3, 4.0))()
+    np.testing.assert_array_equal(np.asarray(part_keys)[live], np.asarray(keys)[live])
+    assert not np.asarray(part_keys)[~live].any() and np.asarray(keys)[~live].all()
+    for a, b in zip(_levels_of(full, B, n), _levels_of(part, B, n), strict=True):
+        columns = np.tile(live, a.object.shape[0] // n)
+        assert np.asarray(a.level.active)[columns].any()
+        assert not np.asarray(b.level.active)[~columns].any()
+        assert (np.asarray(b.object)[~columns] == -1).all()
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            x, y = np.asarray(x), np.asarray(y)  # per-light arrays: lights first
+            at = (slice(None),) * (x.shape[0] != columns.size) + (columns,)
+            np.testing.assert_array_equal(x[at], y[at])
 
 
 @pytest.mark.parametrize("segments", [None, 16])
