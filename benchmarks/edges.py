@@ -82,8 +82,8 @@ def main(size, settings, out):
             label = (
                 f"edges {edges.spp}"
                 + (
-                    f", {edges.refine} in {edges.crowded:.3g} (w + h) pixels"
-                    if edges.refine > edges.spp
+                    f", {edges.refine or 'default'} in {edges.crowded:.3g} (w + h) pixels"
+                    if edges.refine is None or edges.refine > edges.spp
                     else ""
                 )
                 + (f", warp {edges.warp}" if edges.warp != rt.EdgeGradients().warp else "")
