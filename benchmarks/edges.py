@@ -27,6 +27,7 @@ import numpy as np  # noqa: E402
 from _timing import first_and_median  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
+from raytrace_jax._edges import refinement  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 import test_edges as T  # noqa: E402
@@ -82,8 +83,8 @@ def main(size, settings, out):
             label = (
                 f"edges {edges.spp}"
                 + (
-                    f", {edges.refine or 'default'} in {edges.crowded:.3g} (w + h) pixels"
-                    if edges.refine is None or edges.refine > edges.spp
+                    f", {refine} in {edges.crowded:.3g} (w + h) pixels"
+                    if (refine := refinement(scene_of(x).camera, edges)) > edges.spp
                     else ""
                 )
                 + (f", warp {edges.warp}" if edges.warp != rt.EdgeGradients().warp else "")

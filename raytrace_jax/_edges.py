@@ -75,11 +75,11 @@ class EdgeGradients(NamedTuple):
       as near a refracting rim).
     - `refine`: lattice points per pixel (a perfect square) in the pixels where crossings
       crowd, found on the first lattice: a refracting rim compresses the edges seen through
-      it below any uniform spacing (docs/edges.md). At most `spp`: no refinement. None: the
-      spacing 1/1024 of the image's larger side, at most 1/32 pixel (1024 points a pixel up
-      to 32 pixels a side, 256 at 64, 64 at 128), none where that is not at least twice as
-      fine as `spp`'s (at 256 pixels a side and more by default): the rims' compressed edges
-      keep their size in the image, not in pixels.
+      it below any uniform spacing (docs/edges.md). At most `spp`: no refinement. None: a
+      spacing of about 1/1024 of the image's larger side, at most 1024 points a pixel (1024
+      up to 32 pixels a side, 256 at 64, 64 at 128), none where that is not at least twice as
+      fine as `spp`'s (above 128 pixels a side at `spp=16`): the rims' compressed edges keep
+      their size in the image, not in pixels.
     - `crowded`: how many pixels are refined, per pixel of the image's width + height (the
       edges' length grows with the image's side, not its area): those with the most crossing
       segments. The default, 1, refines 32 pixels at 16x16 (1/8 of them), 128 at 64x64.

@@ -8,10 +8,9 @@ at dense index s is at b B^l n + s), but most of them are empty: a ray that meet
 surface or nothing spawns no child. So the search visits only the live nodes, level after level
 in one `lax.scan` body:
 
-1. a level's live rays (level 0: the active primary rays), compacted into a buffer of `slots` x
-   n rays (at least n) with their dense indices, are searched in chunks up to the last live one
-   (a level with more live rays than the buffer drops the rest, and `signatures` says how many
-   it needed);
+1. a level's live rays (level 0: the active primary rays), compacted into one buffer with their
+   dense indices, are searched in chunks up to the last live one (a level after the first holds
+   `slots` x n of them and drops the rest, and `signatures` says how many it needed);
 2. what each live node met is scattered into the dense layout, whose empty nodes read "none",
    and its live children are compacted for the next level.
 
@@ -95,12 +94,12 @@ def _empty(node: Node, size: int) -> Node:
     return empty._replace(object=empty.object - 1)
 
 
-def _compacted(children: Rays, dense: Array, slots: int) -> tuple[Rays, Array, Array]:
-    """The live `children` (B m,) gathered into `slots` rays, their dense indices (slots,; -1:
-    an empty slot), and how many were live."""
+def _compacted(children: Rays, dense: Array, slots: int, limit: int) -> tuple[Rays, Array, Array]:
+    """The first `limit` live `children` (B m,) gathered into `slots` rays, their dense indices
+    (slots,; -1: an empty slot), and how many were live."""
     (index,) = jnp.nonzero(children.active, size=slots, fill_value=0)
     count = jnp.sum(children.active, dtype=jnp.int32)
-    held = jnp.arange(slots) < count
+    held = jnp.arange(slots) < jnp.minimum(count, limit)
     rays = jax.tree.map(lambda x: x[index], children)
     return rays._replace(active=rays.active & held), jnp.where(held, dense[index], -1), count
 
@@ -140,10 +139,14 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     gradient."""
     world, rays = jax.lax.stop_gradient((world, rays))
     n = rays.active.shape[0]
-    held = max(n, math.ceil(slots * n))  # level 0 holds every point
+    limit = max(1, math.ceil(slots * n))  # the live rays a level after the first holds
+    held = max(n, limit)  # the buffer: level 0 holds every point
     chunk = min(held, CHUNK)
     part = jax.tree.map(lambda x: jax.ShapeDtypeStruct((chunk, *x.shape[1:]), x.dtype), rays)
-    node, children = jax.eval_shape(lambda r: _node(world, r, world.eps), part)
+    of_chunk = lambda r: (lambda node, children: (_points_first(node), children))(
+        *_node(world, r, 0.0)
+    )
+    empty, children = jax.eval_shape(of_chunk, part)  # a chunk's nodes, points first
     levels = 1 if children is None else depth + 1
     B = 1 if children is None else children.active.shape[0] // chunk
     N = n + room if into is None else into.points  # the lattice's points
@@ -192,12 +195,11 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
         if levels == 1:
             return (rays, dense, count, flat, keys, most), None
         flatten = lambda x: x.reshape(B * held, *x.shape[2:])
-        rays, dense, count = _compacted(jax.tree.map(flatten, kids), flatten(below), held)
+        rays, dense, count = _compacted(jax.tree.map(flatten, kids), flatten(below), held, limit)
         most = jnp.where(l + 1 < levels, jnp.maximum(most, count), most)  # deepest's: unsearched
-        return (rays, dense, jnp.minimum(count, held), flat, keys, most), None
+        return (rays, dense, jnp.minimum(count, limit), flat, keys, most), None
 
-    rays, dense, count = _compacted(rays, jnp.arange(n, dtype=jnp.int32), held)
-    empty = jax.eval_shape(lambda: _points_first(_node(world, rays, 0.0)[0]))
+    rays, dense, count = _compacted(rays, jnp.arange(n, dtype=jnp.int32), held, n)
     flat = _empty(empty, total) if into is None else into.nodes
     keys = jnp.zeros((n, 2), jnp.uint32)
     init = (rays, dense, count, flat, keys, jnp.zeros((), jnp.int32))

@@ -549,6 +549,9 @@ def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypa
     assert len(np.unique(np.asarray(keys), axis=0)) > 10  # the keys tell points apart
     few = 0.5 * float(needed)  # the first level that overflows is seen (later ones lack rays)
     assert float(jax.jit(lambda: signatures(world, rays, 3, few)[2])()) > few
+    enough = jax.jit(lambda: signatures(world, rays, 3, float(needed)))()  # below 1: level 0 fits
+    assert float(enough[2]) == float(needed) and float(needed) < 1
+    np.testing.assert_array_equal(enough[1], keys)
 
 
 def test_inactive_points_have_empty_signatures_and_leave_the_others_alone(monkeypatch):
