@@ -35,11 +35,12 @@ _EDGE_COUNTS = ("spp", "iterations", "rounds", "warp")  # EdgeGradients' integer
 
 def checked_edges(edges: EdgeGradients) -> EdgeGradients:
     """`edges` checked, its numbers as Python numbers."""
-    for name in ("spp", "refine"):
-        value = getattr(edges, name)
-        if not (name == "refine" and value is None or is_count(value, square=True)):
-            none = " or None" if name == "refine" else ""
-            raise ValueError(f"EdgeGradients.{name} must be a perfect square{none}, got {value!r}")
+    if not is_count(edges.spp, square=True):
+        raise ValueError(f"EdgeGradients.spp must be a perfect square, got {edges.spp!r}")
+    if edges.refine is not None and not is_count(edges.refine, square=True):
+        raise ValueError(
+            f"EdgeGradients.refine must be a perfect square or None, got {edges.refine!r}"
+        )
     capacity = _real("EdgeGradients.capacity", edges.capacity)
     if not capacity > 0:
         raise ValueError(f"EdgeGradients.capacity must be > 0, got {edges.capacity!r}")

@@ -143,16 +143,18 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     held = max(n, limit)  # the buffer: level 0 holds every point
     chunk = min(held, CHUNK)
     part = jax.tree.map(lambda x: jax.ShapeDtypeStruct((chunk, *x.shape[1:]), x.dtype), rays)
-    of_chunk = lambda r: (lambda node, children: (_points_first(node), children))(
-        *_node(world, r, 0.0)
-    )
-    empty, children = jax.eval_shape(of_chunk, part)  # a chunk's nodes, points first
+
+    def nodes_of(rays):
+        node, children = _node(world, rays, 0.0)
+        return _points_first(node), children
+
+    empty, children = jax.eval_shape(nodes_of, part)  # the shapes of a chunk's nodes
     levels = 1 if children is None else depth + 1
     B = 1 if children is None else children.active.shape[0] // chunk
     N = n + room if into is None else into.points  # the lattice's points
     offset = N - n - room  # these points' first index among them
     starts = np.cumsum([0] + [B**l * N for l in range(levels)])
-    widths = [B**l * n for l in range(levels + 1)]  # the rays' dense slots a level
+    widths = [B**l * n for l in range(levels)]  # the rays' dense slots a level
     total = int(starts[-1])
 
     def one_chunk(l, rays, dense, i, state):
