@@ -83,7 +83,8 @@ def _union(features: list[Features]) -> Features:
 def _render_stacked(batched, shared, stacked, treedef, size, options, spp, mesh):
     def one(batched, shared):
         scene = _merge(batched, shared, stacked, treedef)
-        return render_image(scene, options, spp)
+        image, record = render_image(scene, options, spp)
+        return image, record.counts()
 
     return map_batch(one, batched, shared, size, mesh)
 

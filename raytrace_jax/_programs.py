@@ -137,15 +137,23 @@ def render_image(scene: Scene, options: TraceOptions, spp: int, mesh=None):
     return _replay_world(world, scene.camera, record, spp, mesh), record
 
 
-render_program = jax.jit(render_image, static_argnames=("options", "spp", "mesh"))
+def render_counted(scene: Scene, options: TraceOptions, spp: int, mesh=None):
+    """`render_image`, with its record reduced to its `Counts` (all a retry reads)."""
+    image, record = render_image(scene, options, spp, mesh)
+    return image, record.counts()
+
+
+render_program = jax.jit(render_counted, static_argnames=("options", "spp", "mesh"))
 search_program = jax.jit(search_image, static_argnames=("options", "spp", "mesh"))
 replay_program = jax.jit(replay_image, static_argnames=("options", "spp", "mesh"))
 
 
 @functools.partial(jax.jit, static_argnames=("options",))
 def trace_rays_program(scene: Scene, origins, directions, options: TraceOptions):
+    """`trace` of the rays (n,): their colours (n, 3) and the search record's `Counts`."""
     n = origins.shape[0]
-    return trace(scene, origins, directions, jnp.arange(n), None, n, **options._asdict())
+    colours, record = trace(scene, origins, directions, jnp.arange(n), None, n, **options._asdict())
+    return colours, record.counts()
 
 
 def trace_options(features: Features, options: RenderOptions) -> TraceOptions:

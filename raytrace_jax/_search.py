@@ -8,13 +8,14 @@ Overflow, retries, compaction, BVH traversal and masks all live here.
 """
 
 import math
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from . import _buffer as buffer
-from ._custom_types import Array, Bool, Int
+from ._custom_types import Array, Bool, Float, Int
 from ._intersect import closest, hit_on, occluders
 from ._level import Rays, World, buffer_size, spawn, surface
 from ._shading import shadow_ray
@@ -47,6 +48,15 @@ class Level(eqx.Module):
         return self.crossed >= 0
 
 
+class Counts(NamedTuple):
+    """What the ray buffer's sizing reads of a `Record` (`_sizing.run_with_retry`): the most
+    counted rays that did not fit a buffer, and the capacity that would have sufficed (the most
+    rays a level's buffer was asked to hold, over the primary rays)."""
+
+    dropped: Int[Array, ""]
+    needed: Float[Array, ""]
+
+
 class Record(eqx.Module):
     """The search's result for a batch of `size` primary rays: the `head` levels of the dense
     tree, replayed one by one; or the `body`, the steps of the buffer (`_buffer.py`) stacked
@@ -61,6 +71,10 @@ class Record(eqx.Module):
     needed: Int[Array, ""]
     size: int = eqx.field(static=True)
     per_level: int = eqx.field(static=True, default=0)
+
+    def counts(self) -> Counts:
+        """Its `Counts` (over every block of a record with a leading block axis)."""
+        return Counts(jnp.max(self.dropped), jnp.max(self.needed) / self.size)
 
     def schedule(self) -> buffer.Schedule:
         """The steps of the `body` (`_buffer.Schedule`)."""

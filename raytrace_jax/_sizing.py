@@ -14,7 +14,7 @@ from ._custom_types import Array
 from ._edges import EdgeGradients, crossing_slots
 from ._programs import TraceOptions, edge_term_program
 from ._scene import Scene
-from ._search import Record
+from ._search import Counts
 from ._validate import IdentityMemo, frozen
 
 
@@ -70,9 +70,9 @@ HEADROOM = 1.25
 GRAIN = 1 / 64
 
 
-def _grown(record: Record, capacity: float) -> float:
-    """The capacity to retry with after a run at `capacity` that produced `record` overflowed."""
-    fraction = float(jnp.max(record.needed)) / record.size
+def _grown(counts: Counts, capacity: float) -> float:
+    """The capacity to retry with after a run at `capacity` whose record's `counts` overflowed."""
+    fraction = float(jnp.max(counts.needed))
     return max(2.0 * capacity, math.ceil(fraction * HEADROOM / GRAIN) * GRAIN)
 
 
@@ -83,7 +83,8 @@ OVERFLOW = (
 
 
 def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
-    """`call(options) -> (result, record)` with the buffer rule of `render`'s `capacity`.
+    """`call(options) -> (result, counts)` (its search record's `Counts`) with the buffer rule
+    of `render`'s `capacity`.
 
     `options.capacity` None is automatic: `DEFAULT_CAPACITY`, or what an earlier overflow of
     the same structure (`key`) grew it to, so that a second render, or one with other values,
@@ -96,13 +97,13 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
     if auto:
         options = options._replace(capacity=needed_capacity.get(key, DEFAULT_CAPACITY))
     while True:
-        result, record = call(options)
-        dropped = jnp.max(record.dropped)
+        result, counts = call(options)
+        dropped = jnp.max(counts.dropped)  # a batch's counts have a leading axis
         if isinstance(dropped, jax.core.Tracer):
             return eqx.error_if(result, dropped > 0, OVERFLOW)
         if int(dropped) == 0:
             return result
-        options = options._replace(capacity=_grown(record, options.capacity))
+        options = options._replace(capacity=_grown(counts, options.capacity))
         if auto:
             _remember(needed_capacity, key, options.capacity)
 

@@ -47,6 +47,7 @@ from ._sizing import (
     run_with_retry,
     structure_key,
 )
+from ._stored import run
 from ._validate import checked_scene
 
 
@@ -67,7 +68,9 @@ def render(scene: Scene, options: RenderOptions | None = None, **settings) -> Im
     scene, guard, trace, mesh, key = _prepared(scene, options)
     inner, with_boundary_terms = boundary_terms(scene, trace, options.edges, key)
     # one program: the search and the replay of its record (an overflow reruns it)
-    call = lambda trace: render_program(inner, one_level(trace), options.spp, mesh)
+    call = lambda trace: run(
+        render_program, (inner,), options=one_level(trace), spp=options.spp, mesh=mesh
+    )
     return guard(with_boundary_terms(run_with_retry(call, trace, key)))
 
 
@@ -134,7 +137,7 @@ def search(scene: Scene, options: RenderOptions | None = None, **settings) -> Pa
 
     def call(trace):
         record = search_program(fixed, one_level(trace), options.spp, mesh)
-        return record, record
+        return record, record.counts()
 
     record = guard(run_with_retry(call, trace, key))
     return Paths(record, trace._replace(capacity=None), options.spp, mesh, _structure(scene))

@@ -5,15 +5,17 @@ TARGET --param NAME.FIELD` fits parameters of a `.ray` scene to a target image.
 Every option and the output path are checked before anything is loaded or rendered; a bad one is
 reported in one line with exit code 2.
 
-Each command is a new process, which would compile its XLA program anew: the command line keeps
-compiled programs on disk (JAX's persistent compilation cache, `--cache`), so a later command of
-the same scene structure and options skips XLA's compile.
+Each command is a new process, which would trace and compile its XLA program anew: the command
+line keeps programs on disk (`--cache`): the traced program as a `jax.export` artefact
+(`_stored.py`) and its compiled code in JAX's persistent compilation cache, so a later command
+of the same scene structure and options skips both.
 """
 
 import argparse
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -23,6 +25,7 @@ import numpy as np
 from . import __version__
 from ._buffer import check_ray_count
 from ._camera import Camera
+from ._colour import colour_science
 from ._fit import GRADIENTS, SOLVERS, fit
 from ._image_files import check_output_path
 from ._lights import PointLight
@@ -30,6 +33,7 @@ from ._materials import Material
 from ._options import RenderOptions
 from ._scene import Scene
 from ._showcase import showcase_scene
+from ._stored import keep_programs
 from ._tracer import render
 from ._validate import is_count
 from .io import PRESETS, SceneError, load_mesh, load_scene, read_image, write_image
@@ -48,12 +52,14 @@ def default_cache() -> str:
 
 
 def use_compile_cache(given: str | None) -> None:
-    """Keep the programs that take over a second to compile in the folder `given` by --cache,
-    else in `default_cache()` ("off" or empty: none). A given folder that cannot be made or
-    written is a UsageError; the default one is then skipped. A cache the user gave JAX
-    (JAX_COMPILATION_CACHE_DIR, `jax_compilation_cache_dir`) is kept as is."""
+    """Keep compiled programs in the folder `given` by --cache, else in `default_cache()` ("off"
+    or empty: none): the traced programs as `jax.export` artefacts in its `programs` folder, and
+    the XLA programs that take over a second to compile in JAX's persistent cache there, unless
+    the user gave JAX a cache of their own (JAX_COMPILATION_CACHE_DIR,
+    `jax_compilation_cache_dir`). A given folder that cannot be made or written is a UsageError;
+    the default one is then skipped."""
     folder = default_cache() if given is None else given
-    if folder in ("off", "") or jax.config.jax_compilation_cache_dir:
+    if folder in ("off", ""):
         return
     try:
         os.makedirs(folder, exist_ok=True)
@@ -66,7 +72,9 @@ def use_compile_cache(given: str | None) -> None:
         if given is None:
             return
         raise UsageError(f"--cache {folder}: cannot keep compiled programs there ({why})")
-    jax.config.update("jax_compilation_cache_dir", folder)
+    if not jax.config.jax_compilation_cache_dir:
+        jax.config.update("jax_compilation_cache_dir", folder)
+    keep_programs(os.path.join(folder, "programs"))
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter):
@@ -135,8 +143,15 @@ def _check_common(args, images: tuple = ()) -> RenderOptions:
     return RenderOptions(depth=args.depth, spp=args.spp)
 
 
+def _import_colour_meanwhile() -> None:
+    """Import colour-science (which encodes the sRGB file written at the end) on a thread of its
+    own: its import, about half a second of Python, overlaps the render's compile and run."""
+    threading.Thread(target=colour_science).start()
+
+
 def demo(args) -> int:
     options = _check_common(args)
+    _import_colour_meanwhile()
     scene = showcase_scene(args.width, args.height)
     image, first, runs = _timed_render(scene, args.time, options)
     path = write_image(args.output, image)
@@ -172,6 +187,8 @@ def render_command(args) -> int:
     else:
         scene = load_scene(path, compat=args.compat, width=args.width, height=args.height)
     raw = args.compat == "ut2026" if args.encoding is None else args.encoding == "raw"
+    if not raw:
+        _import_colour_meanwhile()
     image, first, runs = _timed_render(scene, args.time, options)
     write_image(args.output, image, encoding="raw" if raw else "srgb")
     print(

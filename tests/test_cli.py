@@ -135,14 +135,15 @@ def test_demo_runs_from_a_fresh_wheel(tmp_path):
 
 
 def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):
-    """Each command is a new process; the second of one scene structure loads its render
-    program from the cache folder instead of compiling it (JAX logs each cache hit and miss
-    with JAX_LOG_COMPILES and JAX_EXPLAIN_CACHE_MISSES; every compile is cached here, as a fast
-    machine may compile in under the default second) and renders the same image. `--cache off`
-    reads and writes none."""
+    """Each command is a new process; the second of one scene structure calls the render
+    program kept in the cache folder instead of tracing and compiling it (JAX logs each trace,
+    cache hit and miss with JAX_LOG_COMPILES and JAX_EXPLAIN_CACHE_MISSES; every compile is
+    cached here, as a fast machine may compile in under the default second) and renders the
+    same image. `--cache off` reads and writes none."""
     logs = {"JAX_LOG_COMPILES": "1", "JAX_EXPLAIN_CACHE_MISSES": "1"}
     env = {**os.environ, "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0", **logs}
-    miss = "PERSISTENT COMPILATION CACHE MISS for 'jit_render_image'"
+    miss = "PERSISTENT COMPILATION CACHE MISS for 'jit_call_exported'"  # the kept program
+    traced = "Finished tracing render_counted"
     size = ["--width", "24", "--depth", "1"]
     command = [sys.executable, "-m", "raytrace_jax.cli", "render", SLAB, *size]
 
@@ -160,12 +161,13 @@ def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):
 
     cache = tmp_path / "cache"
     first, log = render("first.png", cache)
-    assert miss in log
+    assert miss in log and traced in log
     entries = set(os.listdir(cache))
-    assert any(name.startswith("jit_render_image") for name in entries)
+    assert any(name.startswith("jit_call_exported") for name in entries)
+    assert len(os.listdir(cache / "programs")) == 1
     second, log = render("second.png", cache)
-    assert "cache hit for 'jit_render_image'" in log
-    assert miss not in log
+    assert "cache hit for 'jit_call_exported'" in log
+    assert miss not in log and traced not in log
     np.testing.assert_array_equal(first, second)
     _, log = render("third.png", "off")
     assert "cache hit" not in log and set(os.listdir(cache)) == entries

@@ -1,13 +1,26 @@
 """Mesh files (OBJ, PLY, STL, OFF, glTF/GLB) through trimesh, as `TriangleMesh`es."""
 
+import functools
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import trimesh
 
 from .._materials import Material
 from ..geometry import TriangleMesh
 from ._tokens import SceneError
+
+if TYPE_CHECKING:
+    import trimesh
+
+
+@functools.cache
+def _trimesh():
+    """The `trimesh` package, imported on first use (with SciPy, about a fifth of a second of
+    every `import raytrace_jax` otherwise)."""
+    import trimesh
+
+    return trimesh
 
 
 def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -24,7 +37,7 @@ def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(total, length, out=np.zeros_like(total), where=length > 0)
 
 
-def _file_normals(mesh: trimesh.Trimesh) -> np.ndarray | None:
+def _file_normals(mesh: "trimesh.Trimesh") -> np.ndarray | None:
     """The vertex normals the file gave (trimesh keeps them in its cache until the mesh changes),
     or None when it gave none."""
     cache = getattr(getattr(mesh, "_cache", None), "cache", {})
@@ -37,6 +50,7 @@ def _file_normals(mesh: trimesh.Trimesh) -> np.ndarray | None:
 def _read(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Vertices, triangles and the file's vertex normals (None unless every part has them) of a
     mesh file; a scene (glTF) is flattened with its node transforms."""
+    trimesh = _trimesh()
     loaded = trimesh.load(path, process=False)
     parts = loaded.dump() if isinstance(loaded, trimesh.Scene) else [loaded]
     parts = [m for m in parts if isinstance(m, trimesh.Trimesh) and len(m.faces)]
@@ -86,6 +100,7 @@ def load_mesh(
     if smooth is None:
         normals = given
     elif smooth is not False:  # smoothing needs shared vertices (an STL repeats them per face)
+        trimesh = _trimesh()
         merged = trimesh.Trimesh(vertices, faces, process=False)
         merged.merge_vertices()
         if smooth is not True:  # a crease angle: split the vertices along the sharp edges
