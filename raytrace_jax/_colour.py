@@ -6,18 +6,28 @@ used inside a traced loss is written here and tested against it.
 """
 
 import functools
+import threading
 import warnings
 
 import jax.numpy as jnp
 
+_importing = threading.Lock()
+
+
+def colour_science():
+    """The `colour` package, imported on first use (its import takes about half a second,
+    which a render that writes no sRGB file need not pay); from any thread."""
+    with _importing:
+        return _imported()
+
 
 @functools.cache
-def colour_science():
-    """The `colour` package, imported on first use (its import takes about a third of a
-    second, which a render that writes no sRGB file need not pay)."""
-    with warnings.catch_warnings():  # it warns at import when matplotlib is absent
-        warnings.filterwarnings("ignore", message=".*Matplotlib.*")
-        import colour
+def _imported():
+    # colour warns at import that Matplotlib is absent (only its plotting needs it): that one
+    # warning is ignored, process-wide (`warnings.catch_warnings` is not thread-safe)
+    warnings.filterwarnings("ignore", message=".*Matplotlib.* related API features are not")
+    import colour
+
     return colour
 
 

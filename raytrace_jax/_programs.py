@@ -41,12 +41,14 @@ def search_rays(world: World, rays: Rays, options: TraceOptions, eye=None) -> Re
     """The search of `options.depth` levels from the primary `rays` (no gradient), which leave
     the `eye` (3,) if given."""
     world = jax.lax.stop_gradient(world)  # stacked: few leaves
-    return search_levels(world, rays, options.depth, options.capacity, eye)
+    with jax.named_scope("search"):  # the stage's name in profiles
+        return search_levels(world, rays, options.depth, options.capacity, eye)
 
 
 def replay_rays(world: World, rays: Rays, record: Record, n_pixels: int) -> Array:
     """The image (n_pixels, 3) along a `record` of `search_rays` for the same rays."""
-    return replay_levels(world.for_replay(), rays, record, n_pixels)
+    with jax.named_scope("replay"):
+        return replay_levels(world.for_replay(), rays, record, n_pixels)
 
 
 def trace(

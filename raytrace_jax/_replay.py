@@ -82,22 +82,17 @@ def _level(world: World, rays: Rays, level: Level, tmin) -> tuple[Array, Rays | 
     rays = rays._replace(active=level.active)
     found = (level.hit, level.group, level.item)
     barycentrics = world.barycentrics
-    hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, barycentrics)
-    s = surface(world, rays, hit)
+    with jax.named_scope("hit"):  # the steps' names in profiles (benchmarks/roofline.py)
+        hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, barycentrics)
+        s = surface(world, rays, hit)
     visibility = _visibility(world, level, s, hit.object_id)
-    local = shade(
-        s.material,
-        s.p,
-        s.normal,
-        rays.direction,
-        world.ambient,
-        world.lights,
-        visibility,
-        world.conventions,
-    )
-    missed = jnp.where(rays.active[:, None], rays.weight * world.background, 0.0)
-    colour = jnp.where(s.live[:, None], s.weight * local, missed)
-    return colour, spawn(world, rays, hit, s)[0]
+    with jax.named_scope("shading"):
+        light = (world.ambient, world.lights, visibility, world.conventions)
+        local = shade(s.material, s.p, s.normal, rays.direction, *light)
+        missed = jnp.where(rays.active[:, None], rays.weight * world.background, 0.0)
+        colour = jnp.where(s.live[:, None], s.weight * local, missed)
+    with jax.named_scope("spawn"):
+        return colour, spawn(world, rays, hit, s)[0]
 
 
 @custom_vmap

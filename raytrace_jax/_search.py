@@ -57,6 +57,10 @@ class Counts(NamedTuple):
     needed: Float[Array, ""]
 
 
+# a kept render program's result holds it (`_stored.py`)
+jax.export.register_namedtuple_serialization(Counts, serialized_name="raytrace_jax.Counts")
+
+
 class Record(eqx.Module):
     """The search's result for a batch of `size` primary rays: the `head` levels of the dense
     tree, replayed one by one; or the `body`, the steps of the buffer (`_buffer.py`) stacked
@@ -122,9 +126,10 @@ def search_level(
     rays form the `eye` pencil where it `holds` (primary rays), if given; the shadow rays use the
     lights' buffers `towards` (`_light_buffers`) if given."""
     pencil = None if eye is None else eye._replace(members=rays.active)
-    found = closest(world.groups, rays.origin, rays.direction, tmin, pencil, rays.active)
-    hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, world.barycentrics)
-    s = surface(world, rays, hit)
+    with jax.named_scope("closest"):  # the steps' names in profiles (benchmarks/roofline.py)
+        found = closest(world.groups, rays.origin, rays.direction, tmin, pencil, rays.active)
+        hit = hit_on(world.groups, found, rays.origin, rays.direction, tmin, world.barycentrics)
+        s = surface(world, rays, hit)
     blocked = crossed = None
     if world.lights is not None and not world.shadows_searched_in_replay:
         with jax.named_scope("shadow_rays"):
@@ -147,7 +152,8 @@ def search_level(
                 return blocked & s.live, crossed
 
             blocked, crossed = jax.lax.map(one_light, (world.lights, towards))
-    children, spare = spawn(world, rays, hit, s)
+    with jax.named_scope("spawn"):
+        children, spare = spawn(world, rays, hit, s)
     record = Level(rays.active, found[0] & rays.active, found[1], found[2], blocked, crossed, None)
     return record, children, spare
 
@@ -209,11 +215,12 @@ def _buffered(
         eye = None if pencil is None else pencil._replace(holds=level == 0)
         record, children, spare = search_level(world, rays, tmin, eye, towards)
         traced = level < depth  # the deepest level's children are not traced
-        placed, filled, spared = buffer.slots(
-            children.active & traced, spare & traced, filled, spared, plan
-        )
-        record = eqx.tree_at(lambda r: r.next, record, placed, is_leaf=lambda x: x is None)
-        return record, buffer.put(buffers, plan, level, placed, children), filled, spared
+        with jax.named_scope("compaction"):
+            placed, filled, spared = buffer.slots(
+                children.active & traced, spare & traced, filled, spared, plan
+            )
+            record = eqx.tree_at(lambda r: r.next, record, placed, is_leaf=lambda x: x is None)
+            return record, buffer.put(buffers, plan, level, placed, children), filled, spared
 
     def one_step(carry):
         # `buffers`: this level's and the next one's; `held`: the counts of this level's

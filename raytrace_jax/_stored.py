@@ -3,14 +3,15 @@
 JAX's persistent compilation cache spares a later process the backend compile of a program,
 but not the trace and the lowering before it (on the showcase at 512x512, about 1.3 s of a
 1.9 s cached render). While `keep_programs(folder)` is in force (the command line's `--cache`),
-`run` stores each program it traces as a serialised `jax.export.Exported`, named by a hash of
-everything the trace depended on, and a later process calls the stored program instead of
+`run` keeps each program it traces as a serialised `jax.export.Exported`, named by a hash of
+everything the trace depended on, and a later process calls the kept program instead of
 tracing it. Only calls whose arguments are all concrete take this path: under `jit`, `grad` or
 `vmap` the program is traced as usual.
 """
 
 import functools
 import hashlib
+import importlib.metadata
 import os
 import pickle
 from pathlib import Path
@@ -19,7 +20,12 @@ import jax
 
 SUFFIX = ".jaxexport"
 
+# The packages whose code or constants a traced render reads (colour-science: the dispersion's
+# colour matching functions).
+PACKAGES = ("jax", "jaxlib", "equinox", "numpy", "colour-science")
+
 _folder: list[Path] = []  # the folder programs are kept in, while they are
+_loaded: dict[Path, jax.export.Exported] = {}  # the kept programs this process called
 
 
 def keep_programs(folder: str | os.PathLike | None) -> None:
@@ -30,28 +36,39 @@ def keep_programs(folder: str | os.PathLike | None) -> None:
 
 def run(program, args: tuple, **static):
     """`program(*args, **static)`, for a `jax.jit` function whose static arguments are `static`
-    and whose result holds arrays in tuples, lists, dicts and named tuples (not modules); from
-    the program kept on disk for these arguments' structure, shapes and dtypes when programs are
-    kept and every leaf of `args` is concrete."""
+    and whose result holds arrays in tuples, lists, dicts and named tuples registered with
+    `jax.export.register_namedtuple_serialization`; from the program kept on disk for these
+    arguments' structure, shapes and dtypes when programs are kept and every leaf of `args` is
+    concrete."""
     leaves, treedef = jax.tree.flatten(args)
     key = _key(program, treedef, leaves, static) if _folder else None
     if key is None:
         return program(*args, **static)
     path = _folder[0] / f"{key}{SUFFIX}"
-    kept = _load(path)
-    if kept is None:
-        kept = _export(program, treedef, leaves, static)
-        _save(path, kept)
-    exported, out_tree = kept
-    return jax.tree.unflatten(out_tree, exported.call(*leaves))
+    if path not in _loaded:
+        exported = _read(path)
+        if exported is None:
+            flat = lambda *leaves: program(*jax.tree.unflatten(treedef, leaves), **static)
+            flat.__name__ = program.__name__  # JAX's logs and cache entries name the program
+            try:
+                blob = jax.export.export(jax.jit(flat))(*leaves).serialize()
+            except Exception:  # a program export cannot write runs as usual (and raises there)
+                return program(*args, **static)
+            _write(path, blob)
+            exported = jax.export.deserialize(blob)
+        if len(_loaded) > 256:  # many structures (a sweep over sizes): start afresh
+            _loaded.clear()
+        _loaded[path] = exported  # one object a program: its call compiles once a process
+    return _loaded[path].call(*leaves)
 
 
 def _key(program, treedef, leaves: list, static: dict) -> str | None:
     """The hash naming the program of `program(*unflatten(treedef, leaves), **static)`: the
-    program's name, the pytree structure (static fields included), each leaf's type (shape, dtype, weak type), the
-    static arguments, the JAX version and settings, and the package's own code. None where a
-    leaf is traced, or a static argument is a device mesh or cannot be written down: such
-    programs are not kept."""
+    program's name, the pytree structure (static fields included), each leaf's type (shape,
+    dtype, weak type), the static arguments, the devices, the precision settings (x64, the
+    default matmul precision), the versions of the packages a render reads and this package's
+    code. None where a leaf is traced, or a static argument is a device mesh or cannot be
+    written down: such programs are not kept."""
     if any(isinstance(x, jax.core.Tracer) for x in leaves):
         return None
     if any(isinstance(v, jax.sharding.Mesh) for v in static.values()):
@@ -62,10 +79,10 @@ def _key(program, treedef, leaves: list, static: dict) -> str | None:
         treedef,
         [str(jax.typeof(x)) for x in leaves],
         sorted(static.items()),
-        jax.__version__,
-        jax.config.jax_enable_x64,
         [str(d) for d in jax.devices()],
-        _code_hash(),
+        jax.config.jax_enable_x64,
+        jax.config.jax_default_matmul_precision,
+        _versions(),
     )
     try:
         return hashlib.sha256(pickle.dumps(what)).hexdigest()
@@ -74,34 +91,18 @@ def _key(program, treedef, leaves: list, static: dict) -> str | None:
 
 
 @functools.cache
-def _code_hash() -> str:
-    """A hash of this package's source files: a program whose code changed is traced anew."""
+def _versions() -> tuple[str, ...]:
+    """The versions of `PACKAGES` and a hash of this package's source files: a program whose
+    code changed is traced anew."""
     digest = hashlib.sha256()
     for file in sorted(Path(__file__).parent.rglob("*.py")):
         digest.update(file.read_bytes())
-    return digest.hexdigest()
+    return (*map(importlib.metadata.version, PACKAGES), digest.hexdigest())
 
 
-def _export(program, treedef, leaves: list, static: dict):
-    """The `Exported` of `program` over the flat `leaves`, and the pytree structure of its
-    result."""
-    out_tree = []
-
-    def flat(*leaves):
-        flat_out, tree = jax.tree.flatten(program(*jax.tree.unflatten(treedef, leaves), **static))
-        out_tree.append(tree)
-        return flat_out
-
-    flat.__name__ = program.__name__  # JAX's logs and cache entries name the program
-    exported = jax.export.export(jax.jit(flat))(*leaves)
-    return exported, out_tree[0]
-
-
-def _save(path: Path, kept) -> None:
+def _write(path: Path, blob: bytes) -> None:
     """Write a kept program to `path` whole or not at all (a process reading it meanwhile sees
     the old file or none); a folder that cannot be written keeps nothing."""
-    exported, out_tree = kept
-    blob = pickle.dumps((exported.serialize(), out_tree))
     part = path.with_name(f"{path.name}.{os.getpid()}.part")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -111,15 +112,15 @@ def _save(path: Path, kept) -> None:
         part.write_bytes(blob)
         os.replace(part, path)
     except OSError:
+        pass
+    finally:
         part.unlink(missing_ok=True)
 
 
-def _load(path: Path):
-    """The program kept at `path`, or None where there is none or it cannot be read."""
-    if not path.is_file():
-        return None
+def _read(path: Path) -> jax.export.Exported | None:
+    """The program kept at `path`, or None where there is none or it cannot be read (a
+    damaged or foreign file: the program is then traced and kept anew)."""
     try:
-        blob, out_tree = pickle.loads(path.read_bytes())
-        return jax.export.deserialize(blob), out_tree
-    except Exception:  # a damaged or foreign file: the program is traced and kept anew
+        return jax.export.deserialize(path.read_bytes())
+    except Exception:  # deserialising raises whatever a damaged file makes its parser raise
         return None

@@ -27,7 +27,7 @@ from ._buffer import check_ray_count
 from ._camera import Camera
 from ._colour import colour_science
 from ._fit import GRADIENTS, SOLVERS, fit
-from ._image_files import check_output_path
+from ._image_files import FLOAT_FORMATS, check_output_path
 from ._lights import PointLight
 from ._materials import Material
 from ._options import RenderOptions
@@ -59,6 +59,7 @@ def use_compile_cache(given: str | None) -> None:
     `jax_compilation_cache_dir`). A given folder that cannot be made or written is a UsageError;
     the default one is then skipped."""
     folder = default_cache() if given is None else given
+    keep_programs(None)
     if folder in ("off", ""):
         return
     try:
@@ -143,15 +144,17 @@ def _check_common(args, images: tuple = ()) -> RenderOptions:
     return RenderOptions(depth=args.depth, spp=args.spp)
 
 
-def _import_colour_meanwhile() -> None:
-    """Import colour-science (which encodes the sRGB file written at the end) on a thread of its
-    own: its import, about half a second of Python, overlaps the render's compile and run."""
-    threading.Thread(target=colour_science).start()
+def _import_colour_meanwhile(output: str, raw: bool = False) -> None:
+    """Where `output` is an 8-bit sRGB file, import colour-science (which encodes it) on a
+    thread of its own: its import, about half a second of Python, overlaps the render's
+    compile and run."""
+    if not raw and Path(output).suffix.lower() not in FLOAT_FORMATS:
+        threading.Thread(target=colour_science, daemon=True).start()
 
 
 def demo(args) -> int:
     options = _check_common(args)
-    _import_colour_meanwhile()
+    _import_colour_meanwhile(args.output)
     scene = showcase_scene(args.width, args.height)
     image, first, runs = _timed_render(scene, args.time, options)
     path = write_image(args.output, image)
@@ -187,8 +190,7 @@ def render_command(args) -> int:
     else:
         scene = load_scene(path, compat=args.compat, width=args.width, height=args.height)
     raw = args.compat == "ut2026" if args.encoding is None else args.encoding == "raw"
-    if not raw:
-        _import_colour_meanwhile()
+    _import_colour_meanwhile(args.output, raw)
     image, first, runs = _timed_render(scene, args.time, options)
     write_image(args.output, image, encoding="raw" if raw else "srgb")
     print(

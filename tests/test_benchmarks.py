@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -39,6 +40,7 @@ def test_every_benchmark_imports():
         ("gpu.py", ["--size", "16", "--depth", "2"], "render float32"),
         ("targets.py", ["--size", "24", "--depth", "2"], "capacity"),
         ("batches.py", ["--size", "16", "--batch", "2", "--rounds", "1"], "rt.render_batch"),
+        ("roofline.py", ["--size", "16", "--depth", "1"], "kB moved a ray"),
         (
             "edge_truth.py",
             ["--scenes", "box", "mesh", "--size", "6", "4", "--samples", "16", "--seeds", "0"]
@@ -54,6 +56,33 @@ def test_a_benchmark_runs_small_and_prints_its_table(script, arguments, printed)
     )  # fmt: skip
     assert run.returncode == 0, run.stderr[-3000:]
     assert printed in run.stdout, run.stdout[-3000:]
+
+
+def test_the_roofline_counts_the_bytes_each_thunk_touches():
+    """A streaming fusion reads and writes its arrays; an in-place update (donated buffer) only
+    its update, a copy of the buffer where it is not donated; a gather only the rows it takes
+    (1,024 rows of 3 floats from a table of 2^20, and its indices)."""
+    from roofline import computations, moved
+
+    def thunks(fn, *args, **jit):
+        with jax.debug_nans(False):  # which keeps a donated buffer's copy
+            comps = computations(jax.jit(fn, **jit).lower(*args).compile().as_text())
+        ops = {n: op for comp in comps.values() for n, op in comp.items() if n != "ROOT"}
+        free = ("parameter", "tuple", "get-tuple-element", "bitcast", "constant")
+        entry = comps["ENTRY"].items()
+        return sorted(
+            (op.opcode, moved(op, ops, comps))
+            for n, op in entry
+            if op.opcode not in free and n != "ROOT"
+        )
+
+    x, u = jnp.ones(2**20, jnp.float32), jnp.ones(1024, jnp.float32)
+    assert thunks(lambda x: 2 * x + 1, x) == [("fusion", 8 * 2**20)]
+    update = lambda b, u, i: jax.lax.dynamic_update_slice(b, 2 * u, (i,))
+    assert thunks(update, x, u, 5, donate_argnums=0) == [("fusion", 8 * 1024 + 4)]
+    assert thunks(update, x, u, 5) == [("copy", 8 * 2**20), ("fusion", 8 * 1024 + 4)]
+    table, rows = jnp.ones((2**20, 3), jnp.float32), 7 * jnp.arange(1024)
+    assert thunks(lambda t, i: 2 * t[i], table, rows) == [("fusion", 2 * 12 * 1024 + 4 * 1024)]
 
 
 @pytest.mark.parametrize("name", ["cylinder", "mirror_mesh"])

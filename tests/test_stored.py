@@ -25,6 +25,11 @@ def kept(tmp_path):
     keep_programs(None)
 
 
+def new_process():
+    """Forget the programs this process loaded, as a new process would not have them."""
+    _stored._loaded.clear()
+
+
 def new_program(traces: list):
     """A jitted program (a fresh object each call, as in a new process) that counts its traces;
     its result holds a tuple, a list and a named tuple."""
@@ -43,6 +48,7 @@ def test_a_kept_program_runs_without_a_trace_on_the_values_it_is_given(kept):
     first = run(new_program(traces), (tree,), scale=2)
     assert traces == [2] and len(list(kept.glob(f"*{SUFFIX}"))) == 1
     other = {"a": jnp.array([5.0, -1.0, 0.5]), "b": jnp.int32(7)}
+    new_process()
     later = run(new_program(traces), (other,), scale=2)  # a new program object: no jit cache
     assert traces == [2]
     np.testing.assert_array_equal(first[0], [0.0, 2.0, 4.0])
@@ -54,6 +60,22 @@ def test_a_kept_program_runs_without_a_trace_on_the_values_it_is_given(kept):
     run(new_program(traces), ({"a": jnp.arange(4.0), "b": jnp.int32(4)},), scale=2)
     run(new_program(traces), ({"a": jnp.arange(3), "b": jnp.int32(4)},), scale=2)
     assert traces == [2, 3, 2, 2] and len(list(kept.glob(f"*{SUFFIX}"))) == 4
+
+
+def test_a_kept_program_compiles_once_a_process(kept, caplog):
+    """The call after the one that kept it, and the calls after one that read it, reuse its
+    compiled code (a deserialised program is a new object, whose call compiles anew)."""
+    tree = {"a": jnp.arange(3.0), "b": jnp.int32(4)}
+    compiled = lambda: sum("Finished XLA compilation" in r.message for r in caplog.records)
+    with jax.log_compiles():
+        for fresh in (False, True):
+            if fresh:
+                new_process()
+            run(new_program([]), (tree,), scale=5)
+            before = compiled()
+            for _ in range(3):
+                run(new_program([]), (tree,), scale=5)
+            assert compiled() == before
 
 
 def test_traced_arguments_and_no_folder_take_the_ordinary_path(kept):
@@ -72,21 +94,24 @@ def test_a_damaged_kept_program_is_traced_and_kept_anew(kept):
     run(new_program(traces), (tree,), scale=2)
     (path,) = kept.glob(f"*{SUFFIX}")
     path.write_bytes(b"not a program")
+    new_process()
     out = run(new_program(traces), (tree,), scale=2)
     assert traces == [2, 2] and path.stat().st_size > 100
     np.testing.assert_array_equal(out[0], [0.0, 2.0, 4.0])
 
 
-def test_an_unwritable_folder_keeps_nothing_and_still_runs(tmp_path):
+def test_an_unwritable_folder_keeps_nothing_on_disk_and_traces_once(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
     keep_programs(blocker / "programs")  # a folder below a file cannot be made
+    traces, tree = [], {"a": jnp.arange(3.0), "b": jnp.int32(4)}
     try:
-        out = run(new_program([]), ({"a": jnp.arange(3.0), "b": jnp.int32(4)},), scale=2)
+        outs = [run(new_program(traces), (tree,), scale=2) for _ in range(3)]
     finally:
         keep_programs(None)
-    np.testing.assert_array_equal(out[0], [0.0, 2.0, 4.0])
-    assert [p.name for p in tmp_path.iterdir()] == ["file"]
+    for out in outs:
+        np.testing.assert_array_equal(out[0], [0.0, 2.0, 4.0])
+    assert traces == [2] and [p.name for p in tmp_path.iterdir()] == ["file"]
 
 
 def test_a_render_through_a_kept_program_sees_each_value_it_is_given(kept):
@@ -106,6 +131,6 @@ def test_the_key_names_the_program_and_the_code(kept, monkeypatch):
     traces = []
     tree = {"a": jnp.arange(3.0), "b": jnp.int32(4)}
     run(new_program(traces), (tree,), scale=2)
-    monkeypatch.setattr(_stored, "_code_hash", lambda: "other code")
+    monkeypatch.setattr(_stored, "_versions", lambda: ("other code",))
     run(new_program(traces), (tree,), scale=2)
     assert traces == [2, 2] and len(list(kept.glob(f"*{SUFFIX}"))) == 2
