@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "raytrace_jax"
 LAYERS = {
     "foundations": (
         "_custom_types", "_math", "_stacking", "_validate", "_colour", "_conventions",
-        "_image_files", "_devices", "_xla_flags",
+        "_image_files", "_devices", "_xla_flags", "_stored",
     ),
     "scene model": (
         "_camera", "_dispersion", "_lights", "_textures", "_materials", "geometry", "_scene",
