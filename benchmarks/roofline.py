@@ -7,7 +7,7 @@ roofline-style account, per level and per step.
    MiB of float32, read once and written once) and of NumPy's one-thread copy between two such
    arrays, medians of 5 calls.
 2. **Per level**: `rt.search` and `rt.replay` of scene W (`scene_w.py`) at depth 0 to D
-   (medians of 3 steady calls, the depths alternated over 3 rounds, the median round); a
+   (medians of 5 steady calls, the depths alternated over 5 rounds, the median round); a
    level's cost is the difference from the depth before, beside its rays (the active slots of
    the search's record).
 3. **Per step** of the whole render at depth D (`jax.jit(rt.render)`): a thunk profile
@@ -65,17 +65,17 @@ def rays_searched(paths: rt.Paths) -> int:
     return int(sum(int(jnp.sum(level.active)) for level in levels))
 
 
-def per_level(scene: rt.Scene, depth: int, rounds: int = 3) -> list[tuple]:
+def per_level(scene: rt.Scene, depth: int, rounds: int = 5) -> list[tuple]:
     """(level, rays, search s, replay s) of each level, as differences over depths 0..depth;
     each depth's times the median over `rounds` rounds (the depths alternate within a round)
-    of medians of 3 calls."""
+    of medians of 5 calls."""
     paths = [rt.search(scene, depth=d) for d in range(depth + 1)]
     jax.block_until_ready([rt.replay(scene, p) for p in paths])
     times = np.zeros((rounds, depth + 1, 2))
     for r in range(rounds):
         for d, p in enumerate(paths):
-            search = median_seconds(lambda: rt.search(scene, depth=d).record)
-            times[r, d] = search, median_seconds(lambda: rt.replay(scene, p))
+            search = median_seconds(lambda: rt.search(scene, depth=d).record, 5)
+            times[r, d] = search, median_seconds(lambda: rt.replay(scene, p), 5)
     t = np.diff(np.median(times, axis=0), axis=0, prepend=0.0)
     rays = np.diff([rays_searched(p) for p in paths], prepend=0)
     return [(d, int(rays[d]), *t[d]) for d in range(depth + 1)]
@@ -167,9 +167,13 @@ def moved(op: Op, ops: dict[str, Op], comps: dict) -> int:
 
 def step_of(path: str) -> tuple[str, str]:
     """(stage, step) of an op_name path: search or replay, and the first named step in it."""
+    if not path:
+        return "unattributed", "ops XLA made without a source (prefix sums among them)"
     parts = path.split("/")
     stage = next((p for p in parts if p in ("search", "replay")), "outside both")
-    return stage, next((p for p in parts if p in STEPS), "loops, buffers' reads and writes")
+    return stage, next(
+        (p for p in parts if p in STEPS), "loop control, the buffers' reads and writes"
+    )
 
 
 def per_step(scene: rt.Scene, depth: int):
@@ -185,7 +189,7 @@ def per_step(scene: rt.Scene, depth: int):
         op = ops.get(name)
         if op is not None and op.opcode in CONTAINERS:  # their thunks are counted inside
             continue
-        key = ("outside both", "unmatched") if op is None else step_of(op.path)
+        key = ("unattributed", "thunks not in the HLO") if op is None else step_of(op.path)
         by[key][0] += t / CALLS
         by[key][1] += 0 if op is None else moved(op, ops, comps) * count[name] / CALLS
     return by, median_seconds(render, 5)
