@@ -1,7 +1,8 @@
 """Where scene W's render spends its time, against what the machine's memory allows: a
-roofline-style account, per level and per step.
+roofline-style account, per level and per step; or the same account of the mesh BVH's casts.
 
     python benchmarks/roofline.py [--size 512] [--depth 4]
+    python benchmarks/roofline.py --bvh [--coherent]
 
 1. **The machine**: the bandwidth of a streaming XLA program (x <- a x + b in place over 256
    MiB of float32, read once and written once) and of NumPy's one-thread copy between two such
@@ -17,13 +18,16 @@ roofline-style account, per level and per step.
    HLO, where an in-place update or a gather counts only the part it touches. Beside them: the
    bandwidth each step reached (bytes over its thread time) and the time its bytes take at the
    machine's bandwidth (the floor).
+
+`--bvh`: the closest-hit casts of `bvh_throughput.py` (65,536 random rays, or a camera's with
+`--coherent`, on its 81,920-triangle icosphere; packets of 8 and of 1), their thunks' bytes and
+times as in 3, the fusions that move the most bytes named.
 """
 
 import argparse
 import collections
 import math
 import re
-import time
 from typing import NamedTuple
 
 import jax
@@ -176,61 +180,95 @@ def step_of(path: str) -> tuple[str, str]:
     )
 
 
-def per_step(scene: rt.Scene, depth: int):
-    """Thread-ns and bytes per call by (stage, step) of the program `rt.render` runs (jitted
-    with the scene closed over, so that its known values shape the program as they do
-    eagerly), and its wall seconds."""
-    render = jax.jit(lambda: rt.render(scene, depth=depth))
-    comps = computations(render.lower().compile().as_text())
+def traffic(fn, args: tuple, group) -> tuple[dict, float]:
+    """Thread-ns and bytes per call of the jitted `fn(*args)`'s thunks, summed by
+    `group(name, op)`, and its wall seconds (median of 5)."""
+    comps = computations(fn.lower(*args).compile().as_text())
     ops = {name: op for comp in comps.values() for name, op in comp.items() if name != "ROOT"}
-    ns, count = thunk_times(render, ())
+    ns, count = thunk_times(fn, args)
     by = collections.defaultdict(lambda: [0.0, 0.0])
     for name, t in ns.items():
         op = ops.get(name)
         if op is not None and op.opcode in CONTAINERS:  # their thunks are counted inside
             continue
-        key = ("unattributed", "thunks not in the HLO") if op is None else step_of(op.path)
+        key = ("unattributed", "thunks not in the HLO") if op is None else group(name, op)
         by[key][0] += t / CALLS
         by[key][1] += 0 if op is None else moved(op, ops, comps) * count[name] / CALLS
-    return by, median_seconds(render, 5)
+    return by, median_seconds(lambda: fn(*args), 5)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--size", type=int, default=512)
-    parser.add_argument("--depth", type=int, default=4)
-    args = parser.parse_args()
-    scene = scene_w(args.size)
-    peaks = bandwidth()
-    peak = max(peaks.values())
-    device = jax.devices()[0]
-    print(f"scene W, {args.size}x{args.size}, depth {args.depth}, float32, {device.device_kind}")
-    print("machine bandwidth: " + "; ".join(f"{k} {v:.1f} GB/s" for k, v in peaks.items()))
+def bvh_call(coherent: bool, packet: int):
+    """`bvh_throughput.py`'s jitted closest-hit cast on its 81,920-triangle icosphere with
+    packets of `packet` rays, and its 65,536 rays (random, or a camera's)."""
+    import trimesh
+    from bvh_throughput import camera_rays, caster, random_rays
 
-    print("\n| level | rays | search ms | replay ms | ns a ray |\n|---|---|---|---|---|")
-    levels = per_level(scene, args.depth)
-    for level, rays, search, replay in levels:
-        each = 1e9 * (search + replay) / max(rays, 1)
-        print(f"| {level} | {rays:,} | {1e3 * search:.1f} | {1e3 * replay:.1f} | {each:.0f} |")
+    from raytrace_jax.geometry import _bvh
 
-    t0 = time.perf_counter()
-    by, wall = per_step(scene, args.depth)
+    _bvh.PACKET = packet
+    ball = trimesh.creation.icosphere(subdivisions=6)
+    o, d = (camera_rays if coherent else random_rays)(65536)
+    args = (jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32))
+    return caster(rt.TriangleMesh(ball.vertices, ball.faces)), args
+
+
+def print_table(by: dict, wall: float, peak: float, rays: int, header: tuple[str, str]) -> None:
+    """The per-group table and the summary line of a `traffic` result."""
     thread, total = sum(v[0] for v in by.values()), sum(v[1] for v in by.values())
-    print(f"\n(profiled in {time.perf_counter() - t0:.0f} s)")
-    print("| stage | step | thread ms | share | MB moved | GB/s reached | floor ms |")
+    print(f"| {header[0]} | {header[1]} | thread ms | share | MB moved | GB/s reached | floor ms |")
     print("|---|---|---|---|---|---|---|")
-    for (stage, step), (t, b) in sorted(by.items(), key=lambda kv: -kv[1][0]):
-        reached = b / t if t else 0.0
-        row = f"| {stage} | {step} | {t / 1e6:.1f} | {t / thread:.0%} | {b / 1e6:.0f} |"
-        print(f"{row} {reached:.1f} | {1e3 * b / peak / 1e9:.1f} |")
+    for (a, b), (t, moved_) in sorted(by.items(), key=lambda kv: -kv[1][0]):
+        reached = moved_ / t if t else 0.0
+        row = f"| {a} | {b} | {t / 1e6:.1f} | {t / thread:.0%} | {moved_ / 1e6:.0f} |"
+        print(f"{row} {reached:.1f} | {1e3 * moved_ / peak / 1e9:.1f} |")
     floor = total / peak / 1e9
-    rays = sum(row[1] for row in levels)
     print(
         f"\nwall {1e3 * wall:.0f} ms a call, {thread / 1e6:.0f} thread-ms ({thread / 1e9 / wall:.2f}"
         f" cores busy); {total / 1e6:.0f} MB moved, {total / thread:.1f} GB/s per busy thread; "
         f"the floor at {peak:.1f} GB/s: {1e3 * floor:.0f} ms (the wall: {wall / floor:.1f}x it); "
         f"{total / rays / 1e3:.1f} kB moved a ray ({rays:,} rays)"
     )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, default=512)
+    parser.add_argument("--depth", type=int, default=4)
+    parser.add_argument("--bvh", action="store_true", help="the mesh BVH's casts instead")
+    parser.add_argument("--coherent", action="store_true", help="with --bvh: a camera's rays")
+    args = parser.parse_args()
+    peaks = bandwidth()
+    peak = max(peaks.values())
+    print("machine bandwidth: " + "; ".join(f"{k} {v:.1f} GB/s" for k, v in peaks.items()))
+    if args.bvh:
+        for packet in (8, 1):
+            fn, rays = bvh_call(args.coherent, packet)
+            kind = "a camera's" if args.coherent else "random"
+            print(f"\nclosest hits of 65,536 {kind} rays, packets of {packet}")
+            fusion = lambda name, op: ("bvh", op.opcode if op.opcode != "fusion" else name)
+            by, wall = traffic(fn, rays, fusion)
+            top = dict(sorted(by.items(), key=lambda kv: -kv[1][1])[:8])
+            rest = [sum(v[i] for k, v in by.items() if k not in top) for i in (0, 1)]
+            print_table(
+                {**top, ("bvh", "the other thunks"): rest}, wall, peak, 65536, ("", "thunk")
+            )
+            print(f"{65536 / wall / 1e6:.3f} Mrays/s")
+        return
+    scene = scene_w(args.size)
+    print(
+        f"scene W, {args.size}x{args.size}, depth {args.depth}, float32, {jax.devices()[0].device_kind}"
+    )
+    print("\n| level | rays | search ms | replay ms | ns a ray |\n|---|---|---|---|---|")
+    levels = per_level(scene, args.depth)
+    for level, rays, search, replay in levels:
+        each = 1e9 * (search + replay) / max(rays, 1)
+        print(f"| {level} | {rays:,} | {1e3 * search:.1f} | {1e3 * replay:.1f} | {each:.0f} |")
+    # the program `rt.render` runs: jitted with the scene closed over, so that its known values
+    # shape the program as they do eagerly
+    render = jax.jit(lambda: rt.render(scene, depth=args.depth))
+    print()
+    by, wall = traffic(render, (), lambda name, op: step_of(op.path))
+    print_table(by, wall, peak, sum(row[1] for row in levels), ("stage", "step"))
 
 
 if __name__ == "__main__":
