@@ -197,23 +197,42 @@ def traffic(fn, args: tuple, group) -> tuple[dict, float]:
     return by, median_seconds(lambda: fn(*args), 5)
 
 
-def bvh_call(coherent: bool, packet: int):
-    """`bvh_throughput.py`'s jitted closest-hit cast on its 81,920-triangle icosphere with
-    packets of `packet` rays, and its 65,536 rays (random, or a camera's)."""
+def bvh_casts(coherent: bool, peak: float) -> None:
+    """The `--bvh` account: for packets of 8 and 1, `bvh_throughput.py`'s jitted closest-hit
+    casts of its 65,536 rays (random, or a camera's) on its 81,920-triangle icosphere, by
+    thunk; then Embree's rate on the same rays, where embreex is installed."""
     import trimesh
-    from bvh_throughput import camera_rays, caster, random_rays
+    from bvh_throughput import camera_rays, caster, embree_cast, random_rays
 
     from raytrace_jax.geometry import _bvh
 
-    _bvh.PACKET = packet
     ball = trimesh.creation.icosphere(subdivisions=6)
     o, d = (camera_rays if coherent else random_rays)(65536)
-    args = (jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32))
-    return caster(rt.TriangleMesh(ball.vertices, ball.faces)), args
+    rays = (jnp.asarray(o, jnp.float32), jnp.asarray(d, jnp.float32))
+    rates = {}
+    for packet in (8, 1):
+        _bvh.PACKET = packet
+        fn = caster(rt.TriangleMesh(ball.vertices, ball.faces))
+        print(
+            f"\nclosest hits of {len(o):,} {'camera' if coherent else 'random'} rays, packets of {packet}"
+        )
+        by, wall = traffic(
+            fn, rays, lambda name, op: ("bvh", op.opcode if op.opcode != "fusion" else name)
+        )
+        top = dict(sorted(by.items(), key=lambda kv: -kv[1][1])[:8])  # the most bytes
+        rest = [sum(v[i] for k, v in by.items() if k not in top) for i in (0, 1)]
+        print_table({**top, ("bvh", "the other thunks"): rest}, wall, peak, len(o), ("", "thunk"))
+        rates[f"packets of {packet}"] = len(o) / wall / 1e6
+    try:
+        rates["Embree (through trimesh)"] = len(o) / embree_cast(ball, o, d)[0] / 1e6
+    except ImportError:
+        print("embreex is not installed (the bench extra): no Embree figure")
+    print("\n" + "; ".join(f"{k} {v:.3f} Mrays/s" for k, v in rates.items()))
 
 
 def print_table(by: dict, wall: float, peak: float, rays: int, header: tuple[str, str]) -> None:
-    """The per-group table and the summary line of a `traffic` result."""
+    """The per-group table and the summary line of a `traffic` result, the floor at the
+    bandwidth `peak` GB/s."""
     thread, total = sum(v[0] for v in by.values()), sum(v[1] for v in by.values())
     print(f"| {header[0]} | {header[1]} | thread ms | share | MB moved | GB/s reached | floor ms |")
     print("|---|---|---|---|---|---|---|")
@@ -241,19 +260,7 @@ def main() -> None:
     peak = max(peaks.values())
     print("machine bandwidth: " + "; ".join(f"{k} {v:.1f} GB/s" for k, v in peaks.items()))
     if args.bvh:
-        for packet in (8, 1):
-            fn, rays = bvh_call(args.coherent, packet)
-            kind = "a camera's" if args.coherent else "random"
-            print(f"\nclosest hits of 65,536 {kind} rays, packets of {packet}")
-            fusion = lambda name, op: ("bvh", op.opcode if op.opcode != "fusion" else name)
-            by, wall = traffic(fn, rays, fusion)
-            top = dict(sorted(by.items(), key=lambda kv: -kv[1][1])[:8])
-            rest = [sum(v[i] for k, v in by.items() if k not in top) for i in (0, 1)]
-            print_table(
-                {**top, ("bvh", "the other thunks"): rest}, wall, peak, 65536, ("", "thunk")
-            )
-            print(f"{65536 / wall / 1e6:.3f} Mrays/s")
-        return
+        return bvh_casts(args.coherent, peak)
     scene = scene_w(args.size)
     print(
         f"scene W, {args.size}x{args.size}, depth {args.depth}, float32, {jax.devices()[0].device_kind}"
