@@ -13,6 +13,7 @@ of the same scene structure and options skips both.
 
 import argparse
 import json
+import logging
 import os
 import sys
 import threading
@@ -385,5 +386,16 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def run() -> None:
+    """The `raytrace-jax` command: `main`, then, with its files written and its output
+    flushed, an exit that skips Python's teardown of the loaded modules (JAX's and XLA's
+    destructors: about a quarter of a second of every command)."""
+    code = main()
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -110,6 +110,21 @@ def test_version_and_help_show_defaults(capsys):
     assert "(default: 5)" in text and "(default: float64 for --compat ut2026" in text
 
 
+def test_the_command_exits_with_the_status_of_main_and_its_output_written(tmp_path):
+    """`python -m raytrace_jax.cli` (as the console script) ends without Python's teardown:
+    its piped (block-buffered) output still arrives, and its status is main's."""
+    command = [sys.executable, "-m", "raytrace_jax.cli", "render"]
+    out = tmp_path / "out.png"
+    run = lambda *a: subprocess.run([*command, *a], capture_output=True, text=True, cwd=tmp_path)
+    done = run("missing.ray", "-o", str(out))
+    assert done.returncode == 2
+    assert done.stderr == "raytrace-jax: error: missing.ray: no such scene file\n"
+    done = run(str(SLAB), "-o", str(out), "--width", "8", "--depth", "1", "--cache", "off")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("glass_slab.ray 8x8 depth 1") and done.stdout.endswith(f"{out}\n")
+    assert rt.read_image(out).shape == (8, 8, 3)
+
+
 def test_demo_runs_from_a_fresh_wheel(tmp_path):
     """Build the wheel, install it alone (no source tree on the path) and run `demo` from it."""
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
