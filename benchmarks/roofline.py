@@ -11,7 +11,8 @@ roofline-style account, per level and per step; or the same account of the mesh 
    (medians of 5 steady calls, the depths alternated over 5 rounds, the median round); a
    level's cost is the difference from the depth before, beside its rays (the active slots of
    the search's record).
-3. **Per step** of the whole render at depth D (`jax.jit(rt.render)`): a thunk profile
+3. **Per step** of the whole render at depth D (`rt.render`'s program, jitted with the scene
+   closed over as the eager call's is): a thunk profile
    (`xla_profile.thunk_times`) grouped by the named scopes the tracer gives its steps (search:
    closest hits, shadow rays, spawning, compaction; replay: hits, shadow rays, shading,
    spawning), with the bytes each thunk moves: its operands and its result in the optimised
@@ -21,7 +22,8 @@ roofline-style account, per level and per step; or the same account of the mesh 
 
 `--bvh`: the closest-hit casts of `bvh_throughput.py` (65,536 random rays, or a camera's with
 `--coherent`, on its 81,920-triangle icosphere; packets of 8 and of 1), their thunks' bytes and
-times as in 3, the fusions that move the most bytes named.
+times as in 3, the fusions that move the most bytes named, and Embree's rate on the same rays
+where embreex (the bench extra) is installed.
 """
 
 import argparse

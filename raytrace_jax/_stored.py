@@ -1,8 +1,8 @@
 """Programs kept on disk between processes, as `jax.export` artefacts.
 
 JAX's persistent compilation cache spares a later process the backend compile of a program,
-but not the trace and the lowering before it (on the showcase at 512x512, about 1.3 s of a
-1.9 s cached render). While `keep_programs(folder)` is in force (the command line's `--cache`),
+but not the trace and the lowering before it, which are most of a cached render's time
+(docs/speed.md, "First render"). While `keep_programs(folder)` is in force (the command line's `--cache`),
 `run` keeps each program it traces as a serialised `jax.export.Exported`, named by a hash of
 everything the trace depended on, and a later process calls the kept program instead of
 tracing it. Only calls whose arguments are all concrete take this path: under `jit`, `grad` or
