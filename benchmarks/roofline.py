@@ -42,7 +42,9 @@ from xla_profile import CALLS, thunk_times
 import raytrace_jax as rt
 
 CONTAINERS = ("while", "conditional", "call")  # thunks that run other thunks
-STEPS = ("closest", "shadow_rays", "spawn", "compaction", "hit", "shading")
+# the named scopes of the tracer's steps, and how the tables name them
+STEPS = {"closest": "closest hits", "shadow_rays": "shadow rays", "spawn": "spawning",
+         "compaction": "compaction", "hit": "hits", "shading": "shading"}  # fmt: skip
 BYTES = {"pred": 1, "s8": 1, "u8": 1, "s16": 2, "u16": 2, "f16": 2, "bf16": 2, "s32": 4}
 BYTES |= {"u32": 4, "f32": 4, "s64": 8, "u64": 8, "f64": 8, "c64": 8, "c128": 16}
 
@@ -143,7 +145,7 @@ def moved(op: Op, ops: dict[str, Op], comps: dict) -> int:
     slices or gathers from (then the slices it takes) or updates in place (then nothing: the
     update is its write); it writes its result, or the update of an in-place root. A copy
     reads and writes its result; a bare slice, gather or in-place update what it touches."""
-    sizes = [ops[o].bytes for o in op.operands if o in ops]
+    sizes = [ops[o].bytes if o in ops else 0 for o in op.operands]  # by operand number
     if op.opcode == "copy":
         return 2 * op.bytes
     if op.opcode in SLICES:
@@ -176,15 +178,17 @@ def step_of(path: str) -> tuple[str, str]:
     if not path:
         return "unattributed", "ops XLA made without a source (prefix sums among them)"
     parts = path.split("/")
-    stage = next((p for p in parts if p in ("search", "replay")), "outside both")
-    return stage, next(
-        (p for p in parts if p in STEPS), "loop control, the buffers' reads and writes"
-    )
+    stage = next((p for p in parts if p in ("search", "replay")), "neither")
+    step = next((STEPS[p] for p in parts if p in STEPS), None)
+    if step is None:
+        step = "the rest" if stage == "neither" else "loop control, the buffers' reads and writes"
+    return stage, step
 
 
-def traffic(fn, args: tuple, group) -> tuple[dict, float]:
+def traffic(fn, args: tuple, group) -> tuple[dict, float, float]:
     """Thread-ns and bytes per call of the jitted `fn(*args)`'s thunks, summed by
-    `group(name, op)`, and its wall seconds (median of 5)."""
+    `group(name, op)`; its wall seconds (median of 5); and the most runs of one thunk a call
+    (a loop's steps)."""
     comps = computations(fn.lower(*args).compile().as_text())
     ops = {name: op for comp in comps.values() for name, op in comp.items() if name != "ROOT"}
     ns, count = thunk_times(fn, args)
@@ -196,7 +200,7 @@ def traffic(fn, args: tuple, group) -> tuple[dict, float]:
         key = ("unattributed", "thunks not in the HLO") if op is None else group(name, op)
         by[key][0] += t / CALLS
         by[key][1] += 0 if op is None else moved(op, ops, comps) * count[name] / CALLS
-    return by, median_seconds(lambda: fn(*args), 5)
+    return by, median_seconds(lambda: fn(*args), 5), max(count.values()) / CALLS
 
 
 def bvh_casts(coherent: bool, peak: float) -> None:
@@ -218,12 +222,13 @@ def bvh_casts(coherent: bool, peak: float) -> None:
         print(
             f"\nclosest hits of {len(o):,} {'camera' if coherent else 'random'} rays, packets of {packet}"
         )
-        by, wall = traffic(
+        by, wall, steps = traffic(
             fn, rays, lambda name, op: ("bvh", op.opcode if op.opcode != "fusion" else name)
         )
         top = dict(sorted(by.items(), key=lambda kv: -kv[1][1])[:8])  # the most bytes
         rest = [sum(v[i] for k, v in by.items() if k not in top) for i in (0, 1)]
         print_table({**top, ("bvh", "the other thunks"): rest}, wall, peak, len(o), ("", "thunk"))
+        print(f"the traversal loop's steps a call (the most runs of one thunk): {steps:,.0f}")
         rates[f"packets of {packet}"] = len(o) / wall / 1e6
     try:
         rates["Embree (through trimesh)"] = len(o) / embree_cast(ball, o, d)[0] / 1e6
@@ -276,7 +281,7 @@ def main() -> None:
     # shape the program as they do eagerly
     render = jax.jit(lambda: rt.render(scene, depth=args.depth))
     print()
-    by, wall = traffic(render, (), lambda name, op: step_of(op.path))
+    by, wall, _ = traffic(render, (), lambda name, op: step_of(op.path))
     print_table(by, wall, peak, sum(row[1] for row in levels), ("stage", "step"))
 
 

@@ -5,15 +5,15 @@ but not the trace and the lowering before it, which are most of a cached render'
 (docs/speed.md, "First render"). While `keep_programs(folder)` is in force (the command line's `--cache`),
 `run` keeps each program it traces as a serialised `jax.export.Exported`, named by a hash of
 everything the trace depended on, and a later process calls the kept program instead of
-tracing it. Only calls whose arguments are all concrete take this path: under `jit`, `grad` or
-`vmap` the program is traced as usual.
+tracing it. Only calls whose arguments are all concrete take this path (a call with a traced
+leaf, as under `grad` or `vmap` or with arguments of `jit`, runs the program as usual).
 """
 
-import functools
 import hashlib
 import importlib.metadata
 import os
 import pickle
+import threading
 from pathlib import Path
 
 import jax
@@ -24,14 +24,16 @@ SUFFIX = ".jaxexport"
 # colour matching functions).
 PACKAGES = ("jax", "jaxlib", "equinox", "numpy", "colour-science")
 
-_folder: list[Path] = []  # the folder programs are kept in, while they are
-_loaded: dict[Path, jax.export.Exported] = {}  # the kept programs this process called
+# while programs are kept: the folder, and the versions they are keyed by (`_versions`)
+_kept: list[tuple[Path, tuple[str, ...]]] = []
+_loaded: dict[Path, jax.export.Exported | None] = {}  # this process's; None: export failed
 
 
 def keep_programs(folder: str | os.PathLike | None) -> None:
     """Keep the programs `run` traces in `folder` (made if absent), and call those kept there;
-    None: stop."""
-    _folder[:] = [] if folder is None else [Path(folder)]
+    None: stop. The package's source is hashed here, so call it before the source can change
+    (the command line does, at its start)."""
+    _kept[:] = [] if folder is None else [(Path(folder), _versions())]
 
 
 def run(program, args: tuple, **static):
@@ -41,25 +43,34 @@ def run(program, args: tuple, **static):
     arguments' structure, shapes and dtypes when programs are kept and every leaf of `args` is
     concrete."""
     leaves, treedef = jax.tree.flatten(args)
-    key = _key(program, treedef, leaves, static) if _folder else None
+    key = _key(program, treedef, leaves, static) if _kept else None
     if key is None:
         return program(*args, **static)
-    path = _folder[0] / f"{key}{SUFFIX}"
+    path = _kept[0][0] / f"{key}{SUFFIX}"
     if path not in _loaded:
-        exported = _read(path)
-        if exported is None:
-            flat = lambda *leaves: program(*jax.tree.unflatten(treedef, leaves), **static)
-            flat.__name__ = program.__name__  # JAX's logs and cache entries name the program
-            try:
-                blob = jax.export.export(jax.jit(flat))(*leaves).serialize()
-            except Exception:  # a program export cannot write runs as usual (and raises there)
-                return program(*args, **static)
-            _write(path, blob)
-            exported = jax.export.deserialize(blob)
         if len(_loaded) > 256:  # many structures (a sweep over sizes): start afresh
             _loaded.clear()
+        exported = _read(path)
+        if exported is None:
+            exported = _exported(program, treedef, leaves, static, path)
         _loaded[path] = exported  # one object a program: its call compiles once a process
+    if _loaded[path] is None:
+        return program(*args, **static)
     return _loaded[path].call(*leaves)
+
+
+def _exported(program, treedef, leaves: list, static: dict, path: Path):
+    """The `Exported` of `program` over the flat `leaves`, also written to `path`; None where
+    `jax.export` cannot serialise the program (it then runs as usual, and any error of its
+    own is raised there)."""
+    flat = lambda *leaves: program(*jax.tree.unflatten(treedef, leaves), **static)
+    flat.__name__ = program.__name__  # JAX's logs and cache entries name the program
+    try:
+        blob = jax.export.export(jax.jit(flat))(*leaves).serialize()
+    except Exception:  # what export refuses: host callbacks, effects, custom calls
+        return None
+    _write(path, blob)
+    return jax.export.deserialize(blob)
 
 
 def _key(program, treedef, leaves: list, static: dict) -> str | None:
@@ -82,7 +93,7 @@ def _key(program, treedef, leaves: list, static: dict) -> str | None:
         [str(d) for d in jax.devices()],
         jax.config.jax_enable_x64,
         jax.config.jax_default_matmul_precision,
-        _versions(),
+        _kept[0][1],
     )
     try:
         return hashlib.sha256(pickle.dumps(what)).hexdigest()
@@ -90,7 +101,6 @@ def _key(program, treedef, leaves: list, static: dict) -> str | None:
         return None
 
 
-@functools.cache
 def _versions() -> tuple[str, ...]:
     """The versions of `PACKAGES` and a hash of this package's source files: a program whose
     code changed is traced anew."""
@@ -103,7 +113,7 @@ def _versions() -> tuple[str, ...]:
 def _write(path: Path, blob: bytes) -> None:
     """Write a kept program to `path` whole or not at all (a process reading it meanwhile sees
     the old file or none); a folder that cannot be written keeps nothing."""
-    part = path.with_name(f"{path.name}.{os.getpid()}.part")
+    part = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.part")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError:

@@ -384,6 +384,8 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, SceneError, OSError) as e:
         print(f"raytrace-jax: error: {e}", file=sys.stderr)
         return 2
+    finally:  # a caller's later renders in this process are its own: none are kept
+        keep_programs(None)
 
 
 def run() -> None:

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import raytrace_jax as rt
-from raytrace_jax import cli
+from raytrace_jax import _stored, cli
 from raytrace_jax._programs import render_program
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -147,6 +147,15 @@ def test_demo_runs_from_a_fresh_wheel(tmp_path):
     )
     assert result.returncode == 0, result.stderr
     assert rt.read_image(work / "demo.png").shape == (12, 16, 3)
+
+
+def test_main_keeps_programs_for_its_own_command_only(tmp_path):
+    """In a caller's process, `main` keeps its render's program in the cache folder and stops
+    keeping them when it returns: the caller's later renders are traced as usual."""
+    cache = tmp_path / "cache"
+    argv = ["render", str(SLAB), "-o", str(tmp_path / "o.png"), "--width", "8", "--depth", "1"]
+    assert cli.main([*argv, "--cache", str(cache)]) == 0
+    assert len(list((cache / "programs").iterdir())) == 1 and not _stored._kept
 
 
 def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):

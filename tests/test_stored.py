@@ -100,6 +100,22 @@ def test_a_damaged_kept_program_is_traced_and_kept_anew(kept):
     np.testing.assert_array_equal(out[0], [0.0, 2.0, 4.0])
 
 
+def test_a_program_export_cannot_write_runs_as_usual_and_is_not_tried_again(kept):
+    """A host callback cannot be serialised: the program runs as plain jit, traced once for
+    the failed export and once by jit, and no later call tries the export again."""
+    traces = []
+
+    def program(x):
+        traces.append(1)
+        return jax.pure_callback(np.sin, jax.ShapeDtypeStruct(x.shape, x.dtype), x) + 1.0
+
+    program.__qualname__ = "callback_program"
+    outs = [run(jax.jit(program), (jnp.arange(3.0),)) for _ in range(3)]
+    for out in outs:
+        np.testing.assert_allclose(out, np.sin(np.arange(3.0)) + 1.0, rtol=1e-6)
+    assert len(traces) <= 2 and not list(kept.iterdir())
+
+
 def test_an_unwritable_folder_keeps_nothing_on_disk_and_traces_once(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
@@ -132,5 +148,6 @@ def test_the_key_names_the_program_and_the_code(kept, monkeypatch):
     tree = {"a": jnp.arange(3.0), "b": jnp.int32(4)}
     run(new_program(traces), (tree,), scale=2)
     monkeypatch.setattr(_stored, "_versions", lambda: ("other code",))
+    keep_programs(kept)
     run(new_program(traces), (tree,), scale=2)
     assert traces == [2, 2] and len(list(kept.glob(f"*{SUFFIX}"))) == 2
