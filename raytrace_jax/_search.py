@@ -13,6 +13,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+from jax import export
 
 from . import _buffer as buffer
 from ._custom_types import Array, Bool, Float, Int
@@ -58,7 +59,7 @@ class Counts(NamedTuple):
 
 
 # a kept render program's result holds it (`_stored.py`)
-jax.export.register_namedtuple_serialization(Counts, serialized_name="raytrace_jax.Counts")
+export.register_namedtuple_serialization(Counts, serialized_name="raytrace_jax.Counts")
 
 
 class Record(eqx.Module):

@@ -3,7 +3,7 @@
 JAX's persistent compilation cache spares a later process the backend compile of a program,
 but not the trace and the lowering before it, which are most of a cached render's time
 (docs/speed.md, "First render"). While `keep_programs(folder)` is in force (the command line's `--cache`),
-`run` keeps each program it traces as a serialised `jax.export.Exported`, named by a hash of
+`run` keeps each program it traces as a serialised `export.Exported`, named by a hash of
 everything the trace depended on, and a later process calls the kept program instead of
 tracing it. Only calls whose arguments are all concrete take this path (a call with a traced
 leaf, as under `grad` or `vmap` or with arguments of `jit`, runs the program as usual).
@@ -17,6 +17,7 @@ import threading
 from pathlib import Path
 
 import jax
+from jax import export
 
 SUFFIX = ".jaxexport"
 
@@ -26,7 +27,7 @@ PACKAGES = ("jax", "jaxlib", "equinox", "numpy", "colour-science")
 
 # while programs are kept: the folder, and the versions they are keyed by (`_versions`)
 _kept: list[tuple[Path, tuple[str, ...]]] = []
-_loaded: dict[Path, jax.export.Exported | None] = {}  # this process's; None: export failed
+_loaded: dict[Path, export.Exported | None] = {}  # this process's; None: export failed
 
 
 def keep_programs(folder: str | os.PathLike | None) -> None:
@@ -39,7 +40,7 @@ def keep_programs(folder: str | os.PathLike | None) -> None:
 def run(program, args: tuple, **static):
     """`program(*args, **static)`, for a `jax.jit` function whose static arguments are `static`
     and whose result holds arrays in tuples, lists, dicts and named tuples registered with
-    `jax.export.register_namedtuple_serialization`; from the program kept on disk for these
+    `export.register_namedtuple_serialization`; from the program kept on disk for these
     arguments' structure, shapes and dtypes when programs are kept and every leaf of `args` is
     concrete."""
     leaves, treedef = jax.tree.flatten(args)
@@ -66,11 +67,11 @@ def _exported(program, treedef, leaves: list, static: dict, path: Path):
     flat = lambda *leaves: program(*jax.tree.unflatten(treedef, leaves), **static)
     flat.__name__ = program.__name__  # JAX's logs and cache entries name the program
     try:
-        blob = jax.export.export(jax.jit(flat))(*leaves).serialize()
+        blob = export.export(jax.jit(flat))(*leaves).serialize()
     except Exception:  # what export refuses: host callbacks, effects, custom calls
         return None
     _write(path, blob)
-    return jax.export.deserialize(blob)
+    return export.deserialize(blob)
 
 
 def _key(program, treedef, leaves: list, static: dict) -> str | None:
@@ -127,10 +128,10 @@ def _write(path: Path, blob: bytes) -> None:
         part.unlink(missing_ok=True)
 
 
-def _read(path: Path) -> jax.export.Exported | None:
+def _read(path: Path) -> export.Exported | None:
     """The program kept at `path`, or None where there is none or it cannot be read (a
     damaged or foreign file: the program is then traced and kept anew)."""
     try:
-        return jax.export.deserialize(path.read_bytes())
+        return export.deserialize(path.read_bytes())
     except Exception:  # deserialising raises whatever a damaged file makes its parser raise
         return None
