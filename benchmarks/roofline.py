@@ -2,6 +2,7 @@
 roofline-style account, per level and per step; or the same account of the mesh BVH's casts.
 
     python benchmarks/roofline.py [--size 512] [--depth 4]
+    python benchmarks/roofline.py --gradient [--size 512] [--depth 4]
     python benchmarks/roofline.py --bvh [--coherent]
 
 1. **The machine**: the bandwidth of a streaming XLA program (x <- a x + b in place over 256
@@ -19,6 +20,9 @@ roofline-style account, per level and per step; or the same account of the mesh 
    HLO, where an in-place update or a gather counts only the part it touches. Beside them: the
    bandwidth each step reached (bytes over its thread time) and the time its bytes take at the
    machine's bandwidth (the floor).
+
+`--gradient`: the same per-step account (3) of the jitted forward and gradient of
+`gradients.py`'s squared-error loss in every float leaf of scene W, and their ratios.
 
 `--bvh`: the closest-hit casts of `bvh_throughput.py` (65,536 random rays, or a camera's with
 `--coherent`, on its 81,920-triangle icosphere; packets of 8 and of 1), their thunks' bytes and
@@ -176,7 +180,7 @@ def moved(op: Op, ops: dict[str, Op], comps: dict) -> int:
 def step_of(path: str) -> tuple[str, str]:
     """(stage, step) of an op_name path: search or replay, and the first named step in it."""
     if not path:
-        return "unattributed", "ops XLA made without a source (prefix sums among them)"
+        return "unattributed", "ops XLA made without a source (copies, prefix sums)"
     parts = path.split("/")
     stage = next((p for p in parts if p in ("search", "replay")), "neither")
     step = next((STEPS[p] for p in parts if p in STEPS), None)
@@ -237,9 +241,26 @@ def bvh_casts(coherent: bool, peak: float) -> None:
     print("\n" + "; ".join(f"{k} {v:.3f} Mrays/s" for k, v in rates.items()))
 
 
-def print_table(by: dict, wall: float, peak: float, rays: int, header: tuple[str, str]) -> None:
+def gradient_traffic(scene: rt.Scene, depth: int, peak: float) -> None:
+    """The `--gradient` account: the jitted forward and gradient of `gradients.py`'s
+    squared-error loss in every float leaf of `scene` (both with those leaves traced), by step,
+    and their ratios."""
+    from gradients import squared_error
+
+    params, forward, loss = squared_error(scene, depth)
+    totals = {}
+    for name, fn in (("forward", jax.jit(forward)), ("gradient", jax.jit(jax.grad(loss)))):
+        print(f"\n{name}, every float leaf traced")
+        by, wall, _ = traffic(fn, (params,), lambda n, op: step_of(op.path))
+        print_table(by, wall, peak, None, ("stage", "step"))
+        totals[name] = (wall, sum(v[1] for v in by.values()))
+    (fw, fb), (gw, gb) = totals["forward"], totals["gradient"]
+    print(f"\ngradient / forward: time {gw / fw:.2f}x, bytes moved {gb / fb:.2f}x")
+
+
+def print_table(by: dict, wall: float, peak: float, rays, header: tuple[str, str]) -> None:
     """The per-group table and the summary line of a `traffic` result, the floor at the
-    bandwidth `peak` GB/s."""
+    bandwidth `peak` GB/s, and the bytes a ray of `rays` (None: not said)."""
     thread, total = sum(v[0] for v in by.values()), sum(v[1] for v in by.values())
     print(f"| {header[0]} | {header[1]} | thread ms | share | MB moved | GB/s reached | floor ms |")
     print("|---|---|---|---|---|---|---|")
@@ -251,8 +272,8 @@ def print_table(by: dict, wall: float, peak: float, rays: int, header: tuple[str
     print(
         f"\nwall {1e3 * wall:.0f} ms a call, {thread / 1e6:.0f} thread-ms ({thread / 1e9 / wall:.2f}"
         f" cores busy); {total / 1e6:.0f} MB moved, {total / thread:.1f} GB/s per busy thread; "
-        f"the floor at {peak:.1f} GB/s: {1e3 * floor:.0f} ms (the wall: {wall / floor:.1f}x it); "
-        f"{total / rays / 1e3:.1f} kB moved a ray ({rays:,} rays)"
+        f"the floor at {peak:.1f} GB/s: {1e3 * floor:.0f} ms (the wall: {wall / floor:.1f}x it)"
+        + ("" if rays is None else f"; {total / rays / 1e3:.1f} kB moved a ray ({rays:,} rays)")
     )
 
 
@@ -261,6 +282,9 @@ def main() -> None:
     parser.add_argument("--size", type=int, default=512)
     parser.add_argument("--depth", type=int, default=4)
     parser.add_argument("--bvh", action="store_true", help="the mesh BVH's casts instead")
+    parser.add_argument(
+        "--gradient", action="store_true", help="the gradient of every float leaf instead"
+    )
     parser.add_argument("--coherent", action="store_true", help="with --bvh: a camera's rays")
     args = parser.parse_args()
     peaks = bandwidth()
@@ -268,6 +292,8 @@ def main() -> None:
     print("machine bandwidth: " + "; ".join(f"{k} {v:.1f} GB/s" for k, v in peaks.items()))
     if args.bvh:
         return bvh_casts(args.coherent, peak)
+    if args.gradient:
+        return gradient_traffic(scene_w(args.size), args.depth, peak)
     scene = scene_w(args.size)
     print(
         f"scene W, {args.size}x{args.size}, depth {args.depth}, float32, {jax.devices()[0].device_kind}"

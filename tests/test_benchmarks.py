@@ -41,6 +41,7 @@ def test_every_benchmark_imports():
         ("targets.py", ["--size", "24", "--depth", "2"], "capacity"),
         ("batches.py", ["--size", "16", "--batch", "2", "--rounds", "1"], "rt.render_batch"),
         ("roofline.py", ["--size", "16", "--depth", "1"], "kB moved a ray"),
+        ("roofline.py", ["--gradient", "--size", "16", "--depth", "1"], "gradient / forward"),
         (
             "edge_truth.py",
             ["--scenes", "box", "mesh", "--size", "6", "4", "--samples", "16", "--seeds", "0"]
