@@ -43,8 +43,10 @@ def run(program, args: tuple, **static):
     `export.register_namedtuple_serialization`; from the program kept on disk for these
     arguments' structure, shapes and dtypes when programs are kept and every leaf of `args` is
     concrete."""
+    if not _kept:  # the default: nothing on the render's path but this test
+        return program(*args, **static)
     leaves, treedef = jax.tree.flatten(args)
-    key = _key(program, treedef, leaves, static) if _kept else None
+    key = _key(program, treedef, leaves, static)
     if key is None:
         return program(*args, **static)
     path = _kept[0][0] / f"{key}{SUFFIX}"

@@ -60,7 +60,6 @@ def use_compile_cache(given: str | None) -> None:
     `jax_compilation_cache_dir`). A given folder that cannot be made or written is a UsageError;
     the default one is then skipped."""
     folder = default_cache() if given is None else given
-    keep_programs(None)
     if folder in ("off", ""):
         return
     try:

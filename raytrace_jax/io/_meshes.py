@@ -1,6 +1,5 @@
 """Mesh files (OBJ, PLY, STL, OFF, glTF/GLB) through trimesh, as `TriangleMesh`es."""
 
-import functools
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -10,17 +9,8 @@ from .._materials import Material
 from ..geometry import TriangleMesh
 from ._tokens import SceneError
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # imported where it is used: with SciPy, about a fifth of a second
     import trimesh
-
-
-@functools.cache
-def _trimesh():
-    """The `trimesh` package, imported on first use (with SciPy, about a fifth of a second of
-    every `import raytrace_jax` otherwise)."""
-    import trimesh
-
-    return trimesh
 
 
 def vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -50,7 +40,8 @@ def _file_normals(mesh: "trimesh.Trimesh") -> np.ndarray | None:
 def _read(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Vertices, triangles and the file's vertex normals (None unless every part has them) of a
     mesh file; a scene (glTF) is flattened with its node transforms."""
-    trimesh = _trimesh()
+    import trimesh
+
     loaded = trimesh.load(path, process=False)
     parts = loaded.dump() if isinstance(loaded, trimesh.Scene) else [loaded]
     parts = [m for m in parts if isinstance(m, trimesh.Trimesh) and len(m.faces)]
@@ -100,7 +91,8 @@ def load_mesh(
     if smooth is None:
         normals = given
     elif smooth is not False:  # smoothing needs shared vertices (an STL repeats them per face)
-        trimesh = _trimesh()
+        import trimesh
+
         merged = trimesh.Trimesh(vertices, faces, process=False)
         merged.merge_vertices()
         if smooth is not True:  # a crease angle: split the vertices along the sharp edges
