@@ -86,7 +86,8 @@ def _render_stacked(batched, shared, stacked, treedef, size, options, spp, mesh)
         image, record = render_image(scene, options, spp)
         return image, record.counts()
 
-    return map_batch(one, batched, shared, size, mesh)
+    images, counts = map_batch(one, batched, shared, size, mesh)
+    return images, jax.tree.map(jnp.max, counts)  # the batch's most
 
 
 _compiled = jax.jit(

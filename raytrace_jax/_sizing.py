@@ -72,7 +72,7 @@ GRAIN = 1 / 64
 
 def _grown(counts: Counts, capacity: float) -> float:
     """The capacity to retry with after a run at `capacity` whose record's `counts` overflowed."""
-    fraction = float(jnp.max(counts.needed))
+    fraction = float(counts.needed)
     return max(2.0 * capacity, math.ceil(fraction * HEADROOM / GRAIN) * GRAIN)
 
 
@@ -98,7 +98,7 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
         options = options._replace(capacity=needed_capacity.get(key, DEFAULT_CAPACITY))
     while True:
         result, counts = call(options)
-        dropped = jnp.max(counts.dropped)  # a batch's counts have a leading axis
+        dropped = counts.dropped
         if isinstance(dropped, jax.core.Tracer):
             return eqx.error_if(result, dropped > 0, OVERFLOW)
         if int(dropped) == 0:

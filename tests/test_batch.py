@@ -207,3 +207,14 @@ def test_a_batch_through_both_bvhs_equals_testing_every_item(x64, monkeypatch):
         every = rt.render(scene, depth=1, accelerate=False)
         np.testing.assert_allclose(image, every, rtol=0, atol=1e-12)
     assert np.ptp(np.asarray(batch), axis=0).max() > 0.1  # the mesh really moved
+
+
+def test_a_batch_that_overflows_its_buffer_is_retried_as_one_program():
+    """The batch's counts are its scenes' most: a buffer too small for its scenes is grown, to
+    the image a buffer that holds them gives (to float32 rounding), and each is its own render."""
+    scene = showcase_scene(12, 12)
+    scenes = [scene, eqx.tree_at(lambda s: s.camera.fov, scene, 40.0)]
+    batch = rt.render_batch(scenes, depth=4, capacity=0.1)
+    np.testing.assert_allclose(batch, rt.render_batch(scenes, depth=4, capacity=2.0), atol=1e-6)
+    for scene, image in zip(scenes, batch):
+        np.testing.assert_allclose(image, rt.render(scene, depth=4), atol=1e-5)
