@@ -492,8 +492,13 @@ class EdgeFunction(eqx.Module):
 
     def __call__(self, world: World, camera, x: Array) -> Array:
         """h (C,) at image points x (C, 2): differentiable in the world and the camera."""
-        values = _edge_values(world, camera, x, self.crossings, self.blocker, self.levels)[0]
-        return self.sign * jnp.take_along_axis(values, self.kind[:, None], axis=1)[:, 0]
+        return _edge_function(self, world, camera, x)
+
+
+@jax.jit  # h's calls of one shape (the root's steps, its slopes, the term) share one trace
+def _edge_function(h: EdgeFunction, world: World, camera, x: Array) -> Array:
+    values = _edge_values(world, camera, x, h.crossings, h.blocker, h.levels)[0]
+    return h.sign * jnp.take_along_axis(values, h.kind[:, None], axis=1)[:, 0]
 
 
 class Edges(eqx.Module):
@@ -703,6 +708,7 @@ def _in_chunks(on_segments, cr: Crossings, ends: Ends):
     split = lambda x: x.reshape(slots // chunk, chunk, *x.shape[1:])
     steps = jnp.arange(slots // chunk)
     crs = jax.tree.map(lambda x: split(x) if x.ndim else jnp.broadcast_to(x, steps.shape), cr)
+    on_segments = jax.jit(on_segments)  # its shapes (for `none`) and its call: one trace
 
     def step(_, xs):
         i, cr, part = xs

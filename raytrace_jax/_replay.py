@@ -128,6 +128,7 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
     # the backward recomputes a level's values from its rays (cheap: no search in it); the
     # buffers, which only move rays, are no input of it, so it stores a chunk a step
     traced_level = jax.checkpoint(lambda *args: _level(world, *args))
+    traced_level = jax.jit(traced_level)  # its shapes and its call: one trace (`skipped_level`)
 
     def skipped_level(*args):  # a chunk with no ray: no colour, no child
         shapes = jax.eval_shape(traced_level, *args)

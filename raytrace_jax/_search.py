@@ -103,7 +103,8 @@ def _light_buffers(world: World) -> dict | None:
         return None
 
     def one_light(light):
-        build = lambda: _buffers_about(world, light.position, world.eps)
+        # jit: the shapes of `empty` and the call share one trace of `build`
+        build = jax.jit(lambda: _buffers_about(world, light.position, world.eps))
         empty = lambda: jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(build))
         return jax.lax.cond(light.is_point, build, empty)
 
@@ -208,6 +209,7 @@ def _buffered(
         level, chunk = jnp.asarray(plan.level)[step], jnp.asarray(plan.chunk)[step]
         return buffer.step_rays(first, plan, level, chunk, buffers)
 
+    @jax.jit  # the record's shapes (below) and the loop's call share one trace of the step
     def traced_step(buffers, rays, filled, spared, held, step):
         level, chunk = jnp.asarray(plan.level)[step], jnp.asarray(plan.chunk)[step]
         active = jnp.where(level == 0, rays.active, buffer.held(plan, chunk, *held))

@@ -144,11 +144,14 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     chunk = min(held, CHUNK)
     part = jax.tree.map(lambda x: jax.ShapeDtypeStruct((chunk, *x.shape[1:]), x.dtype), rays)
 
-    def nodes_of(rays):
-        node, children = _node(world, rays, 0.0)
+    # jit: the shapes of a chunk's nodes (here) and the chunks' calls share one trace
+    node_of = jax.jit(lambda rays, tmin: _node(world, rays, tmin))
+
+    def nodes_of(rays, tmin):
+        node, children = node_of(rays, tmin)
         return _points_first(node), children
 
-    empty, children = jax.eval_shape(nodes_of, part)  # the shapes of a chunk's nodes
+    empty, children = jax.eval_shape(nodes_of, part, jax.ShapeDtypeStruct((), world.eps.dtype))
     levels = 1 if children is None else depth + 1
     B = 1 if children is None else children.active.shape[0] // chunk
     N = n + room if into is None else into.points  # the lattice's points
@@ -164,7 +167,7 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
         flat, keys, kids, below = state
         part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), rays)
         at = jax.lax.dynamic_slice_in_dim(dense, i * chunk, chunk)
-        node, children = _node(world, part, jnp.where(l == 0, 0.0, world.eps))
+        node, children = node_of(part, jnp.where(l == 0, 0.0, world.eps))
         # the last chunk's start is clamped to held - chunk: it searches again some rays of the
         # chunk before, and writes what they met again, unchanged
         again = jnp.minimum(i * chunk, held - chunk) + jnp.arange(chunk) < i * chunk

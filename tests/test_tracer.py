@@ -367,3 +367,40 @@ def test_under_jit_what_is_closed_over_stays_pruned():
     varying, fixed = eqx.partition(scene, spec)
     closed = jaxpr_scopes(jax.make_jaxpr(lambda v: render(eqx.combine(v, fixed)))(varying).jaxpr)
     assert "TriangleMesh" in closed and not closed & {"reflection", "refraction"}
+
+
+def test_every_loop_body_is_traced_once(monkeypatch):
+    """A loop body whose output shapes are needed before the loop (to fill the steps it skips)
+    is traced once, not once for its shapes and again inside the loop: the search's step, a
+    lattice chunk's signatures, a chunk of crossings and the edge function."""
+    import raytrace_jax._edges as edges
+    import raytrace_jax._search as search
+    import raytrace_jax._signatures as signatures
+
+    calls = {}
+
+    def counted(module, name):
+        original = getattr(module, name)
+
+        def wrapper(*args, **kwargs):
+            calls[name] = calls.get(name, 0) + 1
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(module, name, wrapper)
+
+    for module, names in (
+        (search, ("_buffered", "search_level")),
+        (signatures, ("_node",)),
+        (edges, ("signatures", "_in_chunks", "_on_segments", "_edge_values")),
+    ):
+        for name in names:
+            counted(module, name)
+    scene = rt.showcase_scene(16, 12)
+    index = lambda s: s.objects[0].material.index
+    loss = lambda v: rt.render(eqx.tree_at(index, scene, v), depth=2, gradients="edges").mean()
+    jax.make_jaxpr(jax.grad(loss))(jnp.asarray(1.5))
+    assert calls["search_level"] == calls["_buffered"] > 0, calls
+    assert calls["_node"] == calls["signatures"] > 0, calls
+    assert calls["_on_segments"] == calls["_in_chunks"] > 0, calls
+    # each crossing's two ends, then the edge function h: for its root, slope and term
+    assert calls["_edge_values"] <= 1 + 2 * calls["_in_chunks"], calls
