@@ -18,10 +18,14 @@ def _broadcast_tangents(along_a, along_b):
     """A function of (a, b), written with component slices, given a JVP written with broadcasting
     and sums over small axes instead: `along_a(da, b)` and `along_b(a, db)`, its derivatives along
     each argument. The same derivative, but its transpose (the backward pass) broadcasts and
-    multiplies, where a slice's transpose is a pad, which XLA:CPU runs unfused."""
+    multiplies, where a slice's transpose is a pad, which XLA:CPU runs unfused.
+
+    f is jitted inside: a `custom_jvp` traces its function again at every call, and a jitted
+    one's trace is kept by argument types (unjitted, these calls take a quarter of the
+    edge-aware gradient's trace)."""
 
     def wrap(f):
-        f = jax.custom_jvp(f)
+        f = jax.custom_jvp(jax.jit(f))
 
         def jvp(primals, tangents):
             (a, b), (da, db) = primals, tangents
