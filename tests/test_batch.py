@@ -216,5 +216,7 @@ def test_a_batch_that_overflows_its_buffer_is_retried_as_one_program():
     scenes = [scene, eqx.tree_at(lambda s: s.camera.fov, scene, 40.0)]
     batch = rt.render_batch(scenes, depth=4, capacity=0.1)
     np.testing.assert_allclose(batch, rt.render_batch(scenes, depth=4, capacity=2.0), atol=1e-6)
+    # another program: a glass pixel at depth 4 amplifies rounding by a few hundred ulp (its
+    # float64 value lies between the two programs' at the tests' LLVM level), so 1e-4
     for scene, image in zip(scenes, batch):
-        np.testing.assert_allclose(image, rt.render(scene, depth=4), atol=1e-5)
+        np.testing.assert_allclose(image, rt.render(scene, depth=4), atol=1e-4)
