@@ -80,7 +80,7 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=16)
     parser.add_argument("--settings", nargs="+", default=["16", "16,1"])
-    parser.add_argument("--against", type=Path, default=None)
+    parser.add_argument("--against", type=lambda p: Path(p).resolve(), default=None)
     parser.add_argument("--processes", type=int, default=2)
     args = parser.parse_args()
     t = time.perf_counter()

@@ -124,7 +124,9 @@ if __name__ == "__main__":
     parser.add_argument("--processes", type=int, default=3)
     parser.add_argument("--depth", type=int, default=None, help="5 (showcase), 4 (scene W)")
     parser.add_argument("--scene", choices=["showcase", "w"], default="showcase")
-    parser.add_argument("--against", type=Path, default=None, help="another checkout")
+    parser.add_argument(
+        "--against", type=lambda p: Path(p).resolve(), default=None, help="another checkout"
+    )
     args = parser.parse_args()
     depth = args.depth if args.depth is not None else {"showcase": 5, "w": 4}[args.scene]
     main(args.sizes, args.processes, depth, args.scene, args.against)

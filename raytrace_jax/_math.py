@@ -21,8 +21,7 @@ def _broadcast_tangents(along_a, along_b):
     multiplies, where a slice's transpose is a pad, which XLA:CPU runs unfused.
 
     f is jitted inside: a `custom_jvp` traces its function again at every call, and a jitted
-    one's trace is kept by argument types (unjitted, these calls take a quarter of the
-    edge-aware gradient's trace)."""
+    one's trace is kept by argument types."""
 
     def wrap(f):
         f = jax.custom_jvp(jax.jit(f))

@@ -149,52 +149,54 @@ class _Layout(NamedTuple):
     total: int
 
 
-def _search_chunk(node_of, at: _Layout, l, rays, dense, i, state):
+def _search_chunk(node_of, layout: _Layout, l, rays, dense, i, state):
     """Search chunk i of level l's held `rays` (at their `dense` indices q n + p): its nodes
     into `flat` and their hashes into their points' `keys`, its children into `kids` (B, held)
     at the chunk's columns, with their dense indices (`below`)."""
     flat, keys, kids, below = state
-    n, chunk, N = at.n, at.chunk, at.points
+    n, chunk, N = layout.n, layout.chunk, layout.points
     part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), rays)
     q = jax.lax.dynamic_slice_in_dim(dense, i * chunk, chunk)
     node, children = node_of(part, l)
     # the last chunk's start is clamped to held - chunk: it searches again some rays of the
     # chunk before, and writes what they met again, unchanged
-    again = jnp.minimum(i * chunk, at.held - chunk) + jnp.arange(chunk) < i * chunk
+    again = jnp.minimum(i * chunk, layout.held - chunk) + jnp.arange(chunk) < i * chunk
     point = jnp.where((q >= 0) & ~again, q % n, n)  # n: dropped (searched before)
     keys = keys.at[point].add(hashes(l, q // n, node), mode="drop")
-    where = jnp.asarray(at.starts, jnp.int32)[l] + (q // n) * N + at.offset + q % n
-    where = jnp.where(q >= 0, where, at.total)  # total: dropped
+    where = jnp.asarray(layout.starts, jnp.int32)[l] + (q // n) * N + layout.offset + q % n
+    where = jnp.where(q >= 0, where, layout.total)  # total: dropped
     flat = jax.tree.map(lambda f, x: f.at[where].set(x, mode="drop"), flat, _points_first(node))
     if kids is None:
         return flat, keys, kids, below
-    B = at.branches
+    B = layout.branches
     put = lambda k, x: jax.lax.dynamic_update_slice_in_dim(
         k, x.reshape(B, chunk, *x.shape[1:]), i * chunk, axis=1
     )
     kids = jax.tree.map(put, kids, children)
-    index = jnp.arange(B)[:, None] * jnp.asarray(at.widths, jnp.int32)[l] + q[None, :]
+    index = jnp.arange(B)[:, None] * jnp.asarray(layout.widths, jnp.int32)[l] + q[None, :]
     below = put(below, jnp.where(q >= 0, index, -1).astype(jnp.int32).ravel())
     return flat, keys, kids, below
 
 
-def _search_level(node_of, at: _Layout, carry, l):
+def _search_level(node_of, layout: _Layout, carry, l):
     """Level l's held rays (the first `count` of them live), searched chunk by chunk up to the
     last chunk holding one; their children compacted for level l + 1 (a `lax.scan` body)."""
     rays, dense, count, flat, keys, most = carry
     kids = below = None
-    if at.levels > 1:
-        kids = jax.tree.map(lambda x: jnp.zeros((at.branches, *x.shape), x.dtype), rays)
-        below = jnp.full((at.branches, at.held), -1, jnp.int32)
-    step = lambda i, state: _search_chunk(node_of, at, l, rays, dense, i, state)
-    state = jax.lax.fori_loop(0, -(-count // at.chunk), step, (flat, keys, kids, below))
+    if layout.levels > 1:
+        kids = jax.tree.map(lambda x: jnp.zeros((layout.branches, *x.shape), x.dtype), rays)
+        below = jnp.full((layout.branches, layout.held), -1, jnp.int32)
+    step = lambda i, state: _search_chunk(node_of, layout, l, rays, dense, i, state)
+    state = jax.lax.fori_loop(0, -(-count // layout.chunk), step, (flat, keys, kids, below))
     flat, keys, kids, below = state
-    if at.levels == 1:
+    if layout.levels == 1:
         return (rays, dense, count, flat, keys, most), None
-    flatten = lambda x: x.reshape(at.branches * at.held, *x.shape[2:])
-    rays, dense, count = _compacted(jax.tree.map(flatten, kids), flatten(below), at.held, at.limit)
-    most = jnp.where(l + 1 < at.levels, jnp.maximum(most, count), most)  # deepest's: unsearched
-    return (rays, dense, jnp.minimum(count, at.limit), flat, keys, most), None
+    flatten = lambda x: x.reshape(layout.branches * layout.held, *x.shape[2:])
+    rays, dense, count = _compacted(
+        jax.tree.map(flatten, kids), flatten(below), layout.held, layout.limit
+    )
+    most = jnp.where(l + 1 < layout.levels, jnp.maximum(most, count), most)  # deepest's: unsearched
+    return (rays, dense, jnp.minimum(count, layout.limit), flat, keys, most), None
 
 
 def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0, into=None):
@@ -213,23 +215,35 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     # jit: the shapes of a chunk's nodes (here) and the chunks' calls share one trace
     node_of = jax.jit(lambda rays, l: _node(world, rays, jnp.where(l == 0, 0.0, world.eps)))
 
-    def nodes_of(rays, l):
+    def laid_out(rays, l):  # the nodes points first, as the trees hold them
         node, children = node_of(rays, l)
         return _points_first(node), children
 
     level_index = jax.ShapeDtypeStruct((), jnp.int32)
-    empty, children = jax.eval_shape(nodes_of, part, level_index)
+    empty, children = jax.eval_shape(laid_out, part, level_index)
     levels = 1 if children is None else depth + 1
     B = 1 if children is None else children.active.shape[0] // chunk
     N = n + room if into is None else into.points  # the lattice's points
     starts = np.cumsum([0] + [B**l * N for l in range(levels)])
     widths = [B**l * n for l in range(levels)]
-    at = _Layout(n, held, limit, chunk, levels, B, N, N - n - room, starts, widths, int(starts[-1]))
+    layout = _Layout(
+        n=n,
+        held=held,
+        limit=limit,
+        chunk=chunk,
+        levels=levels,
+        branches=B,
+        points=N,
+        offset=N - n - room,
+        starts=starts,
+        widths=widths,
+        total=int(starts[-1]),
+    )
     rays, dense, count = _compacted(rays, jnp.arange(n, dtype=jnp.int32), held, n)
-    flat = _empty(empty, at.total) if into is None else into.nodes
+    flat = _empty(empty, layout.total) if into is None else into.nodes
     keys = jnp.zeros((n, 2), jnp.uint32)
     init = (rays, dense, count, flat, keys, jnp.zeros((), jnp.int32))
-    level = lambda carry, l: _search_level(node_of, at, carry, l)
+    level = lambda carry, l: _search_level(node_of, layout, carry, l)
     _, _, _, flat, keys, most = jax.lax.scan(level, init, jnp.arange(levels, dtype=jnp.int32))[0]
     return Trees(flat, N), keys, most / n
 

@@ -371,8 +371,8 @@ def test_under_jit_what_is_closed_over_stays_pruned():
 
 def test_every_loop_body_is_traced_once(monkeypatch):
     """A loop body whose output shapes are needed before the loop (to fill the steps it skips)
-    is traced once, not once for its shapes and again inside the loop: the search's step, a
-    lattice chunk's signatures, a chunk of crossings and the edge function."""
+    is traced once, not once for its shapes and again inside the loop: here the search's step,
+    a lattice chunk's signatures, a chunk of crossings and the edge function."""
     import raytrace_jax._edges as edges
     import raytrace_jax._search as search
     import raytrace_jax._signatures as signatures
@@ -395,6 +395,7 @@ def test_every_loop_body_is_traced_once(monkeypatch):
     ):
         for name in names:
             counted(module, name)
+    jax.clear_caches()  # the programs of an earlier test's trace of this scene are traced anew
     scene = rt.showcase_scene(16, 12)
     index = lambda s: s.objects[0].material.index
     loss = lambda v: rt.render(eqx.tree_at(index, scene, v), depth=2, gradients="edges").mean()
