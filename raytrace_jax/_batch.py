@@ -16,7 +16,7 @@ from ._buffer import check_ray_count
 from ._custom_types import Array, Float
 from ._devices import device_mesh, map_batch
 from ._options import RenderOptions, options_of
-from ._programs import one_level, render_image, trace_options
+from ._programs import one_level, render_counted, trace_options
 from ._scene import Features, Scene
 from ._sizing import run_with_retry, structure_key
 from ._validate import checked_scene
@@ -81,11 +81,9 @@ def _union(features: list[Features]) -> Features:
 
 
 def _render_stacked(batched, shared, stacked, treedef, size, options, spp, mesh):
-    def one(batched, shared):
-        scene = _merge(batched, shared, stacked, treedef)
-        image, record = render_image(scene, options, spp)
-        return image, record.counts()
-
+    one = lambda batched, shared: render_counted(
+        _merge(batched, shared, stacked, treedef), options, spp
+    )
     images, counts = map_batch(one, batched, shared, size, mesh)
     return images, jax.tree.map(jnp.max, counts)  # the batch's most
 

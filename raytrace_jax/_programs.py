@@ -146,7 +146,15 @@ def render_counted(scene: Scene, options: TraceOptions, spp: int, mesh=None):
 
 
 render_program = jax.jit(render_counted, static_argnames=("options", "spp", "mesh"))
-search_program = jax.jit(search_image, static_argnames=("options", "spp", "mesh"))
+
+
+def search_counted(scene: Scene, options: TraceOptions, spp: int, mesh=None):
+    """`search_image`'s record and its `Counts` (all a retry reads)."""
+    record = search_image(scene, options, spp, mesh)
+    return record, record.counts()
+
+
+search_program = jax.jit(search_counted, static_argnames=("options", "spp", "mesh"))
 replay_program = jax.jit(replay_image, static_argnames=("options", "spp", "mesh"))
 
 

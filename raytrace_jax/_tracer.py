@@ -134,11 +134,7 @@ def search(scene: Scene, options: RenderOptions | None = None, **settings) -> Pa
         )
     scene, guard, trace, mesh, key = _prepared(scene, options)
     fixed = jax.lax.stop_gradient(scene)  # integers out: concrete even under eager grad
-
-    def call(trace):
-        record = search_program(fixed, one_level(trace), options.spp, mesh)
-        return record, record.counts()
-
+    call = lambda trace: search_program(fixed, one_level(trace), options.spp, mesh)
     record = guard(run_with_retry(call, trace, key))
     return Paths(record, trace._replace(capacity=None), options.spp, mesh, _structure(scene))
 

@@ -72,6 +72,7 @@ def test_a_kept_program_compiles_once_a_process(kept, caplog):
             if fresh:
                 new_process()
             run(new_program([]), (tree,), scale=5)
+            assert compiled() > 0  # the log is read: the first call compiled
             before = compiled()
             for _ in range(3):
                 run(new_program([]), (tree,), scale=5)
