@@ -390,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
 def run() -> None:
     """The `raytrace-jax` command: `main`, then, with its files written and its output
     flushed, an exit that skips Python's teardown of the loaded modules (JAX's and XLA's
-    destructors: about a quarter of a second of every command)."""
+    destructors)."""
     code = main()
     logging.shutdown()
     sys.stdout.flush()
