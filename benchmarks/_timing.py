@@ -1,6 +1,12 @@
 """Timing and memory helpers shared by the benchmarks (run as scripts from benchmarks/)."""
 
+import argparse
+import json
+import os
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -29,3 +35,23 @@ def compiled_mb(compiled) -> float:
     """XLA's compiled-buffer size of a program in MiB: arguments, outputs and temporaries."""
     m = compiled.memory_analysis()
     return (m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes) / 2**20
+
+
+def child_json(code: str, args: list[str], tree: Path) -> dict:
+    """The JSON that a fresh `python -c code *args` prints last, run on the checkout `tree`: its
+    package first on the path, its folder the working directory."""
+    path = os.pathsep.join(filter(None, [str(tree), os.environ.get("PYTHONPATH")]))
+    env = dict(os.environ, PYTHONPATH=path)
+    run = subprocess.run(
+        [sys.executable, "-c", code, *args], capture_output=True, text=True, check=True,
+        env=env, cwd=tree,
+    )  # fmt: skip
+    return json.loads(run.stdout.strip().splitlines()[-1])
+
+
+def checkout(path: str) -> Path:
+    """An `--against` argument: another checkout (`git worktree add TREE COMMIT`), resolved."""
+    tree = Path(path).resolve()
+    if not (tree / "raytrace_jax").is_dir():
+        raise argparse.ArgumentTypeError(f"{path}: no raytrace_jax package in that folder")
+    return tree

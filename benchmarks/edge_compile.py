@@ -10,14 +10,11 @@ alternating with this one, so that both columns share the machine's load.
 """
 
 import argparse
-import json
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _timing import checkout, child_json
 
 HERE = Path(__file__).resolve().parent
 
@@ -50,10 +47,7 @@ print(json.dumps(out))
 
 def measure(tree: Path, size: int, text: str) -> dict:
     """One fresh process's figures on the checkout `tree` (see CHILD)."""
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    args = [sys.executable, "-c", CHILD, str(size), text, str(tree / "benchmarks")]
-    run = subprocess.run(args, capture_output=True, text=True, check=True, env=env, cwd=tree)
-    return json.loads(run.stdout.strip().splitlines()[-1])
+    return child_json(CHILD, [str(size), text, str(tree / "benchmarks")], tree)
 
 
 def main(size: int, settings: list[str], against: Path | None, processes: int):
@@ -80,7 +74,7 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=16)
     parser.add_argument("--settings", nargs="+", default=["16", "16,1"])
-    parser.add_argument("--against", type=lambda p: Path(p).resolve(), default=None)
+    parser.add_argument("--against", type=checkout, default=None)
     parser.add_argument("--processes", type=int, default=2)
     args = parser.parse_args()
     t = time.perf_counter()

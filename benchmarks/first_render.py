@@ -15,13 +15,10 @@ alternating with this one, so that both share the machine's load; its rows follo
 """
 
 import argparse
-import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
+from _timing import checkout, child_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -61,16 +58,7 @@ print(json.dumps(out))
 
 def measure(size: int, depth: int, scene: str, tree: Path = ROOT) -> dict:
     """One fresh process's figures (seconds; see CHILD) on the checkout `tree`."""
-    here = str(tree / "benchmarks")
-    run = subprocess.run(
-        [sys.executable, "-c", CHILD, str(size), str(depth), scene, here],
-        capture_output=True,
-        text=True,
-        check=True,
-        env=dict(os.environ, PYTHONPATH=str(tree)),
-        cwd=tree,
-    )
-    return json.loads(run.stdout.strip().splitlines()[-1])
+    return child_json(CHILD, [str(size), str(depth), scene, str(tree / "benchmarks")], tree)
 
 
 def main(sizes, processes: int, depth: int, scene: str, against: Path | None = None):
@@ -124,9 +112,7 @@ if __name__ == "__main__":
     parser.add_argument("--processes", type=int, default=3)
     parser.add_argument("--depth", type=int, default=None, help="5 (showcase), 4 (scene W)")
     parser.add_argument("--scene", choices=["showcase", "w"], default="showcase")
-    parser.add_argument(
-        "--against", type=lambda p: Path(p).resolve(), default=None, help="another checkout"
-    )
+    parser.add_argument("--against", type=checkout, default=None, help="another checkout")
     args = parser.parse_args()
     depth = args.depth if args.depth is not None else {"showcase": 5, "w": 4}[args.scene]
     main(args.sizes, args.processes, depth, args.scene, args.against)
