@@ -209,12 +209,17 @@ def test_a_batch_through_both_bvhs_equals_testing_every_item(x64, monkeypatch):
     assert np.ptp(np.asarray(batch), axis=0).max() > 0.1  # the mesh really moved
 
 
-def test_a_batch_that_overflows_its_buffer_is_retried_as_one_program():
+def test_a_batch_that_overflows_its_buffer_is_retried_as_one_program(monkeypatch):
     """The batch's counts are its scenes' most: a buffer too small for its scenes is grown, to
     the image a buffer that holds them gives (to float32 rounding), and each is its own render."""
+    from raytrace_jax import _sizing
+
+    grown, original = [], _sizing._grown
+    monkeypatch.setattr(_sizing, "_grown", lambda *a: grown.append(a) or original(*a))
     scene = showcase_scene(12, 12)
     scenes = [scene, eqx.tree_at(lambda s: s.camera.fov, scene, 40.0)]
     batch = rt.render_batch(scenes, depth=4, capacity=0.1)
+    assert grown, "capacity 0.1 did not overflow: the test checks no retry"
     np.testing.assert_allclose(batch, rt.render_batch(scenes, depth=4, capacity=2.0), atol=1e-6)
     # another program: a glass pixel at depth 4 amplifies rounding by a few hundred ulp (its
     # float64 value lies between the two programs' at the tests' LLVM level), so 1e-4
