@@ -17,7 +17,7 @@ import jax.numpy as jnp
 
 from ._custom_types import Array
 from ._math import dot, safe_pow
-from .geometry._bvh import bvh_closest
+from .geometry._bvh import bvh_closest, bvh_crossings
 from .geometry._group import AbstractGroup, nearest
 from .geometry._light_buffer import Pencil, candidate, candidates_of, light_buffer
 from .geometry._mesh import blend_corners
@@ -464,44 +464,88 @@ def _through_solids(solids, transmissive, rays, tmin, start, opaque: bool, insid
 # The crossings of a mesh group that a UT 2026 shadow ray is walked through, at most: a closed
 # convex mesh takes 2, a light behind two glass meshes 4; a ray with more is taken as blocked.
 MESH_CROSSINGS = 6
+# The triangles a shadow ray's search keeps for them: two more, for rays through an edge, which
+# meet both triangles there at one crossing. A ray through vertices, where more triangles meet,
+# can fill them: it is then taken as blocked (12 slots, room for two such crossings, cost 1.1x
+# a glass dragon's UT 2026 render, benchmarks/compat_presets.py).
+CROSSING_SLOTS = MESH_CROSSINGS + 2
+# Crossings nearer than tmin or this many ulps of their distance are one (see `_repeated`).
+CROSSING_ULPS = 16
 
 
 def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tuple:
-    """The first `MESH_CROSSINGS` crossings of the mesh groups by each shadow ray, for `_walk`:
-    their distances `hits` (n, c) (-inf: none), the distances of those that leave a mesh
-    `exits` (n, c) (inf: none), each crossing's k_t (n, c, 3) and the factor (n, 3) that is 0
-    where a triangle of k_t 0 is crossed or more triangles than these are. A crossing leaves
-    where the ray runs along the triangle's normal (dot(d, N) > 0, N blended from its corners
-    as for the rays, so the winding decides), as the UT 2026 reference decides entering and
-    leaving per hit. Which triangles are crossed carries no gradient; their distances do."""
+    """The crossings of the mesh groups by each shadow ray, for `_walk`: their distances `hits`
+    (n, c) (-inf: none), the distances of those that leave a mesh `exits` (n, c) (inf: none),
+    each crossing's k_t (n, c, 3) and the factor (n, 3) that is 0 where a triangle of k_t 0 is
+    crossed or more than `MESH_CROSSINGS` crossings are. A crossing leaves where the ray runs
+    along the triangle's normal (dot(d, N) > 0, N blended from its corners as for the rays, so
+    the winding decides), as the UT 2026 reference decides entering and leaving per hit.
+    Triangles met at one distance are one crossing (`_repeated`), as the reference's walk from
+    hit to hit steps over them. Which triangles are crossed carries no gradient; their
+    distances do."""
     o, d, tmax = rays
     hits, exits, kts, factor = [], [], [], jnp.ones_like(o)
     for g in meshes:
-
-        def crossing(carry, _, g=g):
-            walked, factor, more = carry  # the distance walked to the last crossing
-            start = o + walked[:, None] * d
-            # a ray that found no crossing last time finds none now: it searches nothing
-            searched, item = _closest_item(g, start, d, tmin, jnp.where(more, tmax - walked, -INF))
-            t, normal, bary = g.hit(item, start, d, tmin)
-            found = jnp.isfinite(searched) & jnp.isfinite(t)  # t: the same, differentiable
-            at = walked + jnp.where(found, t, 0.0)
-            if corner_transmissive is None:
-                kt = transmissive[g.object_id[item]]
-            else:
-                kt = blend_corners(bary, corner_transmissive[item])
-            leaves = found & (dot(d, normal) > 0)
-            factor = factor * jnp.where((found & jnp.all(kt == 0, axis=1))[:, None], 0.0, 1.0)
-            return (at, factor, found), (jnp.where(found, at, -INF), jnp.where(leaves, at, INF), kt)
-
-        init = (jnp.zeros(o.shape[0], o.dtype), factor, jnp.ones(o.shape[0], bool))
-        (walked, factor, more), (h, e, k) = jax.lax.scan(crossing, init, None, MESH_CROSSINGS)
-        far = jnp.where(more, tmax - walked, -INF)
-        beyond = _closest_item(g, o + walked[:, None] * d, d, tmin, far)[0]
-        factor = jnp.where(jnp.isfinite(beyond)[:, None], 0.0, factor)  # more crossings: dark
-        hits, exits, kts = [*hits, h.T], [*exits, e.T], [*kts, jnp.swapaxes(k, 0, 1)]
+        count, item = _crossing_items(g, o, d, tmin, tmax, CROSSING_SLOTS)
+        # slot by slot in a loop, whose results XLA keeps: fused instead, each use of t
+        # recomputed the triangles' hits and the rays' origins
+        hit = jax.lax.map(lambda i, g=g: g.hit(i, o, d, tmin), item.T)
+        t, normal, bary = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), hit)
+        met = (jnp.arange(CROSSING_SLOTS) < count[:, None]) & jnp.isfinite(t)
+        crossing = met & ~_repeated(jax.lax.stop_gradient(t), met, tmin)
+        if corner_transmissive is None:
+            kt = transmissive[g.object_id[item]]
+        else:
+            kt = blend_corners(bary, corner_transmissive[item])
+        leaves = crossing & (dot(d[:, None], normal) > 0)
+        dark = (count > CROSSING_SLOTS) | (jnp.sum(crossing, axis=1) > MESH_CROSSINGS)
+        dark = dark | jnp.any(crossing & jnp.all(kt == 0, axis=-1), axis=1)
+        factor = jnp.where(dark[:, None], 0.0, factor)
+        hits.append(jnp.where(crossing, t, -INF))
+        exits.append(jnp.where(leaves, t, INF))
+        kts.append(kt)
     cat = functools.partial(jnp.concatenate, axis=1)
     return cat(hits), cat(exits), cat(kts), factor
+
+
+def _crossing_items(group: AbstractGroup, o, d, tmin, tmax, slots: int) -> tuple[Array, Array]:
+    """How many triangles of the group (items met once) each ray (o, d: (n, 3)) hits in
+    (tmin, tmax) (n,) (a count above `slots` stands for any larger one) and the first `slots`
+    found (n, slots; 0 past the count); no gradient."""
+    group, o, d = jax.lax.stop_gradient((group, o, d))
+    n, k = o.shape[0], group.size
+    tmax = jnp.broadcast_to(tmax, (n,))
+
+    def per_item(params, w2o, object_id, o, d):
+        return nearest(group.local(params, w2o, o, d)[0], tmin)[0]
+
+    if group.bvh is not None:
+        items, item_t = group.bvh_items(per_item)
+        with jax.named_scope("bvh"):
+            return bvh_crossings(group.bvh, item_t, items, o, d, tmin, tmax, slots)
+
+    def combine(carry, t, ids):  # t (n, c) of the items ids (c,): each hit to the next slot
+        count, found = carry
+        hit = (t < tmax[:, None]) & (ids < k)
+        slot = count[:, None] + jnp.cumsum(hit, axis=1, dtype=jnp.int32) - 1
+        rows = jnp.broadcast_to(jnp.arange(n)[:, None], slot.shape)
+        ids = jnp.broadcast_to(ids, slot.shape)
+        found = found.at[rows, jnp.where(hit, slot, slots)].set(ids, mode="drop")
+        return count + jnp.sum(hit, axis=1, dtype=jnp.int32), found
+
+    init = (jnp.zeros(n, jnp.int32), jnp.zeros((n, slots), jnp.int32))
+    return _fold(group, per_item, combine, init, (o, d), extra=group.object_id)
+
+
+def _repeated(t: Array, met: Array, tmin) -> Array:
+    """Whether each crossing (n, s) at distance t (n, s) where `met` (n, s) repeats one met in an
+    earlier slot: nearer to it than tmin or `CROSSING_ULPS` ulps of t, the rounding of two
+    triangles' t at their shared edge."""
+    t = jnp.where(met, t, 0.0)
+    near = jnp.maximum(tmin, CROSSING_ULPS * jnp.finfo(t.dtype).eps * t)
+    close = jnp.abs(t[:, :, None] - t[:, None, :]) <= near[:, :, None]
+    s = jnp.arange(t.shape[1])
+    return jnp.any(close & (s[None, :] < s[:, None]) & met[:, None, :], axis=2)
 
 
 def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:

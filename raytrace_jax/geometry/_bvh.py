@@ -327,18 +327,40 @@ def bvh_closest(
     """Nearest item hit beyond tmin of each ray: distance (n,) and the item index (n,) in the
     original order. `items` is a pytree of per-item data (leading axis: items, in the original
     order: triangles, or objects) and `item_t(one_item, o, d)` the hit distance of one ray (inf
-    for none). No gradient flows through the search.
+    for none). No gradient flows through the search (see `_traverse`)."""
+    t, idx = _traverse(bvh, item_t, items, (o, d, tmin, tmax), _Nearest())
+    return t, bvh.order[idx]
+
+
+def bvh_crossings(
+    bvh: BVH, item_t, items, o: Array, d: Array, tmin, tmax, slots: int
+) -> tuple[Array, Array]:
+    """Every item each ray hits in (tmin, tmax), in no particular order: how many (n,) (a count
+    above `slots` stands for any larger one) and the first `slots` found (n, slots), indices in
+    the original order (0 past the count). Arguments as for `bvh_closest`; one traversal, which
+    enters every node a ray's segment enters."""
+    most = 2 ** (31 - bvh.leaf_size)  # a leaf's first position and its hits pack into an int32
+    if bvh.order.shape[0] >= most:
+        raise ValueError(f"a BVH's crossings are searched over fewer than {most:,} items")
+    count, _, leaves = _traverse(bvh, item_t, items, (o, d, tmin, tmax), _Crossings(slots))
+    return count, bvh.order[_leaf_items(leaves, bvh.leaf_size, slots)]
+
+
+def _traverse(bvh: BVH, item_t, items, ray_batch: tuple, visitor):
+    """The traversal behind `bvh_closest` and `bvh_crossings`: what the `visitor` keeps of the
+    leaves' items, per ray (leading axis n).
 
     Wavefront traversal of packets of `PACKET` consecutive rays (nearby rays, in a render's
     order, visit nearly the same nodes): each chunk of `CHUNK` rays shares one stack of
     (packet, node) pairs whose boxes a ray of the packet enters; every step pops up to
-    CHUNK / PACKET pairs, tests the leaves' items (lowering each ray's best t) and pushes the
-    four grandchildren of each inner node whose boxes a ray enters before its best t, the
+    CHUNK / PACKET pairs, hands the leaves' items to the visitor and pushes the four
+    grandchildren of each inner node whose boxes a ray enters before the visitor's limit, the
     nearest on top. A step works on its pairs whatever packets they belong to, so no lane waits
     for the longest path (a loop per ray did: 227 steps for a mean of 36 on an 81,920-triangle
     sphere). A chunk holds at most 2**31 / nodes packets, so a pair packs into one int32.
     """
-    bvh, items, o, d = jax.lax.stop_gradient((bvh, items, o, d))
+    bvh, items, ray_batch = jax.lax.stop_gradient((bvh, items, ray_batch))
+    o, d, tmin, tmax = ray_batch
     inv_d = safe_div(1.0, d, INF)  # +-inf for axis-parallel rays: the slab test stays exact
     inv_d = jnp.where((d == 0) & jnp.signbit(d), -INF, inv_d)
     n = o.shape[0]
@@ -364,18 +386,18 @@ def bvh_closest(
     rays = jnp.concatenate([rays, jnp.repeat(rays[-1:], extra, 0)]) if extra else rays
     rays = rays.reshape(-1, c, w, rays.shape[1]).transpose(0, 1, 3, 2)  # chunks, packets, 10, w
     tree = _Tree(bvh.lo[0], bvh.hi[0], kids, boxes, bvh.start, bvh.count, bvh.leaf_size, bvh.depth)
-    t, idx = jax.lax.map(lambda r: _wavefront(tree, leaf_t, r), rays)
-    t, idx = t.reshape(-1)[:n], idx.reshape(-1)[:n]
-    return t, bvh.order[idx]
+    kept = jax.lax.map(lambda r: _wavefront(tree, leaf_t, r, visitor), rays)
+    return jax.tree.map(lambda x: x.reshape(-1, *x.shape[3:])[:n], kept)
 
 
-def _wavefront(tree: _Tree, leaf_t, rays):
-    """`bvh_closest` for one chunk of c packets of w rays (c, 10, w): origin, 1 / direction,
-    direction, far. Returns the best t (c, w) and the item's position in leaf order (c, w).
+def _wavefront(tree: _Tree, leaf_t, rays, visitor):
+    """`_traverse` for one chunk of c packets of w rays (c, 10, w): origin, 1 / direction,
+    direction, far. Returns what the visitor keeps (c, w, ...).
 
     Two stacks in one array, so that one scatter pushes to both: inner nodes' pairs from offset
     c, leaves' pairs from `base`. A step pops up to c inner pairs and `leaves` leaf pairs, so no
-    lane tests items it does not need and the leaves do not hold back the inner pops."""
+    lane tests items it does not need and the leaves do not hold back the inner pops. Leaf
+    pairs the visitor defers go back on the leaf stack."""
     c, _, w = rays.shape
     shift = max(1, (c - 1).bit_length())  # a pair is node << shift | packet
     leaves = max(1, int(c * LEAF_SHARE))
@@ -399,34 +421,127 @@ def _wavefront(tree: _Tree, leaf_t, rays):
         )
 
     def step(state):
-        stack, (top, leaf_top), best_t, best, (pairs, leaf_pairs) = state
+        stack, (top, leaf_top), kept, (pairs, leaf_pairs) = state
         k_leaf = jnp.minimum(leaf_top - base, leaves)
         leaf_top = leaf_top - k_leaf
-        # inner pops: room for 3 more inner and 4 more leaf pairs per pop, `path` kept back. When
-        # none fits and no leaf is pending, one pop still goes, so that the loop moves on: such
-        # pops take the top pair, the nearest grandchild of the last, so they go down one path
-        # (3 pending per level at most) until one pushes no inner pair and the stack shrinks
+        # inner pops: room for 3 more inner and 4 more leaf pairs per pop (and the leaf pops, if
+        # the visitor may defer them), `path` kept back. When none fits and no leaf is pending,
+        # one pop still goes, so that the loop moves on: such pops take the top pair, the
+        # nearest grandchild of the last, so they go down one path (3 pending per level at
+        # most) until one pushes no inner pair and the stack shrinks
         room = (c + size - path - top) // 3
-        k = jnp.minimum(jnp.minimum(top - c, room), (end - leaf_top) // 4)
+        leaf_room = (end - leaf_top - (k_leaf if visitor.defers else 0)) // 4
+        k = jnp.minimum(jnp.minimum(top - c, room), leaf_room)
         k = jnp.clip(jnp.maximum(k, (k_leaf == 0).astype(jnp.int32)), 0, c)
         top = top - k
         unpack = lambda p: (p & ((1 << shift) - 1), p >> shift)
         popped = jnp.arange(leaves) >= leaves - k_leaf
-        best_t, best = _test_leaves(tree, leaf_t, rays, unpack(leaf_pairs), popped, (best_t, best))
+        kept, deferred = visitor.visit(tree, leaf_t, rays, unpack(leaf_pairs), popped, kept)
         p, node = unpack(pairs)
-        push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, p, node, best_t[p], shift)
+        limit = visitor.limit(kept, rays)[p]
+        push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, p, node, limit, shift)
         inner, leaf = push & ~to_leaf, push & to_leaf
+        if visitor.defers:  # each pair's four pushes side by side; the deferred go back
+            inner, leaf, pushed = (x.reshape(4, c).T.reshape(-1) for x in (inner, leaf, pushed))
+            inner = jnp.concatenate([inner, jnp.zeros_like(deferred)])
+            leaf = jnp.concatenate([leaf, deferred])
+            pushed = jnp.concatenate([pushed, leaf_pairs])
         # both stacks' slots from one cumulative sum over the two masks stacked (as two sums:
         # 137 to 165 against 116 to 155 thread-ms per cast of benchmarks/xla_profile.py bvh)
         before = jnp.cumsum(jnp.stack([inner, leaf]), axis=1, dtype=jnp.int32) - 1
         slot = jnp.where(inner, top + before[0], jnp.where(leaf, leaf_top + before[1], end))
         stack = stack.at[slot].set(pushed, mode="drop")
         top = (top + jnp.sum(inner, dtype=jnp.int32), leaf_top + jnp.sum(leaf, dtype=jnp.int32))
-        return stack, top, best_t, best, top_pairs(stack, top)
+        return stack, top, kept, top_pairs(stack, top)
 
-    state = (stack, top, rays[:, 9], jnp.zeros((c, w), jnp.int32), top_pairs(stack, top))
+    state = (stack, top, visitor.init(rays), top_pairs(stack, top))
     state = jax.lax.while_loop(lambda s: (s[1][0] > c) | (s[1][1] > base), step, state)
-    return state[2], state[3]
+    return state[2]
+
+
+class _Nearest(NamedTuple):
+    """`_wavefront`'s visitor for `bvh_closest`: each ray's best t (c, w) and its item's
+    position in leaf order (c, w); a node is entered before the best t."""
+
+    defers: bool = False
+
+    def init(self, rays):
+        return rays[:, 9], jnp.zeros(rays[:, 9].shape, jnp.int32)
+
+    def limit(self, kept, rays):
+        return kept[0]
+
+    def visit(self, tree, leaf_t, rays, pairs, popped, kept):
+        return _test_leaves(tree, leaf_t, rays, pairs, popped, kept), None
+
+
+class _Crossings(NamedTuple):
+    """`_wavefront`'s visitor for `bvh_crossings`: each ray's count of items hit (c, w) and the
+    leaves they are in, `slots` at most (c, w, slots): a leaf's first position in leaf order
+    and a bit per item hit, packed (`leaf_size` low bits); a node is entered before the ray's
+    far end, until the count passes `slots`. A node's leaves are pushed side by side, so the
+    leaf pairs of one packet popped together form a run: each ray's leaves go to the slots
+    after its last, in the run's order. A packet's later runs in the same pop are deferred, so
+    that no two pairs write one slot."""
+
+    slots: int
+    defers: bool = True
+
+    def init(self, rays):
+        c, _, w = rays.shape
+        none = jnp.zeros((c, w), jnp.int32)
+        return none, none, jnp.zeros((c, w, self.slots), jnp.int32)
+
+    def limit(self, kept, rays):
+        return jnp.where(kept[0] > self.slots, -INF, rays[:, 9])
+
+    def visit(self, tree, leaf_t, rays, pairs, popped, kept):
+        count, used, found = kept  # items hit, slots used, the slots
+        c, w = count.shape
+        pair = jnp.arange(popped.shape[0], dtype=jnp.int32)
+        p, node = (jnp.where(popped, x, 0) for x in pairs)
+        starts = popped & ((pair == 0) | (p != jnp.roll(p, 1)) | ~jnp.roll(popped, 1))
+        run = jnp.cumsum(starts, dtype=jnp.int32)
+        first = jnp.full(c + 1, run[-1] + 1).at[jnp.where(popped, p, c)].min(run)
+        tested = popped & (first[p] == run)  # each packet's first run
+        start, size = tree.start[node], tree.count[node]
+        ray = rays[p]
+        t = leaf_t(start, ray[:, 0:3], ray[:, 6:9])  # (m, leaf_size, w)
+        counting = tested[:, None] & (count[p] <= self.slots)  # (m, w)
+        bit = jnp.left_shift(1, jnp.arange(tree.leaf_size, dtype=jnp.int32))
+        hit = (t < ray[:, None, 9]) & (bit < (1 << size[:, None]))[..., None] & counting[:, None]
+        mask = jnp.sum(jnp.where(hit, bit[:, None], 0), axis=1, dtype=jnp.int32)  # (m, w)
+        met = mask > 0
+        before = jnp.cumsum(met, axis=0, dtype=jnp.int32) - met
+        run_start = jax.lax.cummax(jnp.where(starts, pair, 0))
+        slot = used[p] + before - before[run_start]  # the leaves met before the pair's
+        to = (p[:, None] * w + jnp.arange(w)) * self.slots + slot
+        to = jnp.where(met & (slot < self.slots), to, c * w * self.slots).reshape(-1)
+        entry = ((start[:, None] << tree.leaf_size) | mask).reshape(-1)
+        found = found.reshape(-1).at[to].set(entry, mode="drop").reshape(found.shape)
+        to_packet = jnp.where(tested, p, c)
+        count = count.at[to_packet].add(jax.lax.population_count(mask), mode="drop")
+        used = used.at[to_packet].add(met.astype(jnp.int32), mode="drop")
+        return (count, used, found), popped & ~tested
+
+
+def _leaf_items(leaves, leaf_size: int, slots: int) -> Array:
+    """The first `slots` item positions (n, slots) in the packed leaves (n, s) of `_Crossings`
+    (0 past the last)."""
+    mask, first = leaves & ((1 << leaf_size) - 1), leaves >> leaf_size
+    within = jax.lax.population_count(mask)  # (n, s): items hit in each leaf
+    upto = jnp.cumsum(within, axis=1, dtype=jnp.int32)  # ... in it and the leaves before
+    j = jnp.arange(slots, dtype=jnp.int32)
+    leaf = jnp.sum(upto[:, None, :] <= j[:, None], axis=2, dtype=jnp.int32)  # item j's leaf
+    found = leaf < leaves.shape[1]
+    of_leaf = lambda x: jnp.take_along_axis(x, jnp.minimum(leaf, leaves.shape[1] - 1), axis=1)
+    rank = j - of_leaf(upto - within)  # item j is the rank-th bit set of its leaf's mask
+    mask = of_leaf(mask)[..., None]
+    bit = jnp.arange(leaf_size, dtype=jnp.int32)
+    below = jax.lax.population_count(mask & ((1 << bit) - 1))  # (n, slots, leaf_size)
+    is_item = ((mask >> bit) & 1 == 1) & (below == rank[..., None])
+    item = of_leaf(first) + jnp.sum(jnp.where(is_item, bit, 0), axis=2, dtype=jnp.int32)
+    return jnp.where(found, item, 0)
 
 
 def _test_leaves(tree, leaf_t, rays, pairs, popped, best):

@@ -10,6 +10,7 @@ from helpers import one_ray
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import (
+    _crossing_items,
     build_groups,
     closest,
     intersect,
@@ -17,6 +18,7 @@ from raytrace_jax._intersect import (
     transmittance,
 )
 from raytrace_jax.geometry import _bvh
+from raytrace_jax.geometry._mesh import barycentric_hit
 
 
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".off", ".glb"])
@@ -318,6 +320,37 @@ def test_a_ray_through_a_shared_edge_crosses_once(x64, subdivisions):
         groups, kt, o, d, jnp.full(4, jnp.inf), 1e-8, shadows="transmissive", absorb=True
     )
     np.testing.assert_allclose(through, jnp.broadcast_to(kt, (4, 3)), rtol=1e-12)
+
+
+@pytest.mark.parametrize("accelerate", [False, True])
+def test_the_crossings_search_finds_every_triangle_a_segment_meets(accelerate):
+    """The shadow walk's search (one BVH traversal, or a fold over the triangles) finds the
+    triangles each segment meets, as testing every triangle does: the count (any above the
+    slots standing for more) and, where it fits, the same triangles; segments end short of the
+    far sphere or at infinity."""
+    ball = trimesh.creation.icosphere(subdivisions=2)  # 320 triangles each: a BVH of 640
+    v = np.concatenate([ball.vertices, ball.vertices + [1.5, 0.2, 0.0]])
+    f = np.concatenate([ball.faces, ball.faces + len(ball.vertices)])
+    (group,) = build_groups((rt.TriangleMesh(v, f),), (rt.TriangleMesh,), accelerate)
+    assert (group.bvh is not None) == accelerate
+    rng = np.random.default_rng(3)
+    o = rng.uniform(-3.0, 3.0, (4096, 3)) * [1.0, 0.3, 0.3] - [2.0, 0.0, 0.0]
+    d = rng.normal(size=(4096, 3)) * [0.1, 0.3, 0.3] + [1.0, 0.0, 0.0]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    tmax = np.where(rng.uniform(size=4096) < 0.5, np.inf, rng.uniform(1.0, 6.0, 4096))
+    o, d, tmax = (jnp.asarray(x, jnp.float32) for x in (o, d, tmax))
+    slots, tmin = 3, 1e-4
+    count, item = _crossing_items(group, o, d, tmin, tmax, slots)
+    t = jax.vmap(lambda tri: jax.vmap(barycentric_hit, (None, 0, 0))(tri, o, d)[0])(
+        jnp.asarray(v[f], jnp.float32)
+    ).T  # (rays, triangles)
+    met = np.asarray((t > tmin) & (t < tmax[:, None]))
+    expected = met.sum(axis=1)
+    assert np.all(expected <= 4) and np.sum(expected == 4) > 100  # both spheres crossed
+    count, item = np.asarray(count), np.asarray(item)
+    np.testing.assert_array_equal(np.minimum(count, slots + 1), np.minimum(expected, slots + 1))
+    for r in np.flatnonzero((expected > 0) & (expected <= slots)):
+        assert sorted(item[r, : count[r]]) == list(np.flatnonzero(met[r]))
 
 
 @pytest.mark.slow  # two gradient programs: 25 s of compiling on 2 cores
