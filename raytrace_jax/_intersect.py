@@ -612,8 +612,13 @@ def _last_before(hits: list, exits: Array) -> Array:
     (n, e), or 0 (the ray's start) where none is."""
     hits = jnp.concatenate(hits, axis=1)
     if hits.shape[1] * exits.shape[1] <= ALL_PAIRS:
-        below = hits[:, None, :] < exits[:, :, None]
-        return jnp.max(jnp.where(below, hits[:, None, :], 0.0), axis=2, initial=0.0)
+        # exit by exit in a loop, whose input XLA keeps: fused, every pair recomputed its hit
+        # (and the shadow ray's origin before it)
+        def last_before(exit):  # (n,)
+            below = hits < exit[:, None]
+            return jnp.max(jnp.where(below, hits, 0.0), axis=1, initial=0.0)
+
+        return jax.lax.map(last_before, exits.T).T
     hits = jnp.sort(hits, axis=1)
     before = jax.vmap(functools.partial(jnp.searchsorted, side="left"))(hits, exits)
     previous = jnp.take_along_axis(hits, jnp.maximum(before - 1, 0), axis=1)

@@ -80,7 +80,9 @@ def test_see_through_corners_render_without_lights_and_with_walked_shadows():
     walked = rt.Scene(lit.camera, lit.objects, lit.lights, conventions=rt.UT2026)
     for scene in (dark, lit, walked):
         buffered = rt.render(scene, depth=2, capacity=1.0)
-        np.testing.assert_allclose(buffered, rt.render(scene, depth=2, capacity=math.inf))
+        # two programs, which XLA fuses differently: float32 rounding apart
+        dense = rt.render(scene, depth=2, capacity=math.inf)
+        np.testing.assert_allclose(buffered, dense, rtol=1e-6, atol=1e-7)
         assert np.all(np.isfinite(np.asarray(buffered)))
 
 
