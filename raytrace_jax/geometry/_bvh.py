@@ -441,11 +441,11 @@ def _wavefront(tree: _Tree, leaf_t, rays, visitor):
         limit = visitor.limit(kept, rays)[p]
         push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, p, node, limit, shift)
         inner, leaf = push & ~to_leaf, push & to_leaf
-        if visitor.defers:  # each pair's four pushes side by side; the deferred go back
+        if visitor.defers:  # each pair's four pushes side by side, after the deferred pairs
             inner, leaf, pushed = (x.reshape(4, c).T.reshape(-1) for x in (inner, leaf, pushed))
-            inner = jnp.concatenate([inner, jnp.zeros_like(deferred)])
-            leaf = jnp.concatenate([leaf, deferred])
-            pushed = jnp.concatenate([pushed, leaf_pairs])
+            back = jnp.where(deferred, leaf_top + jnp.cumsum(deferred, dtype=jnp.int32) - 1, end)
+            stack = stack.at[back].set(leaf_pairs, mode="drop")
+            leaf_top = leaf_top + jnp.sum(deferred, dtype=jnp.int32)
         # both stacks' slots from one cumulative sum over the two masks stacked (as two sums:
         # 137 to 165 against 116 to 155 thread-ms per cast of benchmarks/xla_profile.py bvh)
         before = jnp.cumsum(jnp.stack([inner, leaf]), axis=1, dtype=jnp.int32) - 1
