@@ -487,9 +487,10 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
     hits, exits, kts, factor = [], [], [], jnp.ones_like(o)
     for g in meshes:
         count, item = _crossing_items(g, o, d, tmin, tmax, CROSSING_SLOTS)
-        # slot by slot in a loop, whose results XLA keeps: fused instead, each use of t
-        # recomputed the triangles' hits and the rays' origins
-        hit = jax.lax.map(lambda i, g=g: g.hit(i, o, d, tmin), item.T)
+        # slot by slot in a loop, whose results XLA keeps (fused instead, each use of t
+        # recomputed the triangles' hits and the rays' origins), skipping the slots no ray fills
+        fills = jnp.arange(CROSSING_SLOTS) < jnp.max(count)
+        hit = jax.lax.map(lambda x, g=g: _slot_hits(g, *x, o, d, tmin), (fills, item.T))
         t, normal, bary = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), hit)
         met = (jnp.arange(CROSSING_SLOTS) < count[:, None]) & jnp.isfinite(t)
         crossing = met & ~_repeated(jax.lax.stop_gradient(t), met, tmin)
@@ -506,6 +507,14 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
         kts.append(kt)
     cat = functools.partial(jnp.concatenate, axis=1)
     return cat(hits), cat(exits), cat(kts), factor
+
+
+def _slot_hits(g: AbstractGroup, filled, item, o, d, tmin) -> tuple[Array, Array, Array]:
+    """`g.hit` of the triangles `item` (n,) of one slot of `_mesh_crossings` (t, normal and
+    barycentrics), where some ray `filled` it; else none (t inf)."""
+    n = o.shape[0]
+    empty = (jnp.full(n, INF, o.dtype), jnp.zeros_like(o), jnp.zeros_like(o))
+    return jax.lax.cond(filled, lambda: g.hit(item, o, d, tmin), lambda: empty)
 
 
 def _crossing_items(group: AbstractGroup, o, d, tmin, tmax, slots: int) -> tuple[Array, Array]:
