@@ -466,8 +466,8 @@ def _through_solids(solids, transmissive, rays, tmin, start, opaque: bool, insid
 MESH_CROSSINGS = 6
 # The triangles a shadow ray's search keeps for them: two more, for rays through an edge, which
 # meet both triangles there at one crossing. A ray through vertices, where more triangles meet,
-# can fill them: it is then taken as blocked (12 slots, room for two such crossings, cost 1.1x
-# a glass dragon's UT 2026 render, benchmarks/compat_presets.py).
+# can overflow them: it is then taken as blocked (12 slots, room for two such crossings, took
+# 1.1x the time of 8 in a glass dragon's UT 2026 render).
 CROSSING_SLOTS = MESH_CROSSINGS + 2
 # Crossings nearer than tmin or this many ulps of their distance are one (see `_repeated`).
 CROSSING_ULPS = 16
@@ -476,8 +476,9 @@ CROSSING_ULPS = 16
 def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tuple:
     """The crossings of the mesh groups by each shadow ray, for `_walk`: their distances `hits`
     (n, c) (-inf: none), the distances of those that leave a mesh `exits` (n, c) (inf: none),
-    each crossing's k_t (n, c, 3) and the factor (n, 3) that is 0 where a triangle of k_t 0 is
-    crossed or more than `MESH_CROSSINGS` crossings are. A crossing leaves where the ray runs
+    each crossing's k_t (n, c, 3) (1 where none) and the factor (n, 3) that is 0 where a
+    triangle of k_t 0 is crossed, more than `MESH_CROSSINGS` crossings are, or more than
+    `CROSSING_SLOTS` triangles are met. A crossing leaves where the ray runs
     along the triangle's normal (dot(d, N) > 0, N blended from its corners as for the rays, so
     the winding decides), as the UT 2026 reference decides entering and leaving per hit.
     Triangles met at one distance are one crossing (`_repeated`), as the reference's walk from
@@ -496,8 +497,10 @@ def _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive) -> tu
         crossing = met & ~_repeated(jax.lax.stop_gradient(t), met, tmin)
         if corner_transmissive is None:
             kt = transmissive[g.object_id[item]]
-        else:
+        else:  # off a crossing, the weights of a miss: unbounded, so none
+            bary = jnp.where(crossing[..., None], bary, 0.0)
             kt = blend_corners(bary, corner_transmissive[item])
+        kt = jnp.where(crossing[..., None], kt, 1.0)
         leaves = crossing & (dot(d[:, None], normal) > 0)
         dark = (count > CROSSING_SLOTS) | (jnp.sum(crossing, axis=1) > MESH_CROSSINGS)
         dark = dark | jnp.any(crossing & jnp.all(kt == 0, axis=-1), axis=1)
@@ -520,7 +523,7 @@ def _slot_hits(g: AbstractGroup, filled, item, o, d, tmin) -> tuple[Array, Array
 def _crossing_items(group: AbstractGroup, o, d, tmin, tmax, slots: int) -> tuple[Array, Array]:
     """How many triangles of the group (items met once) each ray (o, d: (n, 3)) hits in
     (tmin, tmax) (n,) (a count above `slots` stands for any larger one) and the first `slots`
-    found (n, slots; 0 past the count); no gradient."""
+    found (n, slots; unspecified past the count); no gradient."""
     group, o, d = jax.lax.stop_gradient((group, o, d))
     n, k = o.shape[0], group.size
     tmax = jnp.broadcast_to(tmax, (n,))
@@ -547,14 +550,16 @@ def _crossing_items(group: AbstractGroup, o, d, tmin, tmax, slots: int) -> tuple
 
 
 def _repeated(t: Array, met: Array, tmin) -> Array:
-    """Whether each crossing (n, s) at distance t (n, s) where `met` (n, s) repeats one met in an
-    earlier slot: nearer to it than tmin or `CROSSING_ULPS` ulps of t, the rounding of two
-    triangles' t at their shared edge."""
+    """Whether each crossing (n, s) at distance t (n, s) where `met` (n, s) repeats a nearer one
+    met (or an equal one in an earlier slot): nearer to it than tmin or `CROSSING_ULPS` ulps of
+    t, the rounding of two triangles' t at their shared edge. The nearest of each is kept."""
     t = jnp.where(met, t, 0.0)
     near = jnp.maximum(tmin, CROSSING_ULPS * jnp.finfo(t.dtype).eps * t)
-    close = jnp.abs(t[:, :, None] - t[:, None, :]) <= near[:, :, None]
+    other, this = t[:, None, :], t[:, :, None]  # (n, s, s): [ray, this slot, the other slot]
+    close = jnp.abs(this - other) <= near[:, :, None]
     s = jnp.arange(t.shape[1])
-    return jnp.any(close & (s[None, :] < s[:, None]) & met[:, None, :], axis=2)
+    before = (other < this) | ((other == this) & (s[None, :] < s[:, None]))
+    return jnp.any(close & before & met[:, None, :], axis=2)
 
 
 def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:

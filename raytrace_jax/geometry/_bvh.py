@@ -337,8 +337,8 @@ def bvh_crossings(
 ) -> tuple[Array, Array]:
     """Every item each ray hits in (tmin, tmax), in no particular order: how many (n,) (a count
     above `slots` stands for any larger one) and the first `slots` found (n, slots), indices in
-    the original order (0 past the count). Arguments as for `bvh_closest`; one traversal, which
-    enters every node a ray's segment enters."""
+    the original order (unspecified past the count). Arguments as for `bvh_closest`; one
+    traversal, which enters every node a ray's segment enters."""
     most = 2 ** (31 - bvh.leaf_size)  # a leaf's first position and its hits pack into an int32
     if bvh.order.shape[0] >= most:
         raise ValueError(f"a BVH's crossings are searched over fewer than {most:,} items")
@@ -440,18 +440,8 @@ def _wavefront(tree: _Tree, leaf_t, rays, visitor):
         p, node = unpack(pairs)
         limit = visitor.limit(kept, rays)[p]
         push, pushed, to_leaf = _children(tree, rays, lanes >= c - k, p, node, limit, shift)
-        inner, leaf = push & ~to_leaf, push & to_leaf
-        if visitor.defers:  # each pair's four pushes side by side, after the deferred pairs
-            inner, leaf, pushed = (x.reshape(4, c).T.reshape(-1) for x in (inner, leaf, pushed))
-            back = jnp.where(deferred, leaf_top + jnp.cumsum(deferred, dtype=jnp.int32) - 1, end)
-            stack = stack.at[back].set(leaf_pairs, mode="drop")
-            leaf_top = leaf_top + jnp.sum(deferred, dtype=jnp.int32)
-        # both stacks' slots from one cumulative sum over the two masks stacked (as two sums:
-        # 137 to 165 against 116 to 155 thread-ms per cast of benchmarks/xla_profile.py bvh)
-        before = jnp.cumsum(jnp.stack([inner, leaf]), axis=1, dtype=jnp.int32) - 1
-        slot = jnp.where(inner, top + before[0], jnp.where(leaf, leaf_top + before[1], end))
-        stack = stack.at[slot].set(pushed, mode="drop")
-        top = (top + jnp.sum(inner, dtype=jnp.int32), leaf_top + jnp.sum(leaf, dtype=jnp.int32))
+        pushes = (push & ~to_leaf, push & to_leaf, pushed)
+        stack, top = _push(stack, (top, leaf_top), pushes, (deferred, leaf_pairs), end)
         return stack, top, kept, top_pairs(stack, top)
 
     state = (stack, top, visitor.init(rays), top_pairs(stack, top))
@@ -459,11 +449,31 @@ def _wavefront(tree: _Tree, leaf_t, rays, visitor):
     return state[2]
 
 
+def _push(stack, tops, pushes, deferred, end: int):
+    """The stack and its two tops after a step's pushes: `pushes` (inner, leaf, pair: (4c,)
+    each, `_children`'s), and first, where `deferred` holds a mask (m,) of the popped leaf pairs
+    (m,) the visitor deferred (None: none), those, back on the leaf stack."""
+    top, leaf_top = tops
+    inner, leaf, pushed = pushes
+    waiting, leaf_pairs = deferred
+    if waiting is not None:  # each pair's four pushes side by side, after the deferred pairs
+        inner, leaf, pushed = (x.reshape(4, -1).T.reshape(-1) for x in (inner, leaf, pushed))
+        back = jnp.where(waiting, leaf_top + jnp.cumsum(waiting, dtype=jnp.int32) - 1, end)
+        stack = stack.at[back].set(leaf_pairs, mode="drop")
+        leaf_top = leaf_top + jnp.sum(waiting, dtype=jnp.int32)
+    # both stacks' slots from one cumulative sum over the two masks stacked (as two sums:
+    # 137 to 165 against 116 to 155 thread-ms per cast of benchmarks/xla_profile.py bvh)
+    before = jnp.cumsum(jnp.stack([inner, leaf]), axis=1, dtype=jnp.int32) - 1
+    slot = jnp.where(inner, top + before[0], jnp.where(leaf, leaf_top + before[1], end))
+    stack = stack.at[slot].set(pushed, mode="drop")
+    return stack, (top + jnp.sum(inner, dtype=jnp.int32), leaf_top + jnp.sum(leaf, dtype=jnp.int32))
+
+
 class _Nearest(NamedTuple):
     """`_wavefront`'s visitor for `bvh_closest`: each ray's best t (c, w) and its item's
     position in leaf order (c, w); a node is entered before the best t."""
 
-    defers: bool = False
+    defers = False  # a class attribute, not a field
 
     def init(self, rays):
         return rays[:, 9], jnp.zeros(rays[:, 9].shape, jnp.int32)
@@ -485,12 +495,12 @@ class _Crossings(NamedTuple):
     that no two pairs write one slot."""
 
     slots: int
-    defers: bool = True
+    defers = True  # a class attribute, not a field
 
     def init(self, rays):
         c, _, w = rays.shape
-        none = jnp.zeros((c, w), jnp.int32)
-        return none, none, jnp.zeros((c, w, self.slots), jnp.int32)
+        zeros = jnp.zeros((c, w), jnp.int32)
+        return zeros, zeros, jnp.zeros((c, w, self.slots), jnp.int32)
 
     def limit(self, kept, rays):
         return jnp.where(kept[0] > self.slots, -INF, rays[:, 9])
@@ -508,8 +518,9 @@ class _Crossings(NamedTuple):
         ray = rays[p]
         t = leaf_t(start, ray[:, 0:3], ray[:, 6:9])  # (m, leaf_size, w)
         counting = tested[:, None] & (count[p] <= self.slots)  # (m, w)
-        bit = jnp.left_shift(1, jnp.arange(tree.leaf_size, dtype=jnp.int32))
-        hit = (t < ray[:, None, 9]) & (bit < (1 << size[:, None]))[..., None] & counting[:, None]
+        item = jnp.arange(tree.leaf_size, dtype=jnp.int32)
+        bit = jnp.left_shift(1, item)
+        hit = (t < ray[:, None, 9]) & (item < size[:, None])[..., None] & counting[:, None]
         mask = jnp.sum(jnp.where(hit, bit[:, None], 0), axis=1, dtype=jnp.int32)  # (m, w)
         met = mask > 0
         before = jnp.cumsum(met, axis=0, dtype=jnp.int32) - met

@@ -322,12 +322,18 @@ def test_a_ray_through_a_shared_edge_crosses_once(x64, subdivisions):
     np.testing.assert_allclose(through, jnp.broadcast_to(kt, (4, 3)), rtol=1e-12)
 
 
+@pytest.mark.parametrize("dtype", ["float32", "float64"])
 @pytest.mark.parametrize("accelerate", [False, True])
-def test_the_crossings_search_finds_every_triangle_a_segment_meets(accelerate):
+def test_the_crossings_search_finds_every_triangle_a_segment_meets(accelerate, dtype):
     """The shadow walk's search (one BVH traversal, or a fold over the triangles) finds the
     triangles each segment meets, as testing every triangle does: the count (any above the
     slots standing for more) and, where it fits, the same triangles; segments end short of the
     far sphere or at infinity."""
+    with jax.enable_x64(dtype == "float64"):
+        _crossings_match_every_triangle(accelerate, jnp.dtype(dtype))
+
+
+def _crossings_match_every_triangle(accelerate, dtype):
     ball = trimesh.creation.icosphere(subdivisions=2)  # 320 triangles each: a BVH of 640
     v = np.concatenate([ball.vertices, ball.vertices + [1.5, 0.2, 0.0]])
     f = np.concatenate([ball.faces, ball.faces + len(ball.vertices)])
@@ -338,11 +344,11 @@ def test_the_crossings_search_finds_every_triangle_a_segment_meets(accelerate):
     d = rng.normal(size=(4096, 3)) * [0.1, 0.3, 0.3] + [1.0, 0.0, 0.0]
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     tmax = np.where(rng.uniform(size=4096) < 0.5, np.inf, rng.uniform(1.0, 6.0, 4096))
-    o, d, tmax = (jnp.asarray(x, jnp.float32) for x in (o, d, tmax))
+    o, d, tmax = (jnp.asarray(x, dtype) for x in (o, d, tmax))
     slots, tmin = 3, 1e-4
     count, item = _crossing_items(group, o, d, tmin, tmax, slots)
     t = jax.vmap(lambda tri: jax.vmap(barycentric_hit, (None, 0, 0))(tri, o, d)[0])(
-        jnp.asarray(v[f], jnp.float32)
+        jnp.asarray(v[f], dtype)
     ).T  # (rays, triangles)
     met = np.asarray((t > tmin) & (t < tmax[:, None]))
     expected = met.sum(axis=1)
@@ -351,6 +357,33 @@ def test_the_crossings_search_finds_every_triangle_a_segment_meets(accelerate):
     np.testing.assert_array_equal(np.minimum(count, slots + 1), np.minimum(expected, slots + 1))
     for r in np.flatnonzero((expected > 0) & (expected <= slots)):
         assert sorted(item[r, : count[r]]) == list(np.flatnonzero(met[r]))
+
+
+@pytest.mark.parametrize("subdivisions", [0, 2])
+def test_a_shadow_ray_through_more_crossings_than_it_walks_is_blocked(subdivisions):
+    """UT 2026 shadow rays down through glass cubes of triangles stacked along z: three cubes
+    are six crossings, each cube attenuating by k_t^1 (its depth); a fourth is two more
+    crossings than `MESH_CROSSINGS`, and the ray is taken as blocked."""
+    cube = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    for _ in range(subdivisions):
+        cube = cube.subdivide()
+    cubes = [rt.TriangleMesh(cube.vertices + [0.0, 0.0, 2.0 * k], cube.faces) for k in range(4)]
+    kt = jnp.array([[0.5, 0.25, 0.8]] * 4)
+    o = jnp.array([[0.1, 0.13, 10.0]])
+    d = jnp.array([[0.0, 0.0, -1.0]])
+    for stacked, expected in ((3, kt[0] ** 3), (4, jnp.zeros(3))):
+        groups = build_groups(tuple(cubes[:stacked]), (rt.TriangleMesh,), subdivisions > 0)
+        through = transmittance(
+            groups,
+            kt[:stacked],
+            o,
+            d,
+            jnp.full(1, jnp.inf),
+            1e-6,
+            shadows="transmissive",
+            absorb=True,
+        )
+        np.testing.assert_allclose(through[0], expected, rtol=1e-5, atol=1e-7)
 
 
 @pytest.mark.slow  # two gradient programs: 25 s of compiling on 2 cores
