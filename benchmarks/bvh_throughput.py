@@ -10,7 +10,10 @@ pixels in scanline order over a 45-degree field, 57% of which the sphere covers)
 Mrays/s (median of 5, float32, this machine) for each packet width (`geometry/_bvh.py`'s `PACKET`: 8,
 the default, and 1, a ray per pair), and, in the same process, Embree's (embreex through
 trimesh, `bench` extra) and Mitsuba 3's (`ray_intersect`, LLVM backend) where importable, with
-the time ratios and how often the hits agree.
+the time ratios and how often the hits agree. Then the every-hit search of UT 2026 shadow rays
+(`bvh_crossings`: one traversal collecting each triangle a ray meets, up to `CROSSING_SLOTS`) on
+the same rays, against the closest-hit search at the default packet width, and how often it
+finds the sphere's two crossings where the closest-hit search hits.
 """
 
 import argparse
@@ -23,7 +26,7 @@ import trimesh
 from _timing import first_and_median
 
 import raytrace_jax as rt
-from raytrace_jax._intersect import build_groups, intersect
+from raytrace_jax._intersect import CROSSING_SLOTS, _crossing_items, build_groups, intersect
 from raytrace_jax.geometry import _bvh
 
 
@@ -60,6 +63,13 @@ def caster(mesh: rt.TriangleMesh):
     return jax.jit(nearest_t)
 
 
+def crossings_caster(mesh: rt.TriangleMesh):
+    """The jitted count of triangles each ray (n, 3) meets beyond 0 (`bvh_crossings`)."""
+    (group,) = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
+    far = lambda o: jnp.full(o.shape[0], jnp.inf, o.dtype)
+    return jax.jit(lambda o, d: _crossing_items(group, o, d, 0.0, far(o), CROSSING_SLOTS)[0])
+
+
 def main(subdivisions: int, n: int, coherent: bool = False, packets=(8, 1)):
     ball = trimesh.creation.icosphere(subdivisions=subdivisions)
     t0 = time.perf_counter()
@@ -72,7 +82,7 @@ def main(subdivisions: int, n: int, coherent: bool = False, packets=(8, 1)):
         f"{len(ball.faces)} triangles, {n} {'camera' if coherent else 'random'} rays: "
         f"BVH build {build:.1f} s"
     )
-    ours = []
+    ours, default_packet = [], _bvh.PACKET
     for packet in packets:
         _bvh.PACKET = packet
         closest = caster(mesh)
@@ -83,6 +93,16 @@ def main(subdivisions: int, n: int, coherent: bool = False, packets=(8, 1)):
             f"{np.isfinite(t).mean():.1%} hit"
         )
         ours.append((packet, seconds, t))
+    _bvh.PACKET = default_packet
+    crossings = crossings_caster(mesh)
+    _, _, every = first_and_median(lambda: crossings(oj, dj), repeats=5)
+    count = np.asarray(crossings(oj, dj))
+    line = f"every hit (bvh_crossings): {n / every / 1e6:.3f} Mrays/s (median of 5)"
+    nearest = {packet: (seconds, t) for packet, seconds, t in ours}.get(default_packet)
+    if nearest is not None:  # against the closest hit at the default packet width
+        two = np.mean(count[np.isfinite(nearest[1])] == 2)
+        line += f", {every / nearest[0]:.2f}x the closest hit's time, 2 crossings on {two:.2%}"
+    print(line)
     for name, cast in (("Embree", embree_cast), ("Mitsuba", mitsuba_cast)):
         try:
             their_seconds, t_theirs, how = cast(ball, o, d)

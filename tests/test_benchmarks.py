@@ -41,6 +41,7 @@ def test_every_benchmark_imports():
         ("targets.py", ["--size", "24", "--depth", "2"], "capacity"),
         ("batches.py", ["--size", "16", "--batch", "2", "--rounds", "1"], "rt.render_batch"),
         ("roofline.py", ["--size", "16", "--depth", "1"], "kB moved a ray"),
+        ("bvh_throughput.py", ["--subdivisions", "2", "--rays", "512"], "2 crossings on 100.00%"),
         ("roofline.py", ["--gradient", "--size", "16", "--depth", "1"], "gradient / forward"),
         (
             "edge_truth.py",
