@@ -435,7 +435,8 @@ def _choose(world: World, cr: Crossings, at_a, at_b) -> tuple[Array, Array, Arra
     first = jnp.where(
         flips[:, OUTLINE_A], OUTLINE_A, jnp.where(flips[:, OUTLINE_B], OUTLINE_B, DEPTH)
     )
-    kind = jnp.where(same & (at(cr.face) != cr.face_b), FACE, first)
+    # a face edge where the kind has one; a mesh's facets are its items, bounded by their outlines
+    kind = jnp.where(same & (at(cr.face) != cr.face_b) & ka[:, FACE], FACE, first)
     kind = jnp.where(cr.active_differs, TIR, kind)
     kind = jnp.where(cr.light >= 0, SHADOW, kind)
     take = lambda x: jnp.take_along_axis(x, kind[:, None], axis=1)[:, 0]

@@ -54,15 +54,12 @@ def object_of(world: World, group: Array, item: Array) -> Array:
 
 
 def _face_on(world: World, found, o, d, tmin) -> Array:
-    """The face (n,) of its item each ray meets, for kinds that have faces; 0 elsewhere."""
+    """The face (n,) of its item each ray meets (`AbstractGroup.faces`); 0 where none is met."""
     mask, group, item = found
     face = jnp.zeros(o.shape[0], jnp.int32)
     for gi, g in enumerate(world.groups):
-        if g.shape.face is None:
-            continue
         chosen = mask & (group == gi)
-        n = g.local_hit(jnp.where(chosen, item, 0), o, d, tmin)[1]
-        face = jnp.where(chosen, jax.vmap(g.shape.face)(n), face)
+        face = jnp.where(chosen, g.faces(jnp.where(chosen, item, 0), o, d, tmin), face)
     return face
 
 

@@ -448,6 +448,65 @@ def test_a_mesh_outline_through_its_bvh(x64):
     assert abs(float(jax.grad(loss)(x, EDGES)) / float(fd) - 1) < 0.05
 
 
+PYRAMID = (
+    np.array([[0, 0, 0.5], [-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float),
+    np.array([[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 1]]),
+)
+
+
+def _lit_pyramid(x, smooth=False):
+    """A diffuse four-sided pyramid before a wall, lit from aside so that each side has its own
+    shade: flat (no normals: the shading jumps across its creases) or smooth (normals away from
+    a point below it)."""
+    v, f = PYRAMID
+    normals = None
+    if smooth:
+        normals = (v + [0, 0, 1]) / np.linalg.norm(v + [0, 0, 1], axis=1, keepdims=True)
+    place = rt.translate(x, 0.05, 0.0) @ rt.rotate((0, 0, 1), 0.3) @ rt.scale(0.7)
+    mesh = rt.TriangleMesh(v, f, normals, rt.Material(diffuse=0.8), place)
+    wall = rt.Square(rt.Material(diffuse=0.3), rt.translate(0, 0, -0.5) @ rt.scale(6.0))
+    camera = rt.Camera((0, 0, DIST), look_at=(0, 0, 0), width=N, height=N, fov=FOV)
+    light = rt.DirectionalLight((-1.0, -0.4, -1.0), 1.0)
+    return rt.Scene(camera, (mesh, wall), (light,), ambient=0.0)
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_a_flat_meshs_faces_are_its_triangles_and_a_smooth_meshs_are_one(smooth):
+    """Signatures tell a flat mesh's triangles apart, where the shading jumps, and not a smooth
+    mesh's, whose blended normals are continuous across them: rays at each side's centre."""
+    from raytrace_jax._intersect import closest
+    from raytrace_jax._level import world_of
+    from raytrace_jax._math import transform_point
+    from raytrace_jax._signatures import _face_on
+
+    scene = _lit_pyramid(0.1, smooth)
+    world = world_of(scene, rt._scene.Features.of(scene), 0.0, False)
+    v, f = PYRAMID
+    centres = transform_point(scene.objects[0].transform, jnp.asarray(v[f].mean(axis=1)))
+    o = jnp.broadcast_to(jnp.asarray(scene.camera.position), centres.shape)
+    found = closest(world.groups, o, centres - o, 0.0)
+    assert bool(jnp.all(found[0])) and set(np.asarray(found[2]).tolist()) == {0, 1, 2, 3}
+    faces = np.asarray(_face_on(world, found, o, centres - o, 0.0))
+    if smooth:
+        assert faces.tolist() == [0, 0, 0, 0]
+    else:
+        assert sorted(faces.tolist()) == [1, 2, 3, 4]
+
+
+@pytest.mark.slow  # ~50 s
+def test_a_flat_meshs_creases_move_with_it(x64):
+    """The lit flat pyramid moved sideways: its outline and the creases between its sides,
+    edges within one mesh, move; the edge-aware derivative agrees with differences of the pixel
+    integral (measured -0.7%); plain AD is 0 (each side's shade is constant)."""
+    loss = lambda x, g="plain", spp=1: jnp.sum(
+        rt.render(_lit_pyramid(x), gradients=g, spp=spp, depth=0) * RAMP
+    )
+    x = jnp.asarray(0.1)
+    fd = (loss(x + 0.01, spp=1024) - loss(x - 0.01, spp=1024)) / 0.02
+    assert abs(float(jax.grad(loss)(x))) < 1e-9
+    assert abs(float(jax.grad(loss)(x, EDGES)) / float(fd) - 1) < 0.05
+
+
 def _dense_signatures(world, rays, depth):
     """The reference: every node of the dense tree searched, level by level (B^l n rays)."""
     from raytrace_jax._search import search_level

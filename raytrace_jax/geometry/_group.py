@@ -87,6 +87,13 @@ class AbstractGroup(eqx.Module):
         t, j = nearest(t, tmin)
         return t, sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
 
+    def faces(self, item: Array, o: Array, d: Array, tmin) -> Array:
+        """The face (n,) of its item each ray meets, where the image may jump within one object
+        (`AbstractShape.face` of the item-space normal); 0 for kinds without faces."""
+        if self.shape.face is None:
+            return jnp.zeros(item.shape, jnp.int32)
+        return jax.vmap(self.shape.face)(self.local_hit(item, o, d, tmin)[1])
+
     @abc.abstractmethod
     def hit(self, item: Array, o: Array, d: Array, tmin) -> tuple[Array, Array, Array | None]:
         """t (n,), the unit world normal (n, 3) and the `corner_weights` (n, 3) (or None) of

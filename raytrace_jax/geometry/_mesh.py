@@ -176,6 +176,14 @@ class TriangleGroup(AbstractGroup):
     def corner_weights(self, item, o, d):
         return jax.vmap(barycentric_hit)(self.params[0][item], o, d)[1]
 
+    def faces(self, item, o, d, tmin):
+        """A flat triangle's own number (1 + item): its corners' normals are equal (a mesh
+        without `normals`, or with a normal per face), so the shading jumps across its edges.
+        0 on smooth triangles, whose blended normals are continuous across them."""
+        n = self.params[1][item]
+        flat = jnp.all((n[:, 0] == n[:, 1]) & (n[:, 1] == n[:, 2]), axis=-1)
+        return jnp.where(flat, item + 1, 0)
+
     def bvh_items(self, per_item):
         items = (self.params[0], self.object_id)  # the kernel reads only the corners
         return items, lambda item, o, d: per_item((item[0], item[0]), None, item[1], o, d)
