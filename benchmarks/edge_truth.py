@@ -2,11 +2,16 @@
 suite of scenes built for breadth.
 
 **The truth.** Each pixel's value is the integral of the radiance over the pixel, estimated from
-`--samples` uniformly random points in it (camera rays through `rt.trace_rays`, none of the
-library's sample patterns). d(loss)/d(theta) is the central difference of the loss of those
-estimates at theta + h and theta - h, *the same rays* at both, at each of `--steps` (times the
-parameter's scale) and for each of `--seeds`. A row reports the mean of these and their spread,
-(max - min) / |mean|; a row whose spread exceeds `--max-spread` (2%) is reported, not scored.
+`--samples` = k^2 jittered random points in it: one uniformly random point in each cell of a
+k x k grid over the pixel, drawn anew for every pixel (camera rays through `rt.trace_rays`, none
+of the library's sample patterns). Jittering keeps the estimate unbiased and makes the error
+of a pixel an edge crosses fall as samples^-3/4 rather than samples^-1/2. d(loss)/d(theta) is
+the central difference of the loss of those estimates at theta + h and theta - h, *the same
+rays* at both, at each of `--steps` (times the parameter's scale) and for each of `--seeds`. A
+row reports the mean of these and their spread, (max - min) / |mean|; a row whose spread exceeds
+`--max-spread` (2%) is reported, not scored.
+"truth cos" is the cosine of the two seeds' derivative images with each other: the most a
+method's cosine with the truth's can show.
 
 **The methods.** `render(..., spp=--spp, gradients=g)` for g = "edges" and "plain": the
 derivative images dI/dtheta (`jax.jacfwd` over every parameter of the scene at once), and from
@@ -37,11 +42,12 @@ the mean of the image times fixed random weights in [-1, 1].
 Parameters: the glass's `index`, an analytic object's x, a mesh's y (where there is one), the
 point light's x and the camera's fov.
 
-    python benchmarks/edge_truth.py [--scenes sphere box ...] [--size 32 24] [--samples 512]
+    python benchmarks/edge_truth.py [--scenes sphere box ...] [--size 32 24] [--samples 576]
         [--seeds 0 1] [--steps 0.02 0.01 0.005] [--spp 16] [--depth 5] [--methods edges plain]
 """
 
 import argparse
+import math
 import time
 
 import equinox as eqx
@@ -53,6 +59,10 @@ import trimesh
 import raytrace_jax as rt
 
 LOSSES = ("L2", "mean", "weighted")
+# How far the solids that stand on a floor stand above it. A face on the floor's plane (a
+# cylinder's cap) would meet the rays that leave the glass where the floor does: which of the two
+# a ray meets first is then decided by rounding, a speckle that no method's derivative follows.
+GAP = 0.01
 RAYS_PER_CALL = 1 << 17  # trace_rays' batch: one program, bounded memory
 
 
@@ -117,7 +127,9 @@ def suite(size) -> dict:
     )
     cylinder = rt.Cylinder(
         glass,
-        rt.translate(0.1, -0.5, 0.0) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(0.5, 0.5, 0.8),
+        rt.translate(0.1, -0.5 + GAP, 0.0)
+        @ rt.rotate((1, 0, 0), -np.pi / 2)
+        @ rt.scale(0.5, 0.5, 0.8),
     )
     scenes["cylinder"] = (
         view((0.8, 1.8, 2.4), (0, -0.2, 0), (cylinder, *_checker(-0.5, facing_y=True))),
@@ -143,14 +155,16 @@ def suite(size) -> dict:
     )
     cone = rt.Cone(
         glass,
-        rt.translate(-0.4, -0.6, 0.0) @ rt.rotate((1, 0, 0), -np.pi / 2),
+        rt.translate(-0.4, -0.6 + GAP, 0.0) @ rt.rotate((1, 0, 0), -np.pi / 2),
         height=1.0,
         bottom_radius=0.5,
         top_radius=0.1,
     )
     mirror_cylinder = rt.Cylinder(
         mirror,
-        rt.translate(0.6, -0.6, -0.3) @ rt.rotate((1, 0, 0), -np.pi / 2) @ rt.scale(0.3, 0.3, 0.9),
+        rt.translate(0.6, -0.6 + GAP, -0.3)
+        @ rt.rotate((1, 0, 0), -np.pi / 2)
+        @ rt.scale(0.3, 0.3, 0.9),
     )
     scenes["cone"] = (
         view(
@@ -250,6 +264,14 @@ def moved(scene, parameters, h):
 # ---------------------------------------------------------------------------------- the truth
 
 
+def jittered(key, pixels: int, samples: int):
+    """Offsets (pixels, samples, 2) in [0, 1)^2: one uniformly random point in each cell of a
+    k x k grid (samples = k^2), drawn anew for each pixel."""
+    k = math.isqrt(samples)
+    cells = np.stack(np.meshgrid(np.arange(k), np.arange(k), indexing="ij"), -1).reshape(-1, 2)
+    return (cells + jax.random.uniform(key, (pixels, samples, 2), jnp.float64)) / k
+
+
 def pixel_integral(scene, offsets, depth):
     """Each pixel's radiance (H, W, 3) averaged over rays through its points `offsets`
     (H * W, S, 2), uniform in [0, 1)^2 (x right, y up), through `trace_rays`."""
@@ -278,15 +300,15 @@ def losses(target, weights):
 
 
 def truth(scene, parameters, depth, samples, seeds, steps, loss_of):
-    """Per parameter and loss, the central differences (seeds, steps); per parameter, the
-    difference image of the middle step; and the image at theta (the mean of the smallest
-    step's two images): both means over the seeds."""
+    """Per parameter and loss, the central differences (seeds, steps); per seed and parameter,
+    the difference image of the middle step; and the image at theta (the mean of the smallest
+    step's two images, over the seeds)."""
     n_pixels = scene.camera.width * scene.camera.height
     diffs = np.zeros((len(parameters), len(LOSSES), len(seeds), len(steps)))
-    images = np.zeros((len(parameters), scene.camera.height, scene.camera.width, 3))
-    at_theta = np.zeros(images.shape[1:])
+    images = np.zeros((len(seeds), len(parameters), scene.camera.height, scene.camera.width, 3))
+    at_theta = np.zeros(images.shape[2:])
     for s, seed in enumerate(seeds):
-        offsets = jax.random.uniform(jax.random.key(seed), (n_pixels, samples, 2), jnp.float64)
+        offsets = jittered(jax.random.key(seed), n_pixels, samples)
         for i, p in enumerate(parameters):
             for k, rel in enumerate(steps):
                 h = jnp.zeros(len(parameters)).at[i].set(rel * p[3])
@@ -295,7 +317,7 @@ def truth(scene, parameters, depth, samples, seeds, steps, loss_of):
                 for j, name in enumerate(LOSSES):
                     diffs[i, j, s, k] = (loss_of[name](up) - loss_of[name](down)) / (2 * h[i])
                 if k == len(steps) // 2:
-                    images[i] += np.asarray((up - down) / (2 * h[i])) / len(seeds)
+                    images[s, i] = np.asarray((up - down) / (2 * h[i]))
                 if i == 0 and k == len(steps) - 1:
                     at_theta += np.asarray(up + down) / (2 * len(seeds))
     return diffs, images, at_theta
@@ -335,23 +357,22 @@ def cosine(a, b) -> float:
 def main(args):
     scenes = suite(tuple(args.size))
     print(
-        f"{args.size[0]}x{args.size[1]}, depth {args.depth}, float64; truth: {args.samples} random "
-        f"rays a pixel, seeds {args.seeds}, steps {args.steps} x scale; methods at spp {args.spp}"
+        f"{args.size[0]}x{args.size[1]}, depth {args.depth}, float64; truth: {args.samples} "
+        f"jittered random rays a pixel, seeds {args.seeds}, steps {args.steps} x scale; methods "
+        f"at spp {args.spp}"
     )
     print(
-        "| scene | parameter | loss | truth | spread | scored | "
+        "| scene | parameter | loss | truth | spread | truth cos | scored | "
         + " | ".join(f"{m} | error | cosine" for m in args.methods)
         + " |"
     )
-    print("|---|---|---|---|---|---|" + "---|---|---|" * len(args.methods))
+    print("|---|---|---|---|---|---|---|" + "---|---|---|" * len(args.methods))
     tally = {m: [0, 0] for m in args.methods}
     for name in args.scenes:
         scene, parameters = scenes[name]
         t0 = time.perf_counter()
         n_pixels = scene.camera.width * scene.camera.height
-        target_offsets = jax.random.uniform(
-            jax.random.key(99), (n_pixels, args.samples, 2), jnp.float64
-        )
+        target_offsets = jittered(jax.random.key(99), n_pixels, args.samples)
         target = pixel_integral(
             moved(scene, parameters, jnp.asarray([p[4] for p in parameters])),
             target_offsets,
@@ -359,11 +380,12 @@ def main(args):
         )
         weights = jax.random.uniform(jax.random.key(7), target.shape, jnp.float64, -1.0, 1.0)
         loss_of = losses(target, weights)
-        diffs, fd_images, at_theta = truth(
+        diffs, seed_images, at_theta = truth(
             scene, parameters, args.depth, args.samples, args.seeds, args.steps, loss_of
         )
         truth_seconds = time.perf_counter() - t0
         image = jnp.asarray(at_theta)
+        fd_images = seed_images.mean(axis=0)
         results = {
             m: method(scene, parameters, args.depth, args.spp, m, loss_of, image)
             for m in args.methods
@@ -374,6 +396,7 @@ def main(args):
                 mean = float(np.mean(d))
                 spread = float((d.max() - d.min()) / max(abs(mean), 1e-300))
                 scored = spread <= args.max_spread
+                own = cosine(*seed_images[:2, i]) if len(args.seeds) > 1 else float("nan")
                 cells = []
                 for m in args.methods:
                     grads, d_images, _ = results[m]
@@ -391,15 +414,14 @@ def main(args):
                     cells.append(f"{g:.4g} | {100 * (g / mean - 1):+.1f}% {mark} | {cos:.3f}")
                 scored_cell = "yes" if scored else "no"
                 print(
-                    f"| {name} | {p[0]} | {loss} | {mean:.4g} | {100 * spread:.1f}% | {scored_cell} | "
-                    + " | ".join(cells)
-                    + " |"
+                    f"| {name} | {p[0]} | {loss} | {mean:.4g} | {100 * spread:.1f}% | {own:.3f} | "
+                    f"{scored_cell} | " + " | ".join(cells) + " |"
                 )
         timing = "; ".join(
             f"{m} jacfwd first {results[m][2][0]:.1f} s, second {results[m][2][1]:.2f} s"
             for m in args.methods
         )
-        print(f"| {name} | seconds | | truth {truth_seconds:.0f} s | | | {timing} |", flush=True)
+        print(f"| {name} | seconds | | truth {truth_seconds:.0f} s | | | | {timing} |", flush=True)
     for m, (ok, n) in tally.items():
         print(
             f"{m}: {ok} of {n} scored rows pass (within {100 * args.tolerance:g}%, the sign, cosine >= 0.9)"
@@ -410,7 +432,7 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenes", nargs="+", default=list(suite((4, 3))))
     ap.add_argument("--size", type=int, nargs=2, default=[32, 24], metavar=("W", "H"))
-    ap.add_argument("--samples", type=int, default=512)
+    ap.add_argument("--samples", type=int, default=576, help="a perfect square")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     ap.add_argument("--steps", type=float, nargs="+", default=[0.02, 0.01, 0.005])
     ap.add_argument("--spp", type=int, default=16)
@@ -418,5 +440,10 @@ if __name__ == "__main__":
     ap.add_argument("--methods", nargs="+", default=["edges", "plain"])
     ap.add_argument("--max-spread", type=float, default=0.02)
     ap.add_argument("--tolerance", type=float, default=0.05)
+    arguments = ap.parse_args()
+    if math.isqrt(arguments.samples) ** 2 != arguments.samples:
+        ap.error(
+            f"--samples must be a perfect square (k x k jittered cells), got {arguments.samples}"
+        )
     jax.config.update("jax_enable_x64", True)
-    main(ap.parse_args())
+    main(arguments)

@@ -90,8 +90,8 @@ class Box(AbstractShape):
         return jnp.where(jnp.isfinite(length), length, -1.0)
 
     @staticmethod
-    def face(n):
-        """Faces 0-2: the -x, -y, -z sides; 3-5: +x, +y, +z."""
+    def face(n, d):
+        """Faces 0-2: the -x, -y, -z sides; 3-5: +x, +y, +z (from either side)."""
         axis = jnp.argmax(jnp.abs(n))
         return (axis + 3 * (n[axis] > 0)).astype(jnp.int32)
 

@@ -8,6 +8,7 @@ Without caps the side is an open surface, not a solid: `open_surface` tells the 
 from typing import Literal
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4, Scalar
@@ -87,16 +88,26 @@ def _frustum_margin(o, d, height, r0, r1, capped):
     return jnp.where(jnp.isfinite(margin), margin, -1.0)
 
 
-def _frustum_face(n):
-    """0: the side; 1, 2: the caps at z = 0 and z = height (normals (0, 0, -1) and (0, 0, 1))."""
+SIDE, BOTTOM, TOP, INSIDE = range(4)  # the faces: INSIDE is the side met from within
+
+
+def _frustum_face(n, d):
+    """The side (met from without or from within: an open side seen over its rim) or a cap at
+    z = 0 or z = height (normals (0, 0, -1) and (0, 0, 1))."""
     on_cap = (n[0] == 0) & (n[1] == 0) & (n[2] != 0)
-    return jnp.where(on_cap, jnp.where(n[2] > 0, 2, 1), 0).astype(jnp.int32)
+    side = jnp.where(jnp.dot(n, d) > 0, INSIDE, SIDE)
+    return jnp.where(on_cap, jnp.where(n[2] > 0, TOP, BOTTOM), side).astype(jnp.int32)
 
 
 def _frustum_face_edge(o, d, height, r0, r1, fa, fb):
-    """r^2 - x^2 - y^2 on the plane of the cap among faces fa, fb: 0 on its rim."""
-    top = jnp.maximum(fa, fb) == 2
-    return _rim(o, d, jnp.where(top, height, 0.0), jnp.where(top, r1, r0))
+    """r^2 - x^2 - y^2 on the plane of a rim, 0 on it: the rim of the cap among faces fa, fb;
+    between the side's two sides (an open side's rim), the rim nearer the line."""
+    bottom, top = _rim(o, d, 0.0, r0), _rim(o, d, height, r1)
+    nearer_top = jax.lax.stop_gradient(jnp.abs(top) < jnp.abs(bottom))
+    at_top = jnp.where(
+        (fa == TOP) | (fb == TOP), True, nearer_top & (fa != BOTTOM) & (fb != BOTTOM)
+    )
+    return jnp.where(at_top, top, bottom)
 
 
 def _uncapped(params: tuple):

@@ -89,10 +89,11 @@ class AbstractGroup(eqx.Module):
 
     def faces(self, item: Array, o: Array, d: Array, tmin) -> Array:
         """The face (n,) of its item each ray meets, where the image may jump within one object
-        (`AbstractShape.face` of the item-space normal); 0 for kinds without faces."""
+        (`AbstractShape.face` of the item-space normal and direction); 0 for kinds without faces."""
         if self.shape.face is None:
             return jnp.zeros(item.shape, jnp.int32)
-        return jax.vmap(self.shape.face)(self.local_hit(item, o, d, tmin)[1])
+        normal = self.local_hit(item, o, d, tmin)[1]
+        return jax.vmap(self.shape.face)(normal, self.item_rays(item, o, d)[1])
 
     @abc.abstractmethod
     def hit(self, item: Array, o: Array, d: Array, tmin) -> tuple[Array, Array, Array | None]:
