@@ -367,7 +367,7 @@ def main(args):
         + " |"
     )
     print("|---|---|---|---|---|---|---|" + "---|---|---|" * len(args.methods))
-    tally = {m: [0, 0] for m in args.methods}
+    rows = []  # per row: the truth's spread, and per method (error, cosine, whether it meets all)
     for name in args.scenes:
         scene, parameters = scenes[name]
         t0 = time.perf_counter()
@@ -397,7 +397,7 @@ def main(args):
                 spread = float((d.max() - d.min()) / max(abs(mean), 1e-300))
                 scored = spread <= args.max_spread
                 own = cosine(*seed_images[:2, i]) if len(args.seeds) > 1 else float("nan")
-                cells = []
+                cells, row = [], {}
                 for m in args.methods:
                     grads, d_images, _ = results[m]
                     g = grads[i, j]
@@ -407,11 +407,10 @@ def main(args):
                         and np.sign(g) == np.sign(mean)
                         and cos >= 0.9
                     )
-                    if scored:
-                        tally[m][0] += ok
-                        tally[m][1] += 1
+                    row[m] = (g / mean - 1, cos, ok)
                     mark = ("pass" if ok else "FAIL") if scored else "-"
                     cells.append(f"{g:.4g} | {100 * (g / mean - 1):+.1f}% {mark} | {cos:.3f}")
+                rows.append((spread, row))
                 scored_cell = "yes" if scored else "no"
                 print(
                     f"| {name} | {p[0]} | {loss} | {mean:.4g} | {100 * spread:.1f}% | {own:.3f} | "
@@ -422,9 +421,23 @@ def main(args):
             for m in args.methods
         )
         print(f"| {name} | seconds | | truth {truth_seconds:.0f} s | | | | {timing} |", flush=True)
-    for m, (ok, n) in tally.items():
+    summarise(rows, args)
+
+
+def summarise(rows: list, args) -> None:
+    """Per method: the scored rows that pass; the rows whose truth spreads by at most 10% that
+    would; over all rows, the median error and cosine."""
+    meets = f"within {100 * args.tolerance:g}%, the sign, cosine >= 0.9"
+    for m in args.methods:
+        scored = [row[m][2] for spread, row in rows if spread <= args.max_spread]
+        settled = [row[m][2] for spread, row in rows if spread <= 0.1]
+        error = np.median([abs(row[m][0]) for _, row in rows])
+        cosines = np.array([row[m][1] for _, row in rows])
+        print(f"{m}: {sum(scored)} of {len(scored)} scored rows pass ({meets})")
+        print(f"{m}: {sum(settled)} of {len(settled)} rows whose truth spreads by <= 10% meet it")
         print(
-            f"{m}: {ok} of {n} scored rows pass (within {100 * args.tolerance:g}%, the sign, cosine >= 0.9)"
+            f"{m}: all {len(rows)} rows: median error {100 * error:.1f}%, median cosine "
+            f"{np.median(cosines):.3f} ({np.sum(cosines >= 0.9)} at least 0.9)"
         )
 
 

@@ -493,6 +493,35 @@ def test_a_flat_meshs_faces_are_its_triangles_and_a_smooth_meshs_are_one(smooth)
         assert sorted(faces.tolist()) == [1, 2, 3, 4]
 
 
+def test_a_frustums_faces_tell_its_side_met_from_within_and_its_caps():
+    """The side seen from without, the same side seen from within (over an open rim) and the
+    caps are four faces; the rim's edge function is 0 on the rim between any two of them."""
+    from raytrace_jax.geometry._cone import BOTTOM, INSIDE, SIDE, TOP
+
+    face = lambda n, d: int(rt.Cylinder.face(jnp.asarray(n), jnp.asarray(d)))
+    assert face((1.0, 0, 0.2), (-1.0, 0, 0)) == SIDE
+    assert face((1.0, 0, 0.2), (1.0, 0, 0)) == INSIDE
+    assert face((0, 0, 1.0), (0, 0, -1.0)) == TOP
+    assert face((0, 0, -1.0), (0, 0, 1.0)) == BOTTOM
+    edge = lambda o, d, fa, fb: float(
+        rt.Cylinder.face_edge((True,), jnp.asarray(o), jnp.asarray(d), fa, fb)
+    )
+    down = (0.0, 0.0, -1.0)
+    for fa, fb in ((SIDE, TOP), (INSIDE, TOP), (SIDE, INSIDE)):
+        # lines just through the top disc, on its rim and just outside it
+        assert edge((0.9, 0, 2.0), down, fa, fb) > 0
+        assert abs(edge((1.0, 0, 2.0), down, fa, fb)) < 1e-6
+        assert edge((1.1, 0, 2.0), down, fa, fb) < 0
+    # the rim nearer the line where no cap says which: the bottom's, for a line near it
+    assert abs(edge((1.0, -1.0, -0.05), (0.0, 1.0, 0.05), SIDE, INSIDE)) < 1e-6
+    # a ray leaving the open side from within meets the far wall, or leaves through the top:
+    # the outline margin counts the side's roots ahead of it, not the one it starts at
+    margin = lambda d: float(
+        rt.Cylinder.margin((False,), jnp.asarray((0.99, 0, 0.5)), jnp.asarray(d))
+    )
+    assert margin((-1.0, 0.0, 0.0)) > 0 > margin((-1.0, 0.0, 2.0))
+
+
 @pytest.mark.slow  # ~50 s
 def test_a_flat_meshs_creases_move_with_it(x64):
     """The lit flat pyramid moved sideways: its outline and the creases between its sides,
@@ -504,6 +533,31 @@ def test_a_flat_meshs_creases_move_with_it(x64):
     x = jnp.asarray(0.1)
     fd = (loss(x + 0.01, spp=1024) - loss(x - 0.01, spp=1024)) / 0.02
     assert abs(float(jax.grad(loss)(x))) < 1e-9
+    assert abs(float(jax.grad(loss)(x, EDGES)) / float(fd) - 1) < 0.05
+
+
+@pytest.mark.slow  # ~60 s
+def test_an_open_tubes_rim_moves_with_it(x64):
+    """An open tube seen into, lit from the eye: over its front rim its inside is seen beside its
+    outside, an edge within one face of one object (the side met from within and from without).
+    Moved sideways, the derivative of the pixels around the rim agrees with differences of the
+    pixel integral (measured +3.7%; without the rim's term, +22%)."""
+
+    def scene(x):
+        place = rt.translate(x, -0.3, 0.0) @ rt.rotate((1, 0, 0), -1.0) @ rt.rotate((0, 0, 1), 0.3)
+        tube = rt.Cylinder(
+            rt.Material(diffuse=0.7, ambient=0.2), place @ rt.scale(0.5, 0.5, 0.6), False
+        )
+        camera = rt.Camera((0, 0, DIST), look_at=(0, 0, 0), width=N, height=N, fov=FOV)
+        return rt.Scene(camera, (tube,), (rt.PointLight((0.0, 0.0, DIST), 1.0),), ambient=0.1)
+
+    window = np.zeros((N, N, 1))
+    window[4:8, 4:8] = 1.0  # the rim's pixels, clear of the outline
+    loss = lambda x, g="plain", spp=16: jnp.sum(
+        rt.render(scene(x), gradients=g, spp=spp, depth=0) * window
+    )
+    x = jnp.asarray(0.1)
+    fd = (loss(x + 0.01, spp=1024) - loss(x - 0.01, spp=1024)) / 0.02
     assert abs(float(jax.grad(loss)(x, EDGES)) / float(fd) - 1) < 0.05
 
 

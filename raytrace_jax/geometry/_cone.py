@@ -78,10 +78,13 @@ def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
 def _frustum_margin(o, d, height, r0, r1, capped):
     """The edge function of `AbstractShape.margin` for the frustum: the line meets the side
     within z in [0, height] (discriminant > 0 and a root's z in range), or crosses a cap disc
-    (r^2 - x^2 - y^2 > 0 on the cap's plane); the max of the pieces (a min within the side's)."""
+    (r^2 - x^2 - y^2 > 0 on the cap's plane); the max of the pieces (a min within the side's).
+    Only the side's roots ahead of o count: a ray that leaves the side (offset off it) has a
+    root just behind its origin in z range, which would hide the rim it may leave through."""
     _, disc, roots = _side_roots(o, d, height, r0, r1)
     z = o[2] + jnp.where(jnp.isfinite(roots), roots, 0.0) * d[2]
-    in_range = jnp.where(jnp.isfinite(roots), jnp.minimum(z, height - z), -INF)
+    ahead = jnp.isfinite(roots) & (roots > 0)
+    in_range = jnp.where(ahead, jnp.minimum(z, height - z), -INF)
     margin = jnp.minimum(disc, jnp.maximum(in_range[0], in_range[1]))
     for z, r in ((0.0, r0), (height, r1)):
         margin = jnp.where(capped, jnp.maximum(margin, _rim(o, d, z, r)), margin)
