@@ -44,7 +44,7 @@ from ._math import safe_div, safe_normalize, snell_discriminant
 from ._replay import replay
 from ._search import search
 from ._shading import shadow_ray
-from ._signatures import Trees, level_count, node_at, object_of, signatures
+from ._signatures import SEEDS, Trees, level_count, node_at, object_of, signatures
 
 # What an edge function measures (the columns of `_edge_values`)
 OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
@@ -229,7 +229,7 @@ def _crossings(pairs: Pairs, branches: int, capacity: int) -> Crossings:
     keys differ, compacted into `capacity` slots: those segments are compared SEGMENTS at a
     time, up to the last one (alike ends have no crossing)."""
     seg_a, seg_b = jnp.asarray(pairs.a, jnp.int32), jnp.asarray(pairs.b, jnp.int32)
-    differs = jnp.any(pairs.a_keys[seg_a] != pairs.b_keys[seg_b], axis=-1)
+    differs = jnp.any(pairs.a_keys[seg_a, :2] != pairs.b_keys[seg_b, :2], axis=-1)
     total, S = jnp.sum(differs, dtype=jnp.int32), seg_a.shape[0]
     k = min(S, SEGMENTS)
     held = -(-min(S, capacity) // k) * k  # each differing segment holds a crossing at least
@@ -604,7 +604,8 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     if not count:
         lat = Lattice(xy, trees, keys, spacing, owner, jnp.zeros(n_pixels, bool), needed)
         return lat, seg_a, seg_b
-    differs = jnp.any(keys[seg_a] != keys[seg_b], axis=-1)
+    crowding = len(SEEDS)  # the keys' column that leaves out a flat triangle's face
+    differs = keys[seg_a, crowding] != keys[seg_b, crowding]
     pixels = _crowded(cam, differs, grid, seg_a, seg_b, count)
     local = _pixel_grid(m)
     corner = jnp.stack([pixels % cam.width, cam.height - 1 - pixels // cam.width], -1)

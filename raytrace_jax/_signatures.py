@@ -200,7 +200,7 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     """The `Trees` (depth + 1 levels at most) of the primary `rays` (n,), searching at most
     `slots` x n live rays a level after the first (the inactive primary rays: none), with
     `room` points after them for a later call to fill (`into`: the trees to fill, those of the
-    points before these); the points' keys (n, 2) (the sums of their live nodes' `hashes`); and
+    points before these); the points' keys (n, 3) (the sums of their live nodes' `hashes`); and
     the most live rays a searched level had, over n (at most `slots`: none dropped). No
     gradient."""
     world, rays = jax.lax.stop_gradient((world, rays))
@@ -238,7 +238,7 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     )
     rays, dense, count = _compacted(rays, jnp.arange(n, dtype=jnp.int32), held, n)
     flat = _empty(empty, layout.total) if into is None else into.nodes
-    keys = jnp.zeros((n, 2), jnp.uint32)
+    keys = jnp.zeros((n, len(SEEDS) + 1), jnp.uint32)
     init = (rays, dense, count, flat, keys, jnp.zeros((), jnp.int32))
     level = lambda carry, l: _search_level(node_of, layout, carry, l)
     _, _, _, flat, keys, most = jax.lax.scan(level, init, jnp.arange(levels, dtype=jnp.int32))[0]
@@ -248,6 +248,9 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
 # The seeds of a key's two 32-bit halves (the golden ratio's and MurmurHash3's constants);
 # the mixing function is MurmurHash3's finaliser, fmix32
 SEEDS = (0x9E3779B9, 0x85EBCA6B)
+# The seed of a third column that leaves out a flat mesh triangle's face: which pixels the
+# edges crowd (`_edges._crowded`) follows what the rays meet, not the facets they meet it on
+CROWDING = 0xC2B2AE35
 
 
 def _mix(h: Array, field: Array) -> Array:
@@ -259,20 +262,23 @@ def _mix(h: Array, field: Array) -> Array:
 
 
 def hashes(level: int, slot: Array, node: Node) -> Array:
-    """Hashes (m, 2) uint32 of m nodes of `level` (a `Node` of the search's layout) at tree
+    """Hashes (m, 3) uint32 of m nodes of `level` (a `Node` of the search's layout) at tree
     slots `slot` (m,): of the level and slot, and of what each met (object, face, and where it
     met one, its shadow rays' blocked and crossed); 0 for the nodes not live. A point's key is
-    their sum (mod 2^32) over its tree."""
+    their sum (mod 2^32) over its tree: the first two columns, with two seeds; the third
+    (`CROWDING`) leaves out the faces of a mesh's flat triangles (those < 0)."""
     lv, met = node.level, node.object >= 0
-    fields = [slot, node.object, jnp.where(met, node.face, 0)]
+    shadows = []
     if lv.blocked is not None:
-        fields += [jnp.where(met, b, False) for b in lv.blocked]
+        shadows += [jnp.where(met, b, False) for b in lv.blocked]
     if lv.crossed is not None:  # one field a see-through object (or a triangle crossed)
-        fields += [jnp.where(met, c, 0) for crossed in lv.crossed for c in crossed.T]
+        shadows += [jnp.where(met, c, 0) for crossed in lv.crossed for c in crossed.T]
+    face = jnp.where(met, node.face, 0)
+    columns = [(seed, face) for seed in SEEDS] + [(CROWDING, jnp.maximum(face, 0))]
     keys = []
-    for seed in SEEDS:
+    for seed, face in columns:
         h = _mix(jnp.full(slot.shape, seed, jnp.uint32), jnp.asarray(level))
-        for field in fields:
+        for field in [slot, node.object, face, *shadows]:
             h = _mix(h, field)
         keys.append(jnp.where(lv.active, h, jnp.uint32(0)))
     return jnp.stack(keys, axis=-1)

@@ -490,7 +490,7 @@ def test_a_flat_meshs_faces_are_its_triangles_and_a_smooth_meshs_are_one(smooth)
     if smooth:
         assert faces.tolist() == [0, 0, 0, 0]
     else:
-        assert sorted(faces.tolist()) == [1, 2, 3, 4]
+        assert sorted(faces.tolist()) == [-4, -3, -2, -1]
 
 
 def test_a_frustums_faces_tell_its_side_met_from_within_and_its_caps():
@@ -657,7 +657,7 @@ def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypa
         jax.tree.map(np.testing.assert_array_equal, a, b)
     # each point's key: the sum of its live nodes' hashes
     slot = lambda node: jnp.arange(node.object.shape[0], dtype=jnp.int32) // n
-    each = [hashes(l, slot(node), node).reshape(-1, n, 2) for l, node in enumerate(dense)]
+    each = [hashes(l, slot(node), node).reshape(-1, n, 3) for l, node in enumerate(dense)]
     np.testing.assert_array_equal(keys, sum(jnp.sum(h, 0, dtype=jnp.uint32) for h in each))
     assert len(np.unique(np.asarray(keys), axis=0)) > 10  # the keys tell points apart
     few = 0.5 * float(needed)  # the first level that overflows is seen (later ones lack rays)

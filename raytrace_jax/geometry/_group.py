@@ -89,7 +89,8 @@ class AbstractGroup(eqx.Module):
 
     def faces(self, item: Array, o: Array, d: Array, tmin) -> Array:
         """The face (n,) of its item each ray meets, where the image may jump within one object
-        (`AbstractShape.face` of the item-space normal and direction); 0 for kinds without faces."""
+        (`AbstractShape.face` of the item-space normal and direction); 0 for kinds without faces;
+        < 0 for a mesh's flat triangles (facets, `TriangleGroup.faces`)."""
         if self.shape.face is None:
             return jnp.zeros(item.shape, jnp.int32)
         normal = self.local_hit(item, o, d, tmin)[1]

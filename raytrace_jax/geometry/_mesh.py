@@ -177,12 +177,12 @@ class TriangleGroup(AbstractGroup):
         return jax.vmap(barycentric_hit)(self.params[0][item], o, d)[1]
 
     def faces(self, item, o, d, tmin):
-        """A flat triangle's own number (1 + item): its corners' normals are equal (a mesh
-        without `normals`, or with a normal per face), so the shading jumps across its edges.
-        0 on smooth triangles, whose blended normals are continuous across them."""
+        """A flat triangle's own number, -1 - item (a facet: < 0): its corners' normals are equal
+        (a mesh without `normals`, or with a normal per face), so the shading jumps across its
+        edges. 0 on smooth triangles, whose blended normals are continuous across them."""
         n = self.params[1][item]
         flat = jnp.all((n[:, 0] == n[:, 1]) & (n[:, 1] == n[:, 2]), axis=-1)
-        return jnp.where(flat, item + 1, 0)
+        return jnp.where(flat, -1 - item, 0)
 
     def bvh_items(self, per_item):
         items = (self.params[0], self.object_id)  # the kernel reads only the corners
