@@ -274,7 +274,7 @@ def jittered(key, pixels: int, samples: int):
 
 def pixel_integral(scene, offsets, depth):
     """Each pixel's radiance (H, W, 3) averaged over rays through its points `offsets`
-    (H * W, S, 2), uniform in [0, 1)^2 (x right, y up), through `trace_rays`."""
+    (H * W, S, 2) in [0, 1)^2 (x right, y up; `jittered`), through `trace_rays`."""
     camera = scene.camera
     width, height = camera.width, camera.height
     rows, cols = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
@@ -431,7 +431,7 @@ def summarise(rows: list, args) -> None:
     for m in args.methods:
         scored = [row[m][2] for spread, row in rows if spread <= args.max_spread]
         settled = [row[m][2] for spread, row in rows if spread <= 0.1]
-        error = np.median([abs(row[m][0]) for _, row in rows])
+        error = np.nanmedian([abs(row[m][0]) for _, row in rows])  # inf, nan: a truth of 0
         cosines = np.array([row[m][1] for _, row in rows])
         print(f"{m}: {sum(scored)} of {len(scored)} scored rows pass ({meets})")
         print(f"{m}: {sum(settled)} of {len(settled)} rows whose truth spreads by <= 10% meet it")

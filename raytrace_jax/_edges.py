@@ -44,7 +44,7 @@ from ._math import safe_div, safe_normalize, snell_discriminant
 from ._replay import replay
 from ._search import search
 from ._shading import shadow_ray
-from ._signatures import SEEDS, Trees, level_count, node_at, object_of, signatures
+from ._signatures import CROWDING_COLUMN, Trees, level_count, node_at, object_of, signatures
 
 # What an edge function measures (the columns of `_edge_values`)
 OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
@@ -229,7 +229,8 @@ def _crossings(pairs: Pairs, branches: int, capacity: int) -> Crossings:
     keys differ, compacted into `capacity` slots: those segments are compared SEGMENTS at a
     time, up to the last one (alike ends have no crossing)."""
     seg_a, seg_b = jnp.asarray(pairs.a, jnp.int32), jnp.asarray(pairs.b, jnp.int32)
-    differs = jnp.any(pairs.a_keys[seg_a, :2] != pairs.b_keys[seg_b, :2], axis=-1)
+    key = slice(0, CROWDING_COLUMN)  # the 64-bit key
+    differs = jnp.any(pairs.a_keys[seg_a, key] != pairs.b_keys[seg_b, key], axis=-1)
     total, S = jnp.sum(differs, dtype=jnp.int32), seg_a.shape[0]
     k = min(S, SEGMENTS)
     held = -(-min(S, capacity) // k) * k  # each differing segment holds a crossing at least
@@ -520,7 +521,7 @@ class Lattice(NamedTuple):
     lattice and the pixel it refines (`owner`, -1 for the first lattice): a segment's crossings
     take its far end's, the one point of it every round keeps; which pixels (H W,) are
     `refined`, where the first lattice's crossings count for nothing; and the live rays its
-    signatures `needed` a level, over its points; the points' keys (n, 2) (`signatures`)."""
+    signatures `needed` a level, over its points; the points' keys (n, 3) (`signatures`)."""
 
     xy: Array
     trees: Trees
@@ -604,8 +605,7 @@ def _lattice(world: World, cam, edges: EdgeGradients, signatures):
     if not count:
         lat = Lattice(xy, trees, keys, spacing, owner, jnp.zeros(n_pixels, bool), needed)
         return lat, seg_a, seg_b
-    crowding = len(SEEDS)  # the keys' column that leaves out a flat triangle's face
-    differs = keys[seg_a, crowding] != keys[seg_b, crowding]
+    differs = keys[seg_a, CROWDING_COLUMN] != keys[seg_b, CROWDING_COLUMN]  # facets left out
     pixels = _crowded(cam, differs, grid, seg_a, seg_b, count)
     local = _pixel_grid(m)
     corner = jnp.stack([pixels % cam.width, cam.height - 1 - pixels // cam.width], -1)

@@ -251,6 +251,7 @@ SEEDS = (0x9E3779B9, 0x85EBCA6B)
 # The seed of a third column that leaves out a flat mesh triangle's face: which pixels the
 # edges crowd (`_edges._crowded`) follows what the rays meet, not the facets they meet it on
 CROWDING = 0xC2B2AE35
+CROWDING_COLUMN = len(SEEDS)  # where the keys hold it
 
 
 def _mix(h: Array, field: Array) -> Array:
@@ -276,9 +277,9 @@ def hashes(level: int, slot: Array, node: Node) -> Array:
     face = jnp.where(met, node.face, 0)
     columns = [(seed, face) for seed in SEEDS] + [(CROWDING, jnp.maximum(face, 0))]
     keys = []
-    for seed, face in columns:
+    for seed, hashed_face in columns:
         h = _mix(jnp.full(slot.shape, seed, jnp.uint32), jnp.asarray(level))
-        for field in [slot, node.object, face, *shadows]:
+        for field in [slot, node.object, hashed_face, *shadows]:
             h = _mix(h, field)
         keys.append(jnp.where(lv.active, h, jnp.uint32(0)))
     return jnp.stack(keys, axis=-1)

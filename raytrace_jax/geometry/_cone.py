@@ -8,7 +8,6 @@ Without caps the side is an open surface, not a solid: `open_surface` tells the 
 from typing import Literal
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4, Scalar
@@ -106,7 +105,7 @@ def _frustum_face_edge(o, d, height, r0, r1, fa, fb):
     """r^2 - x^2 - y^2 on the plane of a rim, 0 on it: the rim of the cap among faces fa, fb;
     between the side's two sides (an open side's rim), the rim nearer the line."""
     bottom, top = _rim(o, d, 0.0, r0), _rim(o, d, height, r1)
-    nearer_top = jax.lax.stop_gradient(jnp.abs(top) < jnp.abs(bottom))
+    nearer_top = jnp.abs(top) < jnp.abs(bottom)
     at_top = jnp.where(
         (fa == TOP) | (fb == TOP), True, nearer_top & (fa != BOTTOM) & (fb != BOTTOM)
     )

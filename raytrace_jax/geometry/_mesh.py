@@ -182,7 +182,7 @@ class TriangleGroup(AbstractGroup):
         edges. 0 on smooth triangles, whose blended normals are continuous across them."""
         n = self.params[1][item]
         flat = jnp.all((n[:, 0] == n[:, 1]) & (n[:, 1] == n[:, 2]), axis=-1)
-        return jnp.where(flat, -1 - item, 0)
+        return jnp.where(flat, -1 - item, 0).astype(jnp.int32)
 
     def bvh_items(self, per_item):
         items = (self.params[0], self.object_id)  # the kernel reads only the corners

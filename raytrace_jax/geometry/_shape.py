@@ -50,8 +50,9 @@ class AbstractShape(eqx.Module):
     # outlines then get no boundary term):
     # `margin(params, o, d) -> ()`: smooth in the object-space ray line, > 0 where the line meets
     #   the shape, 0 on its outline;
-    # `face(n, d) -> int`: the face a ray of object-space direction d meets where the surface's
-    #   normal is n (colour edges within a shape; the two sides of an open surface differ);
+    # `face(n, d) -> int >= 0`: the face a ray of object-space direction d meets where the
+    #   kernel's outward normal (not normalised) is n (colour edges within a shape; the two sides
+    #   of an open surface differ);
     # `face_edge(params, o, d, fa, fb) -> ()`: 0 where the line meets faces fa and fb at once.
     margin: ClassVar[Callable | None] = None
     # `uv(params, p) -> (2,)`: texture coordinates of the object-space surface point p, for
