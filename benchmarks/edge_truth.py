@@ -385,43 +385,50 @@ def main(args):
         )
         truth_seconds = time.perf_counter() - t0
         image = jnp.asarray(at_theta)
-        fd_images = seed_images.mean(axis=0)
         results = {
             m: method(scene, parameters, args.depth, args.spp, m, loss_of, image)
             for m in args.methods
         }
-        for i, p in enumerate(parameters):
-            for j, loss in enumerate(LOSSES):
-                d = diffs[i, j].ravel()
-                mean = float(np.mean(d))
-                spread = float((d.max() - d.min()) / max(abs(mean), 1e-300))
-                scored = spread <= args.max_spread
-                own = cosine(*seed_images[:2, i]) if len(args.seeds) > 1 else float("nan")
-                cells, row = [], {}
-                for m in args.methods:
-                    grads, d_images, _ = results[m]
-                    g = grads[i, j]
-                    cos = cosine(d_images[i], fd_images[i])
-                    ok = (
-                        abs(g - mean) <= args.tolerance * abs(mean)
-                        and np.sign(g) == np.sign(mean)
-                        and cos >= 0.9
-                    )
-                    row[m] = (g / mean - 1, cos, ok)
-                    mark = ("pass" if ok else "FAIL") if scored else "-"
-                    cells.append(f"{g:.4g} | {100 * (g / mean - 1):+.1f}% {mark} | {cos:.3f}")
-                rows.append((spread, row))
-                scored_cell = "yes" if scored else "no"
-                print(
-                    f"| {name} | {p[0]} | {loss} | {mean:.4g} | {100 * spread:.1f}% | {own:.3f} | "
-                    f"{scored_cell} | " + " | ".join(cells) + " |"
-                )
+        rows += _rows(name, parameters, diffs, seed_images, results, args)
         timing = "; ".join(
             f"{m} jacfwd first {results[m][2][0]:.1f} s, second {results[m][2][1]:.2f} s"
             for m in args.methods
         )
         print(f"| {name} | seconds | | truth {truth_seconds:.0f} s | | | | {timing} |", flush=True)
     summarise(rows, args)
+
+
+def _rows(name, parameters, diffs, seed_images, results, args) -> list:
+    """Print a scene's rows, and return each row's truth spread and, per method, its (error,
+    cosine, whether it meets the targets), for `summarise`."""
+    fd_images, rows = seed_images.mean(axis=0), []
+    for i, p in enumerate(parameters):
+        for j, loss in enumerate(LOSSES):
+            d = diffs[i, j].ravel()
+            mean = float(np.mean(d))
+            spread = float((d.max() - d.min()) / max(abs(mean), 1e-300))
+            scored = spread <= args.max_spread
+            own = cosine(*seed_images[:2, i]) if len(args.seeds) > 1 else float("nan")
+            cells, row = [], {}
+            for m in args.methods:
+                grads, d_images, _ = results[m]
+                g = grads[i, j]
+                cos = cosine(d_images[i], fd_images[i])
+                ok = (
+                    abs(g - mean) <= args.tolerance * abs(mean)
+                    and np.sign(g) == np.sign(mean)
+                    and cos >= 0.9
+                )
+                row[m] = (g / mean - 1, cos, ok)
+                mark = ("pass" if ok else "FAIL") if scored else "-"
+                cells.append(f"{g:.4g} | {100 * row[m][0]:+.1f}% {mark} | {cos:.3f}")
+            rows.append((spread, row))
+            scored_cell = "yes" if scored else "no"
+            print(
+                f"| {name} | {p[0]} | {loss} | {mean:.4g} | {100 * spread:.1f}% | {own:.3f} | "
+                f"{scored_cell} | " + " | ".join(cells) + " |"
+            )
+    return rows
 
 
 def summarise(rows: list, args) -> None:
