@@ -628,7 +628,8 @@ def _levels_of(trees, branches: int, n: int):
     return out
 
 
-@pytest.mark.parametrize("chunk", [None, 64])
+# one chunk a level is the slow variant (>= 20 s on 2 cores): chunks of 64 run the same search
+@pytest.mark.parametrize("chunk", [pytest.param(None, marks=pytest.mark.slow), 64])
 def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypatch, chunk):
     """Glass before a mirror and boxes (faces), a light (shadow rays), depth 3: the compacted
     search's signatures are the dense tree's, node for node, where every live node is held
@@ -694,7 +695,8 @@ def test_inactive_points_have_empty_signatures_and_leave_the_others_alone(monkey
             np.testing.assert_array_equal(x[at], y[at])
 
 
-@pytest.mark.parametrize("segments", [None, 16])
+# one step is the slow variant (>= 15 s on 2 cores): 16 segments a step compare the same pairs
+@pytest.mark.parametrize("segments", [pytest.param(None, marks=pytest.mark.slow), 16])
 def test_segments_compared_by_their_keys_find_every_crossing(monkeypatch, segments):
     """The crossings of the segments whose ends' keys differ (compared in one step, or 16
     segments a step) are those of every segment compared node by node, on the lattice and

@@ -5,6 +5,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from helpers import one_ray
 
 import raytrace_jax as rt
@@ -70,20 +71,24 @@ def test_the_search_records_the_triangle_crossed_only_where_corners_blend():
     assert mixed and all(c.dtype == bool and c.shape[-1] == 1 for c in mixed)
 
 
-def test_see_through_corners_render_without_lights_and_with_walked_shadows():
+# the UT 2026 shadows compile the largest programs (>= 20 s on 2 cores): a slow variant
+@pytest.mark.parametrize(
+    "lighting", ["dark", "lit", pytest.param("walked", marks=pytest.mark.slow)]
+)
+def test_see_through_corners_render_without_lights_and_with_walked_shadows(lighting):
     """A mesh whose corners blend k_t, rendered through the buffer where the search records no
     crossings: with no light, and with the UT 2026 shadows (walked in the replay)."""
     vertex = rt.Material.stack([rt.Material(transmissive=k, diffuse=0.5) for k in (1, 0, 0.5)])
     floor = rt.Box(rt.Material(diffuse=1.0, ambient=0.5), center=(0, 0, -1.5), size=(10, 10, 1))
-    dark = _triangle(vertex, (), (floor,))
-    lit = _triangle(vertex, (rt.PointLight((0, 0, 4), 1.0),), (floor,))
-    walked = rt.Scene(lit.camera, lit.objects, lit.lights, conventions=rt.UT2026)
-    for scene in (dark, lit, walked):
-        buffered = rt.render(scene, depth=2, capacity=1.0)
-        # two programs, which XLA fuses differently: float32 rounding apart
-        dense = rt.render(scene, depth=2, capacity=math.inf)
-        np.testing.assert_allclose(buffered, dense, rtol=1e-6, atol=1e-7)
-        assert np.all(np.isfinite(np.asarray(buffered)))
+    lights = () if lighting == "dark" else (rt.PointLight((0, 0, 4), 1.0),)
+    scene = _triangle(vertex, lights, (floor,))
+    if lighting == "walked":
+        scene = rt.Scene(scene.camera, scene.objects, scene.lights, conventions=rt.UT2026)
+    buffered = rt.render(scene, depth=2, capacity=1.0)
+    # two programs, which XLA fuses differently: float32 rounding apart
+    dense = rt.render(scene, depth=2, capacity=math.inf)
+    np.testing.assert_allclose(buffered, dense, rtol=1e-6, atol=1e-7)
+    assert np.all(np.isfinite(np.asarray(buffered)))
 
 
 def test_loader_keeps_one_mesh_with_vertex_materials():
