@@ -21,8 +21,11 @@ XDIST := -n auto --maxprocesses 4 --dist loadfile
 test: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST)
 
+# the long tests at LLVM's level 1: the level-0 build of two edge-term programs (a glass box
+# at depth 4, a glass sphere) yields NaN that neither level 1, the default level, the
+# uncompiled program nor a checkified one yields
 test-slow: $(STAMP)
-	$(BIN)/python -m pytest -q $(XDIST) -m slow
+	XLA_FLAGS="$$XLA_FLAGS --xla_backend_optimization_level=1" $(BIN)/python -m pytest -q $(XDIST) -m slow
 
 # the documentation site, into site/ (broken links and references fail the build)
 docs: $(STAMP)
