@@ -338,17 +338,18 @@ def _chain(world: World, camera, xy: Array, cr: Crossings, levels: int):
 
 
 def _on_items(world: World, edge_function, group, item, o, d, *extra):
-    """`edge_function(kind)(params, o, d, *extra)` (C,) on each line's item (`group`, `item`),
-    in the item's object space (world space for triangles), and where the kind has it."""
+    """`edge_function(group)` (a kind's function and its params getter) (C,) on each line's
+    item (`group`, `item`), in the item's object space (world space for triangles), and where
+    the kind has it."""
     value = jnp.zeros(o.shape[0], o.dtype)
     known = jnp.zeros(o.shape[0], bool)
     for gi, g in enumerate(world.groups):
-        function = edge_function(g.shape)
+        function, params_of = edge_function(g)
         if function is None:
             continue
         chosen = group == gi
         it = jnp.where(chosen, item, 0)
-        params = jax.tree.map(lambda x: x[it], g.params)
+        params = params_of(it)
         local_o, local_d = g.item_rays(it, o, d)
         value = jnp.where(chosen, jax.vmap(function)(params, local_o, local_d, *extra), value)
         known = known | chosen
@@ -357,12 +358,13 @@ def _on_items(world: World, edge_function, group, item, o, d, *extra):
 
 def _margin_on(world: World, group, item, o, d) -> tuple[Array, Array]:
     """The outline margin (C,) of each line's item, and whether its kind has one."""
-    return _on_items(world, lambda kind: kind.margin, group, item, o, d)
+    return _on_items(world, lambda g: (g.shape.margin, g.outline_params), group, item, o, d)
 
 
 def _face_edge_on(world: World, group, item, o, d, fa, fb) -> tuple[Array, Array]:
     """`face_edge` (C,) between faces fa and fb of each line's item, and whether it has one."""
-    return _on_items(world, lambda kind: kind.face_edge, group, item, o, d, fa, fb)
+    own = lambda g: (g.shape.face_edge, lambda it: jax.tree.map(lambda x: x[it], g.params))
+    return _on_items(world, own, group, item, o, d, fa, fb)
 
 
 def _edge_values(world: World, camera, xy: Array, cr: Crossings, blocker, levels: int):
@@ -436,7 +438,7 @@ def _choose(world: World, cr: Crossings, at_a, at_b) -> tuple[Array, Array, Arra
     first = jnp.where(
         flips[:, OUTLINE_A], OUTLINE_A, jnp.where(flips[:, OUTLINE_B], OUTLINE_B, DEPTH)
     )
-    # a face edge where the kind has one; a mesh's facets are its items, bounded by their outlines
+    # a face edge where the kind has one (a flat mesh's facets: their triangles' own outlines)
     kind = jnp.where(same & (at(cr.face) != cr.face_b) & ka[:, FACE], FACE, first)
     kind = jnp.where(cr.active_differs, TIR, kind)
     kind = jnp.where(cr.light >= 0, SHADOW, kind)

@@ -87,6 +87,11 @@ class AbstractGroup(eqx.Module):
         t, j = nearest(t, tmin)
         return t, sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
 
+    def outline_params(self, item: Array) -> tuple:
+        """What the kind's `margin` reads for items (n,), leading axis n: the items' own
+        `params` (a mesh's triangles give their neighbourhoods: `TriangleGroup`)."""
+        return jax.tree.map(lambda x: x[item], self.params)
+
     def faces(self, item: Array, o: Array, d: Array, tmin) -> Array:
         """The face (n,) of its item each ray meets, where the image may jump within one object
         (`AbstractShape.face` of the item-space normal and direction); 0 for kinds without faces;

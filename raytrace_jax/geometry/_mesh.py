@@ -6,6 +6,7 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
+import trimesh
 
 from .._custom_types import Array, ArrayLike, Float, Int, Matrix4
 from .._materials import Material
@@ -30,7 +31,11 @@ class TriangleMesh(AbstractShape):
     `bvh_layout`, the topology of a BVH over the faces, is built here from the concrete vertices
     and kept when the vertices or the transform change later (fitting, `eqx.tree_at`, jit): each
     render refits its boxes to the triangles as they are then. None when the mesh is built from
-    traced vertices (then every triangle is tested)."""
+    traced vertices (then every triangle is tested).
+
+    `neighbourhoods` (F, 13), also built here from the faces: each face, the faces across its
+    edges and the faces across theirs (`neighbourhoods`); the outline of the mesh that
+    edge-aware gradients follow near a face is that of its neighbourhood (`margin`)."""
 
     material: Material
     transform: Matrix4
@@ -40,6 +45,7 @@ class TriangleMesh(AbstractShape):
     vertex_materials: Material | None
     bvh_layout: BVHLayout | None
     uv: Float[ArrayLike, "V 2"] | None
+    neighbourhoods: Int[ArrayLike, "F 13"]
 
     def __init__(
         self,
@@ -91,6 +97,7 @@ class TriangleMesh(AbstractShape):
                     )
         traced = isinstance(self.vertices, jax.core.Tracer)
         self.bvh_layout = None if traced else build_layout(np.asarray(v)[f])
+        self.neighbourhoods = jnp.asarray(neighbourhoods(f), jnp.int32)
         if traced and f.shape[0] >= BVH_MIN_TRIANGLES:
             warnings.warn(
                 f"TriangleMesh of {f.shape[0]} triangles built from traced vertices: no BVH can "
@@ -151,10 +158,28 @@ class TriangleMesh(AbstractShape):
         t, b = barycentric_hit(v, o, d)
         return t[None], blend_corners(b, n)[None]
 
-    # the edge functions of `AbstractShape`: a triangle's outline; no faces within a triangle
+    # the edge functions of `AbstractShape`: the mesh's outline near a triangle, and the edges
+    # of a triangle between its neighbours (a flat mesh's facets are its triangles)
     @staticmethod
     def margin(params: tuple, o, d):
-        """The smallest barycentric coordinate of the line's crossing of the triangle's plane."""
+        """The mesh's outline near a triangle: the largest over its neighbourhood (corners (13,
+        3, 3), `TriangleGroup.outline_params`) of the smallest barycentric coordinate of the
+        line's crossing of a triangle's plane ahead of the ray. It is > 0 where the ray meets one
+        of them and 0 on the outline of their union, whichever of them a ray at a lattice point
+        met: near a silhouette seen edge on, the triangles are thinner than the lattice's
+        spacing."""
+
+        def inside(v):  # a triangle the line crosses behind the ray's origin counts for none
+            t, b = line_crossing(v, o, d)
+            return jnp.where(t > 0, jnp.min(b), -1.0)
+
+        return jnp.max(jax.vmap(inside)(params[0]))
+
+    @staticmethod
+    def face_edge(params: tuple, o, d, fa, fb):
+        """The triangle's own outline (corners and corner normals, `params`): the smallest
+        barycentric coordinate of the line's crossing, 0 on the edge it shares with the next
+        facet (fa and fb, the facets' faces, tell nothing more)."""
         return jnp.min(barycentric_hit(params[0], o, d)[1])
 
 
@@ -163,9 +188,15 @@ class TriangleGroup(AbstractGroup):
     the corners (T, 3, 3) and the corner normals (T, 3, 3); no transforms."""
 
     piecewise = True
+    # each triangle's neighbourhood (k, 13) in the group (`TriangleMesh.neighbourhoods`)
+    neighbourhoods: Int[Array, "k 13"] | None = None
 
     def local_ray(self, w2o, o, d):
         return o, d
+
+    def outline_params(self, item):
+        """The corners (n, 13, 3, 3) of each item's neighbourhood: the mesh's outline near it."""
+        return (self.params[0][self.neighbourhoods[item]],)
 
     def hit(self, item, o, d, tmin):
         v, corner_normals = self.params
@@ -195,6 +226,7 @@ class TriangleGroup(AbstractGroup):
         tris = [o.params() for _, o in members]
         v = jnp.concatenate([t[0] for t in tris])
         ids = [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
+        starts = np.cumsum([0] + [t[0].shape[0] for t in tris])
         return cls(
             shape=kind,
             params=(v, jnp.concatenate([t[1] for t in tris])),
@@ -202,7 +234,24 @@ class TriangleGroup(AbstractGroup):
             object_id=jnp.concatenate(ids),
             members=tuple(i for i, _ in members),
             bvh=mesh_bvh([o for _, o in members], v) if accelerate else None,
+            neighbourhoods=jnp.concatenate(
+                [o.neighbourhoods + int(start) for (_, o), start in zip(members, starts)]
+            ),
         )
+
+
+def neighbourhoods(faces: np.ndarray) -> np.ndarray:
+    """Each face of `faces` (F, 3), the faces across its edges (up to 3) and the faces across
+    theirs: (F, 13) face indices, the face itself in the places of neighbours it lacks."""
+    f = faces.shape[0]
+    adjacent = trimesh.graph.face_adjacency(faces=faces)
+    pairs = np.concatenate([adjacent, adjacent[:, ::-1]]).reshape(-1, 2)
+    pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]
+    rank = np.arange(len(pairs)) - np.searchsorted(pairs[:, 0], pairs[:, 0])
+    pairs, rank = pairs[rank < 3], rank[rank < 3]
+    across = np.repeat(np.arange(f)[:, None], 3, axis=1)
+    across[pairs[:, 0], rank] = pairs[:, 1]
+    return np.concatenate([np.arange(f)[:, None], across, across[across].reshape(f, 9)], axis=1)
 
 
 def mesh_bvh(meshes: list, triangles: Array, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
@@ -243,3 +292,14 @@ def barycentric_hit(v, o, d):
     )
     u, w = safe_div(u_det, det), safe_div(w_det, det)
     return first_valid(hit, safe_div(dot(e2, q), det, INF)), jnp.stack([1 - u - w, u, w])
+
+
+def line_crossing(v, o, d):
+    """Where the line o + t d crosses the plane of corners v (3, 3): t and the barycentric
+    weights (3,) (Cramer's rule, as `barycentric_hit`; 0 for a line parallel to the plane)."""
+    e1, e2 = v[1] - v[0], v[2] - v[0]
+    p, s = cross(d, e2), o - v[0]
+    q = cross(s, e1)
+    det = dot(e1, p)
+    u, w = safe_div(dot(s, p), det), safe_div(dot(d, q), det)
+    return safe_div(dot(e2, q), det), jnp.stack([1 - u - w, u, w])

@@ -49,7 +49,7 @@ class AbstractShape(eqx.Module):
     # The edge functions of edge-aware gradients (`_edges.py`); None where a kind has none (its
     # outlines then get no boundary term):
     # `margin(params, o, d) -> ()`: smooth in the object-space ray line, > 0 where the line meets
-    #   the shape, 0 on its outline;
+    #   the shape, 0 on its outline (params: `AbstractGroup.outline_params`, the kernel's);
     # `face(n, d) -> int >= 0`: the face a ray of object-space direction d meets where the
     #   kernel's outward normal (not normalised) is n (colour edges within a shape; the two sides
     #   of an open surface differ);

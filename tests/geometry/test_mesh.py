@@ -393,3 +393,44 @@ def test_a_glass_mesh_has_the_same_analytic_solids_derivatives_under_ut2026(x64)
     grad = lambda s: jax.grad(lambda k: loss(eqx.tree_at(kt, s, k)))(kt(s))
     mesh, solid = _glass_cube_scene(True), _glass_cube_scene(False)
     np.testing.assert_allclose(grad(mesh), grad(solid), rtol=1e-9)
+
+
+def test_a_faces_neighbourhood_is_it_the_faces_across_its_edges_and_across_theirs():
+    """Row f of `neighbourhoods`: f, the three faces that share an edge with it, then the faces
+    that share an edge with those; a face without neighbours stands in for them. A scene's
+    triangle group numbers each mesh's neighbourhoods after the meshes before it."""
+    from raytrace_jax.geometry._mesh import neighbourhoods
+
+    ball = trimesh.creation.icosphere(subdivisions=1)
+    rows = neighbourhoods(np.asarray(ball.faces))
+    assert rows.shape == (80, 13) and rows[:, 0].tolist() == list(range(80))
+    shared = lambda a, b: len(set(ball.faces[a]) & set(ball.faces[b]))
+    for f, row in enumerate(rows):
+        assert len(set(row[1:4])) == 3 and all(shared(f, g) == 2 for g in row[1:4])
+        np.testing.assert_array_equal(row[4:].reshape(3, 3), rows[row[1:4], 1:4])
+    assert neighbourhoods(np.array([[0, 1, 2]])).tolist() == [[0] * 13]
+    square = neighbourhoods(np.array([[0, 1, 2], [0, 2, 3]]))
+    assert square[0, :4].tolist() == [0, 1, 0, 0] and square[1, :4].tolist() == [1, 0, 1, 1]
+    one = rt.TriangleMesh(ball.vertices, ball.faces)
+    (group,) = build_groups((one, one), (rt.TriangleMesh,), accelerate=False)
+    np.testing.assert_array_equal(group.neighbourhoods, np.concatenate([rows, rows + 80]))
+
+
+def test_a_meshs_outline_is_its_neighbourhoods_and_a_facets_edge_its_own():
+    """A flat square of two triangles: the margin of either triangle is > 0 on a line through
+    the other (the outline is the square's) and 0 on the square's border; its face edge is its
+    own outline, < 0 there. A triangle crossed behind the ray's origin counts for none."""
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)
+    mesh = rt.TriangleMesh(v, [[0, 1, 2], [0, 2, 3]])
+    (group,) = build_groups((mesh,), (rt.TriangleMesh,), accelerate=False)
+    own = jax.tree.map(lambda x: x[0], group.params)
+    ring = jax.tree.map(lambda x: x[0], group.outline_params(jnp.asarray([0])))
+    down = jnp.asarray([0.0, 0.0, -1.0])
+    at = lambda x, y, z=1.0: jnp.asarray([x, y, z])
+    margin = lambda o: float(rt.TriangleMesh.margin(ring, o, down))
+    face_edge = lambda o: float(rt.TriangleMesh.face_edge(own, o, down, -1, -2))
+    assert margin(at(-0.5, 0.5)) > 0 and face_edge(at(-0.5, 0.5)) < 0  # inside triangle 1
+    assert margin(at(0.5, -0.5)) > 0 and face_edge(at(0.5, -0.5)) > 0  # inside triangle 0
+    assert margin(at(-1.2, 0.5)) < 0 and margin(at(0.2, 1.3)) < 0  # beyond the square
+    assert abs(margin(at(-1.0, 0.5))) < 1e-7 and abs(face_edge(at(0.3, 0.3))) < 1e-7
+    assert margin(at(0.5, -0.5, -1.0)) < 0  # the square behind the origin
