@@ -380,7 +380,8 @@ def _edge_values(world: World, camera, xy: Array, cr: Crossings, blocker, levels
     outline_b, known_b = _margin_on(world, cr.group_b, cr.item_b, o, d)
     tmin = jnp.where(cr.level > 0, world.eps, 0.0)
     t_b = hit_on(world.groups, (cr.hit_b, cr.group_b, cr.item_b), o, d, tmin).t
-    both = hit_a & cr.hit_b & (outline_a > 0) & (outline_b > 0)  # both items lie on the line
+    # both items lie ahead on the ray (a mesh's outline is > 0 where its neighbours do)
+    both = hit_a & cr.hit_b & (outline_a > 0) & (outline_b > 0) & (hit.t > tmin) & (t_b > tmin)
     face, known_face = _face_edge_on(world, group_a, item_a, o, d, at(cr.face), cr.face_b)
     # total internal reflection: Snell's discriminant at the parent of the refracted node
     eta = relative_index(up_rays.direction, up_hit.normal, up_s.material.index)[1]

@@ -6,7 +6,6 @@ import warnings
 import jax
 import jax.numpy as jnp
 import numpy as np
-import trimesh
 
 from .._custom_types import Array, ArrayLike, Float, Int, Matrix4
 from .._materials import Material
@@ -97,7 +96,11 @@ class TriangleMesh(AbstractShape):
                     )
         traced = isinstance(self.vertices, jax.core.Tracer)
         self.bvh_layout = None if traced else build_layout(np.asarray(v)[f])
-        self.neighbourhoods = jnp.asarray(neighbourhoods(f), jnp.int32)
+        same = np.arange(v.shape[0])
+        if not traced:
+            same = np.unique(np.asarray(v), axis=0, return_inverse=True)[1]
+        # faces meet where their corners do: vertices repeated per face (an STL) are one
+        self.neighbourhoods = jnp.asarray(neighbourhoods(np.reshape(same, -1)[f]), jnp.int32)
         if traced and f.shape[0] >= BVH_MIN_TRIANGLES:
             warnings.warn(
                 f"TriangleMesh of {f.shape[0]} triangles built from traced vertices: no BVH can "
@@ -195,7 +198,10 @@ class TriangleGroup(AbstractGroup):
         return o, d
 
     def outline_params(self, item):
-        """The corners (n, 13, 3, 3) of each item's neighbourhood: the mesh's outline near it."""
+        """The corners (n, 13, 3, 3) of each item's neighbourhood: the mesh's outline near it
+        (the triangle alone, (n, 1, 3, 3), in a group built without neighbourhoods)."""
+        if self.neighbourhoods is None:
+            return (self.params[0][item][:, None],)
         return (self.params[0][self.neighbourhoods[item]],)
 
     def hit(self, item, o, d, tmin):
@@ -227,6 +233,13 @@ class TriangleGroup(AbstractGroup):
         v = jnp.concatenate([t[0] for t in tris])
         ids = [jnp.full(t[0].shape[0], i, jnp.int32) for (i, _), t in zip(members, tris)]
         starts = np.cumsum([0] + [t[0].shape[0] for t in tris])
+        for _, o in members:
+            if o.neighbourhoods.shape[0] != o.faces.shape[0]:
+                raise ValueError(
+                    f"TriangleMesh.neighbourhoods has {o.neighbourhoods.shape[0]} rows for "
+                    f"{o.faces.shape[0]} faces: faces set after the mesh was built (build a new "
+                    "TriangleMesh for new faces)"
+                )
         return cls(
             shape=kind,
             params=(v, jnp.concatenate([t[1] for t in tris])),
@@ -242,7 +255,10 @@ class TriangleGroup(AbstractGroup):
 
 def neighbourhoods(faces: np.ndarray) -> np.ndarray:
     """Each face of `faces` (F, 3), the faces across its edges (up to 3) and the faces across
-    theirs: (F, 13) face indices, the face itself in the places of neighbours it lacks."""
+    theirs: (F, 13) face indices, the face itself in the places of neighbours it lacks (an edge
+    of one face, or of three or more, has no face across it)."""
+    import trimesh  # on first use: the package imports without it
+
     f = faces.shape[0]
     adjacent = trimesh.graph.face_adjacency(faces=faces)
     pairs = np.concatenate([adjacent, adjacent[:, ::-1]]).reshape(-1, 2)

@@ -395,6 +395,12 @@ def test_a_glass_mesh_has_the_same_analytic_solids_derivatives_under_ut2026(x64)
     np.testing.assert_allclose(grad(mesh), grad(solid), rtol=1e-9)
 
 
+def _unordered(rows):
+    """Neighbourhoods (F, 13) up to the order of each face's neighbours (of its vertices)."""
+    rows = np.asarray(rows)
+    return np.concatenate([rows[:, :1], np.sort(rows[:, 1:4]), np.sort(rows[:, 4:])], axis=1)
+
+
 def test_a_faces_neighbourhood_is_it_the_faces_across_its_edges_and_across_theirs():
     """Row f of `neighbourhoods`: f, the three faces that share an edge with it, then the faces
     that share an edge with those; a face without neighbours stands in for them. A scene's
@@ -413,7 +419,9 @@ def test_a_faces_neighbourhood_is_it_the_faces_across_its_edges_and_across_their
     assert square[0, :4].tolist() == [0, 1, 0, 0] and square[1, :4].tolist() == [1, 0, 1, 1]
     one = rt.TriangleMesh(ball.vertices, ball.faces)
     (group,) = build_groups((one, one), (rt.TriangleMesh,), accelerate=False)
-    np.testing.assert_array_equal(group.neighbourhoods, np.concatenate([rows, rows + 80]))
+    np.testing.assert_array_equal(
+        _unordered(group.neighbourhoods), _unordered(np.concatenate([rows, rows + 80]))
+    )
 
 
 def test_a_meshs_outline_is_its_neighbourhoods_and_a_facets_edge_its_own():
@@ -434,3 +442,18 @@ def test_a_meshs_outline_is_its_neighbourhoods_and_a_facets_edge_its_own():
     assert margin(at(-1.2, 0.5)) < 0 and margin(at(0.2, 1.3)) < 0  # beyond the square
     assert abs(margin(at(-1.0, 0.5))) < 1e-7 and abs(face_edge(at(0.3, 0.3))) < 1e-7
     assert margin(at(0.5, -0.5, -1.0)) < 0  # the square behind the origin
+
+
+def test_faces_meet_where_their_corners_do_and_new_faces_need_a_new_mesh():
+    """A mesh whose faces repeat their corners (an STL's layout) has the neighbourhoods of the
+    same mesh with shared vertices; faces set later with `eqx.tree_at` are refused at render."""
+    from raytrace_jax.geometry._mesh import neighbourhoods
+
+    ball = trimesh.creation.icosphere(subdivisions=1)
+    loose = rt.TriangleMesh(ball.vertices[ball.faces].reshape(-1, 3), np.arange(240).reshape(80, 3))
+    np.testing.assert_array_equal(
+        _unordered(loose.neighbourhoods), _unordered(neighbourhoods(ball.faces))
+    )
+    fewer = eqx.tree_at(lambda m: m.faces, loose, loose.faces[:40])
+    with pytest.raises(ValueError, match="neighbourhoods has 80 rows for 40 faces"):
+        build_groups((fewer,), (rt.TriangleMesh,), accelerate=False)
