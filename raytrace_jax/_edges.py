@@ -363,8 +363,7 @@ def _margin_on(world: World, group, item, o, d) -> tuple[Array, Array]:
 
 def _face_edge_on(world: World, group, item, o, d, fa, fb) -> tuple[Array, Array]:
     """`face_edge` (C,) between faces fa and fb of each line's item, and whether it has one."""
-    own = lambda g: (g.shape.face_edge, lambda it: jax.tree.map(lambda x: x[it], g.params))
-    return _on_items(world, own, group, item, o, d, fa, fb)
+    return _on_items(world, lambda g: (g.shape.face_edge, g.item_params), group, item, o, d, fa, fb)
 
 
 def _edge_values(world: World, camera, xy: Array, cr: Crossings, blocker, levels: int):

@@ -81,16 +81,19 @@ class AbstractGroup(eqx.Module):
 
     def local_hit(self, item: Array, o: Array, d: Array, tmin) -> tuple[Array, Array]:
         """t (n,) and the item-space normal (n, 3) (not normalised) of each ray on its item."""
-        params = jax.tree.map(lambda x: x[item], self.params)
         w2o = jax.tree.map(lambda x: x[item], self.world_to_object)
-        t, n = jax.vmap(self.local)(params, w2o, o, d)
+        t, n = jax.vmap(self.local)(self.item_params(item), w2o, o, d)
         t, j = nearest(t, tmin)
         return t, sum(jnp.where((j == c)[:, None], n[:, c], 0.0) for c in range(n.shape[1]))
 
-    def outline_params(self, item: Array) -> tuple:
-        """What the kind's `margin` reads for items (n,), leading axis n: the items' own
-        `params` (a mesh's triangles give their neighbourhoods: `TriangleGroup`)."""
+    def item_params(self, item: Array) -> tuple:
+        """The kernel `params` of items (n,), leading axis n."""
         return jax.tree.map(lambda x: x[item], self.params)
+
+    def outline_params(self, item: Array) -> tuple:
+        """What the kind's `margin` reads for items (n,), leading axis n: `item_params` (a
+        mesh's triangles give their neighbourhoods: `TriangleGroup`)."""
+        return self.item_params(item)
 
     def faces(self, item: Array, o: Array, d: Array, tmin) -> Array:
         """The face (n,) of its item each ray meets, where the image may jump within one object

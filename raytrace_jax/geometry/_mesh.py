@@ -198,10 +198,7 @@ class TriangleGroup(AbstractGroup):
         return o, d
 
     def outline_params(self, item):
-        """The corners (n, 13, 3, 3) of each item's neighbourhood: the mesh's outline near it
-        (the triangle alone, (n, 1, 3, 3), in a group built without neighbourhoods)."""
-        if self.neighbourhoods is None:
-            return (self.params[0][item][:, None],)
+        """The corners (n, 13, 3, 3) of each item's neighbourhood: the mesh's outline near it."""
         return (self.params[0][self.neighbourhoods[item]],)
 
     def hit(self, item, o, d, tmin):
@@ -257,10 +254,8 @@ def neighbourhoods(faces: np.ndarray) -> np.ndarray:
     """Each face of `faces` (F, 3), the faces across its edges (up to 3) and the faces across
     theirs: (F, 13) face indices, the face itself in the places of neighbours it lacks (an edge
     of one face, or of three or more, has no face across it)."""
-    import trimesh  # on first use: the package imports without it
-
     f = faces.shape[0]
-    adjacent = trimesh.graph.face_adjacency(faces=faces)
+    adjacent = _face_pairs(faces)
     pairs = np.concatenate([adjacent, adjacent[:, ::-1]]).reshape(-1, 2)
     pairs = pairs[np.argsort(pairs[:, 0], kind="stable")]
     rank = np.arange(len(pairs)) - np.searchsorted(pairs[:, 0], pairs[:, 0])
@@ -268,6 +263,19 @@ def neighbourhoods(faces: np.ndarray) -> np.ndarray:
     across = np.repeat(np.arange(f)[:, None], 3, axis=1)
     across[pairs[:, 0], rank] = pairs[:, 1]
     return np.concatenate([np.arange(f)[:, None], across, across[across].reshape(f, 9)], axis=1)
+
+
+def _face_pairs(faces: np.ndarray) -> np.ndarray:
+    """The pairs (m, 2) of distinct faces that share an edge no other face has: what
+    `trimesh.graph.face_adjacency` gives, without importing trimesh (about 0.7 s) for every
+    mesh built."""
+    edges = np.sort(faces[:, [[0, 1], [1, 2], [2, 0]]], axis=-1).reshape(-1, 2).astype(np.int64)
+    key = edges[:, 0] * (int(faces.max()) + 1) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    _, start, count = np.unique(key[order], return_index=True, return_counts=True)
+    owner = order // 3
+    pairs = np.stack([owner[start[count == 2]], owner[start[count == 2] + 1]], axis=1)
+    return pairs[pairs[:, 0] != pairs[:, 1]]
 
 
 def mesh_bvh(meshes: list, triangles: Array, min_triangles: int = BVH_MIN_TRIANGLES) -> BVH | None:
@@ -291,12 +299,7 @@ def blend_corners(b, x):
 def barycentric_hit(v, o, d):
     """Moller-Trumbore (1997) for corners v (3, 3): t (inf on a miss) and the barycentric weights
     (3,) of the corners, from Cramer's rule; a degenerate triangle (det = 0) never hits."""
-    e1, e2 = v[1] - v[0], v[2] - v[0]
-    p = cross(d, e2)
-    det = dot(e1, p)
-    s = o - v[0]
-    q = cross(s, e1)
-    u_det, w_det = dot(s, p), dot(d, q)  # u and w times det
+    u_det, w_det, t_det, det = _cramer(v, o, d)
     # inside by signs, not quotients (exact: a factor of -1 rounds nothing), so a search that
     # reads only t divides once
     flip = jnp.where(det < 0, -1.0, 1.0).astype(det.dtype)
@@ -307,15 +310,21 @@ def barycentric_hit(v, o, d):
         & ((u_det + w_det) * flip <= det * flip)
     )
     u, w = safe_div(u_det, det), safe_div(w_det, det)
-    return first_valid(hit, safe_div(dot(e2, q), det, INF)), jnp.stack([1 - u - w, u, w])
+    return first_valid(hit, safe_div(t_det, det, INF)), jnp.stack([1 - u - w, u, w])
 
 
 def line_crossing(v, o, d):
     """Where the line o + t d crosses the plane of corners v (3, 3): t and the barycentric
-    weights (3,) (Cramer's rule, as `barycentric_hit`; 0 for a line parallel to the plane)."""
+    weights (3,) (`barycentric_hit`'s, inside or not; 0 for a line parallel to the plane)."""
+    u_det, w_det, t_det, det = _cramer(v, o, d)
+    u, w = safe_div(u_det, det), safe_div(w_det, det)
+    return safe_div(t_det, det), jnp.stack([1 - u - w, u, w])
+
+
+def _cramer(v, o, d):
+    """Cramer's rule for o + t d = v0 + u e1 + w e2: u, w and t times det, and det."""
     e1, e2 = v[1] - v[0], v[2] - v[0]
-    p, s = cross(d, e2), o - v[0]
+    p = cross(d, e2)
+    s = o - v[0]
     q = cross(s, e1)
-    det = dot(e1, p)
-    u, w = safe_div(dot(s, p), det), safe_div(dot(d, q), det)
-    return safe_div(dot(e2, q), det), jnp.stack([1 - u - w, u, w])
+    return dot(s, p), dot(d, q), dot(e2, q), dot(e1, p)

@@ -417,6 +417,14 @@ def test_a_faces_neighbourhood_is_it_the_faces_across_its_edges_and_across_their
     assert neighbourhoods(np.array([[0, 1, 2]])).tolist() == [[0] * 13]
     square = neighbourhoods(np.array([[0, 1, 2], [0, 2, 3]]))
     assert square[0, :4].tolist() == [0, 1, 0, 0] and square[1, :4].tolist() == [1, 0, 1, 1]
+    # the pairs are trimesh's: on the ball, and with a fin on one edge (three faces: none)
+    from raytrace_jax.geometry._mesh import _face_pairs
+
+    finned = np.concatenate([ball.faces, [[*ball.faces[0][:2], 42]]])
+    for faces in (ball.faces, finned):
+        pairs = lambda p: sorted(map(tuple, np.sort(p, axis=1).tolist()))
+        ours, theirs = _face_pairs(np.asarray(faces)), trimesh.graph.face_adjacency(faces)
+        assert pairs(ours) == pairs(theirs)
     one = rt.TriangleMesh(ball.vertices, ball.faces)
     (group,) = build_groups((one, one), (rt.TriangleMesh,), accelerate=False)
     np.testing.assert_array_equal(
