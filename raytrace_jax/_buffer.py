@@ -13,8 +13,9 @@ order from the front of the `per_level x size` counted slots, the spare ones fro
 the spare chunk down, so that spare rays never take a slot from a ray that counts. Each of the
 two runs is written as one window of slots (`put`), the counted one into the `counted` array
 and the spare one into the `spare` array (`Buffers`): one window an array a step, which XLA
-writes in place, and which the backward pass reads and zeroes in place (two windows in one
-array would copy its cotangent twice a step).
+writes in place. In the replay a step's read sets its slots' tangents to 0 (`take`), so that a
+write's tangent is an addition (`put_kept`), whose transpose reads a window of the buffers'
+cotangents and writes none.
 """
 
 import functools
@@ -163,11 +164,15 @@ class Placement(NamedTuple):
     """Where a step's children (m,) go in the next level's buffer (`slots`, `put`): gathered
     in `order` (m,), the counted ones first and the spare ones last in reverse, then written
     as two windows, the whole order from the counted slot `low` up and its last chunk ending at
-    the slot `high` of the `spare` array (each also covers free slots, which get any child)."""
+    the slot `high` of the `spare` array (each also covers free slots, which get any child).
+    `fronts`: the counted children kept (the first window's first slots); `backs`: the spare
+    ones kept (the last chunk's last slots)."""
 
     order: Int[Array, " m"]
     low: Int[Array, ""]
     high: Int[Array, ""]
+    fronts: Int[Array, ""]
+    backs: Int[Array, ""]
 
     @classmethod
     def nowhere(cls, plan: Schedule, m: int, *lead: int) -> "Placement":
@@ -175,7 +180,7 @@ class Placement(NamedTuple):
         slots and before the spare chunk), with leading axes `lead`."""
         full = lambda x, *shape: jnp.full((*lead, *shape), x, jnp.int32)
         order = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), (*lead, m))
-        return cls(order, full(plan.slots), full(plan.size - 1))
+        return cls(order, full(plan.slots), full(plan.size - 1), full(0), full(0))
 
 
 def slots(counted: Array, spare: Array, filled: Array, spared: Array, plan: Schedule):
@@ -193,9 +198,10 @@ def slots(counted: Array, spare: Array, filled: Array, spared: Array, plan: Sche
     at = jnp.where(front, rank(front), jnp.where(back, m - 1 - rank(back), n_front + rank(gone)))
     order = jnp.zeros(m, jnp.int32).at[at].set(jnp.arange(m, dtype=jnp.int32), unique_indices=True)
     high = 2 * plan.size - 1 - spared  # in the `spare` array, whose spare chunk is its second
-    placement = Placement(order, jnp.minimum(filled, cap), high)
+    n_back = jnp.sum(back, dtype=jnp.int32)
+    placement = Placement(order, jnp.minimum(filled, cap), high, n_front, n_back)
     filled = filled + jnp.sum(counted, dtype=jnp.int32)
-    return placement, filled, spared + jnp.sum(back, dtype=jnp.int32)
+    return placement, filled, spared + n_back
 
 
 def put(buffers: Buffers, plan: Schedule, level: Array, placement: Placement, children: Rays):
@@ -219,24 +225,96 @@ def put(buffers: Buffers, plan: Schedule, level: Array, placement: Placement, ch
     return Buffers(counted, spare)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
-def put_tangents_if(
-    live: Array, buffers: Buffers, plan: Schedule, level: Array, placement: Placement, children
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def put_kept(
+    buffers: Buffers, plan: Schedule, level: Array, placement: Placement, children, keeps
 ) -> Buffers:
-    """`put`, whose tangents are written only where `live` (the step's chunk holds a ray; else
-    its children hold no ray and go to slots no step reads as held): the primal writes stay
-    unconditional (a branch around them costs the forward pass), while the backward pass of a
-    step without rays skips the writes' transposes, which copy the buffers' cotangents."""
+    """`put` for the replay: the same writes, whose tangents are *added* to the buffers' for
+    the kept children only (`Placement.fronts`, `backs`; `keeps`: whether the step keeps any:
+    if not, no tangent is gathered). Where the slots' tangents are 0, which `take` makes them,
+    that is the writes' tangent; and its transpose only reads a window of the buffers'
+    cotangents, where an overwrite's reads and zeroes it (for which XLA copies the buffers'
+    cotangents every step)."""
     return put(buffers, plan, level, placement, children)
 
 
-@put_tangents_if.defjvp
-def _put_tangents_if_jvp(plan, primals, tangents):
-    live, buffers, level, placement, children = primals
-    _, d_buffers, _, _, d_children = tangents
-    written = lambda b, c: put(b, plan, level, placement, c)
-    d_out = jax.lax.cond(live, written, lambda b, c: b, d_buffers, d_children)
-    return written(buffers, children), d_out
+@put_kept.defjvp
+def _put_kept_jvp(plan, primals, tangents):
+    buffers, level, placement, children, keeps = primals
+    d_buffers, _, _, d_children, _ = tangents
+    m, size = placement.order.shape[0], plan.size
+
+    def windows(d_c):  # the kept children's tangents in the two windows, (m, ...), (size, ...)
+        d_c = d_c[placement.order]
+        mask = lambda kept: kept.reshape(-1, *(1,) * (d_c.ndim - 1))
+        front = jnp.where(mask(jnp.arange(m) < placement.fronts), d_c, 0)
+        return front, jnp.where(mask(jnp.arange(size) >= size - placement.backs), d_c[-size:], 0)
+
+    nothing = lambda d_c: (jnp.zeros_like(d_c), jnp.zeros_like(d_c[-size:]))
+    # one branch for every leaf, checkpointed: the backward pass recomputes the masks from the
+    # placement's integers rather than storing them
+    both = lambda keeps, xs: jax.lax.cond(
+        keeps, lambda: [windows(x) for x in xs], lambda: [nothing(x) for x in xs]
+    )
+    leaves, tree = jax.tree.flatten(d_children)
+    moved = [i for i, x in enumerate(leaves) if x.dtype != jax.dtypes.float0]
+    front, back = list(leaves), list(leaves)
+    for i, (f, b) in zip(moved, jax.checkpoint(both)(keeps, [leaves[i] for i in moved])):
+        front[i], back[i] = f, b
+    side = jnp.asarray((level + 1) % 2, jnp.int32)
+
+    def added(start):
+        def add(d_b, window):
+            corner = (side, start) + (jnp.zeros((), jnp.int32),) * (d_b.ndim - 2)
+            zeros = jnp.zeros(d_b.shape, d_b.dtype)
+            return d_b + jax.lax.dynamic_update_slice(zeros, window[None], corner)
+
+        return add
+
+    counted = _floats(added(placement.low), d_buffers.counted, jax.tree.unflatten(tree, front))
+    spare = _floats(
+        added(placement.high + 1 - size), d_buffers.spare, jax.tree.unflatten(tree, back)
+    )
+    return put(buffers, plan, level, placement, children), Buffers(counted, spare)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def take(primary: Rays, plan: Schedule, level: Array, chunk: Array, buffers: Buffers):
+    """`step_rays`, and the `buffers` as they are, for the replay; the buffers' tangents come
+    out with the chunk read set to 0. A level's chunk is read once, by its step, and its slots
+    are written again only by the level after next (`put_kept`); a slot that a later step reads
+    unwritten holds no ray, whose tangent nothing depends on."""
+    return step_rays(primary, plan, level, chunk, buffers), buffers
+
+
+@take.defjvp
+def _take_jvp(plan, primals, tangents):
+    primary, level, chunk, buffers = primals
+    d_primary, _, _, d_buffers = tangents
+    side = jnp.asarray(level % 2, jnp.int32)
+    later = level > 0
+    # the chunk read, else a chunk of room, where no tangent is added (`put_kept`)
+    counted_at = jnp.where(later & (chunk < plan.per_level), chunk * plan.size, plan.slots)
+    spare_at = jnp.where(later & (chunk >= plan.per_level), plan.size, 0)
+
+    def zeroed(start):
+        def zero(d_b):
+            corner = (side, start.astype(jnp.int32)) + (jnp.zeros((), jnp.int32),) * (d_b.ndim - 2)
+            zeros = jnp.zeros((1, plan.size, *d_b.shape[2:]), d_b.dtype)
+            return jax.lax.dynamic_update_slice(d_b, zeros, corner)
+
+        return zero
+
+    consumed = Buffers(
+        _floats(zeroed(counted_at), d_buffers.counted), _floats(zeroed(spare_at), d_buffers.spare)
+    )
+    d_rays = step_rays(d_primary, plan, level, chunk, d_buffers)
+    return (step_rays(primary, plan, level, chunk, buffers), buffers), (d_rays, consumed)
+
+
+def _floats(fn, *trees):
+    """`fn` over the leaves of `trees` whose tangents are floats; float0 ones as they are."""
+    return jax.tree.map(lambda x, *y: x if x.dtype == jax.dtypes.float0 else fn(x, *y), *trees)
 
 
 def empty(like: Rays, size: int, *lead: int) -> Rays:

@@ -138,18 +138,21 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
         image, buffers, rays = carry  # `buffers`: this level's and the next one's
         level_record, (level, _), after = xs
         tmin = jnp.where(level == 0, 0.0, world.eps)
-        # a step without rays skips its level and its writes (in the backward pass too, where
-        # the writes' transposes copy the buffers)
+        # a step without rays skips its level, and one that keeps no child its writes' tangents
         live = _holds_rays(level_record.active)
         colour, children = jax.lax.cond(live, traced_level, skipped_level, rays, level_record, tmin)
         image = image.at[rays.pixel].add(colour)
-        buffers = buffer.put_tangents_if(live, buffers, plan, level, level_record.next, children)
-        # the next step's rays, read after this step's write (`buffer.step_rays`)
-        return (image, buffers, buffer.step_rays(first, plan, *after, buffers)), None
+        placed = level_record.next
+        keeps = _holds_rays(jnp.stack([placed.fronts, placed.backs]) > 0)
+        buffers = buffer.put_kept(buffers, plan, level, placed, children, keeps)
+        # the next step's rays, read after this step's write (`buffer.step_rays`), their
+        # slots' tangents then set to 0 (`buffer.take`)
+        rays, buffers = buffer.take(first, plan, *after, buffers)
+        return (image, buffers, rays), None
 
     buffers = buffer.empty_buffers(rays, plan)
     level, chunk = plan.xs()
-    rays = buffer.step_rays(first, plan, level[0], chunk[0], buffers)
+    rays, buffers = buffer.take(first, plan, level[0], chunk[0], buffers)
     after = (jnp.roll(level, -1), jnp.roll(chunk, -1))
     init = (image, buffers, rays)
     return jax.lax.scan(one_step, init, (record.body, (level, chunk), after))[0][0]

@@ -8,6 +8,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.dtypes import float0
 
 import raytrace_jax as rt
 from raytrace_jax import _buffer
@@ -62,6 +63,51 @@ def test_spare_children_stay_within_the_spare_chunk():
     assert (filled, spared) == (1, 2)
     chunks = _level_one(plan, buffers, like, filled, spared)
     assert chunks == [[0, -1], [-1, -1], [-1, -1], [2, 1]]
+
+
+def _held_tangents(put, plan, steps) -> np.ndarray:
+    """The origin tangents (chunks, size, 3) of level 1's held rays (0 at free slots) after
+    level-0 steps of (counted, spare) children whose origins have random tangents, written by
+    `put` from buffers whose tangents are 0."""
+    m = 2 * plan.size
+    like = rt._level.primary(jnp.zeros((m, 3)), jnp.ones((m, 3)), jnp.arange(m), None)
+    tangent = lambda x: jnp.zeros_like(x) if x.dtype == jnp.float32 else np.zeros(x.shape, float0)
+    buffers = _buffer.empty_buffers(like, plan)
+    d_buffers, filled, spared = jax.tree.map(tangent, buffers), jnp.int32(0), jnp.int32(0)
+    for k, (counted, spare) in enumerate(steps):
+        d_origin = jax.random.normal(jax.random.key(k), (m, 3))
+        d_children = jax.tree.map(tangent, like)._replace(origin=d_origin)
+        placed, filled, spared = _buffer.slots(
+            jnp.array(counted), jnp.array(spare), filled, spared, plan
+        )
+        write = lambda b, c: put(b, plan, jnp.int32(0), placed, c)
+        buffers, d_buffers = jax.jvp(write, (buffers, like), (d_buffers, d_children))
+    # the buffers' origin tangents, as rays (their other fields' tangents are float0)
+    origins = lambda b: b._replace(
+        pixel=jnp.zeros(b.origin.shape[:-1], jnp.int32), active=jnp.zeros(b.origin.shape[:-1], bool)
+    )
+    d_buffers = _buffer.Buffers(*(origins(b) for b in d_buffers))
+    primary = _buffer.primary_chunks(like, plan.size)
+    chunks = []
+    for c in range(plan.per_level + 1):
+        d = _buffer.step_rays(primary, plan, 1, c, d_buffers).origin
+        chunks.append(np.where(_buffer.held(plan, c, filled, spared)[:, None], d, 0))
+    return np.stack(chunks)
+
+
+def test_the_replays_writes_add_the_tangents_of_the_children_they_keep_only():
+    """Two steps whose windows overlap (the second's counted children start where the first's
+    end, its spare ones below the first's): `put_kept`, which adds the kept children's
+    tangents, leaves every held slot the tangent that `put`'s overwrites give it."""
+    plan = _buffer.Schedule.of_chunks(4, 4, 2, 1)  # 8 counted slots and a spare chunk of 4
+    steps = [
+        ([T, F, T, F, F, F, F, T], [F, T, F, T, F, F, T, F]),
+        ([T, T, F, F, T, F, F, F], [F, F, T, F, F, T, F, F]),
+    ]
+    kept = lambda *args: _buffer.put_kept(*args, jnp.bool_(True))
+    written, added = _held_tangents(_buffer.put, plan, steps), _held_tangents(kept, plan, steps)
+    assert np.sum(np.any(written != 0, axis=-1)) == 10  # 6 counted and 4 spare children held
+    np.testing.assert_array_equal(added, written)
 
 
 def test_a_level_is_traced_in_chunks_and_empty_chunks_are_skipped(x64):
@@ -140,3 +186,43 @@ def test_spare_children_fill_only_their_own_chunk(x64):
     np.testing.assert_allclose(colours[0.25], colours[math.inf], atol=1e-12)
     lit = np.asarray(colours[0.25])
     assert np.all(lit[[2, 3]] > lit[[0, 1, 4, 5, 6, 7]][:, None])  # the counted reflections are in
+
+
+def test_tangents_through_chunks_that_share_windows_and_slots_are_the_dense_trees(x64, monkeypatch):
+    """Chunks of 32 rays (a 20 x 14 showcase at depth 3): several steps of a level write
+    overlapping windows, level 3 reads the slots level 1 read, and the red sphere's traced
+    k_r = 0 makes spare children. With respect to the glass's index, the mirror's and the red
+    sphere's k_r and the light's position, the gradient of a weighted sum of the image is the
+    dense tree's (no buffer), and the forward tangents agree with it (sum(w * jvp(t)) =
+    grad . t)."""
+    monkeypatch.setattr(_buffer, "MIN_CHUNK", 32)
+    base = rt.showcase_scene(20, 14)
+    leaves = lambda s: (
+        s.objects[3].material.index,
+        s.objects[2].material.reflective,
+        s.objects[4].material.reflective,
+        s.lights[0].position,
+    )
+    theta = tuple(jnp.asarray(x, float) for x in leaves(base))
+    weights = jax.random.uniform(jax.random.key(0), (14, 20, 3), float)
+    image = lambda t, capacity: rt.render(eqx.tree_at(leaves, base, t), depth=3, capacity=capacity)
+    loss = lambda t, capacity: jnp.sum(weights * image(t, capacity))
+
+    record = jax.jit(lambda t: rt.search(eqx.tree_at(leaves, base, t), depth=3).record)(theta)
+    placed, plan = record.body.next, record.schedule()
+    keeping = np.asarray(placed.fronts) > 0
+    assert plan.size == 32 and int(record.dropped) == 0
+    assert all(np.sum(keeping[plan.level == level]) >= 2 for level in (0, 1))  # shared windows
+    assert np.sum(placed.backs) > 0  # spare children kept
+
+    tangent = (jnp.array(0.3), jnp.array([1.0, -0.5, 0.2]), jnp.full(3, 0.7), jnp.ones(3))
+    buffered = jax.jit(
+        lambda t: (jax.grad(loss)(t, 1.0), jax.jvp(lambda t: image(t, 1.0), (t,), (tangent,))[1])
+    )
+    grad, forward = buffered(theta)
+    dense = jax.jit(jax.grad(loss), static_argnums=1)(theta, math.inf)
+    for g, d in zip(grad, dense):
+        np.testing.assert_allclose(g, d, rtol=1e-10, atol=1e-12)
+    along = sum(jnp.vdot(g, t) for g, t in zip(grad, tangent))
+    np.testing.assert_allclose(jnp.sum(weights * forward), along, rtol=1e-10)
+    assert float(jnp.abs(dense[2]).min()) > 0.01  # the spare reflections' gradient is in
