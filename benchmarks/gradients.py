@@ -1,13 +1,14 @@
 """Forward and forward+backward cost of a render: time and compiled memory, as ratios.
 
-    python benchmarks/gradients.py [--sizes 256 512] [--depth 5] [--out benchmarks/out]
+    python benchmarks/gradients.py [--sizes 256 512] [--depth 5] [--scene showcase|w] [--out DIR]
 
-For the showcase scene: the gradient of a squared-error image loss with respect to every material
-and light parameter (the search, then the backward pass of the replay), and the same gradient
-along a kept search (`rt.replay`). Memory is XLA's compiled-buffer analysis of each program
-(arguments, outputs and temporaries: the peak the program needs), time the median of 3 runs
-after compilation, compile the first call's time minus a run. Prints a table and writes the
-ratios as a bar plot (gradients.png).
+For the showcase scene, or scene W (`scene_w.py`, depth 4 by default): the gradient of a
+squared-error image loss with respect to every float leaf (materials, lights, camera,
+transforms: the search, then the backward pass of the replay), and the same gradient along a
+kept search (`rt.replay`). Memory is XLA's compiled-buffer analysis of each program (arguments,
+outputs and temporaries: the peak the program needs), time the median of 3 runs after
+compilation, compile the first call's time minus a run. Prints a table and writes the ratios as
+a bar plot (gradients.png; gradients_w.png for scene W).
 """
 
 import argparse
@@ -23,13 +24,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 
 from _plot import pyplot  # noqa: E402
 from _timing import compiled_mb, first_and_median  # noqa: E402
+from scene_w import scene_w  # noqa: E402
 from showcase import showcase_scene  # noqa: E402
 
 import raytrace_jax as rt  # noqa: E402
 
 
-def plot(rows, path: Path):
-    """Time and memory ratios per image size, against the targets (3x time, 4x memory)."""
+def plot(rows, scene: str, path: Path):
+    """Time and memory ratios per image size, against the targets (2x time, 3x memory)."""
     try:
         plt = pyplot()
     except SystemExit as e:  # the table is printed already
@@ -41,10 +43,10 @@ def plot(rows, path: Path):
     x = np.arange(len(rows))
     ax.bar(x - 0.2, [r[1] for r in rows], 0.4, label="time: gradient / forward")
     ax.bar(x + 0.2, [r[2] for r in rows], 0.4, label="memory: gradient / forward")
-    ax.axhline(3, c="C0", ls=":", label="time target 3x")
-    ax.axhline(4, c="C1", ls=":", label="memory target 4x")
+    ax.axhline(2, c="C0", ls=":", label="time target 2x")
+    ax.axhline(3, c="C1", ls=":", label="memory target 3x")
     ax.set(xticks=x, xticklabels=sizes, xlabel="image size (pixels per side)", ylabel="ratio")
-    ax.set_title("showcase gradient, every parameter", fontsize=9)
+    ax.set_title(f"{scene} gradient, every parameter", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -88,18 +90,19 @@ def forward_and_gradient(scene: rt.Scene, depth: int) -> dict:
     return out
 
 
-def main(sizes, depth, out: Path):
+SCENES = {"showcase": lambda size: showcase_scene(size, size), "w": scene_w}
+
+
+def main(sizes, depth, scene: str, out: Path):
     rows = []
-    print(
-        f"{jax.devices()[0].device_kind}, {jax.device_count()} device(s); showcase, depth {depth}"
-    )
+    print(f"{jax.devices()[0].device_kind}, {jax.device_count()} device(s); {scene}, depth {depth}")
     print(
         "| size | forward s | gradient s (ratio) | gradient on a kept search s (ratio) | "
         "compile s: forward / gradient | MB: forward / gradient (ratio) |"
     )
     print("|---|---|---|---|---|---|")
     for size in sizes:
-        r = forward_and_gradient(showcase_scene(size, size), depth)
+        r = forward_and_gradient(SCENES[scene](size), depth)
         (t_f, c_f, m_f), (t_g, c_g, m_g), (t_r, _, _) = (
             r["forward"],
             r["gradient"],
@@ -111,13 +114,15 @@ def main(sizes, depth, out: Path):
             flush=True,
         )
         rows.append((size, t_g / t_f, m_g / m_f))
-    plot(rows, out / "gradients.png")
+    plot(rows, scene, out / ("gradients.png" if scene == "showcase" else f"gradients_{scene}.png"))
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sizes", type=int, nargs="+", default=[256, 512])
-    parser.add_argument("--depth", type=int, default=5)
+    parser.add_argument("--depth", type=int, help="default: 5 (showcase), 4 (scene W)")
+    parser.add_argument("--scene", choices=sorted(SCENES), default="showcase")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "out")
     args = parser.parse_args()
-    main(args.sizes, args.depth, args.out)
+    depth = args.depth if args.depth is not None else (5 if args.scene == "showcase" else 4)
+    main(args.sizes, depth, args.scene, args.out)
