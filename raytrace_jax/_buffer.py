@@ -13,9 +13,9 @@ order from the front of the `per_level x size` counted slots, the spare ones fro
 the spare chunk down, so that spare rays never take a slot from a ray that counts. Each of the
 two runs is written as one window of slots (`put`), the counted one into the `counted` array
 and the spare one into the `spare` array (`Buffers`): one window an array a step, which XLA
-writes in place. In the replay a step's read sets its slots' tangents to 0 (`take`), so that a
-write's tangent is an addition (`put_kept`), whose transpose reads a window of the buffers'
-cotangents and writes none.
+writes in place. In the replay a step that has traced its chunk sets the chunk's tangents to 0
+(`spent`), so that a write's tangent is an addition (`put_kept`), whose transpose reads a
+window of the buffers' cotangents and writes none.
 """
 
 import functools
@@ -231,7 +231,7 @@ def put_kept(
 ) -> Buffers:
     """`put` for the replay: the same writes, whose tangents are *added* to the buffers' for
     the kept children only (`Placement.fronts`, `backs`; `keeps`: whether the step keeps any:
-    if not, no tangent is gathered). Where the slots' tangents are 0, which `take` makes them,
+    if not, no tangent is gathered). Where the slots' tangents are 0, which `spent` makes them,
     that is the writes' tangent; and its transpose only reads a window of the buffers'
     cotangents, where an overwrite's reads and zeroes it (for which XLA copies the buffers'
     cotangents every step)."""
@@ -279,21 +279,24 @@ def _put_kept_jvp(plan, primals, tangents):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
-def take(primary: Rays, plan: Schedule, level: Array, chunk: Array, buffers: Buffers):
-    """`step_rays`, and the `buffers` as they are, for the replay; the buffers' tangents come
-    out with the chunk read set to 0. A level's chunk is read once, by its step, and its slots
-    are written again only by the level after next (`put_kept`); a slot that a later step reads
-    unwritten holds no ray, whose tangent nothing depends on."""
-    return step_rays(primary, plan, level, chunk, buffers), buffers
+def spent(buffers: Buffers, plan: Schedule, level: Array, chunk: Array) -> Buffers:
+    """The `buffers` as they are, for the replay, once step (`level`, `chunk`) has traced its
+    chunk; their tangents come out with that chunk's set to 0. A level's chunk is read once,
+    by its step, and its slots are written again only by the level after next (`put_kept`); a
+    slot that a later step reads unwritten holds no ray, whose tangent nothing depends on.
+    Called after the step's `put_kept` and before the next step's read, it is in the chain of
+    writes in both directions of differentiation (a write beside a read of the same array
+    would make XLA copy the array)."""
+    return buffers
 
 
-@take.defjvp
-def _take_jvp(plan, primals, tangents):
-    primary, level, chunk, buffers = primals
-    d_primary, _, _, d_buffers = tangents
+@spent.defjvp
+def _spent_jvp(plan, primals, tangents):
+    buffers, level, chunk = primals
+    d_buffers = tangents[0]
     side = jnp.asarray(level % 2, jnp.int32)
     later = level > 0
-    # the chunk read, else a chunk of room, where no tangent is added (`put_kept`)
+    # the chunk traced, else a chunk of room, where no tangent is added (`put_kept`)
     counted_at = jnp.where(later & (chunk < plan.per_level), chunk * plan.size, plan.slots)
     spare_at = jnp.where(later & (chunk >= plan.per_level), plan.size, 0)
 
@@ -308,8 +311,7 @@ def _take_jvp(plan, primals, tangents):
     consumed = Buffers(
         _floats(zeroed(counted_at), d_buffers.counted), _floats(zeroed(spare_at), d_buffers.spare)
     )
-    d_rays = step_rays(d_primary, plan, level, chunk, d_buffers)
-    return (step_rays(primary, plan, level, chunk, buffers), buffers), (d_rays, consumed)
+    return buffers, consumed
 
 
 def _floats(fn, *trees):

@@ -136,7 +136,7 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
 
     def one_step(carry, xs):
         image, buffers, rays = carry  # `buffers`: this level's and the next one's
-        level_record, (level, _), after = xs
+        level_record, (level, chunk), after = xs
         tmin = jnp.where(level == 0, 0.0, world.eps)
         # a step without rays skips its level, and one that keeps no child its writes' tangents
         live = _holds_rays(level_record.active)
@@ -145,14 +145,13 @@ def replay(world: World, rays: Rays, record: Record, n_pixels: int) -> Float[Arr
         placed = level_record.next
         keeps = _holds_rays(jnp.stack([placed.fronts, placed.backs]) > 0)
         buffers = buffer.put_kept(buffers, plan, level, placed, children, keeps)
-        # the next step's rays, read after this step's write (`buffer.step_rays`), their
-        # slots' tangents then set to 0 (`buffer.take`)
-        rays, buffers = buffer.take(first, plan, *after, buffers)
-        return (image, buffers, rays), None
+        buffers = buffer.spent(buffers, plan, level, chunk)  # this step's slots' tangents: 0
+        # the next step's rays, read after this step's write (`buffer.step_rays`)
+        return (image, buffers, buffer.step_rays(first, plan, *after, buffers)), None
 
     buffers = buffer.empty_buffers(rays, plan)
     level, chunk = plan.xs()
-    rays, buffers = buffer.take(first, plan, level[0], chunk[0], buffers)
+    rays = buffer.step_rays(first, plan, level[0], chunk[0], buffers)
     after = (jnp.roll(level, -1), jnp.roll(chunk, -1))
     init = (image, buffers, rays)
     return jax.lax.scan(one_step, init, (record.body, (level, chunk), after))[0][0]
