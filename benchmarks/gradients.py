@@ -4,10 +4,11 @@
 
 For the showcase scene, or scene W (`scene_w.py`, depth 4 by default): the gradient of a
 squared-error image loss with respect to every float leaf (materials, lights, camera,
-transforms: the search, then the backward pass of the replay), and the same gradient along a
-kept search (`rt.replay`). Memory is XLA's compiled-buffer analysis of each program (arguments,
-outputs and temporaries: the peak the program needs), time the median of 3 runs after
-compilation, compile the first call's time minus a run. Prints a table and writes the ratios as
+transforms: the search, then the backward pass of the replay), the same gradient along a kept
+search (`rt.replay`), and the forward-mode derivative of the image along one direction in every
+leaf (`jax.jvp`). Memory is XLA's compiled-buffer analysis of each program (arguments, outputs
+and temporaries: the peak the program needs), time the median of 3 runs after compilation,
+compile the first call's time minus a run. Prints a table and writes the ratios as
 a bar plot (gradients.png; gradients_w.png for scene W).
 """
 
@@ -78,11 +79,13 @@ def forward_and_gradient(scene: rt.Scene, depth: int) -> dict:
     params, forward, loss = squared_error(scene, depth)
     replay_loss = squared_error(scene, depth, rt.search(scene, depth=depth))[2]
 
+    along = jax.tree.map(jnp.ones_like, params)  # forward mode: one direction, every leaf
     out = {}
     for name, fn in [
         ("forward", forward),
         ("gradient", jax.grad(loss)),
         ("replay gradient", jax.grad(replay_loss)),
+        ("jvp", lambda p: jax.jvp(forward, (p,), (along,))[1]),
     ]:
         h = jax.jit(fn)
         _, first, median = first_and_median(lambda h=h: h(params))
@@ -98,19 +101,18 @@ def main(sizes, depth, scene: str, out: Path):
     print(f"{jax.devices()[0].device_kind}, {jax.device_count()} device(s); {scene}, depth {depth}")
     print(
         "| size | forward s | gradient s (ratio) | gradient on a kept search s (ratio) | "
-        "compile s: forward / gradient | MB: forward / gradient (ratio) |"
+        "forward mode (jvp) s (ratio) | compile s: forward / gradient | "
+        "MB: forward / gradient (ratio) |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for size in sizes:
         r = forward_and_gradient(SCENES[scene](size), depth)
-        (t_f, c_f, m_f), (t_g, c_g, m_g), (t_r, _, _) = (
-            r["forward"],
-            r["gradient"],
-            r["replay gradient"],
-        )
+        (t_f, c_f, m_f), (t_g, c_g, m_g) = r["forward"], r["gradient"]
+        t_r, t_j = r["replay gradient"][0], r["jvp"][0]
         print(
             f"| {size} | {t_f:.3f} | {t_g:.3f} ({t_g / t_f:.2f}x) | {t_r:.3f} ({t_r / t_f:.2f}x) | "
-            f"{c_f:.1f} / {c_g:.1f} | {m_f:.0f} / {m_g:.0f} ({m_g / m_f:.2f}x) |",
+            f"{t_j:.3f} ({t_j / t_f:.2f}x) | {c_f:.1f} / {c_g:.1f} | "
+            f"{m_f:.0f} / {m_g:.0f} ({m_g / m_f:.2f}x) |",
             flush=True,
         )
         rows.append((size, t_g / t_f, m_g / m_f))

@@ -141,8 +141,9 @@ def step_rays(primary: Rays, plan: Schedule, level: Array, chunk: Array, buffers
 
     def at(start):  # one dynamic slice of both axes
         def read(x):
-            corner = (side, start) + (jnp.zeros((), jnp.int32),) * (x.ndim - 2)
-            return jax.lax.dynamic_slice(x, corner, (1, plan.size, *x.shape[2:]))[0]
+            return jax.lax.dynamic_slice(x, _corner(side, start, x), (1, plan.size, *x.shape[2:]))[
+                0
+            ]
 
         return read
 
@@ -165,8 +166,8 @@ class Placement(NamedTuple):
     in `order` (m,), the counted ones first and the spare ones last in reverse, then written
     as two windows, the whole order from the counted slot `low` up and its last chunk ending at
     the slot `high` of the `spare` array (each also covers free slots, which get any child).
-    `fronts`: the counted children kept (the first window's first slots); `backs`: the spare
-    ones kept (the last chunk's last slots)."""
+    `fronts`: how many counted children it keeps (the first window's first slots); `backs`: how
+    many spare ones (the last chunk's last slots)."""
 
     order: Int[Array, " m"]
     low: Int[Array, ""]
@@ -207,7 +208,7 @@ def slots(counted: Array, spare: Array, filled: Array, spared: Array, plan: Sche
 def put(buffers: Buffers, plan: Schedule, level: Array, placement: Placement, children: Rays):
     """The `buffers` (`empty_buffers`) with the `children` (m,) of a level-`level` step written
     where `slots` placed them in the next level's buffers ((level + 1) % 2): a window of each
-    array written in place (a scatter to the slots made XLA copy the buffers every step)."""
+    array written in place (a scatter to the slots would make XLA copy the buffers every step)."""
     side = jnp.asarray((level + 1) % 2, jnp.int32)
     size = plan.size  # at most a chunk of spare children: the order's last `size`
     ordered = jax.tree.map(lambda c: c[placement.order][None], children)
@@ -215,8 +216,7 @@ def put(buffers: Buffers, plan: Schedule, level: Array, placement: Placement, ch
     def window(start, last=None):
         def write(b, c):
             c = c if last is None else c[:, c.shape[1] - last :]
-            corner = (side, start) + (jnp.zeros((), jnp.int32),) * (b.ndim - 2)
-            return jax.lax.dynamic_update_slice(b, c, corner)
+            return jax.lax.dynamic_update_slice(b, c, _corner(side, start, b))
 
         return write
 
@@ -227,14 +227,19 @@ def put(buffers: Buffers, plan: Schedule, level: Array, placement: Placement, ch
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
 def put_kept(
-    buffers: Buffers, plan: Schedule, level: Array, placement: Placement, children, keeps
+    buffers: Buffers,
+    plan: Schedule,
+    level: Array,
+    placement: Placement,
+    children: Rays,
+    keeps: Bool[Array, ""],
 ) -> Buffers:
-    """`put` for the replay: the same writes, whose tangents are *added* to the buffers' for
-    the kept children only (`Placement.fronts`, `backs`; `keeps`: whether the step keeps any:
-    if not, no tangent is gathered). Where the slots' tangents are 0, which `spent` makes them,
-    that is the writes' tangent; and its transpose only reads a window of the buffers'
-    cotangents, where an overwrite's reads and zeroes it (for which XLA copies the buffers'
-    cotangents every step)."""
+    """`put` of the `children` (m,) for the replay: the same writes, whose tangents are *added*
+    to the buffers' for the kept children only (`Placement.fronts`, `backs`; `keeps`: whether
+    the step keeps any: if not, no tangent is gathered). Where the slots' tangents are 0, which
+    `spent` makes them, that is the writes' tangent; and its transpose only reads a window of
+    the buffers' cotangents, where an overwrite's reads and zeroes it (for which XLA copies the
+    buffers' cotangents every step)."""
     return put(buffers, plan, level, placement, children)
 
 
@@ -250,24 +255,27 @@ def _put_kept_jvp(plan, primals, tangents):
         front = jnp.where(mask(jnp.arange(m) < placement.fronts), d_c, 0)
         return front, jnp.where(mask(jnp.arange(size) >= size - placement.backs), d_c[-size:], 0)
 
-    nothing = lambda d_c: (jnp.zeros_like(d_c), jnp.zeros_like(d_c[-size:]))
-    # one branch for every leaf, checkpointed: the backward pass recomputes the masks from the
-    # placement's integers rather than storing them
-    both = lambda keeps, xs: jax.lax.cond(
-        keeps, lambda: [windows(x) for x in xs], lambda: [nothing(x) for x in xs]
+    none_kept = lambda d_c: (jnp.zeros_like(d_c), jnp.zeros_like(d_c[-size:]))
+    # one branch for every float leaf, checkpointed: the backward pass recomputes the masks from
+    # the placement's integers rather than storing them
+    per_leaf = lambda keeps, xs: jax.lax.cond(
+        keeps, lambda: [windows(x) for x in xs], lambda: [none_kept(x) for x in xs]
     )
     leaves, tree = jax.tree.flatten(d_children)
-    moved = [i for i, x in enumerate(leaves) if x.dtype != jax.dtypes.float0]
+    floats = [i for i, x in enumerate(leaves) if x.dtype != jax.dtypes.float0]
     front, back = list(leaves), list(leaves)
-    for i, (f, b) in zip(moved, jax.checkpoint(both)(keeps, [leaves[i] for i in moved])):
+    for i, (f, b) in zip(floats, jax.checkpoint(per_leaf)(keeps, [leaves[i] for i in floats])):
         front[i], back[i] = f, b
     side = jnp.asarray((level + 1) % 2, jnp.int32)
 
     def added(start):
+        # XLA rewrites the sum with a window of zeros elsewhere into an add in place (its
+        # transpose: a read of the window)
         def add(d_b, window):
-            corner = (side, start) + (jnp.zeros((), jnp.int32),) * (d_b.ndim - 2)
             zeros = jnp.zeros(d_b.shape, d_b.dtype)
-            return d_b + jax.lax.dynamic_update_slice(zeros, window[None], corner)
+            return d_b + jax.lax.dynamic_update_slice(
+                zeros, window[None], _corner(side, start, d_b)
+            )
 
         return add
 
@@ -302,9 +310,8 @@ def _spent_jvp(plan, primals, tangents):
 
     def zeroed(start):
         def zero(d_b):
-            corner = (side, start.astype(jnp.int32)) + (jnp.zeros((), jnp.int32),) * (d_b.ndim - 2)
             zeros = jnp.zeros((1, plan.size, *d_b.shape[2:]), d_b.dtype)
-            return jax.lax.dynamic_update_slice(d_b, zeros, corner)
+            return jax.lax.dynamic_update_slice(d_b, zeros, _corner(side, start, d_b))
 
         return zero
 
@@ -312,6 +319,13 @@ def _spent_jvp(plan, primals, tangents):
         _floats(zeroed(counted_at), d_buffers.counted), _floats(zeroed(spare_at), d_buffers.spare)
     )
     return buffers, consumed
+
+
+def _corner(side: Array, start: Array, x: Array) -> tuple:
+    """The start of a window of the buffer array `x` (2, slots, ...): its `side`, the slot
+    `start`, 0 along the rest."""
+    zero = jnp.zeros((), jnp.int32)
+    return (side, jnp.asarray(start, jnp.int32)) + (zero,) * (x.ndim - 2)
 
 
 def _floats(fn, *trees):

@@ -97,16 +97,17 @@ def _level(world: World, rays: Rays, level: Level, tmin) -> tuple[Array, Rays | 
 
 @custom_vmap
 def _holds_rays(active: Array) -> Array:
-    """Whether a step's chunk holds a ray (`active` (m,)): the predicate of the step's branches."""
+    """Whether any of `active` (m,) is set: the predicate of a step's branches (its chunk holds a
+    ray; it keeps a child)."""
     return jnp.any(active)
 
 
 @_holds_rays.def_vmap
 def _any_member_holds_rays(axis_size, in_batched, active):
-    # under vmap, whether any member's chunk does: an unbatched predicate keeps lax.cond a
-    # branch (a batched one makes it a select of both branches, run every step); for a member
-    # whose chunk holds no ray the branches agree (no colour; children in slots no step reads as
-    # held)
+    # under vmap, whether any member's is: an unbatched predicate keeps lax.cond a branch (a
+    # batched one makes it a select of both branches, run every step); for a member whose
+    # chunk holds no ray the branches agree (no colour; children in slots no step reads as
+    # held), as for one that keeps no child (no tangent to add)
     return jnp.any(active), False
 
 

@@ -71,7 +71,8 @@ def _held_tangents(put, plan, steps) -> np.ndarray:
     `put` from buffers whose tangents are 0."""
     m = 2 * plan.size
     like = rt._level.primary(jnp.zeros((m, 3)), jnp.ones((m, 3)), jnp.arange(m), None)
-    tangent = lambda x: jnp.zeros_like(x) if x.dtype == jnp.float32 else np.zeros(x.shape, float0)
+    floating = lambda x: jnp.issubdtype(x.dtype, jnp.floating)
+    tangent = lambda x: jnp.zeros_like(x) if floating(x) else np.zeros(x.shape, float0)
     buffers = _buffer.empty_buffers(like, plan)
     d_buffers, filled, spared = jax.tree.map(tangent, buffers), jnp.int32(0), jnp.int32(0)
     for k, (counted, spare) in enumerate(steps):
@@ -196,6 +197,7 @@ def test_tangents_through_chunks_that_share_windows_and_slots_are_the_dense_tree
     dense tree's (no buffer), and the forward tangents agree with it (sum(w * jvp(t)) =
     grad . t)."""
     monkeypatch.setattr(_buffer, "MIN_CHUNK", 32)
+    jax.clear_caches()  # no program traced with other chunks
     base = rt.showcase_scene(20, 14)
     leaves = lambda s: (
         s.objects[3].material.index,
