@@ -8,6 +8,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from jax.dtypes import float0
 
 import raytrace_jax as rt
@@ -189,6 +190,7 @@ def test_spare_children_fill_only_their_own_chunk(x64):
     assert np.all(lit[[2, 3]] > lit[[0, 1, 4, 5, 6, 7]][:, None])  # the counted reflections are in
 
 
+@pytest.mark.slow  # two float64 programs of about 12 s each; the writes' rule runs in the default run above
 def test_tangents_through_chunks_that_share_windows_and_slots_are_the_dense_trees(x64, monkeypatch):
     """Chunks of 32 rays (a 20 x 14 showcase at depth 3): several steps of a level write
     overlapping windows, level 3 reads the slots level 1 read, and the red sphere's traced
