@@ -66,24 +66,30 @@ def test_spare_children_stay_within_the_spare_chunk():
     assert chunks == [[0, -1], [-1, -1], [-1, -1], [2, 1]]
 
 
-def _held_tangents(put, plan, steps) -> np.ndarray:
-    """The origin tangents (chunks, size, 3) of level 1's held rays (0 at free slots) after
-    level-0 steps of (counted, spare) children whose origins have random tangents, written by
-    `put` from buffers whose tangents are 0."""
+def _held_tangents(put, plan, levels, spend: bool = False) -> np.ndarray:
+    """The origin tangents (chunks, size, 3) of the held rays of the level after `levels` (0 at
+    free slots), from buffers whose tangents are 0, after each level's steps (chunk traced,
+    counted children, spare children) wrote children whose origins have random tangents with
+    `put`, then (`spend`) set the traced chunk's tangents to 0 (`spent`)."""
     m = 2 * plan.size
     like = rt._level.primary(jnp.zeros((m, 3)), jnp.ones((m, 3)), jnp.arange(m), None)
     floating = lambda x: jnp.issubdtype(x.dtype, jnp.floating)
     tangent = lambda x: jnp.zeros_like(x) if floating(x) else np.zeros(x.shape, float0)
     buffers = _buffer.empty_buffers(like, plan)
-    d_buffers, filled, spared = jax.tree.map(tangent, buffers), jnp.int32(0), jnp.int32(0)
-    for k, (counted, spare) in enumerate(steps):
-        d_origin = jax.random.normal(jax.random.key(k), (m, 3))
-        d_children = jax.tree.map(tangent, like)._replace(origin=d_origin)
-        placed, filled, spared = _buffer.slots(
-            jnp.array(counted), jnp.array(spare), filled, spared, plan
-        )
-        write = lambda b, c: put(b, plan, jnp.int32(0), placed, c)
-        buffers, d_buffers = jax.jvp(write, (buffers, like), (d_buffers, d_children))
+    d_buffers = jax.tree.map(tangent, buffers)
+    for level, steps in enumerate(levels):
+        filled, spared, level = jnp.int32(0), jnp.int32(0), jnp.int32(level)
+        for k, (chunk, counted, spare) in enumerate(steps):
+            d_origin = jax.random.normal(jax.random.key(10 * int(level) + k), (m, 3))
+            d_children = jax.tree.map(tangent, like)._replace(origin=d_origin)
+            placed, filled, spared = _buffer.slots(
+                jnp.array(counted), jnp.array(spare), filled, spared, plan
+            )
+            write = lambda b, c: put(b, plan, level, placed, c)
+            buffers, d_buffers = jax.jvp(write, (buffers, like), (d_buffers, d_children))
+            if spend:
+                spent = lambda b: _buffer.spent(b, plan, level, jnp.int32(chunk))
+                buffers, d_buffers = jax.jvp(spent, (buffers,), (d_buffers,))
     # the buffers' origin tangents, as rays (their other fields' tangents are float0)
     origins = lambda b: b._replace(
         pixel=jnp.zeros(b.origin.shape[:-1], jnp.int32), active=jnp.zeros(b.origin.shape[:-1], bool)
@@ -92,9 +98,12 @@ def _held_tangents(put, plan, steps) -> np.ndarray:
     primary = _buffer.primary_chunks(like, plan.size)
     chunks = []
     for c in range(plan.per_level + 1):
-        d = _buffer.step_rays(primary, plan, 1, c, d_buffers).origin
+        d = _buffer.step_rays(primary, plan, len(levels), c, d_buffers).origin
         chunks.append(np.where(_buffer.held(plan, c, filled, spared)[:, None], d, 0))
     return np.stack(chunks)
+
+
+_kept = lambda *args: _buffer.put_kept(*args, jnp.bool_(True))
 
 
 def test_the_replays_writes_add_the_tangents_of_the_children_they_keep_only():
@@ -103,13 +112,37 @@ def test_the_replays_writes_add_the_tangents_of_the_children_they_keep_only():
     tangents, leaves every held slot the tangent that `put`'s overwrites give it."""
     plan = _buffer.Schedule.of_chunks(4, 4, 2, 1)  # 8 counted slots and a spare chunk of 4
     steps = [
-        ([T, F, T, F, F, F, F, T], [F, T, F, T, F, F, T, F]),
-        ([T, T, F, F, T, F, F, F], [F, F, T, F, F, T, F, F]),
+        (0, [T, F, T, F, F, F, F, T], [F, T, F, T, F, F, T, F]),
+        (1, [T, T, F, F, T, F, F, F], [F, F, T, F, F, T, F, F]),
     ]
-    kept = lambda *args: _buffer.put_kept(*args, jnp.bool_(True))
-    written, added = _held_tangents(_buffer.put, plan, steps), _held_tangents(kept, plan, steps)
+    written = _held_tangents(_buffer.put, plan, [steps])
     assert np.sum(np.any(written != 0, axis=-1)) == 10  # 6 counted and 4 spare children held
-    np.testing.assert_array_equal(added, written)
+    np.testing.assert_array_equal(_held_tangents(_kept, plan, [steps]), written)
+
+
+def test_slots_written_again_two_levels_on_hold_only_their_new_childrens_tangents():
+    """Three levels: the third writes the side the first wrote. With each traced chunk's
+    tangents set to 0 (`spent`), `put_kept`'s additions give the held slots of level 3 the
+    tangents of `put`'s overwrites; without, they keep level 1's too."""
+    plan = _buffer.Schedule.of_chunks(4, 4, 2, 3)
+    none = [F] * 8
+    levels = [
+        [(0, [T, F, T, F, F, F, F, T], [F, T, F, T, F, F, T, F])],
+        [
+            (0, [T, T, F, F, T, F, F, F], [F, F, T, F, F, T, F, F]),
+            (1, [F, T, T, F, F, F, F, F], none),
+            (2, [T, F, F, F, F, F, F, F], [F, F, F, F, F, F, F, T]),  # the spare chunk
+        ],
+        [
+            (0, [F, T, F, T, T, F, F, F], [T, F, F, F, F, F, F, F]),
+            (1, [T, T, T, F, F, F, F, F], none),
+            (2, none, [F, F, F, T, F, F, F, F]),
+        ],
+    ]
+    written = _held_tangents(_buffer.put, plan, levels)
+    assert np.sum(np.any(written != 0, axis=-1)) == 8
+    np.testing.assert_array_equal(_held_tangents(_kept, plan, levels, spend=True), written)
+    assert np.abs(_held_tangents(_kept, plan, levels) - written).max() > 0.1
 
 
 def test_a_level_is_traced_in_chunks_and_empty_chunks_are_skipped(x64):
@@ -190,7 +223,7 @@ def test_spare_children_fill_only_their_own_chunk(x64):
     assert np.all(lit[[2, 3]] > lit[[0, 1, 4, 5, 6, 7]][:, None])  # the counted reflections are in
 
 
-@pytest.mark.slow  # two float64 programs of about 12 s each; the writes' rule runs in the default run above
+@pytest.mark.slow  # two float64 programs of about 12 s each; the default run tests the rules above
 def test_tangents_through_chunks_that_share_windows_and_slots_are_the_dense_trees(x64, monkeypatch):
     """Chunks of 32 rays (a 20 x 14 showcase at depth 3): several steps of a level write
     overlapping windows, level 3 reads the slots level 1 read, and the red sphere's traced
