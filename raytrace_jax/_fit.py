@@ -1,4 +1,5 @@
-"""Inverse rendering: `fit` scene parameters to target images with optimistix.
+"""Inverse rendering: `fit` scene parameters to target images with optimistix (imported by the
+functions that step a solver: its import is no part of `import raytrace_jax`).
 
 The fit is least squares on the residual image r(u) = sqrt(w) (render(scene(u)) - target), with
 u the free values of the selected parameters (`_parameters`). The solver is stepped from Python
@@ -26,11 +27,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
 from ._camera import Camera
 from ._colour import srgb_encode
-from ._dogleg import StableDogleg
 from ._edges import EdgeGradients
 from ._image_files import read_image
 from ._options import RenderOptions, checked_edges, options_of
@@ -49,12 +48,17 @@ PROBE_RTOL = 1e-4
 STATIONARY_STEPS = 10
 
 GRADIENTS = ("auto", "plain", "edges", "differences")  # `fit`'s modes, the CLI's choices
-SOLVERS = {
-    "levenberg-marquardt": optx.LevenbergMarquardt,
-    "gauss-newton": optx.GaussNewton,
-    "dogleg": StableDogleg,
-    "bfgs": optx.BFGS,
-}
+SOLVERS = ("levenberg-marquardt", "gauss-newton", "dogleg", "bfgs")  # `solver=` by name
+
+
+def solver_class(name: str) -> type:
+    """The optimistix solver class of one of `SOLVERS`' names."""
+    import optimistix as optx
+
+    from ._dogleg import StableDogleg
+
+    classes = (optx.LevenbergMarquardt, optx.GaussNewton, StableDogleg, optx.BFGS)
+    return dict(zip(SOLVERS, classes))[name]
 
 
 class FitStep(NamedTuple):
@@ -171,12 +175,14 @@ def _gradient_mode(gradients, params: tuple[Parameter, ...]):
 
 
 def _solver(solver, rtol: float, atol: float):
+    import optimistix as optx
+
     if solver is None:
         return optx.LevenbergMarquardt(rtol=rtol, atol=atol)
     if isinstance(solver, str):
         if solver not in SOLVERS:
             raise ValueError(f"solver must be one of {sorted(SOLVERS)} or a solver, got {solver!r}")
-        return SOLVERS[solver](rtol=rtol, atol=atol)
+        return solver_class(solver)(rtol=rtol, atol=atol)
     if not isinstance(solver, optx.AbstractLeastSquaresSolver | optx.AbstractMinimiser):
         raise ValueError(
             f"solver must be an optimistix least-squares solver or minimiser, got {solver!r}"
@@ -403,6 +409,8 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
     """Step `solver` from the start until it terminates, `max_steps`, a step to values the
     render refuses (non-finite), or Ctrl-C: the last accepted free values, the loss of each
     accepted point, steps, the result and why it stopped."""
+    import optimistix as optx
+
     u = problem.free()
     problem.each(problem.values(u))  # sizes the ray buffer of the jitted steps
     buffer = remembered_capacity(problem.start, problem.options)
@@ -446,7 +454,7 @@ def _solve(problem: _Problem, solver, max_steps: int, progress, rtol: float):
 def _objective(solver) -> Callable:
     """fn(u, problem) -> (what `solver` minimises, the loss): the residual for least squares,
     half its squared norm for a minimiser."""
-    minimiser = isinstance(solver, optx.AbstractMinimiser)
+    minimiser = _minimises(solver)
 
     def fn(u, problem: _Problem):
         # a trial point with a non-finite value is rendered at the start values (the render
@@ -466,11 +474,16 @@ def _all_finite(values: tuple) -> jax.Array:
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(v)) for v in values]))
 
 
+def _minimises(solver) -> bool:
+    """Whether `solver` is an optimistix minimiser (else a least-squares solver)."""
+    import optimistix as optx
+
+    return isinstance(solver, optx.AbstractMinimiser)
+
+
 def _solver_options(solver) -> dict:
     # forward mode: few parameters, many residuals (and the differences have no transpose)
-    return (
-        {"autodiff_mode": "fwd"} if isinstance(solver, optx.AbstractMinimiser) else {"jac": "fwd"}
-    )
+    return {"autodiff_mode": "fwd"} if _minimises(solver) else {"jac": "fwd"}
 
 
 @eqx.filter_jit
@@ -524,6 +537,8 @@ def _short(v: np.ndarray) -> str:
 
 def _verdict(problem: _Problem, values, losses, steps, result, stop, max_steps):
     """(converged, message): the solver's word, checked by probing the loss around the end."""
+    import optimistix as optx
+
     final = losses[-1] if losses else float("nan")
     if stop == "interrupted":
         return False, f"interrupted after {steps} steps (loss {final:.4g}): the last accepted point"

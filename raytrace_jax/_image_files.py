@@ -1,4 +1,5 @@
-"""Image files through OpenImageIO; sRGB transfer functions from colour-science.
+"""Image files through OpenImageIO; sRGB transfer functions from colour-science. Both are
+imported by the functions that need them: their imports are no part of `import raytrace_jax`.
 
 Float formats (EXR, HDR, PFM, TIFF) keep linear values exactly. 8-bit formats are sRGB-encoded
 by default, or written `raw` as the course's reference binary does: clamp to [0, 1], then
@@ -14,7 +15,6 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-import OpenImageIO as oiio
 
 from ._colour import colour_science
 
@@ -36,6 +36,8 @@ def _encode(image: np.ndarray, encoding: Encoding) -> np.ndarray:
 def check_output_path(path: str | os.PathLike) -> Path:
     """The file that writing `path` replaces (a symlink's target), after checking, before any work,
     that OpenImageIO has a writer for its suffix and that its folder exists and is writable."""
+    import OpenImageIO as oiio
+
     path = Path(path)
     target = Path(os.path.realpath(path))
     if target.is_dir():
@@ -80,6 +82,8 @@ def write_image(path: str | os.PathLike, image, *, encoding: Encoding = "srgb") 
     (EXR, HDR, PFM, TIFF) keep linear float32; others are 8-bit, `encoding` sRGB or raw. A new
     file gets the mode the umask allows, a replaced one keeps its mode; a symlink is written
     through (its target is replaced)."""
+    import OpenImageIO as oiio
+
     path = Path(path)
     data = np.asarray(
         image
@@ -120,6 +124,8 @@ def write_image(path: str | os.PathLike, image, *, encoding: Encoding = "srgb") 
 def _pfm_reader_flips() -> bool:
     """Whether this OpenImageIO's PFM reader returns rows bottom-up. PFM stores the bottom row
     first; the writer follows that, but some readers do not turn the rows back: probed once."""
+    import OpenImageIO as oiio
+
     probe = np.array([[[0.0]], [[1.0]]], np.float32)  # 2 rows, 1 column, 1 channel
     with tempfile.TemporaryDirectory() as folder:
         name = os.path.join(folder, "probe.pfm")
@@ -135,6 +141,8 @@ def _pfm_reader_flips() -> bool:
 
 def read_image(path: str | os.PathLike, *, encoding: Encoding = "srgb") -> np.ndarray:
     """Read an image as float32 (H, W, C); 8-bit files are decoded to linear values."""
+    import OpenImageIO as oiio
+
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise OSError(f"read_image: cannot open {path}: {oiio.geterror()}")

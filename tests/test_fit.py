@@ -408,7 +408,7 @@ def test_the_dogleg_step_ends_on_the_trust_regions_edge_in_float32(newton_to_cau
 
     jac = jnp.diag(jnp.array([1.0 / newton_to_cauchy, 1.0], jnp.float32))
     info = optx.FunctionInfo.ResidualJac(jnp.ones(2, jnp.float32), lx.MatrixLinearOperator(jac))
-    descent = _fit.SOLVERS["dogleg"](rtol=1e-6, atol=1e-8).descent
+    descent = _fit.solver_class("dogleg")(rtol=1e-6, atol=1e-8).descent
     y = jnp.zeros(2, jnp.float32)
     state = descent.query(y, info, descent.init(y, info))
     for radius in (1.14, 1.2, 1.8, 3.0, 6.0):  # in units of |Cauchy| (= 1 here)

@@ -1,6 +1,7 @@
 """The package's layering (docs/architecture.md): each module imports only modules of its own
-layer or below, at module level (no import inside a function), never another module's private
-name, and the import graph has no cycle; every module imports in a fresh interpreter."""
+layer or below, at module level (no import inside a function, but for `ON_FIRST_USE`), never
+another module's private name, and the import graph has no cycle; every module imports in a
+fresh interpreter, and `import raytrace_jax` loads none of the dependencies only some calls use."""
 
 import ast
 import subprocess
@@ -28,6 +29,12 @@ LAYERS = {
     "files": ("io",),
     "interface": ("", "cli"),  # "": the package's __init__
 }  # fmt: skip
+
+# Modules imported inside the functions that use them, with the dependency they bring: its
+# import is no part of `import raytrace_jax` (only a fit steps an optimistix solver).
+ON_FIRST_USE = {"_dogleg": "optimistix"}
+# Dependencies that `import raytrace_jax` does not load: only fits, image files and meshes use them.
+LOADED_ON_FIRST_USE = ("optimistix", "OpenImageIO", "colour", "trimesh")
 
 
 def _modules() -> dict[str, Path]:
@@ -73,7 +80,7 @@ def test_every_module_is_in_a_layer_and_imports_downwards_at_module_level():
     problems = []
     for module in MODULES:
         for target, names, at_top in _imports(module):
-            if not at_top:
+            if not at_top and target not in ON_FIRST_USE:
                 problems.append(f"{module} imports {target} inside a function")
             if _layer(target) > _layer(module):
                 problems.append(f"{module} ({_layer(module)}) imports {target} ({_layer(target)})")
@@ -108,3 +115,23 @@ def test_every_module_imports_in_a_fresh_interpreter():
     code = f"import importlib\nfor name in {names!r}:\n    importlib.import_module(name)\n"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
+
+
+def test_the_package_imports_without_the_dependencies_only_some_calls_use():
+    """`import raytrace_jax` (what every render and command pays) loads none of them; an
+    image file and a mesh file load theirs."""
+    code = (
+        "import sys, tempfile, numpy as np, raytrace_jax as rt\n"
+        f"names = {LOADED_ON_FIRST_USE!r}\n"
+        "print(sorted(n for n in names if n in sys.modules))\n"
+        "with tempfile.TemporaryDirectory() as d:\n"
+        "    rt.write_image(d + '/a.png', np.zeros((2, 2, 3)))\n"
+        "    open(d + '/t.obj', 'w').write('v 0 0 0\\nv 1 0 0\\nv 0 1 0\\nf 1 2 3\\n')\n"
+        "    rt.load_mesh(d + '/t.obj')\n"
+        "print(sorted(n for n in names if n in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    first, after = done.stdout.splitlines()
+    assert first == "[]"
+    assert after == str(sorted({"OpenImageIO", "colour", "trimesh"}))
