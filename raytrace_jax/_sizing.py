@@ -15,7 +15,7 @@ from ._edges import EdgeGradients, crossing_slots
 from ._programs import TraceOptions, edge_term_program
 from ._scene import Scene
 from ._search import Counts
-from ._validate import IdentityMemo, frozen
+from ._validate import IdentityMemo, frozen, remember
 
 
 class DenseTreeWarning(UserWarning):
@@ -105,14 +105,7 @@ def run_with_retry(call, options: TraceOptions, key: tuple | None = None):
             return result
         options = options._replace(capacity=_grown(counts, options.capacity))
         if auto:
-            _remember(needed_capacity, key, options.capacity)
-
-
-def _remember(memo: dict, key: tuple, value) -> None:
-    """memo[key] = value; many structures (a sweep over sizes) start the memo afresh."""
-    if len(memo) > 256:
-        memo.clear()
-    memo[key] = value
+            remember(needed_capacity, key, options.capacity)
 
 
 def edge_term_with_retry(
@@ -140,4 +133,4 @@ def edge_term_with_retry(
             edges = edges._replace(capacity=2.0 * edges.capacity * int(count) / slots)
         if needed > edges.trees:
             edges = edges._replace(trees=max(2.0 * edges.trees, HEADROOM * needed))
-        _remember(grown_edges, key, edges)
+        remember(grown_edges, key, edges)

@@ -19,6 +19,8 @@ from pathlib import Path
 import jax
 from jax import export
 
+from ._validate import remember
+
 SUFFIX = ".jaxexport"
 
 # The packages whose code or constants a traced render reads (colour-science: the dispersion's
@@ -51,12 +53,10 @@ def run(program, args: tuple, **static):
         return program(*args, **static)
     path = _kept[0][0] / f"{key}{SUFFIX}"
     if path not in _loaded:
-        if len(_loaded) > 256:  # many structures (a sweep over sizes): start afresh
-            _loaded.clear()
         exported = _read(path)
         if exported is None:
             exported = _exported(program, treedef, leaves, static, path)
-        _loaded[path] = exported  # one object a program: its call compiles once a process
+        remember(_loaded, path, exported)  # one object a program: its call compiles once a process
     if _loaded[path] is None:
         return program(*args, **static)
     return _loaded[path].call(*leaves)

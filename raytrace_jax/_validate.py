@@ -79,6 +79,13 @@ class IdentityMemo:
             self._seen[id(x)] = (weakref.ref(x, forget), value)
 
 
+def remember(memo: dict, key, value, limit: int = 256) -> None:
+    """memo[key] = value; past `limit` entries (a sweep over sizes) the memo starts afresh."""
+    if len(memo) > limit:
+        memo.clear()
+    memo[key] = value
+
+
 def memo_by_identity(fn):
     """`fn(x)`, remembered for each frozen x by identity (`IdentityMemo`)."""
     memo, missing = IdentityMemo(), object()

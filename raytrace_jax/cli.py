@@ -22,6 +22,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from jax.experimental.compilation_cache import compilation_cache
 
 from . import __version__
 from ._buffer import check_ray_count
@@ -52,16 +53,17 @@ def default_cache() -> str:
     return os.path.join(base, "raytrace_jax", "xla")
 
 
-def use_compile_cache(given: str | None) -> None:
+def use_compile_cache(given: str | None) -> bool:
     """Keep compiled programs in the folder `given` by --cache, else in `default_cache()` ("off"
     or empty: none): the traced programs as `jax.export` artefacts in its `programs` folder, and
     the XLA programs that take over a second to compile in JAX's persistent cache there, unless
     the user gave JAX a cache of their own (JAX_COMPILATION_CACHE_DIR,
     `jax_compilation_cache_dir`). A given folder that cannot be made or written is a UsageError;
-    the default one is then skipped."""
+    the default one is then skipped. Returns whether it set JAX's cache (`forget_compile_cache`
+    unsets it)."""
     folder = default_cache() if given is None else given
     if folder in ("off", ""):
-        return
+        return False
     try:
         os.makedirs(folder, exist_ok=True)
         writable = os.access(folder, os.W_OK)
@@ -71,11 +73,20 @@ def use_compile_cache(given: str | None) -> None:
         why = "not writable"
     if not writable:
         if given is None:
-            return
+            return False
         raise UsageError(f"--cache {folder}: cannot keep compiled programs there ({why})")
-    if not jax.config.jax_compilation_cache_dir:
-        jax.config.update("jax_compilation_cache_dir", folder)
     keep_programs(os.path.join(folder, "programs"))
+    if jax.config.jax_compilation_cache_dir:
+        return False
+    jax.config.update("jax_compilation_cache_dir", folder)
+    return True
+
+
+def forget_compile_cache() -> None:
+    """Unset the cache `use_compile_cache` set: a caller's later compiles in this process are
+    kept where its own settings say (JAX reads the folder again when one is set)."""
+    jax.config.update("jax_compilation_cache_dir", None)
+    compilation_cache.reset_cache()
 
 
 class _Help(argparse.ArgumentDefaultsHelpFormatter):
@@ -377,14 +388,17 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
+    cached = False
     try:
-        use_compile_cache(args.cache)
+        cached = use_compile_cache(args.cache)
         return args.run(args)
     except (UsageError, SceneError, OSError) as e:
         print(f"raytrace-jax: error: {e}", file=sys.stderr)
         return 2
     finally:  # a caller's later renders in this process are its own: none are kept
         keep_programs(None)
+        if cached:
+            forget_compile_cache()
 
 
 def run() -> None:

@@ -62,6 +62,7 @@ def test_vmap_of_render_equals_render_batch(x64):
     np.testing.assert_allclose(mapped, batch, atol=1e-12)
 
 
+@pytest.mark.slow  # 15 s on 2 cores: the default run stays under 8 minutes
 def test_vmap_where_one_scene_has_no_reflected_rays_equals_each_scene_alone(x64):
     """A replayed step runs where any scene's chunk holds a ray (an unbatched test keeps it a
     branch under vmap): for a scene whose chunk is empty it must add nothing, to the image or to

@@ -87,8 +87,8 @@ def test_the_roofline_counts_the_bytes_each_thunk_touches():
     assert thunks(lambda t, i: 2 * t[i], table, rows) == [("fusion", 2 * 12 * 1024 + 4 * 1024)]
 
 
-# the glass cylinder is the slow variant (>= 15 s on 2 cores)
-@pytest.mark.parametrize("name", [pytest.param("cylinder", marks=pytest.mark.slow), "mirror_mesh"])
+@pytest.mark.slow  # 10 s (the mirror mesh) and >= 15 s (the glass cylinder) on 2 cores
+@pytest.mark.parametrize("name", ["cylinder", "mirror_mesh"])
 def test_the_truth_harness_sees_what_the_camera_sees(x64, name):
     """`edge_truth.pixel_integral` at each pixel's centre is the camera's own render (centre
     sampling), on a non-square, off-axis view; its derivative images are of the scene as moved."""

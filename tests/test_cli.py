@@ -151,11 +151,19 @@ def test_demo_runs_from_a_fresh_wheel(tmp_path):
 
 def test_main_keeps_programs_for_its_own_command_only(tmp_path):
     """In a caller's process, `main` keeps its render's program in the cache folder and stops
-    keeping them when it returns: the caller's later renders are traced as usual."""
+    keeping them when it returns: the caller's later renders are traced as usual, and JAX's
+    compilation cache is as the caller had it (unset, or the caller's own folder)."""
     cache = tmp_path / "cache"
     argv = ["render", str(SLAB), "-o", str(tmp_path / "o.png"), "--width", "8", "--depth", "1"]
-    assert cli.main([*argv, "--cache", str(cache)]) == 0
-    assert len(list((cache / "programs").iterdir())) == 1 and not _stored._kept
+    tests_cache = jax.config.jax_compilation_cache_dir  # conftest's: a cache JAX was given
+    try:
+        for callers in (None, str(tmp_path / "callers")):
+            jax.config.update("jax_compilation_cache_dir", callers)
+            assert cli.main([*argv, "--cache", str(cache)]) == 0
+            assert len(list((cache / "programs").iterdir())) == 1 and not _stored._kept
+            assert jax.config.jax_compilation_cache_dir == callers
+    finally:
+        jax.config.update("jax_compilation_cache_dir", tests_cache)
 
 
 def test_a_later_command_reads_the_compiled_program_from_the_cache(tmp_path):

@@ -96,6 +96,7 @@ def test_the_frame_term_cancels_on_a_uniform_image(x64):
     np.testing.assert_array_equal(value, rt.render(scene))  # the term's value is 0
 
 
+@pytest.mark.slow  # 12 s on 2 cores: the default run stays under 8 minutes
 def test_the_frame_term_runs_only_where_the_frame_can_move(x64, monkeypatch):
     """Its samples cost 3 warp^2 rays a pixel: a gradient in another leaf (the frame concrete)
     does not trace them; one in the fov does."""

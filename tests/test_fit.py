@@ -148,6 +148,7 @@ def test_fit_under_noise_lands_within_the_noise():
     assert spread < 0.05  # the test measures something
 
 
+@pytest.mark.slow  # 14 s on 2 cores: the default run stays under 8 minutes
 def test_fit_with_a_mask_weights_srgb_and_bfgs():
     target = np.array(rt.render(mirrors(), depth=1))
     mask = np.ones(target.shape[:2], bool)

@@ -289,6 +289,7 @@ def _cube_render(scene):
     return rt.render(scene, depth=2, capacity=1.0)
 
 
+@pytest.mark.slow  # 16 s on 2 cores: the default run stays under 8 minutes
 def test_a_glass_mesh_shadows_as_the_same_analytic_solid_under_ut2026(x64):
     """Shadow rays are walked through a mesh's triangles crossing by crossing, entering or
     leaving by each triangle's normal: the glass box of triangles casts the k_t^length shadow of

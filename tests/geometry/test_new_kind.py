@@ -77,28 +77,27 @@ def test_a_kind_defined_outside_the_package_renders_as_the_shape_it_stands_for(x
     assert (brightness == 0).sum() >= 4  # the floor just beyond the cap lies in its shadow
 
 
+@pytest.mark.slow  # 18-25 s on 2 cores: the default run stays under 8 minutes
 def test_a_kind_defined_outside_the_package_has_the_gradients_of_the_shape_it_stands_for(x64):
-    def loss(scene):
-        return jnp.sum(rt.render(scene, depth=2) ** 2)
+    def object_gradient(scene):  # of the top object's leaves (the others' branches pruned)
+        def loss(top):
+            return jnp.sum(rt.render(eqx.tree_at(lambda s: s.objects[1], scene, top), depth=2) ** 2)
 
-    disc, cylinder = jax.grad(loss)(_disc()), jax.grad(loss)(_cylinder())
-    assert np.all(np.asarray(disc.objects[1].material.diffuse) > 0)
-    np.testing.assert_allclose(
-        disc.objects[1].material.diffuse, cylinder.objects[1].material.diffuse, rtol=1e-9
-    )
+        return jax.grad(loss)(scene.objects[1])
+
+    disc, cylinder = object_gradient(_disc()), object_gradient(_cylinder())
+    assert np.all(np.asarray(disc.material.diffuse) > 0)
+    np.testing.assert_allclose(disc.material.diffuse, cylinder.material.diffuse, rtol=1e-9)
     # moving the disc moves the cap: the hit points, their normals' light directions and the
     # shadow rays to the floor, through the kind's kernel and the hit's recompute
-    moved_disc, moved_cylinder = (
-        disc.objects[1].transform[:3, 3],
-        cylinder.objects[1].transform[:3, 3],
-    )
+    moved_disc, moved_cylinder = disc.transform[:3, 3], cylinder.transform[:3, 3]
     assert np.abs(np.asarray(moved_disc)).max() > 1e-3
     np.testing.assert_allclose(moved_disc, moved_cylinder, rtol=1e-7, atol=1e-12)
     # the radius only moves the disc's outline (the image changes with it), and plain AD has no
     # boundary term (the kind defines no `margin` for gradients="edges"): its gradient is 0
     wider = eqx.tree_at(lambda s: s.objects[1].radius, _disc(), 1.2 * _disc().objects[1].radius)
     assert not np.allclose(np.asarray(rt.render(wider, depth=2)), rt.render(_disc(), depth=2))
-    assert float(disc.objects[1].radius) == 0.0
+    assert float(disc.radius) == 0.0
 
 
 def test_kinds_of_one_name_or_two_corner_blending_kinds_are_refused():

@@ -73,7 +73,12 @@ def test_the_search_records_the_triangle_crossed_only_where_corners_blend():
 
 # the UT 2026 shadows compile the largest programs (>= 20 s on 2 cores): a slow variant
 @pytest.mark.parametrize(
-    "lighting", ["dark", "lit", pytest.param("walked", marks=pytest.mark.slow)]
+    "lighting",  # lit and walked are the slow variants (13-16 s each on 2 cores)
+    [
+        "dark",
+        pytest.param("lit", marks=pytest.mark.slow),
+        pytest.param("walked", marks=pytest.mark.slow),
+    ],
 )
 def test_see_through_corners_render_without_lights_and_with_walked_shadows(lighting):
     """A mesh whose corners blend k_t, rendered through the buffer where the search records no
