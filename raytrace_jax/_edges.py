@@ -226,43 +226,10 @@ class Pairs(NamedTuple):
 
 def _crossings(pairs: Pairs, branches: int, capacity: int) -> Crossings:
     """The first differing nodes (`_first_differences`) of the segments `pairs` whose ends'
-    keys differ, compacted into `capacity` slots: those segments are compared SEGMENTS at a
-    time, up to the last one (alike ends have no crossing)."""
-    seg_a, seg_b = jnp.asarray(pairs.a, jnp.int32), jnp.asarray(pairs.b, jnp.int32)
-    key = slice(0, CROWDING_COLUMN)  # the 64-bit key
-    differs = jnp.any(pairs.a_keys[seg_a, key] != pairs.b_keys[seg_b, key], axis=-1)
-    total, S = jnp.sum(differs, dtype=jnp.int32), seg_a.shape[0]
-    k = min(S, SEGMENTS)
-    held = -(-min(S, capacity) // k) * k  # each differing segment holds a crossing at least
-    (compared,) = jnp.nonzero(differs, size=held, fill_value=0)
-
-    def step(i, state):
-        """The crossings (level, light, node, segment) of the segments compared[i k: (i + 1) k]
-        into `columns` (capacity, 4) after the `found` before."""
-        columns, found = state
-        seg = jax.lax.dynamic_slice_in_dim(compared, i * k, k).astype(jnp.int32)
-        real = i * k + jnp.arange(k) < total
-        differences = _first_differences(
-            pairs.a_trees, pairs.b_trees, seg_a[seg], seg_b[seg], branches
-        )
-        flat = jnp.concatenate([(mask & real).ravel() for mask in differences[0]])
-        at = jnp.where(flat, found + jnp.cumsum(flat, dtype=jnp.int32) - 1, capacity)
-        values = []
-        for mask, (l, j) in zip(*differences):
-            node = jax.lax.broadcasted_iota(jnp.int32, mask.shape, 0)
-            fixed = lambda v: jnp.full(mask.shape, v, jnp.int32)
-            segment = jnp.broadcast_to(seg, mask.shape)
-            values.append(jnp.stack([fixed(l), fixed(j), node, segment], -1).reshape(-1, 4))
-        columns = columns.at[at].set(jnp.concatenate(values), mode="drop")
-        return columns, found + jnp.sum(flat, dtype=jnp.int32)
-
-    steps = -(-jnp.minimum(total, held) // k)
-    init = (jnp.zeros((capacity, 4), jnp.int32), jnp.zeros((), jnp.int32))
-    columns, found = jax.lax.fori_loop(0, steps, step, init)
-    level, light, node, seg = columns.T
-    count = jnp.maximum(found, total)  # more differing segments than held: an overflow
-    a, b = seg_a[seg], seg_b[seg]
-
+    keys differ, compacted into `capacity` slots (`_crossing_columns`), with what both ends'
+    rays meet at the node and its ancestors."""
+    (level, light, node, seg), found, count = _crossing_columns(pairs, branches, capacity)
+    a, b = jnp.asarray(pairs.a, jnp.int32)[seg], jnp.asarray(pairs.b, jnp.int32)[seg]
     columns = {k: [] for k in ("group", "item", "hit", "face")}
     at_b = {k: [] for k in ("group", "item", "hit", "face", "active")}
     active_a, blocked_a = [], []
@@ -302,6 +269,45 @@ def _crossings(pairs: Pairs, branches: int, capacity: int) -> Crossings:
         blocked_a=pick(blocked_a) if blocked_a else jnp.zeros(capacity, bool),
         count=count,
     )
+
+
+def _crossing_columns(pairs: Pairs, branches: int, capacity: int):
+    """The (level, light, node, segment) columns (capacity,) of the first differing nodes of
+    the segments whose ends' keys differ (those segments compared SEGMENTS at a time, up to the
+    last one: alike ends have no crossing), how many were found, and how many there are (more
+    than `capacity`: an overflow)."""
+    seg_a, seg_b = jnp.asarray(pairs.a, jnp.int32), jnp.asarray(pairs.b, jnp.int32)
+    key = slice(0, CROWDING_COLUMN)  # the 64-bit key
+    differs = jnp.any(pairs.a_keys[seg_a, key] != pairs.b_keys[seg_b, key], axis=-1)
+    total, S = jnp.sum(differs, dtype=jnp.int32), seg_a.shape[0]
+    k = min(S, SEGMENTS)
+    held = -(-min(S, capacity) // k) * k  # each differing segment holds a crossing at least
+    (compared,) = jnp.nonzero(differs, size=held, fill_value=0)
+
+    def step(i, state):
+        """The crossings (level, light, node, segment) of the segments compared[i k: (i + 1) k]
+        into `columns` (capacity, 4) after the `found` before."""
+        columns, found = state
+        seg = jax.lax.dynamic_slice_in_dim(compared, i * k, k).astype(jnp.int32)
+        real = i * k + jnp.arange(k) < total
+        differences = _first_differences(
+            pairs.a_trees, pairs.b_trees, seg_a[seg], seg_b[seg], branches
+        )
+        flat = jnp.concatenate([(mask & real).ravel() for mask in differences[0]])
+        at = jnp.where(flat, found + jnp.cumsum(flat, dtype=jnp.int32) - 1, capacity)
+        values = []
+        for mask, (l, j) in zip(*differences):
+            node = jax.lax.broadcasted_iota(jnp.int32, mask.shape, 0)
+            fixed = lambda v: jnp.full(mask.shape, v, jnp.int32)
+            segment = jnp.broadcast_to(seg, mask.shape)
+            values.append(jnp.stack([fixed(l), fixed(j), node, segment], -1).reshape(-1, 4))
+        columns = columns.at[at].set(jnp.concatenate(values), mode="drop")
+        return columns, found + jnp.sum(flat, dtype=jnp.int32)
+
+    steps = -(-jnp.minimum(total, held) // k)
+    init = (jnp.zeros((capacity, 4), jnp.int32), jnp.zeros((), jnp.int32))
+    columns, found = jax.lax.fori_loop(0, steps, step, init)
+    return columns.T, found, jnp.maximum(found, total)  # more than held: an overflow
 
 
 def dense_branches(world: World) -> int:

@@ -668,35 +668,37 @@ class _Parser:
         self.block(t.value, handlers)
         self.primitives.append(_Primitive(t.value, t, matrix, mat["value"], attrs))
 
+    def list_of(self, what: str, item) -> list:
+        """`= ( item, item, ... ) ;`: a trimesh block's list of `what`."""
+        self.assign()
+        self.expect("(", f"to open the {what} list")
+        items = []
+        if not self.at(")", "punct"):
+            items.append(item())
+            while self.optional(","):
+                items.append(item())
+        self.expect(")", f"to close the {what} list")
+        self.expect(";", f"after the {what} list (required in trimesh blocks)")
+        return items
+
+    def face(self) -> tuple[list[int], Token]:
+        """`( i, j, k, ... )`: a face's vertex indices (at least 3 integers) and its token."""
+        t0 = self.peek()
+        self.expect("(", "to open a face")
+        idx = [self.number("a face index")]
+        while self.optional(","):
+            idx.append(self.number("a face index"))
+        self.expect(")", "to close a face")
+        if len(idx) < 3:
+            raise self.error(f"a face needs at least 3 indices, got {len(idx)}", t0)
+        if any(i != int(i) for i in idx):
+            raise self.error("face indices must be integers", t0)
+        return [int(i) for i in idx], t0
+
     def mesh(self, t: Token, matrix: np.ndarray, material: dict) -> None:
         attrs: dict = {}
         mat = {"value": material}
-
-        def list_of(what, item):
-            self.assign()
-            self.expect("(", f"to open the {what} list")
-            items = []
-            if not self.at(")", "punct"):
-                items.append(item())
-                while self.optional(","):
-                    items.append(item())
-            self.expect(")", f"to close the {what} list")
-            self.expect(";", f"after the {what} list (required in trimesh blocks)")
-            return items
-
-        def face():
-            t0 = self.peek()
-            self.expect("(", "to open a face")
-            idx = [self.number("a face index")]
-            while self.optional(","):
-                idx.append(self.number("a face index"))
-            self.expect(")", "to close a face")
-            if len(idx) < 3:
-                raise self.error(f"a face needs at least 3 indices, got {len(idx)}", t0)
-            if any(i != int(i) for i in idx):
-                raise self.error("face indices must be integers", t0)
-            return [int(i) for i in idx], t0
-
+        list_of, face = self.list_of, self.face
         handlers = {
             "points": lambda tok: attrs.__setitem__(
                 "points", (list_of("points", lambda: self.vector(3, "a mesh point")), tok)
