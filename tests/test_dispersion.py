@@ -79,6 +79,7 @@ def test_each_wavelength_refracts_by_its_own_index(x64):
     assert np.ptp(seen_k) > 1e-3  # the wavelengths land apart
 
 
+@pytest.mark.slow  # 10 to 14 s on 2 cores: the default run stays under 8 minutes
 def test_gradients_in_a_and_b_match_finite_differences(x64):
     scene, _, _ = _slab_onto_ramp(rt.Cauchy(1.45, 0.012))
     cam = rt.Camera((-1.2, 3, 0), look_at=(0.3, -2, 0), width=6, height=6)

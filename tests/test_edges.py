@@ -629,8 +629,8 @@ def _levels_of(trees, branches: int, n: int):
     return out
 
 
-# one chunk a level is the slow variant (>= 20 s on 2 cores): chunks of 64 run the same search
-@pytest.mark.parametrize("chunk", [pytest.param(None, marks=pytest.mark.slow), 64])
+@pytest.mark.slow  # 20 to 22 s on 2 cores (chunks of 64; one chunk a level takes longer)
+@pytest.mark.parametrize("chunk", [None, 64])
 def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypatch, chunk):
     """Glass before a mirror and boxes (faces), a light (shadow rays), depth 3: the compacted
     search's signatures are the dense tree's, node for node, where every live node is held
