@@ -141,9 +141,8 @@ def step_rays(primary: Rays, plan: Schedule, level: Array, chunk: Array, buffers
 
     def at(start):  # one dynamic slice of both axes
         def read(x):
-            return jax.lax.dynamic_slice(x, _corner(side, start, x), (1, plan.size, *x.shape[2:]))[
-                0
-            ]
+            window = (1, plan.size, *x.shape[2:])
+            return jax.lax.dynamic_slice(x, _corner(side, start, x), window)[0]
 
         return read
 
