@@ -272,11 +272,17 @@ def _box_entry(lo, hi, o, inv_d, axis: int = -1):
     Near and far over the three axes are one reduction of two operands. A reduction ends an XLA
     fusion, so where several computations use the entries (the BVH traversal's children order
     and pushes) they read them instead of each recomputing the slabs; as two reductions XLA:CPU
-    handed them to YNNPACK, which took 27% of a traversal step (docs/speed.md)."""
+    handed them to YNNPACK, which took 27% of a traversal step (docs/speed.md).
+
+    Each far distance is widened by its rounding error bound, 2 gamma_3 (pbrt-v4, section
+    6.8.2), so a ray that grazes a box, as one along a mesh's edge on a face of its leaf's box
+    does, is never culled by rounding."""
     t0 = (lo - o) * inv_d
     t1 = (hi - o) * inv_d
+    u = jnp.finfo(t0.dtype).eps / 2
+    widened = 1 + 2 * (3 * u / (1 - 3 * u))
     near, far = jax.lax.reduce(
-        (jnp.minimum(t0, t1), jnp.maximum(t0, t1)),
+        (jnp.minimum(t0, t1), jnp.maximum(t0, t1) * widened),
         (jnp.array(-INF, t0.dtype), jnp.array(INF, t0.dtype)),
         lambda x, y: (jnp.maximum(x[0], y[0]), jnp.minimum(x[1], y[1])),
         (axis % t0.ndim,),

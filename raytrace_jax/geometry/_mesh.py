@@ -1,5 +1,6 @@
-"""Triangle meshes. Intersection is Moller-Trumbore in world space, per triangle; a scene's meshes
-gather the triangles of every mesh into one `TriangleGroup`, with a BVH over them."""
+"""Triangle meshes. Intersection is watertight (`barycentric_hit`), in world space, per triangle;
+a scene's meshes gather the triangles of every mesh into one
+`TriangleGroup`, with a BVH over them."""
 
 import warnings
 
@@ -297,20 +298,45 @@ def blend_corners(b, x):
 
 
 def barycentric_hit(v, o, d):
-    """Moller-Trumbore (1997) for corners v (3, 3): t (inf on a miss) and the barycentric weights
-    (3,) of the corners, from Cramer's rule; a degenerate triangle (det = 0) never hits."""
-    u_det, w_det, t_det, det = _cramer(v, o, d)
-    # inside by signs, not quotients (exact: a factor of -1 rounds nothing), so a search that
-    # reads only t divides once
-    flip = jnp.where(det < 0, -1.0, 1.0).astype(det.dtype)
-    hit = (
-        (det != 0)
-        & (u_det * flip >= 0)
-        & (w_det * flip >= 0)
-        & ((u_det + w_det) * flip <= det * flip)
-    )
-    u, w = safe_div(u_det, det), safe_div(w_det, det)
-    return first_valid(hit, safe_div(t_det, det, INF)), jnp.stack([1 - u - w, u, w])
+    """A ray's hit on the triangle of corners v (3, 3), watertight (Woop, Benthin and Wald 2013;
+    pbrt-v4, section 6.5.3): t (inf on a miss) and the barycentric weights (3,) of the corners.
+    A line through an edge or a corner of a closed mesh crosses at least one of the faces that
+    meet there; a degenerate triangle never hits.
+
+    In the ray's frame (the origin at o, the axes permuted so that z is d's largest component,
+    sheared along z so that d is +z, and scaled by d_z) a corner is a point (x_i, y_i), a_z,i
+    its height, and the line is the z axis. The edge functions e_i = x_j y_k - y_j x_k ((i, j,
+    k) cyclic) are the weights times their sum, det, and t = sum_i e_i a_z,i / (d_z det). The
+    line crosses the triangle where the e_i share a sign. A corner's (x, y) depends on it and
+    the ray only, so faces that share an edge compute the same two products for it, and each
+    face's sign is a comparison of them: rounding is monotonic, so no rounding reverses a
+    comparison (it can make one a tie, which counts for both faces), and no fused multiply-add
+    enters a comparison."""
+    ad = jnp.abs(d)
+    kz = jnp.where((ad[..., 0] >= ad[..., 1]) & (ad[..., 0] >= ad[..., 2]), 0, 1)
+    kz = jnp.where((kz == 1) & (ad[..., 2] > ad[..., 1]), 2, kz)  # the largest |d| component
+    kx, ky = (kz + 1) % 3, (kz + 2) % 3
+
+    def axis(x, k):  # x[..., k] written out (no gather, and no reduction: both end a fusion)
+        return jnp.where(k == 0, x[..., 0], jnp.where(k == 1, x[..., 1], x[..., 2]))
+
+    dx, dy, dz = axis(d, kx), axis(d, ky), axis(d, kz)
+    x, y, z = [], [], []
+    for corner in range(3):
+        a = v[corner] - o  # the corner from the origin
+        z.append(axis(a, kz))
+        x.append(dz * axis(a, kx) - dx * z[-1])  # d_z times the sheared x: no division
+        y.append(dz * axis(a, ky) - dy * z[-1])
+    left = [x[j] * y[k] for j, k in ((1, 2), (2, 0), (0, 1))]
+    right = [y[j] * x[k] for j, k in ((1, 2), (2, 0), (0, 1))]
+    every = lambda b: b[0] & b[1] & b[2]
+    none_negative = every([l >= r for l, r in zip(left, right)])
+    none_positive = every([l <= r for l, r in zip(left, right)])
+    crosses = none_negative != none_positive  # both: every e_i is 0, the line in the plane
+    e = [l - r for l, r in zip(left, right)]
+    det = e[0] + e[1] + e[2]
+    t = safe_div(e[0] * z[0] + e[1] * z[1] + e[2] * z[2], dz * det, INF)
+    return first_valid(crosses, t), jnp.stack([safe_div(w, det) for w in e])
 
 
 def line_crossing(v, o, d):

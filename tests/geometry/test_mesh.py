@@ -323,6 +323,59 @@ def test_a_ray_through_a_shared_edge_crosses_once(x64, subdivisions):
     np.testing.assert_allclose(through, jnp.broadcast_to(kt, (4, 3)), rtol=1e-12)
 
 
+def _bumpy_screen(camera, shift: float):
+    """A mesh before `camera` whose corners lie on the lines through its image plane's points
+    (i + shift, j + shift) / (width, height), at random depths, one pixel beyond the image all
+    round, each cell cut by its rising diagonal: with shift 0, every pixel-centre ray crosses
+    it on a diagonal, between two faces; with shift 1/2, through a corner six faces share."""
+    look, u, v = (np.asarray(a, np.float64) for a in camera.frame())
+    x, y = np.meshgrid(
+        np.arange(-1, camera.width + 2) + shift, np.arange(-1, camera.height + 2) + shift
+    )
+    d = look + (x[..., None] / camera.width - 0.5) * u + (y[..., None] / camera.height - 0.5) * v
+    depth = np.random.default_rng(0).uniform(2.0, 3.0, x.shape)[..., None]
+    corners = np.asarray(camera.position, np.float64) + depth * d
+    i = np.arange(x.size).reshape(x.shape)
+    a, b, c, e = i[:-1, :-1], i[:-1, 1:], i[1:, :-1], i[1:, 1:]
+    faces = np.concatenate([np.stack(f, -1).reshape(-1, 3) for f in ([a, b, e], [a, e, c])])
+    return rt.TriangleMesh(corners.reshape(-1, 3), faces, material=rt.Material(ambient=1.0))
+
+
+@pytest.mark.parametrize("accelerate", [False, True])
+@pytest.mark.parametrize("through", ["edges", "corners"])
+def test_rays_through_a_meshs_edges_and_corners_never_see_through_it(through, accelerate):
+    """Watertight intersection (float32): every camera ray crosses the bumpy screen along an
+    edge or through a corner, up to the rounding of the rays and the corners, and each sees it;
+    none sees the background between the faces (Moller-Trumbore's own inside test let 9% of the
+    rays through its edges and 25% through its corners)."""
+    camera = rt.Camera((0.2, -0.1, 4.0), viewdir=(0.1, 0.05, -1.0), width=24, height=16, fov=50.0)
+    screen = _bumpy_screen(camera, {"edges": 0.0, "corners": 0.5}[through])
+    scene = rt.Scene(camera=camera, objects=(screen,), lights=(), ambient=1.0)
+    image = np.asarray(rt.render(scene, depth=1, accelerate=accelerate))
+    o, d, _ = camera.primary_rays()
+    seen = np.asarray(rt.trace_rays(scene, o, d, depth=1, accelerate=accelerate))
+    assert np.all(image == 1.0) and np.all(seen == 1.0)
+
+
+def test_rays_from_inside_a_closed_mesh_at_its_edges_and_corners_all_meet_it():
+    """From points inside a rotated icosphere of 1,280 faces (with its BVH), rays at each
+    corner and at points along each edge (float32) all meet it: the BVH's boxes, which such a
+    ray grazes, cull none of the faces it crosses."""
+    ball = trimesh.creation.icosphere(subdivisions=3)
+    rotation = trimesh.transformations.random_rotation_matrix(np.random.default_rng(0).random(3))
+    corners = ball.vertices @ rotation[:3, :3].T * 1.7 + np.array([0.3, -0.2, 0.1])
+    mesh = rt.TriangleMesh(corners.astype(np.float32), ball.faces)
+    groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
+    assert groups[0].bvh is not None
+    a, b = corners[ball.edges_unique[:, 0]], corners[ball.edges_unique[:, 1]]
+    targets = np.concatenate([corners] + [w * a + (1 - w) * b for w in (0.5, 0.37, 0.123)])
+    for origin in ([0.3, -0.2, 0.1], [0.5, 0.1, -0.3]):
+        d = jnp.asarray(targets - np.asarray(origin), jnp.float32)
+        o = jnp.broadcast_to(jnp.asarray(origin, jnp.float32), d.shape)
+        hit = intersect(groups, o, d / jnp.linalg.norm(d, axis=1, keepdims=True), 0.0)
+        assert np.all(np.asarray(hit.mask))
+
+
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
 @pytest.mark.parametrize("accelerate", [False, True])
 def test_the_crossings_search_finds_every_triangle_a_segment_meets(accelerate, dtype):
