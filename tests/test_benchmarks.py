@@ -42,6 +42,11 @@ def test_every_benchmark_imports():
         ("batches.py", ["--size", "16", "--batch", "2", "--rounds", "1"], "rt.render_batch"),
         ("roofline.py", ["--size", "16", "--depth", "1"], "kB moved a ray"),
         ("bvh_throughput.py", ["--subdivisions", "2", "--rays", "512"], "2 crossings on 100.00%"),
+        (
+            "triangle_tests.py",
+            ["--subdivisions", "1", "--rays", "512", "--rounds", "1"],
+            "| watertight | 0, 0 | 0 of 12,804 |",
+        ),
         ("roofline.py", ["--gradient", "--size", "16", "--depth", "1"], "gradient / forward"),
         (
             "edge_truth.py",
