@@ -369,11 +369,11 @@ def test_rays_from_inside_a_closed_mesh_at_its_edges_and_corners_all_meet_it():
     assert groups[0].bvh is not None
     a, b = corners[ball.edges_unique[:, 0]], corners[ball.edges_unique[:, 1]]
     targets = np.concatenate([corners] + [w * a + (1 - w) * b for w in (0.5, 0.37, 0.123)])
-    for origin in ([0.3, -0.2, 0.1], [0.5, 0.1, -0.3]):
-        d = jnp.asarray(targets - np.asarray(origin), jnp.float32)
-        o = jnp.broadcast_to(jnp.asarray(origin, jnp.float32), d.shape)
-        hit = intersect(groups, o, d / jnp.linalg.norm(d, axis=1, keepdims=True), 0.0)
-        assert np.all(np.asarray(hit.mask))
+    o = np.repeat([[0.3, -0.2, 0.1], [0.5, 0.1, -0.3]], len(targets), axis=0)
+    d = np.tile(targets, (2, 1)) - o
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    hit = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)(*jnp.asarray((o, d), jnp.float32))
+    assert np.all(np.asarray(hit))
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
