@@ -147,6 +147,12 @@ def _in_pencil(
     return jax.lax.cond(pencil.holds, searched, unsearched)
 
 
+def _item_t(group: AbstractGroup, tmin) -> Callable:
+    """What a search folds over a group's (item, ray) pairs: `per_item(params, w2o, object_id,
+    o, d)`, the item's nearest t > tmin along the ray (inf if none)."""
+    return lambda params, w2o, object_id, o, d: nearest(group.local(params, w2o, o, d)[0], tmin)[0]
+
+
 def _closest_item(
     group: AbstractGroup, o, d, tmin, tmax=None, only=None, pencil: Pencil | None = None
 ) -> tuple[Array, Array]:
@@ -156,11 +162,11 @@ def _closest_item(
     group, o, d = jax.lax.stop_gradient((group, o, d))
     k = group.size
 
-    def keep(t, object_id):
-        return t if only is None else jnp.where(object_id == only, t, INF)
+    item_t = _item_t(group, tmin)
 
     def per_item(params, w2o, object_id, o, d):
-        return keep(nearest(group.local(params, w2o, o, d)[0], tmin)[0], object_id)
+        t = item_t(params, w2o, object_id, o, d)
+        return t if only is None else jnp.where(object_id == only, t, INF)
 
     n = o.shape[0]
     far = jnp.full(n, INF, o.dtype) if tmax is None else tmax
@@ -528,9 +534,7 @@ def _crossing_items(group: AbstractGroup, o, d, tmin, tmax, slots: int) -> tuple
     n, k = o.shape[0], group.size
     tmax = jnp.broadcast_to(tmax, (n,))
 
-    def per_item(params, w2o, object_id, o, d):
-        return nearest(group.local(params, w2o, o, d)[0], tmin)[0]
-
+    per_item = _item_t(group, tmin)
     if group.bvh is not None:
         items, item_t = group.bvh_items(per_item)
         with jax.named_scope("bvh"):
