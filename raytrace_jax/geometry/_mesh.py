@@ -1,6 +1,6 @@
 """Triangle meshes. Intersection is watertight (`barycentric_hit`), in world space, per triangle;
-a scene's meshes gather the triangles of every mesh into one
-`TriangleGroup`, with a BVH over them."""
+a scene's meshes gather the triangles of every mesh into one `TriangleGroup`, with a BVH over
+them."""
 
 import warnings
 
