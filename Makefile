@@ -15,8 +15,9 @@ demo: $(STAMP)
 	$(BIN)/raytrace-jax demo -o showcase.png
 
 # one worker per core (at most 4: each holds its own compiled programs), a test file per worker
-# (its tests share compiled programs: --dist worksteal took 485 s against 482 s on 2 cores)
-XDIST := -n auto --maxprocesses 4 --dist loadfile
+# (its tests share compiled programs: --dist worksteal took 485 s against 482 s on 2 cores), in
+# the order tests/conftest.py gives the files
+XDIST := -n auto --maxprocesses 4 --dist loadfile --no-loadscope-reorder
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q $(XDIST)

@@ -1,3 +1,4 @@
+import collections
 import os
 import sys
 from pathlib import Path
@@ -44,3 +45,15 @@ def shared_path(*parts) -> Path:
     if not path.exists():
         pytest.skip(f"{path} not present")
     return path
+
+
+# The order the workers take files in (`make test` passes --no-loadscope-reorder to
+# pytest-xdist, whose own order is by count of tests, most first): those in FIRST, whose tests
+# are few and long, then the rest most tests first. Last in xdist's order, test_readme.py's one
+# test (about 30 s) ended 43 s after the other worker's last test.
+FIRST = ("test_readme.py", "test_cli.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    count = collections.Counter(item.path for item in items)
+    items.sort(key=lambda item: (item.path.name not in FIRST, -count[item.path]))
