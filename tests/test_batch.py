@@ -210,6 +210,7 @@ def test_a_batch_through_both_bvhs_equals_testing_every_item(x64, monkeypatch):
     assert np.ptp(np.asarray(batch), axis=0).max() > 0.1  # the mesh really moved
 
 
+@pytest.mark.slow  # 24 s on 2 cores; test_glass_needs_a_retry_and_jit_remembers_it retries a render
 def test_a_batch_that_overflows_its_buffer_is_retried_as_one_program(monkeypatch):
     """The batch's counts are its scenes' most: a buffer too small for its scenes is grown, to
     the image a buffer that holds them gives (to float32 rounding), and each is its own render."""

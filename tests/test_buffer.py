@@ -163,6 +163,7 @@ def test_a_level_is_traced_in_chunks_and_empty_chunks_are_skipped(x64):
     np.testing.assert_allclose(rt.replay(scene, paths), dense, rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow  # 26 s on 2 cores; test_batch.py::test_vmap_of_render_equals_render_batch vmaps
 def test_vmapped_scenes_whose_levels_fill_different_chunks_render_as_each_alone(x64):
     """Under vmap a step runs where any scene's chunk holds a ray: with k_r = 0.5 on one mirror
     level 1 fills one chunk, on both mirrors two. Each scene's image and gradient are its own."""

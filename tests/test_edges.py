@@ -696,8 +696,10 @@ def test_inactive_points_have_empty_signatures_and_leave_the_others_alone(monkey
             np.testing.assert_array_equal(x[at], y[at])
 
 
-# one step is the slow variant (>= 15 s on 2 cores): 16 segments a step compare the same pairs
-@pytest.mark.parametrize("segments", [pytest.param(None, marks=pytest.mark.slow), 16])
+# both slow (15 s and 26 s on 2 cores): in the default run the crossings' search runs in the
+# edge term's gradient tests and in the test of inactive points' signatures
+@pytest.mark.slow
+@pytest.mark.parametrize("segments", [None, 16])
 def test_segments_compared_by_their_keys_find_every_crossing(monkeypatch, segments):
     """The crossings of the segments whose ends' keys differ (compared in one step, or 16
     segments a step) are those of every segment compared node by node, on the lattice and

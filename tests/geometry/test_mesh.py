@@ -1,5 +1,8 @@
 """Triangle meshes: file loading through trimesh, the BVH against brute force and trimesh."""
 
+import sys
+from pathlib import Path
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -19,6 +22,9 @@ from raytrace_jax._intersect import (
 )
 from raytrace_jax.geometry import _bvh
 from raytrace_jax.geometry._mesh import barycentric_hit
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+from triangle_tests import bumpy_screen  # noqa: E402  (the benchmark's scene)
 
 
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".off", ".glb"])
@@ -323,24 +329,6 @@ def test_a_ray_through_a_shared_edge_crosses_once(x64, subdivisions):
     np.testing.assert_allclose(through, jnp.broadcast_to(kt, (4, 3)), rtol=1e-12)
 
 
-def _bumpy_screen(camera, shift: float):
-    """A mesh before `camera` whose corners lie on the lines through its image plane's points
-    (i + shift, j + shift) / (width, height), at random depths, one pixel beyond the image all
-    round, each cell cut by its rising diagonal: with shift 0, every pixel-centre ray crosses
-    it on a diagonal, between two faces; with shift 1/2, through a corner six faces share."""
-    look, u, v = (np.asarray(a, np.float64) for a in camera.frame())
-    x, y = np.meshgrid(
-        np.arange(-1, camera.width + 2) + shift, np.arange(-1, camera.height + 2) + shift
-    )
-    d = look + (x[..., None] / camera.width - 0.5) * u + (y[..., None] / camera.height - 0.5) * v
-    depth = np.random.default_rng(0).uniform(2.0, 3.0, x.shape)[..., None]
-    corners = np.asarray(camera.position, np.float64) + depth * d
-    i = np.arange(x.size).reshape(x.shape)
-    a, b, c, e = i[:-1, :-1], i[:-1, 1:], i[1:, :-1], i[1:, 1:]
-    faces = np.concatenate([np.stack(f, -1).reshape(-1, 3) for f in ([a, b, e], [a, e, c])])
-    return rt.TriangleMesh(corners.reshape(-1, 3), faces, material=rt.Material(ambient=1.0))
-
-
 @pytest.mark.parametrize("accelerate", [False, True])
 @pytest.mark.parametrize("through", ["edges", "corners"])
 def test_rays_through_a_meshs_edges_and_corners_never_see_through_it(through, accelerate):
@@ -349,7 +337,7 @@ def test_rays_through_a_meshs_edges_and_corners_never_see_through_it(through, ac
     none sees the background between the faces (Moller-Trumbore's own inside test let 9% of the
     rays through its edges and 25% through its corners)."""
     camera = rt.Camera((0.2, -0.1, 4.0), viewdir=(0.1, 0.05, -1.0), width=24, height=16, fov=50.0)
-    screen = _bumpy_screen(camera, {"edges": 0.0, "corners": 0.5}[through])
+    screen = bumpy_screen(camera, {"edges": 0.0, "corners": 0.5}[through])
     scene = rt.Scene(camera=camera, objects=(screen,), lights=(), ambient=1.0)
     image = np.asarray(rt.render(scene, depth=1, accelerate=accelerate))
     o, d, _ = camera.primary_rays()
