@@ -698,19 +698,16 @@ class _Parser:
     def mesh(self, t: Token, matrix: np.ndarray, material: dict) -> None:
         attrs: dict = {}
         mat = {"value": material}
-        list_of, face = self.list_of, self.face
+
+        def kept(what, item):  # `what = (item, ...);`, kept with its token
+            return lambda tok: attrs.__setitem__(what, (self.list_of(what, item), tok))
+
         handlers = {
-            "points": lambda tok: attrs.__setitem__(
-                "points", (list_of("points", lambda: self.vector(3, "a mesh point")), tok)
-            ),
-            "normals": lambda tok: attrs.__setitem__(
-                "normals", (list_of("normals", lambda: self.vector(3, "a mesh normal")), tok)
-            ),
-            "texture_uv": lambda tok: list_of("texture_uv", lambda: self.vector(2, "a uv")),
-            "faces": lambda tok: attrs.__setitem__("faces", (list_of("faces", face), tok)),
-            "materials": lambda tok: attrs.__setitem__(
-                "materials", (list_of("materials", lambda: self.material_value(material)), tok)
-            ),
+            "points": kept("points", lambda: self.vector(3, "a mesh point")),
+            "normals": kept("normals", lambda: self.vector(3, "a mesh normal")),
+            "texture_uv": lambda tok: self.list_of("texture_uv", lambda: self.vector(2, "a uv")),
+            "faces": kept("faces", self.face),
+            "materials": kept("materials", lambda: self.material_value(material)),
         }
 
         def set_material(tok):
