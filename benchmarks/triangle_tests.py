@@ -83,24 +83,22 @@ def screen_misses() -> dict[str, int]:
     return misses
 
 
-def ball_misses() -> tuple[int, int]:
-    """Rays from inside a closed icosphere at its corners and along its edges that meet nothing,
-    and the rays cast."""
+def ball_misses() -> tuple[int, int, bool]:
+    """Rays from two points inside a rotated icosphere of 1,280 faces at each of its corners and
+    at three points along each edge that meet nothing, the rays cast, and whether they were
+    searched through a BVH."""
     ball = trimesh.creation.icosphere(subdivisions=3)
     rotation = trimesh.transformations.random_rotation_matrix(np.random.default_rng(0).random(3))
     corners = ball.vertices @ rotation[:3, :3].T * 1.7 + np.array([0.3, -0.2, 0.1])
-    groups = build_groups(
-        (rt.TriangleMesh(corners.astype(np.float32), ball.faces),), (rt.TriangleMesh,), True
-    )
+    mesh = rt.TriangleMesh(corners.astype(np.float32), ball.faces)
+    groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
     a, b = corners[ball.edges_unique[:, 0]], corners[ball.edges_unique[:, 1]]
     targets = np.concatenate([corners] + [w * a + (1 - w) * b for w in (0.5, 0.37, 0.123)])
-    missed = 0
-    for origin in ([0.3, -0.2, 0.1], [0.5, 0.1, -0.3]):
-        d = jnp.asarray(targets - np.asarray(origin), jnp.float32)
-        o = jnp.broadcast_to(jnp.asarray(origin, jnp.float32), d.shape)
-        hit = intersect(groups, o, d / jnp.linalg.norm(d, axis=1, keepdims=True), 0.0)
-        missed += int(np.sum(~np.asarray(hit.mask)))
-    return missed, 2 * len(targets)
+    o = np.repeat([[0.3, -0.2, 0.1], [0.5, 0.1, -0.3]], len(targets), axis=0)
+    d = np.tile(targets, (2, 1)) - o
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    met = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)(*jnp.asarray((o, d), jnp.float32))
+    return int(np.sum(~np.asarray(met))), len(o), groups[0].bvh is not None
 
 
 def closest_hit_seconds(subdivisions: int, rays: int, rounds: int) -> dict[str, list[float]]:
@@ -173,7 +171,7 @@ def main() -> None:
     times = [closest_hit_seconds(s, args.rays, args.rounds) for s in args.subdivisions]
     for name, test in TESTS.items():
         using(test)
-        screen, (ball, of) = screen_misses(), ball_misses()
+        screen, (ball, of, _) = screen_misses(), ball_misses()
         rates = [f"{args.rays / np.median(t[name]) / 1e6:.3f}" for t in times]
         print(f"| {name} | {screen['edges']}, {screen['corners']} | {ball} of {of:,} | ", end="")
         print(" | ".join(rates), "|")

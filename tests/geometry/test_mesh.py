@@ -24,7 +24,7 @@ from raytrace_jax.geometry import _bvh
 from raytrace_jax.geometry._mesh import barycentric_hit
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-from triangle_tests import bumpy_screen  # noqa: E402  (the benchmark's scene)
+from triangle_tests import ball_misses, bumpy_screen  # noqa: E402  (the benchmark's scenes)
 
 
 @pytest.mark.parametrize("suffix", [".obj", ".ply", ".stl", ".off", ".glb"])
@@ -348,20 +348,9 @@ def test_rays_through_a_meshs_edges_and_corners_never_see_through_it(through, ac
 def test_rays_from_inside_a_closed_mesh_at_its_edges_and_corners_all_meet_it():
     """From points inside a rotated icosphere of 1,280 faces (with its BVH), rays at each
     corner and at points along each edge (float32) all meet it: the BVH's boxes, which such a
-    ray grazes, cull none of the faces it crosses."""
-    ball = trimesh.creation.icosphere(subdivisions=3)
-    rotation = trimesh.transformations.random_rotation_matrix(np.random.default_rng(0).random(3))
-    corners = ball.vertices @ rotation[:3, :3].T * 1.7 + np.array([0.3, -0.2, 0.1])
-    mesh = rt.TriangleMesh(corners.astype(np.float32), ball.faces)
-    groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
-    assert groups[0].bvh is not None
-    a, b = corners[ball.edges_unique[:, 0]], corners[ball.edges_unique[:, 1]]
-    targets = np.concatenate([corners] + [w * a + (1 - w) * b for w in (0.5, 0.37, 0.123)])
-    o = np.repeat([[0.3, -0.2, 0.1], [0.5, 0.1, -0.3]], len(targets), axis=0)
-    d = np.tile(targets, (2, 1)) - o
-    d = d / np.linalg.norm(d, axis=1, keepdims=True)
-    hit = jax.jit(lambda o, d: intersect(groups, o, d, 0.0).mask)(*jnp.asarray((o, d), jnp.float32))
-    assert np.all(np.asarray(hit))
+    ray grazes, cull none of the faces it crosses (`benchmarks/triangle_tests.py`'s count)."""
+    missed, cast, through_bvh = ball_misses()
+    assert through_bvh and cast == 12804 and missed == 0
 
 
 @pytest.mark.parametrize("dtype", ["float32", "float64"])
