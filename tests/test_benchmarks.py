@@ -43,6 +43,11 @@ def test_every_benchmark_imports():
         ("roofline.py", ["--size", "16", "--depth", "1"], "kB moved a ray"),
         ("bvh_throughput.py", ["--subdivisions", "2", "--rays", "512"], "2 crossings on 100.00%"),
         (
+            "solid_rims.py",
+            ["--rays", "512", "--rounds", "1", "--size", "16"],
+            "| interval | 0, 0 | 0, 0 |",
+        ),
+        (
             "triangle_tests.py",
             ["--subdivisions", "1", "--rays", "512", "--rounds", "1"],
             "| watertight | 0, 0 | 0 of 12,804 |",

@@ -2,7 +2,10 @@
 
 Both share one kernel: the surface x^2 + y^2 = r(z)^2 with r(z) = r0 + (r1 - r0) z / h, plus the
 optional caps z = 0 (radius r0) and z = h (radius r1). The cylinder is r0 = r1 = 1, h = 1.
-Without caps the side is an open surface, not a solid: `open_surface` tells the shadow code.
+A capped one is a solid, met where the line's interval in it begins and ends: the slab
+0 <= z <= h met with the side's inside, decided by comparing distances as the box's slab test
+does, so no ray passes between the side and a cap at a rim. Without caps the side is an open
+surface, not a solid: `open_surface` tells the shadow code.
 """
 
 from typing import Literal
@@ -26,7 +29,8 @@ def _frustum_uv(p, height):
 def _side_roots(o, d, height, r0, r1):
     """The side x^2 + y^2 = r(z)^2 against the line: k = dr/dz, the discriminant of
     A t^2 + 2 B t + C = 0 and its roots (2,) in the cancellation-free form (t = q / A, C / q,
-    which also gives the single root -C / 2B when A = 0; inf where one does not exist)."""
+    which also gives the single root -C / 2B when A = 0; inf where one does not exist), with
+    the quadratic's (A, B, C, discriminant)."""
     k = (r1 - r0) / height
     r_o = r0 + k * o[2]
     a = d[0] ** 2 + d[1] ** 2 - (k * d[2]) ** 2
@@ -34,7 +38,7 @@ def _side_roots(o, d, height, r0, r1):
     c = o[0] ** 2 + o[1] ** 2 - r_o**2
     disc = b * b - a * c
     q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
-    return k, disc, jnp.stack([safe_div(q, a, INF), safe_div(c, q, INF)])
+    return k, (a, b, c, disc), jnp.stack([safe_div(q, a, INF), safe_div(c, q, INF)])
 
 
 def _cap_plane(o, d, z):
@@ -51,27 +55,76 @@ def _rim(o, d, z, r):
     return jnp.where(jnp.isfinite(t), r * r - x * x - y * y, -INF)
 
 
-def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
-    """Side roots of A t^2 + 2 B t + C = 0 in the cancellation-free form (t = q / A, C / q, which
-    also gives the single root -C / 2B when A = 0), then the two cap discs. The side normal is the
-    gradient (x, y, -k r(z)), its z term scaled by `normal_z`."""
-    k, disc, side_t = _side_roots(o, d, height, r0, r1)
-    side_hit = disc > 0
-    side_z = o[2] + jnp.where(jnp.isfinite(side_t), side_t, 0.0) * d[2]
-    side_ok = side_hit & jnp.isfinite(side_t) & (side_z >= 0) & (side_z <= height)
-    side_t = first_valid(side_ok, side_t)
-    side_p = o[None, :] + jnp.where(side_ok, side_t, 0.0)[:, None] * d[None, :]
-    side_z_n = -normal_z * k * (r0 + k * side_p[:, 2])
-    side_n = jnp.stack([side_p[:, 0], side_p[:, 1], side_z_n], axis=-1)
+def _slab(o, d, height):
+    """The line's interval [s0, s1] in the slab 0 <= z <= height (Kay and Kajiya): the whole line
+    for a line parallel to it inside it, empty (inf, -inf) for one outside it."""
+    t_bottom = safe_div(-o[2], d[2], INF)
+    t_top = safe_div(height - o[2], d[2], INF)
+    parallel = d[2] == 0
+    inside = (o[2] >= 0) & (o[2] <= height)
+    s0 = jnp.where(parallel, jnp.where(inside, -INF, INF), jnp.minimum(t_bottom, t_top))
+    s1 = jnp.where(parallel, jnp.where(inside, INF, -INF), jnp.maximum(t_bottom, t_top))
+    return s0, s1
 
-    cap_t, cap_n = [], []
-    for z, r, sign in ((0.0, r0, -1.0), (height, r1, 1.0)):
-        t, x, y = _cap_plane(o, d, z)
-        ok = capped & jnp.isfinite(t) & (x * x + y * y <= r * r)
-        cap_t.append(first_valid(ok, t))
-        cap_n.append(jnp.stack([0.0 * x, 0.0 * x, sign + 0.0 * x]))
-    t = jnp.concatenate([side_t, jnp.stack(cap_t)])
-    return t, jnp.concatenate([side_n, jnp.stack(cap_n)])
+
+def _inside_side(a, b, c, disc, roots):
+    """Where the line is inside the side's surface, A t^2 + 2 B t + C <= 0, as two intervals
+    [a0, a1], [b0, b1] (an empty one is (inf, -inf)): between the roots if A > 0; outside them
+    if A < 0 (the line crosses both nappes of the double cone), or a half-line t <= -C / 2B if
+    A = 0 < B (the roots are then -C / 2B and inf). Without two roots: none if A > 0, the whole
+    line if A < 0, and for a line parallel to a cylinder's axis (A = B = 0) the whole line
+    within it (C <= 0), else none."""
+    two = disc > 0
+    whole = (a == 0) & (b == 0) & (c <= 0)
+    lo = jnp.where(two, jnp.minimum(roots[0], roots[1]), jnp.where(whole, -INF, INF))
+    hi = jnp.where(two, jnp.maximum(roots[0], roots[1]), jnp.where(whole, INF, -INF))
+    gap = (a < 0) | ((a == 0) & (b > 0))
+    return (
+        jnp.where(gap, -INF, lo),
+        jnp.where(gap, lo, hi),
+        jnp.where(gap, hi, INF),
+        jnp.where(gap, INF, -INF),
+    )
+
+
+def _solid_interval(s0, s1, sides):
+    """The line's interval [t_in, t_out] in the capped solid (inf, inf where it misses): the
+    slab's interval [s0, s1] met with the side's inside (convex within the slab, so at most one
+    of its two pieces meets it), and whether each end lies on the side (else on a cap). Each end
+    is one of the numbers that decide it, as in the box's slab test: rays aimed at a rim meet
+    the side or the cap, never neither."""
+    a0, a1, b0, b1 = sides
+    first = (jnp.maximum(s0, a0), jnp.minimum(s1, a1))
+    second = (jnp.maximum(s0, b0), jnp.minimum(s1, b1))
+    t_in = jnp.where(first[0] <= first[1], first[0], second[0])
+    t_out = jnp.where(second[0] <= second[1], second[1], first[1])
+    hit = (t_in <= t_out) & jnp.isfinite(t_in) & jnp.isfinite(t_out)
+    return (first_valid(hit, t_in), t_in > s0), (first_valid(hit, t_out), t_out < s1)
+
+
+def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
+    """Capped: the ends of the line's interval in the solid (`_solid_interval`). Open: the side's
+    roots within the slab 0 <= z <= height. The side normal is the gradient (x, y, -k r(z)), its
+    z term scaled by `normal_z`; a cap's is (0, 0, -1) at z = 0 and (0, 0, 1) at z = height."""
+    k, quadratic, roots = _side_roots(o, d, height, r0, r1)
+    s0, s1 = _slab(o, d, height)
+    ends = _solid_interval(s0, s1, _inside_side(*quadratic, roots))
+    # each candidate its own expression: a mask shared by both would be a loop of its own, with
+    # the divisions behind it stored, where this way XLA fuses the pair into one loop
+    t, on_side = [], []
+    for j, (solid_t, solid_side) in enumerate(ends):
+        root = roots[j]
+        in_slab = (quadratic[3] > 0) & jnp.isfinite(root) & (root >= s0) & (root <= s1)
+        t.append(jnp.where(capped, solid_t, first_valid(in_slab, root)))
+        on_side.append(~capped | solid_side)
+    t, on_side = jnp.stack(t), jnp.stack(on_side)
+    p = o[None, :] + jnp.where(jnp.isfinite(t), t, 0.0)[:, None] * d[None, :]
+    side_n = jnp.stack([p[:, 0], p[:, 1], -normal_z * k * (r0 + k * p[:, 2])], axis=-1)
+    # the near cap faces the ray, the far cap faces along it
+    along = jnp.where(d[2] >= 0, 1.0, -1.0).astype(side_n.dtype)
+    zero = jnp.zeros(2, side_n.dtype)
+    cap_n = jnp.stack([zero, zero, jnp.stack([-along, along])], axis=-1)
+    return t, jnp.where(on_side[:, None], side_n, cap_n)
 
 
 def _frustum_margin(o, d, height, r0, r1, capped):
@@ -80,7 +133,7 @@ def _frustum_margin(o, d, height, r0, r1, capped):
     (r^2 - x^2 - y^2 > 0 on the cap's plane); the max of the pieces (a min within the side's).
     Only the side's roots ahead of o count: a ray that leaves the side (offset off it) has a
     root just behind its origin in z range, which would hide the rim it may leave through."""
-    _, disc, roots = _side_roots(o, d, height, r0, r1)
+    _, (*_, disc), roots = _side_roots(o, d, height, r0, r1)
     z = o[2] + jnp.where(jnp.isfinite(roots), roots, 0.0) * d[2]
     ahead = jnp.isfinite(roots) & (roots > 0)
     in_range = jnp.where(ahead, jnp.minimum(z, height - z), -INF)

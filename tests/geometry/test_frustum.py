@@ -1,10 +1,17 @@
-"""Cylinders and cones: the side normal, and how open (uncapped) ones cast shadows."""
+"""Cylinders and cones: the side normal, how open (uncapped) ones cast shadows, and the capped
+solid's interval along a line (its rims closed to rays)."""
+
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import one_ray
 
 import raytrace_jax as rt
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+from solid_rims import rim_misses  # noqa: E402  (the benchmark's rays)
 
 
 @pytest.mark.parametrize("normal, z_factor", [("gradient", 1.0), ("sbt", 2.0)])
@@ -55,3 +62,61 @@ def test_open_tube_shadows(x64, conventions):
         scene = _tube_scene(conventions, (1.0, 0.0, 0.0))
         inner = one_ray(scene, (0.0, 0.0, 2.0), (-1.0, 0.0, 0.0), depth=0)
         np.testing.assert_allclose(inner, 0.0, atol=1e-12)
+
+
+SOLIDS = {
+    "cylinder": lambda capped: rt.Cylinder(capped=capped),
+    "cone": lambda capped: rt.Cone(height=1.5, bottom_radius=1.0, top_radius=0.4, capped=capped),
+    "cone_to_a_point": lambda capped: rt.Cone(
+        height=1.0, bottom_radius=0.0, top_radius=0.8, capped=capped
+    ),
+}
+
+
+def _inside(kind, p):
+    """Whether object-space points p (..., 3) lie in the capped solid, from its definition."""
+    h, r0, r1 = {"cylinder": (1.0, 1.0, 1.0), "cone": (1.5, 1.0, 0.4)}.get(kind, (1.0, 0.0, 0.8))
+    z = p[..., 2]
+    return (z >= 0) & (z <= h) & (np.hypot(p[..., 0], p[..., 1]) <= r0 + (r1 - r0) * z / h)
+
+
+@pytest.mark.parametrize("kind", sorted(SOLIDS))
+def test_a_capped_solids_candidates_are_the_ends_of_the_lines_interval_in_it(x64, kind):
+    """Random lines (origins inside and outside, any direction, lines along the axis and through
+    both nappes of a cone's double cone among them): the two candidates are where the line enters
+    and leaves the solid, found by testing points along it, and the normals are the faces'."""
+    import jax
+
+    rng = np.random.default_rng(3)
+    o = rng.uniform(-2.0, 2.0, (400, 3)) * [1.0, 1.0, 1.2] + [0.0, 0.0, 0.6]
+    d = rng.normal(size=(400, 3))
+    d[:40, :2] *= 1e-3  # nearly along the axis: A < 0 for the cones
+    d[40:44] = [0.0, 0.0, 1.0]  # along it: A = B = 0 for the cylinder
+    o[40:44, :2] = [[0.0, 0.0], [0.3, -0.2], [0.9, 0.0], [1.5, 0.0]]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    solid = SOLIDS[kind](True)
+    t, n = jax.vmap(type(solid).candidates, in_axes=(None, 0, 0))(solid.params(), o, d)
+    t, n = np.asarray(t), np.asarray(n)
+    s = np.linspace(-6.0, 6.0, 24001)
+    inside = _inside(kind, o[:, None, :] + s[None, :, None] * d[:, None, :])
+    step = (s[1] - s[0]) * 1.01
+    for i in range(len(o)):
+        ins = s[inside[i]]
+        if len(ins) < 3:  # a miss, or a graze shorter than the sampling
+            assert len(ins) > 0 or not np.isfinite(t[i]).any(), (i, t[i])
+            continue
+        assert np.all(np.isfinite(t[i])), (i, t[i])
+        np.testing.assert_allclose(t[i], [ins[0], ins[-1]], atol=step, err_msg=f"line {i}")
+        p = o[i] + t[i][:, None] * d[i]
+        out = p + 1e-6 * np.asarray(n[i]) / np.linalg.norm(n[i], axis=1, keepdims=True)
+        back = p - 1e-6 * np.asarray(n[i]) / np.linalg.norm(n[i], axis=1, keepdims=True)
+        assert not _inside(kind, out).any() and _inside(kind, back).all(), (i, p, n[i])
+
+
+@pytest.mark.parametrize("kind", ["cylinder", "cone"])
+def test_rays_aimed_at_a_capped_solids_rims_all_meet_it(kind):
+    """A tilted capped cylinder and cone in float32: rays aimed at points of their rims, from the
+    axis' midpoint (leaving through the rim) and from without (entering through it), all meet
+    the solid: the side or a cap, never neither (`benchmarks/solid_rims.py`'s count; testing
+    the side and each cap apart lets rays out through the rims)."""
+    assert rim_misses(kind) == (0, 0)
