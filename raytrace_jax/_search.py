@@ -193,15 +193,58 @@ def _dense(world: World, rays: Rays, depth: int, pencil, towards) -> Record:
     return Record(tuple(head), None, zero, zero, n)
 
 
+class _Tally(NamedTuple):
+    """The ray buffer's counts through the search's loop: the children of this level placed so
+    far (`filled` counted, `spared`), those of the level before (`held`: what its chunks hold),
+    the children dropped past the buffer's slots and the most slots a level needed."""
+
+    filled: Array
+    spared: Array
+    held: tuple[Array, Array]
+    dropped: Array
+    needed: Array
+
+    @classmethod
+    def zero(cls) -> "_Tally":
+        zero = jnp.zeros((), jnp.int32)
+        return cls(zero, zero, (zero, zero), zero, zero)
+
+
+def _next_visit(plan: buffer.Schedule, step: Array, counts: _Tally) -> tuple[Array, _Tally]:
+    """The step after `step` whose chunk holds rays, and the counts there: where `step` was its
+    level's last such step, the level's children become the held rays of the next."""
+    after = plan.next_step(step, counts.held)
+    ends = after >= len(plan.level)  # no later step of this level holds a ray
+    placed = (counts.filled, counts.spared)
+    held = tuple(jnp.where(ends, x, y) for x, y in zip(placed, counts.held))
+    counts = _Tally(
+        *(jnp.where(ends, 0, x) for x in placed),
+        held,
+        counts.dropped + jnp.where(ends, jnp.maximum(counts.filled - plan.slots, 0), 0),
+        jnp.where(ends, jnp.maximum(counts.needed, counts.filled), counts.needed),
+    )
+    after = jnp.where(ends, plan.level_start(jnp.asarray(plan.level)[step] + 1, held), after)
+    return after, counts
+
+
+def _unvisited(world: World, shape: Level, plan: buffer.Schedule) -> Level:
+    """The record of every step, as of a step the loop never visits (no ray, nothing crossed,
+    no child), from one step's record's `shape`: the loop writes the steps it visits."""
+    steps = len(plan.level)
+    body = jax.tree.map(lambda x: jnp.zeros((steps, *x.shape), x.dtype), shape)
+    if world.crossed_items and body.crossed is not None:
+        body = eqx.tree_at(lambda r: r.crossed, body, body.crossed - 1)
+    nowhere = buffer.Placement.nowhere(plan, body.next.order.shape[1], steps)
+    return eqx.tree_at(lambda r: r.next, body, nowhere)
+
+
 def _buffered(
     world: World, rays: Rays, plan: buffer.Schedule, depth: int, pencil, towards
 ) -> Record:
     """`search` through the ray buffer of `plan`, visiting only the steps whose chunk holds
     rays: the record's `body`."""
     n = rays.active.shape[0]
-    zero = jnp.zeros((), jnp.int32)
-    cap, size = plan.slots, plan.size
-    first = buffer.primary_chunks(rays, size)
+    first = buffer.primary_chunks(rays, plan.size)
     steps = len(plan.level)
 
     def rays_of(step, buffers):  # read after the step before wrote (`buffer.step_rays`)
@@ -209,10 +252,10 @@ def _buffered(
         level, chunk = jnp.asarray(plan.level)[step], jnp.asarray(plan.chunk)[step]
         return buffer.step_rays(first, plan, level, chunk, buffers)
 
-    @jax.jit  # the record's shapes (below) and the loop's call share one trace of the step
-    def traced_step(buffers, rays, filled, spared, held, step):
+    @jax.jit  # the record's shape (below) and the loop's call share one trace of the step
+    def traced_step(buffers, rays, counts, step):
         level, chunk = jnp.asarray(plan.level)[step], jnp.asarray(plan.chunk)[step]
-        active = jnp.where(level == 0, rays.active, buffer.held(plan, chunk, *held))
+        active = jnp.where(level == 0, rays.active, buffer.held(plan, chunk, *counts.held))
         rays = rays._replace(active=active)
         tmin = jnp.where(level == 0, 0.0, world.eps)  # primary rays start at the eye
         eye = None if pencil is None else pencil._replace(holds=level == 0)
@@ -220,45 +263,23 @@ def _buffered(
         traced = level < depth  # the deepest level's children are not traced
         with jax.named_scope("compaction"):
             placed, filled, spared = buffer.slots(
-                children.active & traced, spare & traced, filled, spared, plan
+                children.active & traced, spare & traced, counts.filled, counts.spared, plan
             )
             record = eqx.tree_at(lambda r: r.next, record, placed, is_leaf=lambda x: x is None)
-            return record, buffer.put(buffers, plan, level, placed, children), filled, spared
+            buffers = buffer.put(buffers, plan, level, placed, children)
+            return record, buffers, counts._replace(filled=filled, spared=spared)
 
-    def one_step(carry):
-        # `buffers`: this level's and the next one's; `held`: the counts of this level's
-        step, (buffers, rays), filled, spared, held, dropped, needed, body = carry
-        record, buffers, filled, spared = traced_step(buffers, rays, filled, spared, held, step)
+    def one_step(carry):  # `buffers`: this level's and the next one's
+        step, (buffers, rays), counts, body = carry
+        record, buffers, counts = traced_step(buffers, rays, counts, step)
         body = jax.tree.map(lambda b, r: b.at[step].set(r), body, record)
-        after = plan.next_step(step, held)
-        ends = after >= steps  # no later step of this level holds a ray
-        dropped = dropped + jnp.where(ends, jnp.maximum(filled - cap, 0), 0)
-        needed = jnp.where(ends, jnp.maximum(needed, filled), needed)
-        held = tuple(jnp.where(ends, x, y) for x, y in zip((filled, spared), held))
-        filled, spared = (jnp.where(ends, 0, x) for x in (filled, spared))
-        after = jnp.where(ends, plan.level_start(jnp.asarray(plan.level)[step] + 1, held), after)
-        return (
-            after,
-            (buffers, rays_of(after, buffers)),
-            filled,
-            spared,
-            held,
-            dropped,
-            needed,
-            body,
-        )
+        after, counts = _next_visit(plan, step, counts)
+        return after, (buffers, rays_of(after, buffers)), counts, body
 
+    zero = jnp.zeros((), jnp.int32)
     buffers = buffer.empty_buffers(rays, plan)
-    step_args = (buffers, rays_of(zero, buffers), zero, zero, (zero, zero), zero)
-    body = jax.tree.map(
-        lambda x: jnp.zeros((steps, *x.shape), x.dtype), jax.eval_shape(traced_step, *step_args)[0]
-    )
-    if world.crossed_items and body.crossed is not None:  # a step never visited: no ray,
-        # nothing crossed, no child
-        body = eqx.tree_at(lambda r: r.crossed, body, body.crossed - 1)
-    nowhere = buffer.Placement.nowhere(plan, body.next.order.shape[1], steps)
-    body = eqx.tree_at(lambda r: r.next, body, nowhere)
-    init = (zero, step_args[:2], zero, zero, (zero, zero), zero, zero, body)
-    carry = jax.lax.while_loop(lambda c: c[0] < steps, one_step, init)
-    dropped, needed, body = carry[-3:]
-    return Record((), body, dropped, needed, n, plan.per_level)
+    step_args = (buffers, rays_of(zero, buffers), _Tally.zero(), zero)
+    body = _unvisited(world, jax.eval_shape(traced_step, *step_args)[0], plan)
+    init = (zero, step_args[:2], _Tally.zero(), body)
+    _, _, counts, body = jax.lax.while_loop(lambda c: c[0] < steps, one_step, init)
+    return Record((), body, counts.dropped, counts.needed, n, plan.per_level)
