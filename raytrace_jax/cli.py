@@ -305,16 +305,24 @@ def _cache_option(p: argparse.ArgumentParser) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
-    fmt = _Help
-    top = argparse.ArgumentParser(prog="raytrace-jax", description=__doc__, formatter_class=fmt)
+    top = argparse.ArgumentParser(prog="raytrace-jax", description=__doc__, formatter_class=_Help)
     top.add_argument("--version", action="version", version=f"raytrace-jax {__version__}")
     sub = top.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="render the showcase scene", formatter_class=fmt)
+    for add in (_demo_parser, _render_parser, _fit_parser):
+        add(sub)
+    return top
+
+
+def _demo_parser(sub) -> None:
+    p = sub.add_parser("demo", help="render the showcase scene", formatter_class=_Help)
     _common_options(p, "showcase.png")
     p.add_argument("--width", type=int, default=512, help="image width in pixels")
     p.add_argument("--height", type=int, default=512, help="image height in pixels")
     p.set_defaults(run=demo)
-    r = sub.add_parser("render", help="render a .ray scene or a mesh file", formatter_class=fmt)
+
+
+def _render_parser(sub) -> None:
+    r = sub.add_parser("render", help="render a .ray scene or a mesh file", formatter_class=_Help)
     r.add_argument("scene", help="a .ray file, or a mesh file (.obj, .ply, .stl, .off, .gltf)")
     _common_options(r, None)
     r.add_argument("--width", type=int, default=512, help="image width in pixels")
@@ -335,12 +343,15 @@ def parser() -> argparse.ArgumentParser:
         help="8-bit encoding (default: raw for --compat ut2026, else srgb)",
     )
     r.set_defaults(run=render_command)
+
+
+def _fit_parser(sub) -> None:
     f = sub.add_parser(
         "fit",
         help="fit scene parameters to a target image",
         description="Fit --param values of a .ray scene to a target image; exit code 0 when "
         "the fit converged, 1 when it did not (the message says why), 2 for a bad option.",
-        formatter_class=fmt,
+        formatter_class=_Help,
     )
     f.add_argument("scene", help="a .ray file (its size is the target's)")
     f.add_argument("target", help="the target image (.exr linear; 8-bit sRGB decoded)")
@@ -383,7 +394,6 @@ def parser() -> argparse.ArgumentParser:
     f.add_argument("--quiet", action="store_true", help="no progress line per step")
     _cache_option(f)
     f.set_defaults(run=fit_command)
-    return top
 
 
 def main(argv: list[str] | None = None) -> int:
