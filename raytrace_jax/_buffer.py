@@ -260,11 +260,7 @@ def _put_kept_jvp(plan, primals, tangents):
     per_leaf = lambda keeps, xs: jax.lax.cond(
         keeps, lambda: [windows(x) for x in xs], lambda: [none_kept(x) for x in xs]
     )
-    leaves, tree = jax.tree.flatten(d_children)
-    floats = [i for i, x in enumerate(leaves) if x.dtype != jax.dtypes.float0]
-    front, back = list(leaves), list(leaves)
-    for i, (f, b) in zip(floats, jax.checkpoint(per_leaf)(keeps, [leaves[i] for i in floats])):
-        front[i], back[i] = f, b
+    front, back = _floats_jointly(lambda xs: jax.checkpoint(per_leaf)(keeps, xs), d_children, 2)
     side = jnp.asarray((level + 1) % 2, jnp.int32)
 
     def added(start):
@@ -278,10 +274,8 @@ def _put_kept_jvp(plan, primals, tangents):
 
         return add
 
-    counted = _floats(added(placement.low), d_buffers.counted, jax.tree.unflatten(tree, front))
-    spare = _floats(
-        added(placement.high + 1 - size), d_buffers.spare, jax.tree.unflatten(tree, back)
-    )
+    counted = _floats(added(placement.low), d_buffers.counted, front)
+    spare = _floats(added(placement.high + 1 - size), d_buffers.spare, back)
     return put(buffers, plan, level, placement, children), Buffers(counted, spare)
 
 
@@ -330,6 +324,19 @@ def _corner(side: Array, start: Array, x: Array) -> tuple:
 def _floats(fn, *trees):
     """`fn` over the leaves of `trees` whose tangents are floats; float0 ones as they are."""
     return jax.tree.map(lambda x, *y: x if x.dtype == jax.dtypes.float0 else fn(x, *y), *trees)
+
+
+def _floats_jointly(fn, tree, outputs: int) -> list:
+    """`fn` once over the list of `tree`'s float leaves (one `cond` for all of them), giving a
+    tuple of `outputs` values for each: as many trees like `tree`, its float0 leaves as they
+    are."""
+    leaves, treedef = jax.tree.flatten(tree)
+    floats = [i for i, x in enumerate(leaves) if x.dtype != jax.dtypes.float0]
+    results = [list(leaves) for _ in range(outputs)]
+    for i, values in zip(floats, fn([leaves[i] for i in floats])):
+        for result, value in zip(results, values):
+            result[i] = value
+    return [jax.tree.unflatten(treedef, result) for result in results]
 
 
 def empty(like: Rays, size: int, *lead: int) -> Rays:
