@@ -69,7 +69,8 @@ def _slab(o, d, height):
 
 def _inside_side(a, b, c, disc, roots):
     """Where the line is inside the side's surface, A t^2 + 2 B t + C <= 0, as two intervals
-    [a0, a1], [b0, b1] (an empty one is (inf, -inf)): between the roots if A > 0; outside them
+    [a0, a1], [b0, b1] (the second read only where the first misses the slab, or for its end;
+    an empty one is (inf, -inf) or (inf, inf)): between the roots if A > 0; outside them
     if A < 0 (the line crosses both nappes of the double cone), or a half-line t <= -C / 2B if
     A = 0 < B (the roots are then -C / 2B and inf). Without two roots: none if A > 0, the whole
     line if A < 0, and for a line parallel to a cylinder's axis (A = B = 0) the whole line

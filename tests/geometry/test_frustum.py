@@ -73,18 +73,30 @@ SOLIDS = {
 }
 
 
+def _sizes(kind):
+    """(height, bottom radius, top radius) of `SOLIDS[kind]`."""
+    return {"cylinder": (1.0, 1.0, 1.0), "cone": (1.5, 1.0, 0.4)}.get(kind, (1.0, 0.0, 0.8))
+
+
+def _beyond_side(kind, p):
+    """r(z) - sqrt(x^2 + y^2) at object-space points p (..., 3): > 0 within the side."""
+    h, r0, r1 = _sizes(kind)
+    return r0 + (r1 - r0) * p[..., 2] / h - np.hypot(p[..., 0], p[..., 1])
+
+
+def _in_slab(kind, p):
+    return (p[..., 2] >= 0) & (p[..., 2] <= _sizes(kind)[0])
+
+
 def _inside(kind, p):
     """Whether object-space points p (..., 3) lie in the capped solid, from its definition."""
-    h, r0, r1 = {"cylinder": (1.0, 1.0, 1.0), "cone": (1.5, 1.0, 0.4)}.get(kind, (1.0, 0.0, 0.8))
-    z = p[..., 2]
-    return (z >= 0) & (z <= h) & (np.hypot(p[..., 0], p[..., 1]) <= r0 + (r1 - r0) * z / h)
+    return _in_slab(kind, p) & (_beyond_side(kind, p) >= 0)
 
 
-@pytest.mark.parametrize("kind", sorted(SOLIDS))
-def test_a_capped_solids_candidates_are_the_ends_of_the_lines_interval_in_it(x64, kind):
-    """Random lines (origins inside and outside, any direction, lines along the axis and through
-    both nappes of a cone's double cone among them): the two candidates are where the line enters
-    and leaves the solid, found by testing points along it, and the normals are the faces'."""
+def _lines_and_samples(kind, capped):
+    """400 random unit lines (origins inside and outside, any direction; lines along the axis
+    and nearly along it, through both nappes of a cone's double cone, among them), `SOLIDS[kind]`'s
+    candidates (t, n) for each, and 24,001 points along each, (400, 24001, 3) at distances s."""
     import jax
 
     rng = np.random.default_rng(3)
@@ -94,23 +106,57 @@ def test_a_capped_solids_candidates_are_the_ends_of_the_lines_interval_in_it(x64
     d[40:44] = [0.0, 0.0, 1.0]  # along it: A = B = 0 for the cylinder
     o[40:44, :2] = [[0.0, 0.0], [0.3, -0.2], [0.9, 0.0], [1.5, 0.0]]
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    solid = SOLIDS[kind](True)
+    solid = SOLIDS[kind](capped)
     t, n = jax.vmap(type(solid).candidates, in_axes=(None, 0, 0))(solid.params(), o, d)
-    t, n = np.asarray(t), np.asarray(n)
     s = np.linspace(-6.0, 6.0, 24001)
-    inside = _inside(kind, o[:, None, :] + s[None, :, None] * d[:, None, :])
+    points = o[:, None, :] + s[None, :, None] * d[:, None, :]
+    return o, d, np.asarray(t), np.asarray(n), s, points
+
+
+@pytest.mark.parametrize("kind", sorted(SOLIDS))
+def test_a_capped_solids_candidates_are_the_ends_of_the_lines_interval_in_it(x64, kind):
+    """The two candidates are where each line enters and leaves the solid, as found by testing
+    points along it, and the normals there point out of it."""
+    o, d, t, n, s, points = _lines_and_samples(kind, True)
+    inside = _inside(kind, points)
     step = (s[1] - s[0]) * 1.01
+    scored = 0
     for i in range(len(o)):
         ins = s[inside[i]]
-        if len(ins) < 3:  # a miss, or a graze shorter than the sampling
-            assert len(ins) > 0 or not np.isfinite(t[i]).any(), (i, t[i])
+        if len(ins) < 3:  # a miss, or a chord shorter than the sampling
+            assert not np.isfinite(t[i]).all() or t[i][1] - t[i][0] < 3 * step, (i, t[i])
             continue
+        scored += 1
         assert np.all(np.isfinite(t[i])), (i, t[i])
         np.testing.assert_allclose(t[i], [ins[0], ins[-1]], atol=step, err_msg=f"line {i}")
         p = o[i] + t[i][:, None] * d[i]
-        out = p + 1e-6 * np.asarray(n[i]) / np.linalg.norm(n[i], axis=1, keepdims=True)
-        back = p - 1e-6 * np.asarray(n[i]) / np.linalg.norm(n[i], axis=1, keepdims=True)
+        out = p + 1e-6 * n[i] / np.linalg.norm(n[i], axis=1, keepdims=True)
+        back = p - 1e-6 * n[i] / np.linalg.norm(n[i], axis=1, keepdims=True)
         assert not _inside(kind, out).any() and _inside(kind, back).all(), (i, p, n[i])
+    assert scored > 30
+
+
+@pytest.mark.parametrize("kind", sorted(SOLIDS))
+def test_an_open_sides_candidates_are_where_the_line_crosses_it_within_its_height(x64, kind):
+    """Uncapped, the finite candidates are where r(z) - sqrt(x^2 + y^2) changes sign between
+    neighbouring points along the line that lie within 0 <= z <= height (lines whose crossings
+    lie within a few points of each other or of the slab's planes are not scored)."""
+    o, d, t, n, s, points = _lines_and_samples(kind, False)
+    beyond, in_slab = _beyond_side(kind, points) >= 0, _in_slab(kind, points)
+    step = (s[1] - s[0]) * 1.01
+    scored = 0
+    for i in range(len(o)):
+        changes = (beyond[i, 1:] != beyond[i, :-1]) & in_slab[i, 1:] & in_slab[i, :-1]
+        crossings = s[1:][changes]
+        planes = s[1:][in_slab[i, 1:] != in_slab[i, :-1]]
+        near = np.abs(np.subtract.outer(crossings, np.concatenate([crossings, planes])))
+        if (np.sort(near, axis=1)[:, 1:2] < 3 * step).any():
+            continue  # a graze, or a crossing at a rim
+        scored += 1
+        found = np.sort(t[i][np.isfinite(t[i])])
+        assert len(found) == len(crossings), (i, found, crossings)
+        np.testing.assert_allclose(found, crossings, atol=step, err_msg=f"line {i}")
+    assert scored > 300
 
 
 @pytest.mark.parametrize("kind", ["cylinder", "cone"])
