@@ -94,6 +94,21 @@ def safe_div(a: Array, b: Array, fallback: float | Array = 0.0, tiny: float | No
     return jnp.where(ok, a / jnp.where(ok, b, 1.0), fallback)
 
 
+def parallel_tolerance(dtype) -> float:
+    """The |divisor| at or below which a distance along a ray is taken as none (the ray as
+    parallel to the plane, or to the quadric's asymptote): eps^2 of the dtype. Above it, the
+    gradient of a / b, -a / b^2, stays finite for |a| up to 1e10 in float32; at it, the distance
+    would be at least |a| / eps^2 (7e13 |a| in float32)."""
+    return float(jnp.finfo(dtype).eps) ** 2
+
+
+def distance_div(a: Array, b: Array, fallback: float | Array = jnp.inf) -> Array:
+    """A distance a / b along a ray, `fallback` where |b| <= `parallel_tolerance`: a divisor
+    that small gives a gradient that overflows, which times the zero cotangent of a candidate
+    not taken would be NaN."""
+    return safe_div(a, b, fallback, tiny=parallel_tolerance(jnp.result_type(b)))
+
+
 def norm(v: Array) -> Array:
     """Euclidean length over the last axis, with a zero (not NaN) gradient at v = 0."""
     return safe_sqrt(dot(v, v))

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
-from .._math import safe_div
+from .._math import distance_div, parallel_tolerance
 from .._validate import check_bound, concrete, float_array
 from ._shape import INF, AbstractShape, first_valid, init_shape
 from ._transform import scale, translate
@@ -43,10 +43,9 @@ class Box(AbstractShape):
         planes; points on edges count as hits. A ray parallel to a slab is inside it or misses."""
         lo, hi = [], []
         for i in range(3):
-            parallel = d[i] == 0
+            parallel = jnp.abs(d[i]) <= parallel_tolerance(d.dtype)
             inside = jnp.abs(o[i]) <= 0.5
-            t_a = safe_div(-0.5 - o[i], d[i])
-            t_b = safe_div(0.5 - o[i], d[i])
+            t_a, t_b = distance_div(-0.5 - o[i], d[i], 0.0), distance_div(0.5 - o[i], d[i], 0.0)
             lo.append(jnp.where(parallel, jnp.where(inside, -INF, INF), jnp.minimum(t_a, t_b)))
             hi.append(jnp.where(parallel, jnp.where(inside, INF, -INF), jnp.maximum(t_a, t_b)))
         t_in = jnp.maximum(jnp.maximum(lo[0], lo[1]), lo[2])
@@ -82,8 +81,8 @@ class Box(AbstractShape):
         left out (they do not bound it)."""
         near, far = [], []
         for i in range(3):
-            t_a, t_b = safe_div(-0.5 - o[i], d[i]), safe_div(0.5 - o[i], d[i])
-            parallel = d[i] == 0
+            t_a, t_b = distance_div(-0.5 - o[i], d[i], 0.0), distance_div(0.5 - o[i], d[i], 0.0)
+            parallel = jnp.abs(d[i]) <= parallel_tolerance(d.dtype)
             near.append(jnp.where(parallel, -INF, jnp.minimum(t_a, t_b)))
             far.append(jnp.where(parallel, INF, jnp.maximum(t_a, t_b)))
         length = jnp.min(jnp.stack(far)) - jnp.max(jnp.stack(near))
@@ -102,6 +101,6 @@ class Box(AbstractShape):
         def plane_t(f):
             axis = f % 3
             side = jnp.where(f >= 3, 0.5, -0.5)
-            return safe_div(side - jnp.take(o, axis), jnp.take(d, axis))
+            return distance_div(side - jnp.take(o, axis), jnp.take(d, axis), 0.0)
 
         return plane_t(fa) - plane_t(fb)

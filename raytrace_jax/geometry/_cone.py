@@ -15,7 +15,7 @@ import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4, Scalar
 from .._materials import Material
-from .._math import safe_atan2, safe_div, safe_sqrt
+from .._math import distance_div, parallel_tolerance, safe_atan2, safe_sqrt
 from .._validate import check_bound, concrete, float_array
 from ._shape import INF, AbstractShape, first_valid, init_shape
 
@@ -29,8 +29,9 @@ def _frustum_uv(p, height):
 def _side_roots(o, d, height, r0, r1):
     """The side x^2 + y^2 = r(z)^2 against the line: k = dr/dz, the discriminant of
     A t^2 + 2 B t + C = 0 and its roots (2,) in the cancellation-free form (t = q / A, C / q,
-    which also gives the single root -C / 2B when A = 0; inf where one does not exist), with
-    the quadratic's (A, B, C, discriminant)."""
+    which also gives the single root -C / 2B when A = 0), with the quadratic's (A, B, C,
+    discriminant). A root past `distance_div`'s divisor (A = 0, or q = 0) is inf with the sign
+    of its quotient, A = 0 counting as positive."""
     k = (r1 - r0) / height
     r_o = r0 + k * o[2]
     a = d[0] ** 2 + d[1] ** 2 - (k * d[2]) ** 2
@@ -38,12 +39,17 @@ def _side_roots(o, d, height, r0, r1):
     c = o[0] ** 2 + o[1] ** 2 - r_o**2
     disc = b * b - a * c
     q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
-    return k, (a, b, c, disc), jnp.stack([safe_div(q, a, INF), safe_div(c, q, INF)])
+    return k, (a, b, c, disc), jnp.stack([_signed_div(q, a), _signed_div(c, q)])
+
+
+def _signed_div(num, den):
+    """num / den, or inf with the quotient's sign where `distance_div` has none (0 positive)."""
+    return distance_div(num, den, jnp.where((num < 0) != (den < 0), -INF, INF))
 
 
 def _cap_plane(o, d, z):
     """Where the line meets the plane z (t, inf if parallel to it), and x, y there."""
-    t = safe_div(z - o[2], d[2], INF)
+    t = distance_div(z - o[2], d[2])
     finite = jnp.where(jnp.isfinite(t), t, 0.0)
     return t, o[0] + finite * d[0], o[1] + finite * d[1]
 
@@ -58,9 +64,8 @@ def _rim(o, d, z, r):
 def _slab(o, d, height):
     """The line's interval [s0, s1] in the slab 0 <= z <= height (Kay and Kajiya): the whole line
     for a line parallel to it inside it, empty (inf, -inf) for one outside it."""
-    t_bottom = safe_div(-o[2], d[2], INF)
-    t_top = safe_div(height - o[2], d[2], INF)
-    parallel = d[2] == 0
+    t_bottom, t_top = distance_div(-o[2], d[2]), distance_div(height - o[2], d[2])
+    parallel = jnp.abs(d[2]) <= parallel_tolerance(d.dtype)
     inside = (o[2] >= 0) & (o[2] <= height)
     s0 = jnp.where(parallel, jnp.where(inside, -INF, INF), jnp.minimum(t_bottom, t_top))
     s1 = jnp.where(parallel, jnp.where(inside, INF, -INF), jnp.maximum(t_bottom, t_top))
@@ -71,15 +76,16 @@ def _inside_side(a, b, c, disc, roots):
     """Where the line is inside the side's surface, A t^2 + 2 B t + C <= 0, as two intervals
     [a0, a1], [b0, b1] (the second read only where the first misses the slab, or for its end;
     an empty one is (inf, -inf) or (inf, inf)): between the roots if A > 0; outside them
-    if A < 0 (the line crosses both nappes of the double cone), or a half-line t <= -C / 2B if
-    A = 0 < B (the roots are then -C / 2B and inf). Without two roots: none if A > 0, the whole
-    line if A < 0, and for a line parallel to a cylinder's axis (A = B = 0) the whole line
-    within it (C <= 0), else none."""
+    if A < 0 (the line crosses both nappes of the double cone); with A = 0 a half-line, the
+    roots being -C / 2B and -sign(B) inf. Without two roots: none if A > 0, the whole line if
+    A < 0; for a line parallel to the side (|A| at or below `parallel_tolerance`, as along a
+    cylinder's axis, where the discriminant may round to 0), the whole line if it starts
+    within (C <= 0), else none."""
     two = disc > 0
-    whole = (a == 0) & (b == 0) & (c <= 0)
+    whole = (jnp.abs(a) <= parallel_tolerance(a.dtype)) & (c <= 0)
     lo = jnp.where(two, jnp.minimum(roots[0], roots[1]), jnp.where(whole, -INF, INF))
     hi = jnp.where(two, jnp.maximum(roots[0], roots[1]), jnp.where(whole, INF, -INF))
-    gap = (a < 0) | ((a == 0) & (b > 0))
+    gap = a < 0
     return (
         jnp.where(gap, -INF, lo),
         jnp.where(gap, lo, hi),

@@ -4,9 +4,9 @@ import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
-from .._math import dot, safe_atan2, safe_div, safe_sqrt
+from .._math import distance_div, dot, safe_atan2, safe_div, safe_sqrt
 from .._validate import check_bound, concrete, float_array
-from ._shape import INF, AbstractShape, first_valid, init_shape
+from ._shape import AbstractShape, first_valid, init_shape
 from ._transform import scale, translate
 
 
@@ -45,7 +45,7 @@ class Sphere(AbstractShape):
         disc = b * b - a * c
         hit = disc > 0
         q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
-        ta, tb = safe_div(q, a, INF), safe_div(c, q, INF)
+        ta, tb = distance_div(q, a), distance_div(c, q)
         t = jnp.stack(
             [first_valid(hit, jnp.minimum(ta, tb)), first_valid(hit, jnp.maximum(ta, tb))]
         )

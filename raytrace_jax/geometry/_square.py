@@ -4,8 +4,8 @@ import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
-from .._math import safe_div
-from ._shape import INF, AbstractShape, first_valid, init_shape
+from .._math import distance_div
+from ._shape import AbstractShape, first_valid, init_shape
 
 
 class Square(AbstractShape):
@@ -22,8 +22,8 @@ class Square(AbstractShape):
 
     @staticmethod
     def candidates(params: tuple, o, d):
-        """t = -o_z / d_z; a ray parallel to the plane misses."""
-        t = safe_div(-o[2], d[2], INF)
+        """t = -o_z / d_z; a ray parallel to the plane (`distance_div`) misses."""
+        t = distance_div(-o[2], d[2])
         finite_t = jnp.where(jnp.isfinite(t), t, 0.0)
         px, py = o[0] + finite_t * d[0], o[1] + finite_t * d[1]
         hit = jnp.isfinite(t) & (jnp.abs(px) <= 0.5) & (jnp.abs(py) <= 0.5)
@@ -38,5 +38,5 @@ class Square(AbstractShape):
     @staticmethod
     def margin(params: tuple, o, d):
         """0.5 - max(|x|, |y|) where the line meets the plane z = 0."""
-        t = safe_div(-o[2], d[2])
+        t = distance_div(-o[2], d[2], 0.0)
         return 0.5 - jnp.maximum(jnp.abs(o[0] + t * d[0]), jnp.abs(o[1] + t * d[1]))

@@ -166,3 +166,26 @@ def test_rays_aimed_at_a_capped_solids_rims_all_meet_it(kind):
     the solid: the side or a cap, never neither (`benchmarks/solid_rims.py`'s count; testing
     the side and each cap apart lets rays out through the rims)."""
     assert rim_misses(kind) == (0, 0)
+
+
+@pytest.mark.parametrize("kind", ["cylinder", "cone"])
+def test_lines_along_the_axis_meet_the_caps_however_small_their_tilt(kind):
+    """float32: lines tilted off the axis by 0 to 1e-8 (A = d_x^2 + d_y^2 down to 0, the
+    discriminant underflowing below 1e-19) enter by the bottom cap at t = 2 and leave by the
+    top, with the distance's gradient in the origin and direction finite and exact."""
+    import jax
+    import jax.numpy as jnp
+
+    solid = SOLIDS[kind](True)
+    h = _sizes(kind)[0]
+    o = jnp.asarray([0.2, 0.1, -2.0], jnp.float32)
+    for tilt in (0.0, 1e-22, 1e-18, 1e-12, 1e-8):
+        d = jnp.asarray([tilt, tilt, 1.0], jnp.float32)
+        t, n = type(solid).candidates(solid.params(), o, d)
+        np.testing.assert_allclose(np.asarray(t), [2.0, 2.0 + h], rtol=1e-6, err_msg=str(tilt))
+        np.testing.assert_array_equal(np.asarray(n)[:, 2] / np.abs(np.asarray(n)[:, 2]), [-1, 1])
+        dt_do, dt_dd = jax.grad(
+            lambda o, d: type(solid).candidates(solid.params(), o, d)[0][0], argnums=(0, 1)
+        )(o, d)
+        np.testing.assert_allclose(np.asarray(dt_do), [0.0, 0.0, -1.0], atol=1e-6)
+        np.testing.assert_allclose(np.asarray(dt_dd), [0.0, 0.0, -2.0], atol=1e-5)
