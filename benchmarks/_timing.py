@@ -31,6 +31,25 @@ def first_and_median(fn, repeats: int = 3):
     return out, first, median_seconds(fn, repeats)
 
 
+def variant_seconds(variants: dict, use, default, build, args: tuple, rounds: int) -> dict:
+    """Each of `variants` (name: variant) made current by `use(variant)` and compiled by
+    `build()`, `default` made current again after; then the programs' seconds on `args`, each
+    after a warm-up call, in alternated rounds: name: [seconds per round]."""
+    programs = {}
+    for name, variant in variants.items():
+        use(variant)
+        programs[name] = build()
+    use(default)
+    times = {name: [] for name in programs}
+    for _ in range(rounds):
+        for name, program in programs.items():
+            jax.block_until_ready(program(*args))
+            start = time.perf_counter()
+            jax.block_until_ready(program(*args))
+            times[name].append(time.perf_counter() - start)
+    return times
+
+
 def compiled_mb(compiled) -> float:
     """XLA's compiled-buffer size of a program in MiB: arguments, outputs and temporaries."""
     m = compiled.memory_analysis()

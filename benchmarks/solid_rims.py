@@ -21,7 +21,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from triangle_tests import _alternated
+from _timing import variant_seconds
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import build_groups, intersect
@@ -104,13 +104,9 @@ def closest_hit_seconds(rays: int, rounds: int) -> dict[str, list[float]]:
     o = np.c_[rng.uniform(-2, 2, (rays, 2)), np.full(rays, 5.0)]
     d = rng.normal(size=(rays, 3)) * [0.2, 0.2, 0.0] + [0.0, 0.0, -1.0]
     o, d = (jnp.asarray(x, jnp.float32) for x in (o, d / np.linalg.norm(d, axis=1)[:, None]))
-    programs = {}
-    for name, test in TESTS.items():
-        using(test)
-        closest_t = lambda g, o, d: intersect(g, o, d, 0.0).t
-        programs[name] = jax.jit(closest_t).lower(groups, o, d).compile()
-    using(INTERVAL)
-    return _alternated(programs, (groups, o, d), rounds)
+    closest_t = lambda g, o, d: intersect(g, o, d, 0.0).t
+    build = lambda: jax.jit(closest_t).lower(groups, o, d).compile()
+    return variant_seconds(TESTS, using, INTERVAL, build, (groups, o, d), rounds)
 
 
 def render_seconds(size: int, rounds: int, gradient: bool) -> dict[str, list[float]]:
@@ -120,12 +116,8 @@ def render_seconds(size: int, rounds: int, gradient: bool) -> dict[str, list[flo
     leaves, rest = eqx.partition(scene, eqx.is_inexact_array)
     image = lambda leaves: rt.render(eqx.combine(leaves, rest), depth=4)
     f = jax.grad(lambda leaves: jnp.mean(image(leaves) ** 2)) if gradient else image
-    programs = {}
-    for name, test in TESTS.items():
-        using(test)
-        programs[name] = jax.jit(f).lower(leaves).compile()
-    using(INTERVAL)
-    return _alternated(programs, (leaves,), rounds)
+    build = lambda: jax.jit(f).lower(leaves).compile()
+    return variant_seconds(TESTS, using, INTERVAL, build, (leaves,), rounds)
 
 
 def main() -> None:

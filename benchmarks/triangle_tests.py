@@ -17,12 +17,12 @@ the same for `rt.render` of a mirror icosphere of 5,120 faces over a floor (`--s
 """
 
 import argparse
-import time
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import trimesh
+from _timing import variant_seconds
 from bvh_throughput import random_rays
 
 import raytrace_jax as rt
@@ -107,13 +107,9 @@ def closest_hit_seconds(subdivisions: int, rays: int, rounds: int) -> dict[str, 
     mesh = rt.TriangleMesh(ball.vertices.astype(np.float32), ball.faces)
     groups = build_groups((mesh,), (rt.TriangleMesh,), accelerate=True)
     o, d = (jnp.asarray(x, jnp.float32) for x in random_rays(rays))
-    programs = {}
-    for name, test in TESTS.items():
-        using(test)
-        closest_t = lambda g, o, d: intersect(g, o, d, 0.0).t
-        programs[name] = jax.jit(closest_t).lower(groups, o, d).compile()
-    using(WATERTIGHT)
-    return _alternated(programs, (groups, o, d), rounds)
+    closest_t = lambda g, o, d: intersect(g, o, d, 0.0).t
+    build = lambda: jax.jit(closest_t).lower(groups, o, d).compile()
+    return variant_seconds(TESTS, using, WATERTIGHT, build, (groups, o, d), rounds)
 
 
 def render_seconds(size: int, rounds: int) -> dict[str, list[float]]:
@@ -138,24 +134,8 @@ def render_seconds(size: int, rounds: int) -> dict[str, list[float]]:
         lights=(rt.PointLight((3.0, 4.0, 3.0), constant=1.0, quadratic=0.0),),
         ambient=0.1,
     )
-    programs = {}
-    for name, test in TESTS.items():
-        using(test)
-        programs[name] = jax.jit(lambda s: rt.render(s, depth=3)).lower(scene).compile()
-    using(WATERTIGHT)
-    return _alternated(programs, (scene,), rounds)
-
-
-def _alternated(programs: dict, args: tuple, rounds: int) -> dict[str, list[float]]:
-    """Seconds of each program's call on `args`, after a warm-up call, round by round."""
-    times = {name: [] for name in programs}
-    for _ in range(rounds):
-        for name, program in programs.items():
-            jax.block_until_ready(program(*args))
-            start = time.perf_counter()
-            jax.block_until_ready(program(*args))
-            times[name].append(time.perf_counter() - start)
-    return times
+    build = lambda: jax.jit(lambda s: rt.render(s, depth=3)).lower(scene).compile()
+    return variant_seconds(TESTS, using, WATERTIGHT, build, (scene,), rounds)
 
 
 def main() -> None:

@@ -282,22 +282,14 @@ def test_safe_div_below_a_tiny_divisor_falls_back_with_finite_gradients():
     np.testing.assert_allclose(grads[1], [0.0, -2.5e9])
 
 
-NEARLY_PARALLEL = {  # (shape, origin, direction): a direction component of 1e-13 to 1e-22
-    "cylinder_axis": (rt.Cylinder(), (0.3, 0.2, -2.0), (1e-13, 1e-13, 1.0)),
-    "cylinder_cap": (rt.Cylinder(), (-3.0, 0.2, 0.5), (1.0, 0.0, 1e-22)),
-    "box_faces": (rt.Box(), (-3.0, 0.1, 0.2), (1.0, 1e-22, 1e-22)),
-}
-
-
-@pytest.mark.parametrize("case", sorted(NEARLY_PARALLEL))
-def test_rays_nearly_along_an_axis_or_a_plane_have_finite_gradients(case):
+def test_rays_nearly_along_an_axis_or_a_plane_have_finite_gradients():
     """float32: a ray along a cylinder's axis after a rotation (A = d_x^2 + d_y^2 of order
-    1e-26), or nearly parallel to its caps' planes or to a box's slabs. A distance divided by
-    so small a divisor has a gradient that overflows, and times the zero cotangent of a
-    candidate not taken it is NaN; such a divisor counts as parallel."""
-    shape, origin, direction = NEARLY_PARALLEL[case]
-    lit = eqx.tree_at(lambda s: s.material, shape, rt.Material(diffuse=0.6, ambient=0.2))
-    scene = _lit_floor(lit)
-    o, d = np.asarray([origin], np.float32), np.asarray([direction], np.float32)
-    out, _ = _finite_everything(scene, (o, d / np.linalg.norm(d)))
-    assert np.all(out >= 0)
+    1e-26), and rays nearly parallel to its caps' planes and to a box's slabs (a component of
+    1e-22). A distance divided by so small a divisor has a gradient that overflows, and times
+    the zero cotangent of a candidate not taken it is NaN; such a divisor counts as parallel."""
+    lit = rt.Material(diffuse=0.6, ambient=0.2)
+    scene = _lit_floor(rt.Cylinder(lit), rt.Box(lit, rt.translate(0.0, 0.0, 10.0)))
+    o = np.asarray([[0.3, 0.2, -2.0], [-3.0, 0.2, 0.5], [-3.0, 0.1, 10.2]], np.float32)
+    d = np.asarray([[1e-13, 1e-13, 1.0], [1.0, 0.0, 1e-22], [1.0, 1e-22, 1e-22]], np.float32)
+    out, _ = _finite_everything(scene, (o, d))
+    assert np.all(out > 0)  # each meets its shape, lit
