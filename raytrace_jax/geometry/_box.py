@@ -6,7 +6,7 @@ from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
 from .._math import distance_div, parallel_tolerance
 from .._validate import check_bound, concrete, float_array
-from ._shape import INF, AbstractShape, first_valid, init_shape
+from ._shape import INF, AbstractShape, first_valid, init_shape, slab
 from ._transform import scale, translate
 
 
@@ -41,13 +41,7 @@ class Box(AbstractShape):
     def candidates(params: tuple, o, d):
         """Slab test (Kay and Kajiya): entry = max of the per-axis near planes, exit = min of the far
         planes; points on edges count as hits. A ray parallel to a slab is inside it or misses."""
-        lo, hi = [], []
-        for i in range(3):
-            parallel = jnp.abs(d[i]) <= parallel_tolerance(d.dtype)
-            inside = jnp.abs(o[i]) <= 0.5
-            t_a, t_b = distance_div(-0.5 - o[i], d[i], 0.0), distance_div(0.5 - o[i], d[i], 0.0)
-            lo.append(jnp.where(parallel, jnp.where(inside, -INF, INF), jnp.minimum(t_a, t_b)))
-            hi.append(jnp.where(parallel, jnp.where(inside, INF, -INF), jnp.maximum(t_a, t_b)))
+        lo, hi = zip(*(slab(o[i], d[i], -0.5, 0.5) for i in range(3)))
         t_in = jnp.maximum(jnp.maximum(lo[0], lo[1]), lo[2])
         t_out = jnp.minimum(jnp.minimum(hi[0], hi[1]), hi[2])
         hit = (t_in <= t_out) & jnp.isfinite(t_in) & jnp.isfinite(t_out)

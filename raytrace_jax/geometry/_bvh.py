@@ -282,11 +282,12 @@ def _box_entry(lo, hi, o, inv_d, axis: int = -1):
     u = jnp.finfo(t0.dtype).eps / 2
     widened = 1 + 2 * (3 * u / (1 - 3 * u))
     near, far = jax.lax.reduce(
-        (jnp.minimum(t0, t1), jnp.maximum(t0, t1) * widened),
+        (jnp.minimum(t0, t1), jnp.maximum(t0, t1)),
         (jnp.array(-INF, t0.dtype), jnp.array(INF, t0.dtype)),
         lambda x, y: (jnp.maximum(x[0], y[0]), jnp.minimum(x[1], y[1])),
         (axis % t0.ndim,),
     )
+    far = far * widened  # after the minimum: a positive factor's rounding is monotonic
     return jnp.where((near <= far) & (far >= 0), near, INF)
 
 

@@ -17,7 +17,7 @@ from .._custom_types import ArrayLike, Matrix4, Scalar
 from .._materials import Material
 from .._math import distance_div, parallel_tolerance, safe_atan2, safe_sqrt
 from .._validate import check_bound, concrete, float_array
-from ._shape import INF, AbstractShape, first_valid, init_shape
+from ._shape import INF, AbstractShape, first_valid, init_shape, slab
 
 
 def _frustum_uv(p, height):
@@ -59,17 +59,6 @@ def _rim(o, d, z, r):
     its rim; -inf for a line parallel to the plane."""
     t, x, y = _cap_plane(o, d, z)
     return jnp.where(jnp.isfinite(t), r * r - x * x - y * y, -INF)
-
-
-def _slab(o, d, height):
-    """The line's interval [s0, s1] in the slab 0 <= z <= height (Kay and Kajiya): the whole line
-    for a line parallel to it inside it, empty (inf, -inf) for one outside it."""
-    t_bottom, t_top = distance_div(-o[2], d[2]), distance_div(height - o[2], d[2])
-    parallel = jnp.abs(d[2]) <= parallel_tolerance(d.dtype)
-    inside = (o[2] >= 0) & (o[2] <= height)
-    s0 = jnp.where(parallel, jnp.where(inside, -INF, INF), jnp.minimum(t_bottom, t_top))
-    s1 = jnp.where(parallel, jnp.where(inside, INF, -INF), jnp.maximum(t_bottom, t_top))
-    return s0, s1
 
 
 def _inside_side(a, b, c, disc, roots):
@@ -114,7 +103,7 @@ def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
     roots within the slab 0 <= z <= height. The side normal is the gradient (x, y, -k r(z)), its
     z term scaled by `normal_z`; a cap's is (0, 0, -1) at z = 0 and (0, 0, 1) at z = height."""
     k, quadratic, roots = _side_roots(o, d, height, r0, r1)
-    s0, s1 = _slab(o, d, height)
+    s0, s1 = slab(o[2], d[2], 0.0, height)
     ends = _solid_interval(s0, s1, _inside_side(*quadratic, roots))
     # each candidate its own expression: a mask shared by both would be a loop of its own, with
     # the divisions behind it stored, where this way XLA fuses the pair into one loop

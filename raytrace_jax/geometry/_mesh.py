@@ -14,7 +14,7 @@ from .._math import cross, dot, safe_div, safe_normalize, transform_normal, tran
 from .._validate import check_finite, float_array
 from ._bvh import BVH, BVH_MIN_TRIANGLES, BVHLayout, build_layout, combine_layouts, refit
 from ._group import AbstractGroup
-from ._shape import INF, AbstractShape, first_valid, init_shape
+from ._shape import INF, AbstractShape, init_shape
 
 
 class TriangleMesh(AbstractShape):
@@ -335,13 +335,16 @@ def barycentric_hit(v, o, d):
     crosses = none_negative != none_positive  # both: every e_i is 0, the line in the plane
     e = [l - r for l, r in zip(left, right)]
     det = e[0] + e[1] + e[2]
-    t = safe_div(e[0] * z[0] + e[1] * z[1] + e[2] * z[2], dz * det, INF)
-    return first_valid(crosses, t), jnp.stack([safe_div(w, det) for w in e])
+    # a crossing has det != 0 (its e_i share a sign, one is not 0); a miss divides by 1, so a
+    # tiny det there gives no overflowing gradient (the double where)
+    scaled = jnp.where(crosses, dz * det, 1.0)
+    t = jnp.where(crosses, (e[0] * z[0] + e[1] * z[1] + e[2] * z[2]) / scaled, INF)
+    return t, jnp.stack([safe_div(w, det) for w in e])
 
 
 def line_crossing(v, o, d):
     """Where the line o + t d crosses the plane of corners v (3, 3): t and the barycentric
-    weights (3,) (`barycentric_hit`'s, inside or not; 0 for a line parallel to the plane)."""
+    weights (3,), inside or not, by Cramer's rule (0 for a line parallel to the plane)."""
     u_det, w_det, t_det, det = _cramer(v, o, d)
     u, w = safe_div(u_det, det), safe_div(w_det, det)
     return safe_div(t_det, det), jnp.stack([1 - u - w, u, w])

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, Matrix4
 from .._materials import Material
+from .._math import distance_div, parallel_tolerance
 from .._validate import float_array
 from ._group import AbstractGroup, ObjectGroup, stacked_placement
 from ._transform import check_transform
@@ -113,6 +114,18 @@ def init_shape(shape, material: Material | None, transform) -> None:
         jnp.eye(4, dtype=jnp.result_type(float)) if transform is None else (float_array(transform))
     )
     check_transform(type(shape).__name__, shape.transform)
+
+
+def slab(o: Array, d: Array, lo, hi) -> tuple[Array, Array]:
+    """The line x = o + t d's interval [near, far] in the slab lo <= x <= hi, along one axis
+    (Kay and Kajiya): the whole line for one parallel to it (`parallel_tolerance`) within it,
+    empty (inf, -inf) for one outside it."""
+    parallel = jnp.abs(d) <= parallel_tolerance(d.dtype)
+    inside = (o >= lo) & (o <= hi)
+    t_lo, t_hi = distance_div(lo - o, d), distance_div(hi - o, d)
+    near = jnp.where(parallel, jnp.where(inside, -INF, INF), jnp.minimum(t_lo, t_hi))
+    far = jnp.where(parallel, jnp.where(inside, INF, -INF), jnp.maximum(t_lo, t_hi))
+    return near, far
 
 
 def first_valid(valid: jnp.ndarray, t: jnp.ndarray) -> jnp.ndarray:
