@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import RGB, Array, Scalar, Vec3
-from ._validate import check_bound, check_finite, concrete, float_array, is_count
+from ._validate import FieldError, check_bound, check_finite, concrete, float_array, is_count
 
 _vec3 = lambda x: float_array(x, (3,))
 
@@ -57,7 +57,7 @@ def _check_nonzero(owner: str, name: str, v) -> None:
     check_finite(owner, name, v)
     a = concrete(v)
     if a is not None and not np.any(a != 0):
-        raise ValueError(f"{owner}.{name} must be a non-zero vector")
+        raise FieldError(owner, name, "must be a non-zero vector")
 
 
 def _points(light, positions: Array) -> dict:
@@ -160,7 +160,7 @@ def _check_samples(owner: str, samples, square: bool = True) -> None:
     """A sample count: an integer >= 1, a perfect square for a stratified grid."""
     if not is_count(samples, square=square):
         kind = "a perfect square" if square else "an integer"
-        raise ValueError(f"{owner}.samples must be {kind} >= 1, got {samples!r}")
+        raise FieldError(owner, "samples", f"must be {kind} >= 1, got {samples!r}")
 
 
 def stratified(samples: int) -> np.ndarray:

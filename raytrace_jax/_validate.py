@@ -101,11 +101,20 @@ def memo_by_identity(fn):
     return remembered
 
 
+class FieldError(ValueError):
+    """A value refused for one field of a constructor: "`owner`.`field` `problem`". Who reports
+    it where the field was written (a scene file's line) reads `field`, not the message."""
+
+    def __init__(self, owner: str, field: str, problem: str):
+        super().__init__(f"{owner}.{field} {problem}")
+        self.owner, self.field = owner, field
+
+
 def check_finite(owner: str, field: str, x) -> None:
-    """Raise ValueError when a concrete `x` holds NaN or inf."""
+    """Raise FieldError when a concrete `x` holds NaN or inf."""
     a = concrete(x)
     if a is not None and not np.all(np.isfinite(a)):
-        raise ValueError(f"{owner}.{field} must be finite, got {a.tolist()}")
+        raise FieldError(owner, field, f"must be finite, got {a.tolist()}")
 
 
 class Bound(NamedTuple):
@@ -169,12 +178,12 @@ def bound_of(owner: str, field: str) -> Bound:
 
 
 def check_bound(owner: str, field: str, x) -> None:
-    """Raise ValueError when a concrete `x` breaks the bound of `owner.field` (`BOUNDS`): the
+    """Raise FieldError when a concrete `x` breaks the bound of `owner.field` (`BOUNDS`): the
     constructors' check, the same as `checked_scene`'s of values set around them."""
     a = concrete(x)
     bound = bound_of(owner, field)
     if a is not None and np.any(bound.breaks(a, np)):
-        raise ValueError(f"{owner}.{field} must be {bound.describe()}, got {a.tolist()}")
+        raise FieldError(owner, field, f"must be {bound.describe()}, got {a.tolist()}")
 
 
 class _Spec(NamedTuple):

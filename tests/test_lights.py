@@ -320,10 +320,18 @@ def test_bad_light_blocks_name_the_line(block, message):
         rt.parse_scene(SPOT_RAY.format(light=block))
 
 
-def test_a_bad_light_value_is_reported_at_its_line():
-    block = (
-        "spot_light {\n position = (0, 4, 0);\n direction = (0, -1, 0);\n size = 30;\n"
-        " color = (1, 1, 1);\n blend = 1.5;\n}"
-    )
-    with pytest.raises(rt.SceneError, match=r"<string>:8:2: spot_light: SpotLight.blend must be"):
-        rt.parse_scene(SPOT_RAY.format(light=block))
+@pytest.mark.parametrize(
+    "key, value, message",
+    [
+        ("blend", "1.5", "spot_light: SpotLight.blend must be"),
+        ("size", "400", "spot_light: SpotLight.angle must be"),  # the key the field came from
+        ("constant_attenuation_coeff", "-1", "spot_light: SpotLight.constant must be"),
+    ],
+)
+def test_a_bad_light_value_is_reported_at_its_line(key, value, message):
+    fields = {"size": "30", "color": "(1, 1, 1)", "blend": "0.5"} | {key: value}
+    lines = [f" {k} = {v};" for k, v in fields.items()]
+    block = "spot_light {\n position = (0, 4, 0);\n direction = (0, -1, 0);\n" + "\n".join(lines)
+    line = 6 + list(fields).index(key)
+    with pytest.raises(rt.SceneError, match=rf"<string>:{line}:2: {message}"):
+        rt.parse_scene(SPOT_RAY.format(light=block + "\n}"))

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._custom_types import ArrayLike, Matrix4
-from .._validate import check_finite, concrete, float_array
+from .._validate import FieldError, check_finite, concrete, float_array
 
 
 def _values(*xs, shapes=None):
@@ -60,18 +60,18 @@ def rotate(axis: ArrayLike, radians: ArrayLike) -> Matrix4:
 
 
 def check_transform(owner: str, m) -> None:
-    """Raise ValueError for a non-finite, non-affine or singular 4x4 transform."""
+    """Raise FieldError for a non-finite, non-affine or singular 4x4 transform."""
     check_finite(owner, "transform", m)
     a = concrete(m)
     if a is None:
         return
     if a.shape != (4, 4):
-        raise ValueError(f"{owner}.transform must have shape (4, 4), got {a.shape}")
+        raise FieldError(owner, "transform", f"must have shape (4, 4), got {a.shape}")
     if not np.allclose(a[3], [0, 0, 0, 1]):
-        raise ValueError(
-            f"{owner}.transform must be affine (last row 0 0 0 1), got {a[3].tolist()}"
+        raise FieldError(
+            owner, "transform", f"must be affine (last row 0 0 0 1), got {a[3].tolist()}"
         )
     lin = a[:3, :3].astype(np.float64)
     size = np.abs(lin).max()
     if size == 0 or abs(np.linalg.det(lin)) <= 1e-12 * size**3:
-        raise ValueError(f"{owner}.transform is singular: {a.tolist()}")
+        raise FieldError(owner, "transform", f"is singular: {a.tolist()}")

@@ -17,7 +17,7 @@ from .._lights import DirectionalLight, PointLight, RectLight, SphereLight, Spot
 from .._materials import Material
 from .._scene import Scene
 from .._textures import Texture
-from .._validate import bound_of
+from .._validate import FieldError, bound_of
 from ..geometry import Box, Cone, Cylinder, Sphere, Square, TriangleMesh, rotate, scale, translate
 from ._meshes import load_mesh, vertex_normals
 from ._tokens import SceneError, Token, tokenize
@@ -455,9 +455,11 @@ class _Parser:
         self.block(token.value, handlers)
         try:
             light = make_light(token.value, {k: v for k, (v, _) in fields.items()})
-        except ValueError as e:  # at the field the message names, else at the block
-            named = [t for k, (_, t) in fields.items() if f".{_LIGHT_FIELD.get(k, k)} " in str(e)]
+        except FieldError as e:  # at the field refused
+            named = [t for k, (_, t) in fields.items() if _LIGHT_FIELD.get(k, k) == e.field]
             raise self.error(f"{token.value}: {e}", (named or [token])[0]) from None
+        except ValueError as e:  # a missing or contradictory field: at the block
+            raise self.error(f"{token.value}: {e}", token) from None
         self.lights.append(light)
 
     def parse_ambient(self) -> None:
