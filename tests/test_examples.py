@@ -2,6 +2,7 @@
 the maths are in test_dielectrics, test_lights, test_textures and test_dispersion)."""
 
 import absorbing_glass
+import fit_spheres
 import fresnel_glass
 import numpy as np
 import prism
@@ -42,3 +43,14 @@ def test_prism_spreads_red_and_blue_apart():
     columns = np.arange(image.shape[1])
     centroid = lambda c: np.sum(image[..., c].sum(0) * columns) / image[..., c].sum()
     assert centroid(2) + 0.5 < centroid(0)  # blue bent further from the slit's side than red
+
+
+@pytest.mark.slow  # ~45 s on 2 cores: the edge-aware gradient's compile
+def test_fitting_spheres_positions_with_edge_gradients_recovers_them():
+    """Four spheres (12 values) moved by up to 0.12 along the floor: the edge-aware fit puts
+    every centre within 0.02 in 10 steps; plain AD, blind to their outlines and shadows, does
+    not."""
+    kwargs = dict(size=24, spheres=4, spp=16, max_steps=10)
+    _, edges = fit_spheres.main(gradients="edges", **kwargs)
+    _, plain = fit_spheres.main(gradients="plain", **kwargs)
+    assert edges.max() < 0.02 < plain.max()

@@ -163,6 +163,25 @@ def test_fit_with_a_mask_weights_srgb_and_bfgs():
     assert isinstance(result.result, type(optx.RESULTS.successful))
 
 
+@pytest.mark.parametrize(
+    "solver, gradients, options",
+    [
+        (optx.BFGS(1e-6, 1e-8), "plain", {"autodiff_mode": "bwd"}),
+        (optx.BFGS(1e-6, 1e-8), rt.EdgeGradients(), {"autodiff_mode": "bwd"}),
+        (optx.BFGS(1e-6, 1e-8), "differences", {"autodiff_mode": "fwd"}),
+        (optx.LevenbergMarquardt(1e-6, 1e-8), "plain", {"jac": "fwd"}),
+        (optx.LevenbergMarquardt(1e-6, 1e-8), rt.EdgeGradients(), {"jac": "fwd"}),
+    ],
+)
+def test_a_minimiser_takes_the_losss_gradient_in_reverse_mode_where_it_can(
+    solver, gradients, options
+):
+    """A minimiser's gradient of the loss is one backward pass, however many values are fitted;
+    central differences have no transpose and go forward, as least squares' Jacobian does."""
+    problem = type("Problem", (), {"gradients": gradients})()
+    assert _fit._solver_options(solver, problem) == options
+
+
 def test_fits_of_one_structure_share_their_compiled_step(monkeypatch):
     """Fits of the same scene (but the fitted values) and parameters, from other starts and to
     other targets, trace the solver's step once; a repeated fit repeats its losses exactly; a
