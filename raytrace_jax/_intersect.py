@@ -10,6 +10,7 @@ split of `Intersect`; DiffeRT's meshes).
 
 import functools
 from collections.abc import Callable
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -364,25 +365,28 @@ def _solid_occluders(g: AbstractGroup, slots, carry, rays, tmin, pencil) -> tupl
     return _in_pencil(pencil, g, searched, unsearched)
 
 
+class ShadowModel(NamedTuple):
+    """How `transmittance` lets light through (static): each object crossed multiplies by its
+    k_t (`shadows="transmissive"`) or by 0 (`"opaque"`); with `absorb`, by k_t^s as the UT 2026
+    reference walks the ray; `clear_meshes`: some mesh may let light through."""
+
+    shadows: str = "transmissive"
+    absorb: bool = False
+    clear_meshes: bool = True
+
+
 def transmittance(
     groups: tuple[AbstractGroup, ...],
     transmissive: Array,
-    o: Array,
-    d: Array,
-    tmax: Array,
+    rays: tuple[Array, Array, Array],
     tmin,
-    *,
-    shadows: str,
-    absorb: bool,
+    model: ShadowModel,
     inside_of: Array | None = None,
     corner_transmissive: Array | None = None,
-    clear_meshes: bool = True,
 ) -> Array:
-    """Fraction (n, 3) of light let through along the shadow rays o + t d, tmin < t < tmax.
-
-    Each object crossed multiplies by its k_t (`shadows="transmissive"`) or by 0
-    (`shadows="opaque"`); with `absorb`, by k_t^s as the UT 2026 reference walks the ray (see
-    `_walk`). `transmissive` is the per-object k_t table (objects, 3). Meshes are surfaces, not
+    """Fraction (n, 3) of light let through along the shadow rays `rays` = (o, d, tmax) (each
+    (n, 3) or (n,)), o + t d for tmin < t < tmax, under the `model` (`ShadowModel`; `_walk` for
+    `absorb`). `transmissive` is the per-object k_t table (objects, 3). Meshes are surfaces, not
     solids: each mesh crossed multiplies by its k_t once (blended at its nearest crossing
     from `corner_transmissive` (triangles, 3, 3) when given). Which objects are crossed carries
     no gradient.
@@ -396,19 +400,20 @@ def transmittance(
     With `absorb`, meshes are walked too, crossing by crossing (`_mesh_crossings`), where
     `clear_meshes` says that some mesh may let light through; else a mesh blocks where met.
     """
-    if not absorb:
+    o, d, tmax = rays
+    if not model.absorb:
         o, d, groups = jax.lax.stop_gradient((o, d, groups))
-    opaque = shadows == "opaque"
+    opaque = model.shadows == "opaque"
     start = jnp.full(o.shape[0], -1, jnp.int32) if inside_of is None else inside_of
     rays = (o, d, tmax)
     meshes = tuple(g for g in groups if g.piecewise)
     solids = tuple(g for g in groups if not g.piecewise)
-    if absorb:
-        if not (meshes and clear_meshes and not opaque):
+    if model.absorb:
+        if not (meshes and model.clear_meshes and not opaque):
             blocked = _through_meshes(meshes, transmissive, rays, tmin, True, None)
-            return blocked * _walk(solids, transmissive, o, d, tmax, tmin, start)
+            return blocked * _walk(solids, transmissive, rays, tmin, start)
         crossed = _mesh_crossings(meshes, transmissive, rays, tmin, corner_transmissive)
-        return _walk(solids, transmissive, o, d, tmax, tmin, start, crossed)
+        return _walk(solids, transmissive, rays, tmin, start, crossed)
     result = _through_meshes(meshes, transmissive, rays, tmin, opaque, corner_transmissive)
     inside_only = inside_of is not None  # open surfaces attenuate only rays starting inside
     return result * _through_solids(solids, transmissive, rays, tmin, start, opaque, inside_only)
@@ -566,7 +571,7 @@ def _repeated(t: Array, met: Array, tmin) -> Array:
     return jnp.any(close & before & met[:, None, :], axis=2)
 
 
-def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:
+def _walk(groups, transmissive, rays, tmin, start, crossed=None) -> Array:
     """k_t^s attenuation (n, 3) of shadow rays as the UT 2026 reference walks them from hit to
     hit: a hit that leaves a closed object multiplies by its k_t^s, s the distance from the hit
     before it on the ray (of any object), or from the start. Where
@@ -574,6 +579,7 @@ def _walk(groups, transmissive, o, d, tmax, tmin, start, crossed=None) -> Array:
     once, for the object that the ray leaves at its end (which matches sphere_box exactly).
     Open surfaces are never left (see `transmittance`). Tests every object against every ray;
     the meshes' crossings come `crossed` (`_mesh_crossings`)."""
+    o, d, tmax = rays
     if not groups and crossed is None:  # nothing closed to walk through
         return jnp.ones_like(o)
     hits, exits, kts, factor = [], [], [], 1.0

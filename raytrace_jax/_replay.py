@@ -13,7 +13,7 @@ from jax.custom_batching import custom_vmap
 
 from . import _buffer as buffer
 from ._custom_types import Array, Float
-from ._intersect import hit_on, transmittance
+from ._intersect import ShadowModel, hit_on, transmittance
 from ._level import Rays, Surface, World, spawn, surface
 from ._math import dot
 from ._search import Level, Record
@@ -51,18 +51,15 @@ def _walked(world: World, light: Lights, s: Surface, object_id: Array) -> Array:
     refraction = world.features.refraction
     pieces = [i for g in world.groups if g.piecewise for i in g.members]
     clear = any(world.features.may_transmit[i] for i in pieces)
+    model = ShadowModel(world.conventions.shadows if refraction else "opaque", refraction, clear)
     return transmittance(
         world.groups,
         world.materials.transmissive,
-        o,
-        d,
-        tmax,
+        (o, d, tmax),
         world.eps,
-        shadows=world.conventions.shadows if refraction else "opaque",
-        absorb=refraction,
+        model,
         inside_of=jnp.where(dot(s.normal, d) < 0, object_id, -1),
         corner_transmissive=None if world.corners is None else world.corners.transmissive,
-        clear_meshes=clear,
     )
 
 

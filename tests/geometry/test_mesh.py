@@ -13,6 +13,7 @@ from helpers import one_ray
 
 import raytrace_jax as rt
 from raytrace_jax._intersect import (
+    ShadowModel,
     _crossing_items,
     build_groups,
     closest,
@@ -323,9 +324,8 @@ def test_a_ray_through_a_shared_edge_crosses_once(x64, subdivisions):
     o = jnp.array([[0.1, 0.13, 2.0], [x, x, 2.0], [x, -x, 2.0], [-x, x, 2.0]])
     d = jnp.broadcast_to(jnp.array([0.0, 0.0, -1.0]), o.shape)
     kt = jnp.array([[0.5, 0.25, 0.8]])
-    through = transmittance(
-        groups, kt, o, d, jnp.full(4, jnp.inf), 1e-8, shadows="transmissive", absorb=True
-    )
+    walked = ShadowModel(absorb=True)
+    through = transmittance(groups, kt, (o, d, jnp.full(4, jnp.inf)), 1e-8, walked)
     np.testing.assert_allclose(through, jnp.broadcast_to(kt, (4, 3)), rtol=1e-12)
 
 
@@ -404,16 +404,8 @@ def test_a_shadow_ray_through_more_crossings_than_it_walks_is_blocked(subdivisio
     d = jnp.array([[0.0, 0.0, -1.0]])
     for stacked, expected in ((3, kt[0] ** 3), (4, jnp.zeros(3))):
         groups = build_groups(tuple(cubes[:stacked]), (rt.TriangleMesh,), subdivisions > 0)
-        through = transmittance(
-            groups,
-            kt[:stacked],
-            o,
-            d,
-            jnp.full(1, jnp.inf),
-            1e-6,
-            shadows="transmissive",
-            absorb=True,
-        )
+        rays = (o, d, jnp.full(1, jnp.inf))
+        through = transmittance(groups, kt[:stacked], rays, 1e-6, ShadowModel(absorb=True))
         np.testing.assert_allclose(through[0], expected, rtol=1e-5, atol=1e-7)
 
 
