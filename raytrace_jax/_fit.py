@@ -335,18 +335,27 @@ def _with_differences(image_of: Callable, moves_edges: tuple[bool, ...]) -> Call
         (values,), (dvalues,) = primals, tangents
         shading = tuple(jnp.zeros_like(t) if e else t for t, e in zip(dvalues, moves_edges))
         out, d_out = jax.jvp(image_of, (values,), (shading,))
-        for i, (x, t) in enumerate(zip(values, dvalues)):
-            if not moves_edges[i]:
-                continue
-            h = DIFFERENCE_STEP * jnp.maximum(jnp.abs(x), 1.0)
-            steps = (jnp.eye(x.size, dtype=x.dtype) * jnp.ravel(h)).reshape(x.size, *x.shape)
-            at = lambda v: image_of((*values[:i], v, *values[i + 1 :]))
-            # the 2 x.size moved values in turn, one render in the program (vmapped, every
-            # buffer step of every render would run)
-            moved = jax.lax.map(at, jnp.concatenate([x + steps, x - steps]))
-            columns = moved[: x.size] - moved[x.size :]
-            d_out = d_out + jnp.tensordot(jnp.ravel(t / (2 * h)), columns, axes=1)
-        return out, d_out
+        moving = [i for i, e in enumerate(moves_edges) if e]
+        if not moving:
+            return out, d_out
+        # every component that moves edges in one vector x (n,), so that the 2n moved renders
+        # are one `lax.map` of one render in the program (vmapped, every buffer step of every
+        # render would run)
+        x = jnp.concatenate([jnp.ravel(values[i]) for i in moving])
+        t = jnp.concatenate([jnp.ravel(dvalues[i]) for i in moving])
+        splits = np.cumsum([values[i].size for i in moving])[:-1]
+
+        def at(v):  # the values with those components at v
+            parts = dict(zip(moving, jnp.split(v, splits)))
+            return image_of(
+                tuple(parts[i].reshape(w.shape) if i in parts else w for i, w in enumerate(values))
+            )
+
+        h = DIFFERENCE_STEP * jnp.maximum(jnp.abs(x), 1.0)
+        steps = jnp.eye(x.size, dtype=x.dtype) * h
+        moved = jax.lax.map(at, jnp.concatenate([x + steps, x - steps]))
+        columns = moved[: x.size] - moved[x.size :]
+        return out, d_out + jnp.tensordot(t / (2 * h), columns, axes=1)
 
     return images
 

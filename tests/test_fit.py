@@ -182,6 +182,33 @@ def test_a_minimiser_takes_the_losss_gradient_in_reverse_mode_where_it_can(
     assert _fit._solver_options(solver, problem) == options
 
 
+@pytest.mark.parametrize("moving", [1, 4])
+def test_central_differences_trace_one_render_however_many_values_move_edges(moving):
+    """The differences' Jacobian maps one render over every moved component: `image_of` is
+    traced twice (its shading JVP and the moved renders) whether one value moves edges or
+    four. Each component's column is its central difference; the others' is AD."""
+    traces = []
+    weights = jnp.arange(1.0, 8.0)[:, None]
+
+    def image_of(values):  # stands for a render (7, n): each trace of it is counted
+        traces.append(1)
+        return weights * jnp.sin(10 * jnp.concatenate([jnp.ravel(v) for v in values]))
+
+    values = (jnp.asarray(0.3), jnp.asarray([0.5, -0.2]))
+    values += tuple(jnp.asarray(0.1 * k) for k in range(moving - 1))
+    moves_edges = (False, *(True,) * moving)
+    jacobian = jax.jacfwd(_fit._with_differences(image_of, moves_edges))(values)
+    assert len(traces) == 2
+    x = np.concatenate([np.ravel(v) for v in values])
+    columns = np.concatenate([np.asarray(j).reshape(7, x.size, -1) for j in jacobian], axis=2)
+    flags = np.concatenate([np.full(v.size, e) for v, e in zip(values, moves_edges)])
+    h = _fit.DIFFERENCE_STEP * np.maximum(np.abs(x), 1.0)
+    # sin(10 x): the difference quotient is 0.17% from the derivative at these steps
+    difference = (np.sin(10 * (x + h)) - np.sin(10 * (x - h))) / (2 * h)
+    slope = np.where(flags, difference, 10 * np.cos(10 * x))
+    np.testing.assert_allclose(columns, weights[:, :, None] * np.diag(slope), rtol=1e-4, atol=1e-5)
+
+
 def test_fits_of_one_structure_share_their_compiled_step(monkeypatch):
     """Fits of the same scene (but the fitted values) and parameters, from other starts and to
     other targets, trace the solver's step once; a repeated fit repeats its losses exactly; a
