@@ -490,13 +490,11 @@ def _minimises(solver) -> bool:
     return isinstance(solver, optx.AbstractMinimiser)
 
 
-def _solver_options(solver, problem: _Problem) -> dict:
+def _solver_options(solver) -> dict:
     """Least squares: the Jacobian in forward mode (few parameters, many residuals). A
-    minimiser: the loss's gradient in reverse mode, one backward pass however many parameters,
-    except of central differences, which have no transpose."""
-    if not _minimises(solver):
-        return {"jac": "fwd"}
-    return {"autodiff_mode": "fwd" if problem.gradients == "differences" else "bwd"}
+    minimiser: the loss's gradient in reverse mode, one backward pass however many parameters
+    (the central differences' JVP is linear in the tangent, so it transposes too)."""
+    return {"autodiff_mode": "bwd"} if _minimises(solver) else {"jac": "fwd"}
 
 
 @eqx.filter_jit
@@ -505,7 +503,7 @@ def _init(solver, problem: _Problem, buffer, u):
     linearised residual) then comes from the cache, so the next fit of the same structure
     finds `_advance` compiled."""
     del buffer
-    fn, options = _objective(solver), _solver_options(solver, problem)
+    fn, options = _objective(solver), _solver_options(solver)
     f_struct, aux_struct = jax.eval_shape(fn, u, problem)
     return solver.init(fn, u, problem, options, f_struct, aux_struct, frozenset())
 
@@ -515,7 +513,7 @@ def _advance(solver, problem: _Problem, buffer, u, state):
     """One solver step and its termination test, compiled once per solver, problem structure
     and remembered ray `buffer` (static: the capacity the renders inside were traced with)."""
     del buffer  # only part of the cache key: `render` reads the remembered capacity
-    fn, options, tags = _objective(solver), _solver_options(solver, problem), frozenset()
+    fn, options, tags = _objective(solver), _solver_options(solver), frozenset()
     u, state, loss = solver.step(fn, u, problem, options, state, tags)
     done, result = solver.terminate(fn, u, problem, options, state, tags)
     return u, state, loss, done, result, _all_finite(problem.values(u))

@@ -163,30 +163,12 @@ def test_fit_with_a_mask_weights_srgb_and_bfgs():
     assert isinstance(result.result, type(optx.RESULTS.successful))
 
 
-@pytest.mark.parametrize(
-    "solver, gradients, options",
-    [
-        (optx.BFGS(1e-6, 1e-8), "plain", {"autodiff_mode": "bwd"}),
-        (optx.BFGS(1e-6, 1e-8), rt.EdgeGradients(), {"autodiff_mode": "bwd"}),
-        (optx.BFGS(1e-6, 1e-8), "differences", {"autodiff_mode": "fwd"}),
-        (optx.LevenbergMarquardt(1e-6, 1e-8), "plain", {"jac": "fwd"}),
-        (optx.LevenbergMarquardt(1e-6, 1e-8), rt.EdgeGradients(), {"jac": "fwd"}),
-    ],
-)
-def test_a_minimiser_takes_the_losss_gradient_in_reverse_mode_where_it_can(
-    solver, gradients, options
-):
-    """A minimiser's gradient of the loss is one backward pass, however many values are fitted;
-    central differences have no transpose and go forward, as least squares' Jacobian does."""
-    problem = type("Problem", (), {"gradients": gradients})()
-    assert _fit._solver_options(solver, problem) == options
-
-
 @pytest.mark.parametrize("moving", [1, 4])
 def test_central_differences_trace_one_render_however_many_values_move_edges(moving):
     """The differences' Jacobian maps one render over every moved component: `image_of` is
     traced twice (its shading JVP and the moved renders) whether one value moves edges or
-    four. Each component's column is its central difference; the others' is AD."""
+    four. Each component's column is its central difference; the others' is AD; reverse mode
+    gives the same columns."""
     traces = []
     weights = jnp.arange(1.0, 8.0)[:, None]
 
@@ -207,6 +189,12 @@ def test_central_differences_trace_one_render_however_many_values_move_edges(mov
     difference = (np.sin(10 * (x + h)) - np.sin(10 * (x - h))) / (2 * h)
     slope = np.where(flags, difference, 10 * np.cos(10 * x))
     np.testing.assert_allclose(columns, weights[:, :, None] * np.diag(slope), rtol=1e-4, atol=1e-5)
+    # reverse mode (a minimiser's gradient) transposes the same JVP: the same columns
+    cotangent = jnp.linspace(-1.0, 1.0, 7 * x.size).reshape(7, x.size)
+    images = _fit._with_differences(image_of, moves_edges)
+    grads = jax.grad(lambda v: jnp.sum(cotangent * images(v)))(values)
+    flat = np.concatenate([np.ravel(g) for g in grads])
+    np.testing.assert_allclose(flat, np.einsum("ri,rij->j", cotangent, columns), rtol=1e-5)
 
 
 def test_fits_of_one_structure_share_their_compiled_step(monkeypatch):
