@@ -255,7 +255,7 @@ def _put_kept_jvp(plan, primals, tangents):
         return front, jnp.where(mask(jnp.arange(size) >= size - placement.backs), d_c[-size:], 0)
 
     none_kept = lambda d_c: (jnp.zeros_like(d_c), jnp.zeros_like(d_c[-size:]))
-    # one branch for every float leaf, checkpointed: the backward pass recomputes the masks from
+    # one `cond` for all float leaves, checkpointed: the backward pass recomputes the masks from
     # the placement's integers rather than storing them
     per_leaf = lambda keeps, xs: jax.lax.cond(
         keeps, lambda: [windows(x) for x in xs], lambda: [none_kept(x) for x in xs]
@@ -327,9 +327,8 @@ def _floats(fn, *trees):
 
 
 def _floats_jointly(fn, tree, outputs: int) -> list:
-    """`fn` once over the list of `tree`'s float leaves (one `cond` for all of them), giving a
-    tuple of `outputs` values for each: as many trees like `tree`, its float0 leaves as they
-    are."""
+    """`fn` once over the list of `tree`'s float leaves, giving a tuple of `outputs` values for
+    each: as many trees like `tree`, its float0 leaves as they are."""
     leaves, treedef = jax.tree.flatten(tree)
     floats = [i for i, x in enumerate(leaves) if x.dtype != jax.dtypes.float0]
     results = [list(leaves) for _ in range(outputs)]

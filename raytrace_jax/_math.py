@@ -87,10 +87,14 @@ def safe_sqrt(x: Array) -> Array:
     return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
 
 
-def safe_div(a: Array, b: Array, fallback: float | Array = 0.0, tiny: float | None = None) -> Array:
+def safe_div(
+    a: Array, b: Array, fallback: float | Array = 0.0, tiny: float | None = None, ok=None
+) -> Array:
     """a / b where b != 0 (|b| > `tiny` if given: a divisor that small would overflow the
-    quotient), else `fallback` (an inf fallback only ever passes through `where`)."""
-    ok = b != 0 if tiny is None else jnp.abs(b) > tiny
+    quotient; or where `ok`, a mask the caller knows b != 0 under), else `fallback` (an inf
+    fallback only ever passes through `where`)."""
+    if ok is None:
+        ok = b != 0 if tiny is None else jnp.abs(b) > tiny
     return jnp.where(ok, a / jnp.where(ok, b, 1.0), fallback)
 
 

@@ -227,12 +227,12 @@ def _next_visit(plan: buffer.Schedule, step: Array, counts: _Tally) -> tuple[Arr
     return after, counts
 
 
-def _unvisited(world: World, shape: Level, plan: buffer.Schedule) -> Level:
+def _unvisited(crossed_items: bool, shape: Level, plan: buffer.Schedule) -> Level:
     """The record of every step, as of a step the loop never visits (no ray, nothing crossed,
     no child), from one step's record's `shape`: the loop writes the steps it visits."""
     steps = len(plan.level)
     body = jax.tree.map(lambda x: jnp.zeros((steps, *x.shape), x.dtype), shape)
-    if world.crossed_items and body.crossed is not None:
+    if crossed_items and body.crossed is not None:
         body = eqx.tree_at(lambda r: r.crossed, body, body.crossed - 1)
     nowhere = buffer.Placement.nowhere(plan, body.next.order.shape[1], steps)
     return eqx.tree_at(lambda r: r.next, body, nowhere)
@@ -279,7 +279,7 @@ def _buffered(
     zero = jnp.zeros((), jnp.int32)
     buffers = buffer.empty_buffers(rays, plan)
     step_args = (buffers, rays_of(zero, buffers), _Tally.zero(), zero)
-    body = _unvisited(world, jax.eval_shape(traced_step, *step_args)[0], plan)
-    init = (zero, step_args[:2], _Tally.zero(), body)
+    body = _unvisited(world.crossed_items, jax.eval_shape(traced_step, *step_args)[0], plan)
+    init = (zero, step_args[:2], step_args[2], body)
     _, _, counts, body = jax.lax.while_loop(lambda c: c[0] < steps, one_step, init)
     return Record((), body, counts.dropped, counts.needed, n, plan.per_level)

@@ -4,9 +4,9 @@ import jax.numpy as jnp
 
 from .._custom_types import ArrayLike, Matrix4
 from .._materials import Material
-from .._math import distance_div, parallel_tolerance
+from .._math import distance_div
 from .._validate import check_bound, concrete, float_array
-from ._shape import INF, AbstractShape, first_valid, init_shape, slab
+from ._shape import AbstractShape, first_valid, init_shape, slab
 from ._transform import scale, translate
 
 
@@ -71,14 +71,9 @@ class Box(AbstractShape):
     @staticmethod
     def margin(params: tuple, o, d):
         """The length of the line's interval inside the cube: min of the far planes' t - max of
-        the near planes' (Kay and Kajiya), with the planes of the slabs the line is parallel to
-        left out (they do not bound it)."""
-        near, far = [], []
-        for i in range(3):
-            t_a, t_b = distance_div(-0.5 - o[i], d[i], 0.0), distance_div(0.5 - o[i], d[i], 0.0)
-            parallel = jnp.abs(d[i]) <= parallel_tolerance(d.dtype)
-            near.append(jnp.where(parallel, -INF, jnp.minimum(t_a, t_b)))
-            far.append(jnp.where(parallel, INF, jnp.maximum(t_a, t_b)))
+        the near planes' (Kay and Kajiya, the slabs of `candidates`); -1 where that is not
+        finite (a line parallel to a slab it lies outside)."""
+        near, far = zip(*(slab(o[i], d[i], -0.5, 0.5) for i in range(3)))
         length = jnp.min(jnp.stack(far)) - jnp.max(jnp.stack(near))
         return jnp.where(jnp.isfinite(length), length, -1.0)
 

@@ -274,9 +274,9 @@ def _box_entry(lo, hi, o, inv_d, axis: int = -1):
     and pushes) they read them instead of each recomputing the slabs; as two reductions XLA:CPU
     handed them to YNNPACK, which took 27% of a traversal step (docs/speed.md).
 
-    Each far distance is widened by its rounding error bound, 2 gamma_3 (pbrt-v4, section
-    6.8.2), so a ray that grazes a box, as one along a mesh's edge on a face of its leaf's box
-    does, is never culled by rounding."""
+    The far distance (the minimum over the axes) is widened once by its rounding error bound,
+    2 gamma_3 (pbrt-v4, section 6.8.2), so a ray that grazes a box, as one along a mesh's edge
+    on a face of its leaf's box does, is never culled by rounding."""
     t0 = (lo - o) * inv_d
     t1 = (hi - o) * inv_d
     u = jnp.finfo(t0.dtype).eps / 2

@@ -27,11 +27,11 @@ def _frustum_uv(p, height):
 
 
 def _side_roots(o, d, height, r0, r1):
-    """The side x^2 + y^2 = r(z)^2 against the line: k = dr/dz, the discriminant of
-    A t^2 + 2 B t + C = 0 and its roots (2,) in the cancellation-free form (t = q / A, C / q,
-    which also gives the single root -C / 2B when A = 0), with the quadratic's (A, B, C,
-    discriminant). A root past `distance_div`'s divisor (A = 0, or q = 0) is inf with the sign
-    of its quotient, A = 0 counting as positive."""
+    """The side x^2 + y^2 = r(z)^2 against the line, A t^2 + 2 B t + C = 0: k = dr/dz, the
+    quadratic's (A, C, discriminant) and its roots (2,) in the cancellation-free form (t = q / A,
+    C / q, which also gives the single root -C / 2B when A = 0). A root past `distance_div`'s
+    divisor (A = 0, or q = 0) is inf with the sign of its quotient, A = 0 counting as
+    positive."""
     k = (r1 - r0) / height
     r_o = r0 + k * o[2]
     a = d[0] ** 2 + d[1] ** 2 - (k * d[2]) ** 2
@@ -39,7 +39,7 @@ def _side_roots(o, d, height, r0, r1):
     c = o[0] ** 2 + o[1] ** 2 - r_o**2
     disc = b * b - a * c
     q = -(b + jnp.where(b >= 0, 1.0, -1.0) * safe_sqrt(disc))
-    return k, (a, b, c, disc), jnp.stack([_signed_div(q, a), _signed_div(c, q)])
+    return k, (a, c, disc), jnp.stack([_signed_div(q, a), _signed_div(c, q)])
 
 
 def _signed_div(num, den):
@@ -61,7 +61,7 @@ def _rim(o, d, z, r):
     return jnp.where(jnp.isfinite(t), r * r - x * x - y * y, -INF)
 
 
-def _inside_side(a, b, c, disc, roots):
+def _inside_side(a, c, disc, roots):
     """Where the line is inside the side's surface, A t^2 + 2 B t + C <= 0, as two intervals
     [a0, a1], [b0, b1] (the second read only where the first misses the slab, or for its end;
     an empty one is (inf, -inf) or (inf, inf)): between the roots if A > 0; outside them
@@ -110,7 +110,7 @@ def _frustum_candidates(o, d, height, r0, r1, capped, normal_z=1.0):
     t, on_side = [], []
     for j, (solid_t, solid_side) in enumerate(ends):
         root = roots[j]
-        in_slab = (quadratic[3] > 0) & jnp.isfinite(root) & (root >= s0) & (root <= s1)
+        in_slab = (quadratic[2] > 0) & jnp.isfinite(root) & (root >= s0) & (root <= s1)
         t.append(jnp.where(capped, solid_t, first_valid(in_slab, root)))
         on_side.append(~capped | solid_side)
     t, on_side = jnp.stack(t), jnp.stack(on_side)

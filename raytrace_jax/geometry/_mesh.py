@@ -336,9 +336,8 @@ def barycentric_hit(v, o, d):
     e = [l - r for l, r in zip(left, right)]
     det = e[0] + e[1] + e[2]
     # a crossing has det != 0 (its e_i share a sign, one is not 0); a miss divides by 1, so a
-    # tiny det there gives no overflowing gradient (the double where)
-    scaled = jnp.where(crosses, dz * det, 1.0)
-    t = jnp.where(crosses, (e[0] * z[0] + e[1] * z[1] + e[2] * z[2]) / scaled, INF)
+    # tiny det there gives no overflowing gradient
+    t = safe_div(e[0] * z[0] + e[1] * z[1] + e[2] * z[2], dz * det, INF, ok=crosses)
     return t, jnp.stack([safe_div(w, det) for w in e])
 
 
