@@ -44,7 +44,15 @@ from ._math import safe_div, safe_normalize, snell_discriminant
 from ._replay import replay
 from ._search import search
 from ._shading import shadow_ray
-from ._signatures import CROWDING_COLUMN, Trees, level_count, node_at, object_of, signatures
+from ._signatures import (
+    CROWDING_COLUMN,
+    Trees,
+    children_of,
+    level_count,
+    object_of,
+    read,
+    signatures,
+)
 
 # What an edge function measures (the columns of `_edge_values`)
 OUTLINE_A, OUTLINE_B, DEPTH, FACE, TIR, SHADOW = range(6)
@@ -189,10 +197,10 @@ def _first_differences(a_trees: Trees, b_trees: Trees, seg_a, seg_b, branches: i
     light for its shadow ray (the node's hit alike); and each mask's (level, light)."""
     masks, meta = [], []
     alike = jnp.ones((1, seg_a.shape[0]), bool)  # the ancestors of each node agree
-    for l in range(level_count(a_trees, branches)):
-        slot = jnp.arange(branches**l, dtype=jnp.int32)[:, None]
-        node = node_at(a_trees, branches, l, slot, seg_a[None, :])
-        other = node_at(b_trees, branches, l, slot, seg_b[None, :])
+    rows_a, rows_b = seg_a[None, :], seg_b[None, :]  # the nodes' rows (level l: B^l, segments)
+    levels = level_count(a_trees)
+    for l in range(levels):
+        node, other = read(a_trees, l, rows_a), read(b_trees, l, rows_b)
         same = (
             (node.level.active == other.level.active)
             & (node.object == other.object)
@@ -209,6 +217,11 @@ def _first_differences(a_trees: Trees, b_trees: Trees, seg_a, seg_b, branches: i
                 masks.append(alike & same & (node.object >= 0) & differs)
                 meta.append((l, j))
         alike = jnp.tile(alike & same, (branches, 1))
+        if l + 1 < levels:  # slot b B^l + q of level l + 1: branch b of slot q
+            down = lambda trees, rows: jnp.concatenate(
+                [children_of(trees, l, rows, b) for b in range(branches)]
+            )
+            rows_a, rows_b = down(a_trees, rows_a), down(b_trees, rows_b)
     return masks, meta
 
 
@@ -233,10 +246,14 @@ def _crossings(pairs: Pairs, branches: int, capacity: int) -> Crossings:
     columns = {k: [] for k in ("group", "item", "hit", "face")}
     at_b = {k: [] for k in ("group", "item", "hit", "face", "active")}
     active_a, blocked_a = [], []
-    for l in range(level_count(pairs.a_trees, branches)):
-        slot = node % branches**l  # the ancestors' at level l (deeper: unused)
-        nd = node_at(pairs.a_trees, branches, l, slot, a)
-        other = node_at(pairs.b_trees, branches, l, slot, b)
+    levels = level_count(pairs.a_trees)
+    rows_a, rows_b = a, b  # the rows of the node's ancestor at level l (deeper: unused)
+    for l in range(levels):
+        nd, other = read(pairs.a_trees, l, rows_a), read(pairs.b_trees, l, rows_b)
+        if l + 1 < levels:
+            branch = (node // branches**l) % branches
+            rows_a = children_of(pairs.a_trees, l, rows_a, branch)
+            rows_b = children_of(pairs.b_trees, l, rows_b, branch)
         lev, lev_b = nd.level, other.level
         for key in ("group", "item", "hit"):
             columns[key].append(getattr(lev, key))

@@ -11,8 +11,9 @@ in one `lax.scan` body:
 1. a level's live rays (level 0: the active primary rays), compacted into one buffer with their
    dense indices, are searched in chunks up to the last live one (a level after the first holds
    `slots` x n of them and drops the rest, and `signatures` says how many it needed);
-2. what each live node met is scattered into the dense layout, whose empty nodes read "none",
-   and its live children are compacted for the next level.
+2. what each live node met is kept in the level's rows (`Trees`), and its live children are
+   compacted for the next level, each node keeping its children's rows there; a node that is
+   not held (empty, or dropped) reads "none".
 
 Most neighbours' signatures are alike, so each point also gets a *key*, the sum of its live
 nodes' `hashes`, which the edge term compares first: only the segments whose ends' keys
@@ -25,7 +26,6 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from ._custom_types import Array
 from ._level import Rays, World
@@ -91,6 +91,17 @@ def _empty(node: Node, size: int) -> Node:
     return empty._replace(object=empty.object - 1)
 
 
+def _narrowed(world: World, node: Node) -> Node:
+    """The shapes of `node` (`jax.ShapeDtypeStruct`s) as the trees keep it: its integers (groups,
+    items, objects, faces, at most the largest group's size or the objects' count in magnitude:
+    a mesh's facets are -1 - item, an analytic shape's faces a few) in the narrowest integer
+    type that holds them; `read` gives them back as int32."""
+    bound = max([g.size for g in world.groups] + [len(world.slots), len(world.groups)]) + 1
+    dtype = next(t for t in (jnp.int8, jnp.int16, jnp.int32) if bound <= jnp.iinfo(t).max)
+    narrow = lambda x: jax.ShapeDtypeStruct(x.shape, dtype)
+    return jax.tree.map(lambda x: narrow(x) if jnp.issubdtype(x.dtype, jnp.integer) else x, node)
+
+
 def _compacted(children: Rays, dense: Array, slots: int, limit: int) -> tuple[Rays, Array, Array]:
     """The first `limit` live `children` (B m,) gathered into `slots` rays, their dense indices
     (slots,; -1: an empty slot), and how many were live."""
@@ -102,36 +113,63 @@ def _compacted(children: Rays, dense: Array, slots: int, limit: int) -> tuple[Ra
 
 
 class Trees(eqx.Module):
-    """The dense ray trees of a lattice of N `points`, one level after another in `nodes`:
-    level l's B^l N nodes from N (1 + B + ... + B^(l-1)), node q of point p at q N + p among
-    them, the per-light arrays points first, (slots, lights, ...). `node_at` reads them."""
+    """The ray trees of a lattice's `points` points, stored by the nodes the search held, so
+    that memory follows them, not the B^l slots of the dense tree: `rows` rows a level, level
+    l's at l rows + r in `nodes` (a `Node`, its integers `_narrowed`, the per-light arrays
+    points first, (levels rows, lights, ...)), level 0's row p point p's root, and each
+    level's last row a node that reads "none"; in `children` ((levels - 1) rows, B), the rows
+    in level l + 1 of each row's children, in `spawn` order (-1: none). `filled`: the rows a level
+    after the first fills so far (a later batch of points goes after them). `read` gives a
+    level's nodes by row, `node_at` by point and slot."""
 
     nodes: Node
+    children: Array
     points: int = eqx.field(static=True)
+    rows: int = eqx.field(static=True)
+    filled: int = eqx.field(static=True)
 
 
-def level_count(trees: Trees, branches: int) -> int:
+def level_count(trees: Trees) -> int:
     """How many levels `trees` hold (depth + 1)."""
-    per_point, size, l = trees.nodes.object.shape[0] // trees.points, 1, 0
-    while size < per_point:
-        l += 1
-        size += branches**l
-    return l + 1
+    return trees.nodes.object.shape[0] // trees.rows
+
+
+def _flat(trees: Trees, level: int, rows: Array) -> Array:
+    """Where level `level`'s `rows` (-1: none, the level's last row) lie in the trees' arrays."""
+    return level * trees.rows + jnp.where(rows < 0, trees.rows - 1, rows)
+
+
+def read(trees: Trees, level: int, rows: Array) -> Node:
+    """The nodes of level `level` at `rows` (any shape; -1: none), their per-light arrays'
+    lights after it."""
+    at = _flat(trees, level, rows)
+    widened = lambda x: x.astype(jnp.int32) if jnp.issubdtype(x.dtype, jnp.integer) else x
+    return jax.tree.map(lambda x: widened(x[at]), trees.nodes)
+
+
+def children_of(trees: Trees, level: int, rows: Array, branch) -> Array:
+    """The rows in level `level` + 1 of branch `branch` (broadcast with `rows`) of the nodes of
+    level `level` at `rows` (-1: none)."""
+    return trees.children[_flat(trees, level, rows), branch]
 
 
 def node_at(trees: Trees, branches: int, level: int, slot: Array, point: Array) -> Node:
     """The nodes at tree `slot` of level `level` of the points `point` (slot and point
-    broadcast together to any shape), their per-light arrays' lights after it."""
-    N = trees.points
-    start = N * sum(branches**j for j in range(level))
-    return jax.tree.map(lambda x: x[start + slot * N + point], trees.nodes)
+    broadcast together to any shape), their per-light arrays' lights after it: node q of level
+    l + 1 is branch q // B^l of node q mod B^l, so its branches from the root are q's digits
+    in base B, the lowest first."""
+    rows = jnp.broadcast_to(point, jnp.broadcast_shapes(jnp.shape(slot), jnp.shape(point)))
+    for l in range(level):
+        rows = children_of(trees, l, rows, (slot // branches**l) % branches)
+    return read(trees, level, rows)
 
 
 class _Layout(NamedTuple):
     """Where `signatures` puts things: `held` rays a level searches in chunks of `chunk`
     (a level after the first: the first `limit` of its live ones), `levels` levels of B
-    `branches` each, for n of the lattice's N points (the first at `offset`); level l's nodes
-    at `starts[l]` of the `total` dense slots, the rays' dense slots a level `widths[l]`."""
+    `branches` each, for n points; the rays' dense slots a level `widths[l]` (B^l n); the
+    trees' `rows` a level, and the first row of these points' nodes at level 0 (`first`, the
+    points before them) and after it (`after`)."""
 
     n: int
     held: int
@@ -139,35 +177,37 @@ class _Layout(NamedTuple):
     chunk: int
     levels: int
     branches: int
-    points: int
-    offset: int
-    starts: np.ndarray
     widths: list
-    total: int
+    rows: int
+    first: int
+    after: int
 
 
 def _search_chunk(node_of, layout: _Layout, l, rays, dense, i, state):
     """Search chunk i of level l's held `rays` (at their `dense` indices q n + p): its nodes
-    into `flat` and their hashes into their points' `keys`, its children into `kids` (B, held)
-    at the chunk's columns, with their dense indices (`below`)."""
+    into the trees' `flat` nodes (level 0: point p's row, else the ray's place in the buffer)
+    and their hashes into their points' `keys`, its children into `kids` (B, held) at the
+    chunk's columns, with their dense indices (`below`)."""
     flat, keys, kids, below = state
-    n, chunk, N = layout.n, layout.chunk, layout.points
-    part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, i * chunk, chunk), rays)
-    q = jax.lax.dynamic_slice_in_dim(dense, i * chunk, chunk)
-    node, children = node_of(part, l)
+    n, chunk = layout.n, layout.chunk
     # the last chunk's start is clamped to held - chunk: it searches again some rays of the
     # chunk before, and writes what they met again, unchanged
-    again = jnp.minimum(i * chunk, layout.held - chunk) + jnp.arange(chunk) < i * chunk
+    start = jnp.minimum(i * chunk, layout.held - chunk)
+    part = jax.tree.map(lambda x: jax.lax.dynamic_slice_in_dim(x, start, chunk), rays)
+    q = jax.lax.dynamic_slice_in_dim(dense, start, chunk)
+    node, children = node_of(part, l)
+    again = start + jnp.arange(chunk) < i * chunk
     point = jnp.where((q >= 0) & ~again, q % n, n)  # n: dropped (searched before)
     keys = keys.at[point].add(hashes(l, q // n, node), mode="drop")
-    where = jnp.asarray(layout.starts, jnp.int32)[l] + (q // n) * N + layout.offset + q % n
-    where = jnp.where(q >= 0, where, layout.total)  # total: dropped
-    flat = jax.tree.map(lambda f, x: f.at[where].set(x, mode="drop"), flat, _points_first(node))
+    where = _row_of(layout, l, q, start + jnp.arange(chunk))
+    where = jnp.where(q >= 0, where, flat.object.shape[0])  # past the end: dropped
+    put = lambda f, x: f.at[where].set(x.astype(f.dtype), mode="drop")
+    flat = jax.tree.map(put, flat, _points_first(node))
     if kids is None:
         return flat, keys, kids, below
     B = layout.branches
     put = lambda k, x: jax.lax.dynamic_update_slice_in_dim(
-        k, x.reshape(B, chunk, *x.shape[1:]), i * chunk, axis=1
+        k, x.reshape(B, chunk, *x.shape[1:]), start, axis=1
     )
     kids = jax.tree.map(put, kids, children)
     index = jnp.arange(B)[:, None] * jnp.asarray(layout.widths, jnp.int32)[l] + q[None, :]
@@ -175,10 +215,18 @@ def _search_chunk(node_of, layout: _Layout, l, rays, dense, i, state):
     return flat, keys, kids, below
 
 
+def _row_of(layout: _Layout, l, dense: Array, place: Array) -> Array:
+    """Where in the trees' arrays the held rays of level l (at their `dense` indices, in the
+    buffer's `place`s) keep their nodes: level 0 by point, the others by place."""
+    row = jnp.where(l == 0, layout.first + dense, layout.after + place)
+    return l * layout.rows + row
+
+
 def _search_level(node_of, layout: _Layout, carry, l):
     """Level l's held rays (the first `count` of them live), searched chunk by chunk up to the
-    last chunk holding one; their children compacted for level l + 1 (a `lax.scan` body)."""
-    rays, dense, count, flat, keys, most = carry
+    last chunk holding one, their nodes kept in the trees' `flat` arrays; their children
+    compacted for level l + 1, and their rows there kept in `table` (a `lax.scan` body)."""
+    rays, dense, count, flat, table, keys, most = carry
     kids = below = None
     if layout.levels > 1:
         kids = jax.tree.map(lambda x: jnp.zeros((layout.branches, *x.shape), x.dtype), rays)
@@ -187,26 +235,39 @@ def _search_level(node_of, layout: _Layout, carry, l):
     state = jax.lax.fori_loop(0, -(-count // layout.chunk), step, (flat, keys, kids, below))
     flat, keys, kids, below = state
     if layout.levels == 1:
-        return (rays, dense, count, flat, keys, most), None
+        return (rays, dense, count, flat, table, keys, most), None
     flatten = lambda x: x.reshape(layout.branches * layout.held, *x.shape[2:])
+    live = flatten(kids.active)
+    rank = jnp.cumsum(live, dtype=jnp.int32) - 1  # a child's place in the next level's buffer
+    row = jnp.where(live & (rank < layout.limit), layout.after + rank, -1)
+    where = _row_of(layout, l, dense, jnp.arange(layout.held))
+    # past the end (as every row of the last level, which keeps no children): dropped
+    where = jnp.where(dense >= 0, where, table.shape[0])
+    table = table.at[where].set(row.reshape(layout.branches, -1).T, mode="drop")
     rays, dense, count = _compacted(
         jax.tree.map(flatten, kids), flatten(below), layout.held, layout.limit
     )
     most = jnp.where(l + 1 < layout.levels, jnp.maximum(most, count), most)  # deepest's: unsearched
-    return (rays, dense, jnp.minimum(count, layout.limit), flat, keys, most), None
+    return (rays, dense, jnp.minimum(count, layout.limit), flat, table, keys, most), None
+
+
+def held_rows(n: int, slots: float) -> int:
+    """The rays (and trees' rows) a level of n points' search holds: `slots` x n after the
+    first level, at least the n of the first."""
+    return max(n, max(1, math.ceil(slots * n)))
 
 
 def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0, into=None):
     """The `Trees` (depth + 1 levels at most) of the primary `rays` (n,), searching at most
-    `slots` x n live rays a level after the first (the inactive primary rays: none), with
-    `room` points after them for a later call to fill (`into`: the trees to fill, those of the
-    points before these); the points' keys (n, 3) (the sums of their live nodes' `hashes`); and
-    the most live rays a searched level had, over n (at most `slots`: none dropped). No
-    gradient."""
+    `slots` x n live rays a level after the first (the inactive primary rays: none), with rows
+    for `room` points after them for a later call to fill (`into`: the trees to fill, those of
+    the points before these); the points' keys (n, 3) (the sums of their live nodes'
+    `hashes`); and the most live rays a searched level had, over n (at most `slots`: none
+    dropped). No gradient."""
     world, rays = jax.lax.stop_gradient((world, rays))
     n = rays.active.shape[0]
     limit = max(1, math.ceil(slots * n))  # the live rays a level after the first holds
-    held = max(n, limit)  # the buffer: level 0 holds every point
+    held = held_rows(n, slots)  # the buffer: level 0 holds every point
     chunk = min(held, CHUNK)
     part = jax.tree.map(lambda x: jax.ShapeDtypeStruct((chunk, *x.shape[1:]), x.dtype), rays)
     # jit: the shapes of a chunk's nodes (here) and the chunks' calls share one trace
@@ -220,29 +281,23 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     empty, children = jax.eval_shape(laid_out, part, level_index)
     levels = 1 if children is None else depth + 1
     B = 1 if children is None else children.active.shape[0] // chunk
-    N = n + room if into is None else into.points  # the lattice's points
-    starts = np.cumsum([0] + [B**l * N for l in range(levels)])
+    if into is None:  # a "none" row a level, last
+        rows = held + (held_rows(room, slots) if room else 0) + 1
+        flat = _empty(_narrowed(world, empty), levels * rows)
+        table = jnp.full(((levels - 1) * rows, B), -1, jnp.int32)  # the last level's: none
+        first = after = 0
+    else:
+        rows, flat, table = into.rows, into.nodes, into.children
+        first, after = into.points, into.filled
     widths = [B**l * n for l in range(levels)]
-    layout = _Layout(
-        n=n,
-        held=held,
-        limit=limit,
-        chunk=chunk,
-        levels=levels,
-        branches=B,
-        points=N,
-        offset=N - n - room,
-        starts=starts,
-        widths=widths,
-        total=int(starts[-1]),
-    )
+    layout = _Layout(n, held, limit, chunk, levels, B, widths, rows, first, after)
     rays, dense, count = _compacted(rays, jnp.arange(n, dtype=jnp.int32), held, n)
-    flat = _empty(empty, layout.total) if into is None else into.nodes
     keys = jnp.zeros((n, len(SEEDS) + 1), jnp.uint32)
-    init = (rays, dense, count, flat, keys, jnp.zeros((), jnp.int32))
+    init = (rays, dense, count, flat, table, keys, jnp.zeros((), jnp.int32))
     level = lambda carry, l: _search_level(node_of, layout, carry, l)
-    _, _, _, flat, keys, most = jax.lax.scan(level, init, jnp.arange(levels, dtype=jnp.int32))[0]
-    return Trees(flat, N), keys, most / n
+    carry = jax.lax.scan(level, init, jnp.arange(levels, dtype=jnp.int32))[0]
+    flat, table, keys, most = carry[3:]
+    return Trees(flat, table, first + n, rows, after + held), keys, most / n
 
 
 # The seeds of a key's two 32-bit halves (the golden ratio's and MurmurHash3's constants);

@@ -611,7 +611,7 @@ def _levels_of(trees, branches: int, n: int):
 
     out = []
     lights_first = lambda x: None if x is None else jnp.moveaxis(x, 1, 0)
-    for l in range(level_count(trees, branches)):
+    for l in range(level_count(trees)):
         slot, point = jnp.arange(branches**l)[:, None], jnp.arange(n)[None, :]
         node = node_at(trees, branches, l, slot, point)
         node = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), node)
@@ -655,6 +655,7 @@ def test_compacted_signatures_equal_the_dense_tree_in_one_chunk_or_many(monkeypa
     half = lambda lo, hi: jax.tree.map(lambda x: x[lo:hi], rays)
     first, _, _ = jax.jit(lambda: signatures(world, half(0, 100), 3, 4.0, room=n - 100))()
     joined = jax.jit(lambda: signatures(world, half(100, n), 3, 4.0, 0, first)[0])()
+    assert joined.points == n
     for a, b in zip(dense, _levels_of(joined, B, n), strict=True):
         jax.tree.map(np.testing.assert_array_equal, a, b)
     # each point's key: the sum of its live nodes' hashes
