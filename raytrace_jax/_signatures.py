@@ -37,8 +37,9 @@ CHUNK = 8192
 
 
 class Node(NamedTuple):
-    """A level of the lattice's dense ray tree as signatures see it: the search's `level`
-    (B^l n slots), and per slot the scene `object` met (-1: none) and its `face`."""
+    """Nodes of the lattice's ray trees as signatures see them (a chunk's rays, or the trees'
+    rows): the search's `level`, and per node the scene `object` met (-1: none) and its
+    `face`."""
 
     level: Level
     object: Array
@@ -81,8 +82,8 @@ def _points_first(node: Node) -> Node:
 
 
 def _empty(node: Node, size: int) -> Node:
-    """A dense layout of `size` nodes, points first, each reading "none" (as the leaves of
-    `node`, points first)."""
+    """`size` nodes (the trees' rows), each reading "none" (as the leaves of `node`, points
+    first)."""
 
     empty = jax.tree.map(lambda x: jnp.zeros((size, *x.shape[1:]), x.dtype), node)
     crossed = empty.level.crossed
@@ -93,10 +94,12 @@ def _empty(node: Node, size: int) -> Node:
 
 def _narrowed(world: World, node: Node) -> Node:
     """The shapes of `node` (`jax.ShapeDtypeStruct`s) as the trees keep it: its integers (groups,
-    items, objects, faces, at most the largest group's size or the objects' count in magnitude:
-    a mesh's facets are -1 - item, an analytic shape's faces a few) in the narrowest integer
-    type that holds them; `read` gives them back as int32."""
-    bound = max([g.size for g in world.groups] + [len(world.slots), len(world.groups)]) + 1
+    items, objects, faces and the items a shadow ray crossed, at most the largest group's size
+    or the objects' count in magnitude: a mesh's facets are -1 - item, an analytic shape's
+    faces a few) in the narrowest integer type that holds them; `read` gives them back as
+    int32."""
+    objects = len(world.slots)  # one slot per object
+    bound = max([g.size for g in world.groups] + [objects, len(world.groups)]) + 1
     dtype = next(t for t in (jnp.int8, jnp.int16, jnp.int32) if bound <= jnp.iinfo(t).max)
     narrow = lambda x: jax.ShapeDtypeStruct(x.shape, dtype)
     return jax.tree.map(lambda x: narrow(x) if jnp.issubdtype(x.dtype, jnp.integer) else x, node)
@@ -113,14 +116,15 @@ def _compacted(children: Rays, dense: Array, slots: int, limit: int) -> tuple[Ra
 
 
 class Trees(eqx.Module):
-    """The ray trees of a lattice's `points` points, stored by the nodes the search held, so
-    that memory follows them, not the B^l slots of the dense tree: `rows` rows a level, level
-    l's at l rows + r in `nodes` (a `Node`, its integers `_narrowed`, the per-light arrays
-    points first, (levels rows, lights, ...)), level 0's row p point p's root, and each
-    level's last row a node that reads "none"; in `children` ((levels - 1) rows, B), the rows
-    in level l + 1 of each row's children, in `spawn` order (-1: none). `filled`: the rows a level
-    after the first fills so far (a later batch of points goes after them). `read` gives a
-    level's nodes by row, `node_at` by point and slot."""
+    """The ray trees of a lattice's points, stored by the nodes the search held, so that memory
+    follows them, not the B^l slots of the dense tree: `rows` rows a level, level l's at
+    l rows + r in `nodes` (a `Node`, its integers `_narrowed`, the per-light arrays points
+    first, (levels rows, lights, ...)), level 0's row p point p's root, and each level's last
+    row a node that reads "none"; in `children` ((levels - 1) rows, B), the rows in level l + 1
+    of each row's children, in `spawn` order (-1: none). `points`: the points searched into
+    them so far; `filled`: the rows a level after the first their batches took (a later batch
+    goes after both, into the rows the first batch left as `room`). `read` gives a level's
+    nodes by row, `node_at` by point and slot."""
 
     nodes: Node
     children: Array
@@ -149,7 +153,7 @@ def read(trees: Trees, level: int, rows: Array) -> Node:
 
 def children_of(trees: Trees, level: int, rows: Array, branch) -> Array:
     """The rows in level `level` + 1 of branch `branch` (broadcast with `rows`) of the nodes of
-    level `level` at `rows` (-1: none)."""
+    level `level` at `rows` (-1: none); the last level has no children."""
     return trees.children[_flat(trees, level, rows), branch]
 
 
@@ -201,8 +205,8 @@ def _search_chunk(node_of, layout: _Layout, l, rays, dense, i, state):
     keys = keys.at[point].add(hashes(l, q // n, node), mode="drop")
     where = _row_of(layout, l, q, start + jnp.arange(chunk))
     where = jnp.where(q >= 0, where, flat.object.shape[0])  # past the end: dropped
-    put = lambda f, x: f.at[where].set(x.astype(f.dtype), mode="drop")
-    flat = jax.tree.map(put, flat, _points_first(node))
+    keep = lambda f, x: f.at[where].set(x.astype(f.dtype), mode="drop")
+    flat = jax.tree.map(keep, flat, _points_first(node))
     if kids is None:
         return flat, keys, kids, below
     B = layout.branches
@@ -289,6 +293,8 @@ def signatures(world: World, rays: Rays, depth: int, slots: float, room: int = 0
     else:
         rows, flat, table = into.rows, into.nodes, into.children
         first, after = into.points, into.filled
+        # the "none" rows, last, stay unwritten: these points fit the room left for them
+        assert not room and first + n < rows and after + held < rows, "no room for the points"
     widths = [B**l * n for l in range(levels)]
     layout = _Layout(n, held, limit, chunk, levels, B, widths, rows, first, after)
     rays, dense, count = _compacted(rays, jnp.arange(n, dtype=jnp.int32), held, n)
