@@ -697,6 +697,38 @@ def test_inactive_points_have_empty_signatures_and_leave_the_others_alone(monkey
             np.testing.assert_array_equal(x[at], y[at])
 
 
+def test_a_faceted_mesh_of_320_triangles_keeps_its_facets_in_the_narrowed_trees():
+    """A glass icosphere without normals (320 flat triangles: faces -1 - item, items and faces
+    kept as int16) before a mirror box, a light, depth 2: the trees read back every node of
+    the dense tree, facets and the triangles the shadow rays cross included."""
+    import trimesh
+
+    from raytrace_jax._edges import camera_rays, dense_branches
+    from raytrace_jax._level import primary, world_of
+    from raytrace_jax._signatures import _narrowed, signatures
+
+    sphere = trimesh.creation.icosphere(2)
+    glass = rt.Material(transmissive=0.8, reflective=0.2, index=1.5)
+    mesh = rt.TriangleMesh(np.asarray(sphere.vertices), np.asarray(sphere.faces), material=glass)
+    scene = rt.Scene(
+        rt.Camera((0.3, 0.5, 4), look_at=(0, 0, 0), width=9, height=7, fov=50.0),
+        (mesh, rt.Box(rt.Material(reflective=0.9), rt.translate(0.5, 0, -2))),
+        (rt.PointLight((2.0, 3.0, 2.0), 1.0),),
+    )
+    world = world_of(scene, rt._scene.Features.of(scene), 0.0, False)
+    grid = np.stack(np.meshgrid(np.linspace(0, 9, 19), np.linspace(0, 7, 15)), -1).reshape(-1, 2)
+    o, d = camera_rays(scene.camera, jnp.asarray(grid, jnp.float32))
+    rays = primary(o, d, jnp.arange(grid.shape[0]), None)
+    n, B = grid.shape[0], dense_branches(world)
+    dense = jax.jit(lambda: _dense_signatures(world, rays, 2))()
+    trees = jax.jit(lambda: signatures(world, rays, 2, 4.0)[0])()
+    assert trees.nodes.face.dtype == jnp.int16 and trees.nodes.level.item.dtype == jnp.int16
+    assert _narrowed(world, dense[0]).object.dtype == jnp.int16
+    assert (np.asarray(dense[1].face) < -127).any()  # facets past int8's range
+    for a, b in zip(dense, _levels_of(trees, B, n), strict=True):
+        jax.tree.map(np.testing.assert_array_equal, a, b)
+
+
 # both slow (15 s and 26 s on 2 cores): in the default run the crossings' search runs in the
 # edge term's gradient tests and in the test of inactive points' signatures
 @pytest.mark.slow
