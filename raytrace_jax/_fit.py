@@ -27,6 +27,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from ._camera import Camera
 from ._colour import srgb_encode
@@ -341,15 +342,12 @@ def _with_differences(image_of: Callable, moves_edges: tuple[bool, ...]) -> Call
         # every component that moves edges in one vector x (n,), so that the 2n moved renders
         # are one `lax.map` of one render in the program (vmapped, every buffer step of every
         # render would run)
-        x = jnp.concatenate([jnp.ravel(values[i]) for i in moving])
-        t = jnp.concatenate([jnp.ravel(dvalues[i]) for i in moving])
-        splits = np.cumsum([values[i].size for i in moving])[:-1]
+        x, unravel = ravel_pytree([values[i] for i in moving])
+        t = ravel_pytree([dvalues[i] for i in moving])[0]
 
         def at(v):  # the values with those components at v
-            parts = dict(zip(moving, jnp.split(v, splits)))
-            return image_of(
-                tuple(parts[i].reshape(w.shape) if i in parts else w for i, w in enumerate(values))
-            )
+            parts = iter(unravel(v))
+            return image_of(tuple(next(parts) if e else w for w, e in zip(values, moves_edges)))
 
         h = DIFFERENCE_STEP * jnp.maximum(jnp.abs(x), 1.0)
         steps = jnp.eye(x.size, dtype=x.dtype) * h

@@ -124,7 +124,7 @@ class Trees(eqx.Module):
     of each row's children, in `spawn` order (-1: none). `points`: the points searched into
     them so far; `filled`: the rows a level after the first their batches took (a later batch
     goes after both, into the rows the first batch left as `room`). `read` gives a level's
-    nodes by row, `node_at` by point and slot."""
+    nodes by row; `children_of` walks from a node to a child."""
 
     nodes: Node
     children: Array
@@ -155,17 +155,6 @@ def children_of(trees: Trees, level: int, rows: Array, branch) -> Array:
     """The rows in level `level` + 1 of branch `branch` (broadcast with `rows`) of the nodes of
     level `level` at `rows` (-1: none); the last level has no children."""
     return trees.children[_flat(trees, level, rows), branch]
-
-
-def node_at(trees: Trees, branches: int, level: int, slot: Array, point: Array) -> Node:
-    """The nodes at tree `slot` of level `level` of the points `point` (slot and point
-    broadcast together to any shape), their per-light arrays' lights after it: node q of level
-    l + 1 is branch q // B^l of node q mod B^l, so its branches from the root are q's digits
-    in base B, the lowest first."""
-    rows = jnp.broadcast_to(point, jnp.broadcast_shapes(jnp.shape(slot), jnp.shape(point)))
-    for l in range(level):
-        rows = children_of(trees, l, rows, (slot // branches**l) % branches)
-    return read(trees, level, rows)
 
 
 class _Layout(NamedTuple):

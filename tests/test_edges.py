@@ -607,13 +607,21 @@ def _levels_of(trees, branches: int, n: int):
     """`trees` laid out as `_dense_signatures` does: a `Node` a level (B^l n slots), the
     per-light arrays lights first."""
     from raytrace_jax._search import Level
-    from raytrace_jax._signatures import level_count, node_at
+    from raytrace_jax._signatures import children_of, level_count, read
+
+    def node_at(level, slot, point):
+        """Node q of level l + 1 is branch q // B^l of node q mod B^l: from the root, q's
+        digits in base B, the lowest first."""
+        rows = jnp.broadcast_to(point, jnp.broadcast_shapes(slot.shape, point.shape))
+        for j in range(level):
+            rows = children_of(trees, j, rows, (slot // branches**j) % branches)
+        return read(trees, level, rows)
 
     out = []
     lights_first = lambda x: None if x is None else jnp.moveaxis(x, 1, 0)
     for l in range(level_count(trees)):
         slot, point = jnp.arange(branches**l)[:, None], jnp.arange(n)[None, :]
-        node = node_at(trees, branches, l, slot, point)
+        node = node_at(l, slot, point)
         node = jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:]), node)
         lv = node.level
         level = Level(
